@@ -1,0 +1,123 @@
+"""Cascade artifacts on disk: `manifest.json` + `weights.safetensors`, verified on load.
+
+The manifest lists the sha256 of every other file and carries `manifest_sha256`, the hash
+of its own canonical JSON without that field, so an edit anywhere is detected. Weights are
+safetensors (float64); nothing is ever unpickled.
+"""
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load_file, save_file
+
+from skills import snds
+from skills.cascade import Cascade, CascadeSegment
+from skills.errors import ArtifactCorrupt
+from skills.policy import Policy
+from skills.store import resolve_version
+
+SCHEMA = "skill-cascade/cascade/1"
+MANIFEST, WEIGHTS = "manifest.json", "weights.safetensors"
+
+
+def sha256_file(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _canonical(manifest: dict) -> bytes:
+    body = {k: v for k, v in manifest.items() if k != "manifest_sha256"}
+    return json.dumps(body, sort_keys=True, separators=(",", ":")).encode()
+
+
+def write_artifact(directory: Path, manifest: dict, policies: list[Policy],
+                   demo_positions: np.ndarray, demo_gripper: np.ndarray) -> None:
+    """Write both files into an existing, empty directory."""
+    tensors = {"demo.positions": demo_positions, "demo.gripper": demo_gripper.astype(np.float64)}
+    for i, p in enumerate(policies):
+        for name, value in p.params.items():
+            tensors[f"policy{i}.{name}"] = value[0]
+        tensors[f"policy{i}.goal"] = p.goal
+        tensors[f"policy{i}.scale"] = np.array([p.length, p.duration])
+    save_file({k: np.ascontiguousarray(v, dtype=np.float64) for k, v in tensors.items()},
+              str(directory / WEIGHTS), metadata={"schema": SCHEMA})
+    manifest = dict(manifest, schema=SCHEMA, files={WEIGHTS: sha256_file(directory / WEIGHTS)})
+    manifest["manifest_sha256"] = hashlib.sha256(_canonical(manifest)).hexdigest()
+    (directory / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+
+
+def read_manifest(directory: Path) -> dict:
+    """The manifest of a version directory, after checking its schema and its own hash."""
+    path = directory / MANIFEST
+    try:
+        manifest = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ArtifactCorrupt(f"{path}: missing") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ArtifactCorrupt(f"{path}: not valid JSON ({e}); the file is truncated or damaged") from None
+    if not isinstance(manifest, dict) or manifest.get("schema") != SCHEMA:
+        found = manifest.get("schema") if isinstance(manifest, dict) else None
+        raise ArtifactCorrupt(f"{path}: unknown schema {found!r}; this version reads {SCHEMA!r}")
+    if manifest.get("manifest_sha256") != hashlib.sha256(_canonical(manifest)).hexdigest():
+        raise ArtifactCorrupt(f"{path}: manifest_sha256 does not match its content; the manifest was edited")
+    return manifest
+
+
+def verify(directory: Path) -> dict:
+    """Check the schema and every hash; returns the manifest."""
+    manifest = read_manifest(directory)
+    files = manifest.get("files")
+    if not isinstance(files, dict) or WEIGHTS not in files:
+        raise ArtifactCorrupt(f"{directory / MANIFEST}: lists no hash for {WEIGHTS}")
+    for name, digest in files.items():
+        path = directory / name
+        if not path.is_file():
+            raise ArtifactCorrupt(f"{path}: missing")
+        if sha256_file(path) != digest:
+            raise ArtifactCorrupt(f"{path}: sha256 mismatch; the file was modified or truncated")
+    return manifest
+
+
+def load_cascade(path) -> Cascade:
+    directory = resolve_version(Path(path))
+    manifest = verify(directory)
+    try:
+        tensors = load_file(str(directory / WEIGHTS))
+    except (SafetensorError, OSError, ValueError) as e:
+        raise ArtifactCorrupt(f"{directory / WEIGHTS}: cannot be read as safetensors ({e})") from None
+    try:
+        return _build(manifest, tensors, directory)
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise ArtifactCorrupt(f"{directory}: manifest and weights disagree ({e!r})") from None
+
+
+def _build(manifest: dict, tensors: dict, directory: Path) -> Cascade:
+    s = manifest["structure"]
+    structure = snds.Structure(dim=int(manifest["dim"]), hidden=int(s["hidden"]), stable=bool(s["stable"]),
+                               alpha=float(s["alpha"]), eps=float(s["eps"]))
+    policies = []
+    for i in range(len(manifest["policies"])):
+        params = {name: tensors[f"policy{i}.{name}"] for name in structure.param_names()}
+        for name, shape in structure.param_shapes(1).items():
+            if params[name].shape != shape[1:]:
+                raise ValueError(f"policy{i}.{name} has shape {params[name].shape}, expected {shape[1:]}")
+        length, duration = tensors[f"policy{i}.scale"]
+        policies.append(Policy(structure, {k: v[None] for k, v in params.items()},
+                               tensors[f"policy{i}.goal"], length, duration))
+    segments = []
+    for seg in manifest["segments"]:
+        q = seg["orientation"]
+        segments.append(CascadeSegment(
+            subgoal=np.array(seg["subgoal"], dtype=np.float64),
+            orientation=None if q is None else np.array(q, dtype=np.float64),
+            gripper=float(seg["gripper"]), epsilon=float(seg["epsilon"]),
+            policy=policies[seg["policy"]], policy_index=int(seg["policy"]),
+            start_frame=int(seg["start_frame"]), end_frame=int(seg["end_frame"]),
+            waypoints=int(seg["waypoints"])))
+    return Cascade(segments, policies, manifest, tensors["demo.positions"], tensors["demo.gripper"], directory)

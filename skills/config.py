@@ -1,0 +1,111 @@
+"""Training settings: one dataclass, loadable from YAML, overridable by flags, validated."""
+
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+import yaml
+
+from skills.errors import ConfigError
+
+METHODS = {
+    # name: (segmented, stable)
+    "ours": (True, True),
+    "bc-seg": (True, False),
+    "snds": (False, True),
+    "bc": (False, False),
+}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    method: str = "ours"
+    epochs: int = 10_000
+    eta: float = 0.01            # AWE tolerance (m)
+    gamma: float = 0.5           # hybrid loss: weight of the velocity term, 1 - gamma on rollouts
+    horizon: int = 4             # forward-Euler steps per rollout in the hybrid loss
+    samples: int = 32            # training points per segment, resampled from its waypoint polyline
+    hidden: int = 32             # units in the Lyapunov network and in the nominal MLP
+    alpha: float = 1.0           # dV/dt <= -alpha V, per segment duration (normalised time)
+    lyapunov_eps: float = 0.01   # V >= lyapunov_eps |z|^2
+    lr: float = 0.01             # Adam, cosine-decayed to lr_final
+    lr_final: float = 1e-4
+    grad_clip: float = 10.0      # per-policy gradient norm
+    seed: int = 0
+    min_hold: int = 3            # a gripper toggle must hold this many frames to be a subgoal
+    switch_radius: float = 0.008  # epsilon_k: distance at which the executor switches (m)
+    min_length: float = 0.01     # floor of the normalising length scale (m)
+    certificate_points: int = 10_000
+    certificate_starts: int = 100
+
+    def __post_init__(self):
+        _validate(self)
+
+    @property
+    def segmented(self) -> bool:
+        return METHODS[self.method][0]
+
+    @property
+    def stable(self) -> bool:
+        return METHODS[self.method][1]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+_POSITIVE_INT = ("epochs", "horizon", "hidden", "min_hold", "certificate_points", "certificate_starts")
+_POSITIVE = ("eta", "alpha", "lyapunov_eps", "lr", "lr_final", "grad_clip", "switch_radius", "min_length")
+
+
+def _validate(c: TrainConfig) -> None:
+    if c.method not in METHODS:
+        raise ConfigError(f"method: unknown method {c.method!r}; choose one of {sorted(METHODS)}")
+    for name in _POSITIVE_INT:
+        v = getattr(c, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ConfigError(f"{name}: must be a positive integer, got {v!r}")
+    if isinstance(c.samples, bool) or not isinstance(c.samples, int) or c.samples < 4:
+        raise ConfigError(f"samples: must be an integer >= 4, got {c.samples!r}")
+    if isinstance(c.seed, bool) or not isinstance(c.seed, int) or c.seed < 0:
+        raise ConfigError(f"seed: must be a non-negative integer, got {c.seed!r}")
+    for name in _POSITIVE:
+        v = getattr(c, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and v < float("inf")):
+            raise ConfigError(f"{name}: must be a positive finite number, got {v!r}")
+    if isinstance(c.gamma, bool) or not isinstance(c.gamma, (int, float)) or not 0.0 <= c.gamma <= 1.0:
+        raise ConfigError(f"gamma: must be a number in [0, 1], got {c.gamma!r}")
+    if c.certificate_starts < 100 or c.certificate_points < 10_000:
+        raise ConfigError("certificate_points must be >= 10000 and certificate_starts >= 100")
+
+
+def config_from_mapping(values: dict, base: TrainConfig | None = None, where: str = "settings") -> TrainConfig:
+    """A TrainConfig from `base` (defaults) with `values` applied; unknown keys are errors."""
+    if not isinstance(values, dict):
+        raise ConfigError(f"{where}: expected a mapping of setting: value, got {type(values).__name__}")
+    known = {f.name: f.type for f in fields(TrainConfig)}
+    for key in values:
+        if key not in known:
+            raise ConfigError(f"{where}: unknown setting {key!r}; known settings: {', '.join(known)}")
+    cleaned = {k: _coerce(k, v, where) for k, v in values.items()}
+    try:
+        return replace(base or TrainConfig(), **cleaned)
+    except ConfigError as e:
+        raise ConfigError(f"{where}: {e}") from None
+
+
+def _coerce(key: str, value, where: str):
+    default = getattr(TrainConfig, key)
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def load_config(path) -> TrainConfig:
+    """Read a YAML file of settings (a mapping at top level)."""
+    path = Path(path)
+    try:
+        values = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file does not exist") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    return config_from_mapping(values or {}, where=str(path))

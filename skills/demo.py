@@ -1,0 +1,72 @@
+"""The demonstration value every reader produces and the learning code consumes."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from skills.errors import DemoError
+
+MIN_FRAMES = 5
+OPEN, CLOSE = -1.0, 1.0
+
+
+@dataclass(frozen=True)
+class Demo:
+    """One demonstration sampled at a fixed time step.
+
+    positions:    (N, d) end-effector positions (d = 3 for the arm, 2 for LASA), metres.
+    orientations: (N, 4) unit quaternions, xyzw, or None when the demo has no orientation.
+    gripper:      (N,) gripper command, -1 open / +1 close.
+    dt:           seconds between frames.
+    source:       where it came from (file path and demo index), for messages and manifests.
+    """
+
+    positions: np.ndarray
+    orientations: np.ndarray | None
+    gripper: np.ndarray
+    dt: float
+    source: str = "<memory>"
+
+    def __post_init__(self):
+        check_demo(self)
+
+    @property
+    def frames(self) -> int:
+        return self.positions.shape[0]
+
+    @property
+    def dim(self) -> int:
+        return self.positions.shape[1]
+
+
+def check_demo(demo: Demo) -> None:
+    """Raise DemoError naming the source and the problem when a demo cannot be learned from."""
+    where = demo.source
+    pos = demo.positions
+    if not isinstance(pos, np.ndarray) or pos.ndim != 2 or pos.shape[1] not in (2, 3):
+        raise DemoError(f"{where}: positions must have shape (N, 2) or (N, 3), got {np.shape(pos)}")
+    n = pos.shape[0]
+    if n < MIN_FRAMES:
+        raise DemoError(f"{where}: {n} frames; a demonstration needs at least {MIN_FRAMES}")
+    if not np.all(np.isfinite(pos)):
+        raise DemoError(f"{where}: positions contain NaN or Inf (first bad frame {_first_bad(pos)})")
+    if demo.orientations is not None:
+        q = demo.orientations
+        if q.shape != (n, 4):
+            raise DemoError(f"{where}: orientations must have shape ({n}, 4) xyzw, got {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise DemoError(f"{where}: orientations contain NaN or Inf (first bad frame {_first_bad(q)})")
+        norms = np.linalg.norm(q, axis=1)
+        if np.any(np.abs(norms - 1.0) > 1e-3):
+            raise DemoError(f"{where}: orientations are not unit quaternions (frame {int(np.argmax(np.abs(norms - 1)))})")
+    g = demo.gripper
+    if g.shape != (n,):
+        raise DemoError(f"{where}: gripper must have shape ({n},), got {g.shape}")
+    if not np.all(np.isin(g, (OPEN, CLOSE))):
+        raise DemoError(f"{where}: gripper commands must be -1 (open) or +1 (close)")
+    if not (np.isfinite(demo.dt) and demo.dt > 0):
+        raise DemoError(f"{where}: time step must be a positive number of seconds, got {demo.dt}")
+
+
+def _first_bad(a: np.ndarray) -> int:
+    return int(np.argmax(~np.all(np.isfinite(a), axis=1)))

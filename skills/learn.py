@@ -1,0 +1,106 @@
+"""One demonstration in, a certified skill cascade out: segment, waypoints, train, certify, store."""
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from skills import snds
+from skills.artifact import load_cascade, sha256_file, write_artifact
+from skills.cascade import Cascade
+from skills.certificate import certify
+from skills.config import TrainConfig
+from skills.demo import Demo
+from skills.policy import Policy
+from skills.segment import Segment, segment, summary
+from skills.store import publish
+from skills.train import FitResult, fit, training_set
+
+
+@dataclass
+class Trained:
+    """Everything training produced, before it is written to the store."""
+
+    config: TrainConfig
+    demo: Demo
+    segments: list[Segment]
+    policies: list[Policy]
+    fit: FitResult
+    waypoints: list[np.ndarray]   # per policy, frame indices within its piece
+    certificates: list[dict]
+    seconds: float
+    summary: str
+
+
+def structure_for(cfg: TrainConfig, dim: int) -> snds.Structure:
+    return snds.Structure(dim=dim, hidden=cfg.hidden, stable=cfg.stable, alpha=cfg.alpha, eps=cfg.lyapunov_eps)
+
+
+def pieces(demo: Demo, segments: list[Segment], cfg: TrainConfig) -> list[np.ndarray]:
+    """The demo frames each policy learns from: one piece per segment, or the whole demo."""
+    if cfg.segmented:
+        return [demo.positions[s.start:s.end + 1] for s in segments]
+    return [demo.positions]
+
+
+def train(demo: Demo, cfg: TrainConfig, progress=None) -> Trained:
+    start = time.perf_counter()
+    segments = segment(demo, cfg.min_hold)
+    parts = pieces(demo, segments, cfg)
+    sets = [training_set(p, demo.dt, cfg) for p in parts]
+    structure = structure_for(cfg, demo.dim)
+    result = fit(sets, structure, cfg, progress)
+    trained_seconds = time.perf_counter() - start
+    policies = [Policy(structure, {n: a[k:k + 1] for n, a in result.params.items()},
+                       t.goal, t.length, t.duration) for k, t in enumerate(sets)]
+    certificates = [certify(p, part, cfg.certificate_points, cfg.certificate_starts, cfg.seed + k)
+                    for k, (p, part) in enumerate(zip(policies, parts))]
+    return Trained(cfg, demo, segments, policies, result, [t.waypoints for t in sets], certificates,
+                   trained_seconds, summary(demo, segments))
+
+
+def manifest_of(t: Trained, name: str, version: int, demo_file: Path | None, demo_index: int) -> dict:
+    cfg = t.config
+    segs = []
+    for k, s in enumerate(t.segments):
+        p = k if cfg.segmented else 0
+        count = len(t.waypoints[p]) if cfg.segmented else int(np.sum(
+            (t.waypoints[0] > s.start) & (t.waypoints[0] <= s.end)))
+        segs.append({"start_frame": s.start, "end_frame": s.end, "frames": s.frames,
+                     "subgoal": s.subgoal.tolist(),
+                     "orientation": None if s.orientation is None else s.orientation.tolist(),
+                     "gripper": s.gripper, "epsilon": cfg.switch_radius, "waypoints": count, "policy": p})
+    policies = []
+    for k, p in enumerate(t.policies):
+        policies.append({"goal": p.goal.tolist(), "length": p.length, "duration": p.duration,
+                         "waypoints": len(t.waypoints[k]),
+                         "final_loss": float(t.fit.final_loss[k]),
+                         "final_velocity_loss": float(t.fit.final_velocity_loss[k]),
+                         "final_rollout_loss": float(t.fit.final_rollout_loss[k]),
+                         "loss_curve": [float(x) for x in t.fit.curve[:, k]],
+                         "certificate": t.certificates[k]})
+    s = structure_for(cfg, t.demo.dim)
+    return {
+        "name": name, "version": version, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "method": cfg.method, "dim": t.demo.dim,
+        "structure": {"hidden": s.hidden, "stable": s.stable, "alpha": s.alpha, "eps": s.eps},
+        "config": cfg.to_dict(),
+        "demo": {"source": t.demo.source, "file": None if demo_file is None else str(demo_file),
+                 "index": demo_index, "sha256": None if demo_file is None else sha256_file(demo_file),
+                 "frames": t.demo.frames, "dt": t.demo.dt, "segmentation": t.summary},
+        "training": {"seconds": t.seconds, "epochs": cfg.epochs},
+        "segments": segs,
+        "policies": policies,
+    }
+
+
+def save(t: Trained, store, name: str, demo_file=None, demo_index: int = 0) -> Cascade:
+    """Write a new version of `name` into `store` and load it back (verified)."""
+    demo_file = None if demo_file is None else Path(demo_file)
+
+    def write(directory: Path, version: int):
+        write_artifact(directory, manifest_of(t, name, version, demo_file, demo_index), t.policies,
+                       t.demo.positions, t.demo.gripper)
+
+    return load_cascade(publish(Path(store), name, write))

@@ -1,0 +1,189 @@
+"""Stable neural dynamical systems (SNDS) in numpy, batched over the K policies of a cascade.
+
+Every policy works in its segment's normalised coordinates z = (x - g) / L, so its
+equilibrium is z = 0 (the subgoal) and the segment spans roughly the unit ball.
+
+Lyapunov candidate (positive definite and convex by construction):
+    I(z)  = sum_j u_j sq(w_j . z + b_j),  u = sq(u_raw) > 0   (input-convex; sq = squareplus)
+    V(z)  = I(z) - I(0) - grad I(0) . z + eps |z|^2
+The first three terms are the Bregman divergence of a convex function (>= 0, = 0 at z = 0), so
+V(0) = 0, V(z) >= eps |z|^2 > 0 elsewhere, V is strictly convex and grad V(z) = 0 only at z = 0:
+positive definite by construction, for any weights.
+
+Nominal dynamics f(z) = MLP(z) - MLP(0) (so f(0) = 0), projected so that V decreases:
+    pi(z) = f - grad V * relu(grad V . f + alpha V) / |grad V|^2    =>  dV/dt <= -alpha V.
+
+Plain behaviour cloning (stable=False) uses pi(z) = MLP(z): no Lyapunov network, no equilibrium.
+
+The forward pass keeps what the hand-written reverse pass needs; training in skills/train.py
+differentiates rollouts through it without an autodiff framework (an op-for-op torch
+reference in skills/snds_torch.py checks both passes in the tests).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+LYAPUNOV_PARAMS = ("W", "b", "u_raw")
+MLP_PARAMS = ("A0", "c0", "A2")
+TINY = 1e-30
+
+
+@dataclass(frozen=True)
+class Structure:
+    """What a policy bank is, independent of its weights."""
+
+    dim: int
+    hidden: int
+    stable: bool
+    alpha: float = 1.0
+    eps: float = 0.01
+
+    def param_names(self) -> tuple[str, ...]:
+        return (LYAPUNOV_PARAMS if self.stable else ()) + MLP_PARAMS
+
+    def param_shapes(self, k: int) -> dict[str, tuple[int, ...]]:
+        d, h = self.dim, self.hidden
+        shapes = {"W": (k, d, h), "b": (k, h), "u_raw": (k, h),
+                  "A0": (k, d, h), "c0": (k, h), "A2": (k, h, d)}
+        return {name: shapes[name] for name in self.param_names()}
+
+
+def init_params(structure: Structure, k: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    d, h = structure.dim, structure.hidden
+    scale = {"W": 1.0 / np.sqrt(d), "b": 0.5, "u_raw": 0.5,
+             "A0": 1.0 / np.sqrt(d), "c0": 0.5, "A2": 0.1 / np.sqrt(h)}
+    return {name: rng.normal(0.0, scale[name], shape)
+            for name, shape in structure.param_shapes(k).items()}
+
+
+def squareplus(a):
+    """sq(a) = a + sqrt(a^2 + 1): smooth, strictly convex, increasing, positive; no exp/log
+    (the hot spot of training). Returns sq(a), sq'(a) and 1/sqrt(a^2 + 1) (sq'' = that cubed)."""
+    r = np.sqrt(a * a + 1.0)
+    ir = 1.0 / r
+    return a + r, 1.0 + a * ir, ir
+
+
+def _t(m):
+    return np.swapaxes(m, -1, -2)
+
+
+def constants(P: dict, s: Structure) -> dict:
+    """Parameter-only terms shared by every point: I(0), grad I(0), MLP(0)."""
+    c = {}
+    c["m_0"] = np.tanh(P["c0"])
+    c["f0"] = np.einsum("kh,khd->kd", c["m_0"], P["A2"])
+    if s.stable:
+        u, c["du"], _ = squareplus(P["u_raw"])
+        spb, sb, irb = squareplus(P["b"])
+        c["ppb"] = irb * irb * irb
+        c["u"], c["sb"], c["spb"] = u, sb, spb
+        c["I0"] = (spb * u).sum(-1)
+        c["beta0"] = u * sb
+        c["J0"] = np.einsum("kdh,kh->kd", P["W"], c["beta0"])
+    return c
+
+
+def forward(P: dict, C: dict, s: Structure, z: np.ndarray, keep: bool = False):
+    """Velocities pi(z) for z of shape (K, N, d); with keep=True also the tape for backward()."""
+    m = np.tanh(z @ P["A0"] + P["c0"][:, None])
+    f = m @ P["A2"]
+    if not s.stable:
+        return (f, dict(z=z, m=m)) if keep else f
+    f = f - C["f0"][:, None]
+    tape = dict(z=z, m=m, f=f)
+    V, gV = _lyapunov(P, C, s, z, tape)
+    q = (gV * f).sum(-1) + s.alpha * V
+    r = np.maximum(q, 0.0)
+    n = np.maximum((gV * gV).sum(-1), TINY)
+    c = r / n
+    pi = f - c[..., None] * gV
+    if not keep:
+        return pi
+    tape.update(gV=gV, q=q, r=r, n=n, c=c)
+    return pi, tape
+
+
+def lyapunov(P: dict, C: dict, s: Structure, z: np.ndarray):
+    """V(z) and grad V(z) for z of shape (K, N, d)."""
+    return _lyapunov(P, C, s, z, {})
+
+
+def _lyapunov(P, C, s, z, tape):
+    a = z @ P["W"] + P["b"][:, None]
+    sp, sa, ir = squareplus(a)
+    u = C["u"][:, None]
+    I = (sp @ C["u"][..., None])[..., 0]
+    beta = u * sa
+    gI = beta @ _t(P["W"])
+    J0 = C["J0"][:, None]
+    V = I - C["I0"][:, None] + (z * (s.eps * z - J0)).sum(-1)
+    gV = gI - J0 + 2.0 * s.eps * z
+    tape.update(sa=sa, sp=sp, ir=ir)
+    return V, gV
+
+
+def zero_grads(P: dict) -> dict:
+    return {name: np.zeros_like(v) for name, v in P.items()}
+
+
+def backward(P: dict, C: dict, s: Structure, tape: dict, g_pi: np.ndarray, G: dict, GC: dict):
+    """Reverse pass of forward(): adds parameter gradients into G, gradients of the constants
+    (I0, J0, f0) into GC (apply them once with backward_constants), returns dL/dz."""
+    z, m = tape["z"], tape["m"]
+    if s.stable:
+        gV, f, c, n, q = tape["gV"], tape["f"], tape["c"], tape["n"], tape["q"]
+        g_c = -(g_pi * gV).sum(-1)
+        g_q = np.where(q > 0.0, g_c / n, 0.0)
+        g_n = -g_c * c / n
+        g_gV = -c[..., None] * g_pi + g_q[..., None] * f + 2.0 * g_n[..., None] * gV
+        g_f = g_pi + g_q[..., None] * gV
+        g_z = _lyapunov_backward(P, C, s, tape, s.alpha * g_q, g_gV, G, GC)
+        GC["f0"] -= g_f.sum(1)
+    else:
+        g_f = g_pi
+        g_z = np.zeros_like(z)
+    G["A2"] += _t(m) @ g_f
+    g_p0 = (g_f @ _t(P["A2"])) * (1.0 - m * m)
+    G["A0"] += _t(z) @ g_p0
+    G["c0"] += g_p0.sum(1)
+    return g_z + g_p0 @ _t(P["A0"])
+
+
+def _lyapunov_backward(P, C, s, tape, g_V, g_gV, G, GC):
+    z, sa, sp, ir = (tape[k] for k in ("z", "sa", "sp", "ir"))
+    u = C["u"][:, None]
+    g_e = g_V[..., None]
+    g_z = 2.0 * s.eps * (z * g_e + g_gV)
+    GC["J0"] -= g_gV.sum(1) + (g_e * z).sum(1)
+    GC["I0"] -= g_V.sum(1)
+    g_z -= g_e * C["J0"][:, None]
+    G["W"] += _t(g_gV) @ (u * sa)
+    g_beta = g_gV @ P["W"]
+    GC["u"] += (_t(sp) @ g_e)[..., 0] + (g_beta * sa).sum(1)
+    g_a = u * (g_e * sa + g_beta * (ir * ir * ir))
+    G["W"] += _t(z) @ g_a
+    G["b"] += g_a.sum(1)
+    return g_z + g_a @ _t(P["W"])
+
+
+def new_constant_grads(C: dict, s: Structure) -> dict:
+    names = ("f0", "I0", "J0", "u") if s.stable else ()
+    return {name: np.zeros_like(C[name]) for name in names}
+
+
+def backward_constants(P: dict, C: dict, s: Structure, GC: dict, G: dict) -> None:
+    """Push the accumulated gradients of I(0), grad I(0), MLP(0) and u into G."""
+    if not s.stable:
+        return
+    m, g_f0 = C["m_0"], GC["f0"]
+    G["A2"] += m[:, :, None] * g_f0[:, None, :]
+    G["c0"] += np.einsum("kd,khd->kh", g_f0, P["A2"]) * (1.0 - m * m)
+    u, sb = C["u"], C["sb"]
+    g_J0, g_I0 = GC["J0"], GC["I0"]
+    G["W"] += g_J0[:, :, None] * C["beta0"][:, None, :]
+    g_beta0 = np.einsum("kd,kdh->kh", g_J0, P["W"])
+    g_u = GC["u"] + g_I0[:, None] * C["spb"] + g_beta0 * sb
+    G["b"] += g_I0[:, None] * u * sb + g_beta0 * u * C["ppb"]
+    G["u_raw"] += g_u * C["du"]

@@ -1,0 +1,253 @@
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from skills.demo import CLOSE, OPEN, Demo
+from skills.demo_io import example_demo_path, read_demo, write_demo_hdf5
+from skills.errors import DemoError
+
+N = 30
+
+
+def _positions(n=N, d=3, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.cumsum(rng.normal(0, 0.01, size=(n, d)), axis=0) + 0.4
+
+
+def _quats(n=N):
+    yaw = np.linspace(0, 0.5, n)
+    return np.stack([np.cos(yaw / 2), np.sin(yaw / 2), np.zeros(n), np.zeros(n)], axis=1)
+
+
+def _gripper(n=N, close_at=10, open_at=20):
+    g = np.full(n, OPEN)
+    g[close_at:open_at] = CLOSE
+    return g
+
+
+def _write_raw(path, demos, env_args=None):
+    """demos: list of dicts of dataset path -> array, plus optional 'attrs'."""
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        if env_args is not None:
+            data.attrs["env_args"] = json.dumps(env_args)
+        for i, fields in demos.items():
+            g = data.create_group(f"demo_{i}")
+            for key, value in fields.items():
+                if key == "attrs":
+                    g.attrs.update(value)
+                else:
+                    g.create_dataset(key, data=value)
+    return path
+
+
+@pytest.fixture
+def demo():
+    return Demo(positions=_positions(), orientations=_quats(), gripper=_gripper(), dt=0.1)
+
+
+def test_round_trip(tmp_path, demo):
+    other = Demo(positions=_positions(seed=1), orientations=None, gripper=_gripper(close_at=3, open_at=N),
+                 dt=0.05)
+    path = write_demo_hdf5(tmp_path / "two.hdf5", [demo, other])
+    for i, original in enumerate([demo, other]):
+        back = read_demo(path, i)
+        np.testing.assert_allclose(back.positions, original.positions)
+        np.testing.assert_array_equal(back.gripper, original.gripper)
+        assert back.dt == pytest.approx(original.dt)
+        assert f"demo_{i}" in back.source and "two.hdf5" in back.source
+    np.testing.assert_allclose(read_demo(path, 0).orientations, demo.orientations)
+    assert read_demo(path, 1).orientations is None
+    with h5py.File(path) as f:
+        assert f["data"].attrs["total"] == 2 * N
+        assert json.loads(f["data"].attrs["env_args"])["env_kwargs"]["control_freq"] == 10
+        assert f["data/demo_0"].attrs["num_samples"] == N
+        actions = f["data/demo_0/actions"][()]
+        assert actions.shape == (N, 7)
+        np.testing.assert_allclose(actions[:-1, :3], np.diff(demo.positions, axis=0))
+        np.testing.assert_array_equal(actions[:, 6], demo.gripper)
+        qpos = f["data/demo_0/obs/robot0_gripper_qpos"][()]
+        np.testing.assert_allclose(qpos[0], [0.04, -0.04])
+        np.testing.assert_allclose(qpos[15], [0.0, 0.0])
+
+
+def test_write_single_demo_and_2d_refused(tmp_path, demo):
+    read_demo(write_demo_hdf5(tmp_path / "one.h5", demo))
+    flat = Demo(positions=_positions(d=2), orientations=None, gripper=_gripper(), dt=0.1)
+    with pytest.raises(DemoError, match="3-D"):
+        write_demo_hdf5(tmp_path / "flat.hdf5", flat)
+
+
+def test_choose_by_index_and_missing_index(tmp_path):
+    path = _write_raw(tmp_path / "multi.hdf5", {
+        0: {"obs/robot0_eef_pos": _positions(seed=0)},
+        3: {"obs/robot0_eef_pos": _positions(seed=3)},
+    })
+    np.testing.assert_allclose(read_demo(path, 3).positions, _positions(seed=3))
+    with pytest.raises(DemoError, match=r"multi\.hdf5.*index 1.*available indices: \[0, 3\]"):
+        read_demo(path, 1)
+
+
+def test_gripper_from_actions_sign(tmp_path):
+    actions = np.zeros((N, 7))
+    actions[:, 6] = np.where(_gripper() > 0, 1.0, -1.0)
+    actions[:5, 6] = 0.0
+    actions[12, 6] = 0.3
+    path = _write_raw(tmp_path / "act.hdf5", {0: {"obs/robot0_eef_pos": _positions(), "actions": actions}})
+    g = read_demo(path).gripper
+    np.testing.assert_array_equal(g, _gripper())
+
+
+def test_gripper_from_qpos_only(tmp_path):
+    closed = _gripper() > 0
+    width = np.where(closed, 0.005, 0.078) + np.linspace(0, 0.001, N)
+    qpos = np.stack([width / 2, -width / 2], axis=1)
+    path = _write_raw(tmp_path / "qpos.hdf5", {0: {"obs/robot0_eef_pos": _positions(),
+                                                   "obs/robot0_gripper_qpos": qpos}})
+    np.testing.assert_array_equal(read_demo(path).gripper, _gripper())
+
+
+def test_qpos_that_barely_changes_is_open(tmp_path):
+    qpos = np.stack([np.linspace(0.0395, 0.04, N), -np.linspace(0.0395, 0.04, N)], axis=1)
+    path = _write_raw(tmp_path / "still.hdf5", {0: {"obs/robot0_eef_pos": _positions(),
+                                                    "obs/robot0_gripper_qpos": qpos}})
+    assert np.all(read_demo(path).gripper == OPEN)
+
+
+def test_no_gripper_info_is_open_and_default_dt(tmp_path):
+    path = _write_raw(tmp_path / "bare.hdf5", {0: {"obs/robot0_eef_pos": _positions()}})
+    demo = read_demo(path)
+    assert np.all(demo.gripper == OPEN)
+    assert demo.orientations is None
+    assert demo.dt == pytest.approx(0.05)
+
+
+def test_dt_from_env_args_and_quaternion_normalised(tmp_path):
+    quats = _quats() * 1.0005
+    path = _write_raw(tmp_path / "freq.hdf5", {0: {"obs/robot0_eef_pos": _positions(),
+                                                   "obs/robot0_eef_quat": quats}},
+                      env_args={"env_name": "Lift", "env_kwargs": {"control_freq": 10}})
+    demo = read_demo(path)
+    assert demo.dt == pytest.approx(0.1)
+    np.testing.assert_allclose(np.linalg.norm(demo.orientations, axis=1), 1.0)
+
+
+def test_npz_long_names(tmp_path):
+    actions = np.zeros((N, 7))
+    actions[:, 6] = _gripper()
+    path = tmp_path / "long.npz"
+    np.savez(path, robot0_eef_pos=_positions(), robot0_eef_quat=_quats(), actions=actions, dt=0.1)
+    demo = read_demo(path)
+    np.testing.assert_allclose(demo.positions, _positions())
+    np.testing.assert_allclose(demo.orientations, _quats())
+    np.testing.assert_array_equal(demo.gripper, _gripper())
+    assert demo.dt == pytest.approx(0.1)
+
+
+def test_npz_short_names_2d(tmp_path):
+    path = tmp_path / "short.npz"
+    np.savez(path, positions=_positions(d=2), gripper=_gripper(), dt=np.array(0.02))
+    demo = read_demo(path)
+    assert demo.dim == 2 and demo.orientations is None
+    np.testing.assert_array_equal(demo.gripper, _gripper())
+    assert demo.dt == pytest.approx(0.02)
+    np.savez(tmp_path / "pos_only.npz", positions=_positions())
+    assert np.all(read_demo(tmp_path / "pos_only.npz").gripper == OPEN)
+
+
+def _bad_hdf5_cases():
+    nan_pos = _positions()
+    nan_pos[7, 1] = np.nan
+    nan_actions = np.zeros((N, 7))
+    nan_actions[4, 6] = np.nan
+    nan_qpos = np.full((N, 2), 0.04)
+    nan_qpos[2, 0] = np.nan
+    return {
+        "missing_pos": ({0: {"obs/robot0_eef_quat": _quats()}}, "robot0_eef_pos"),
+        "nan_pos": ({0: {"obs/robot0_eef_pos": nan_pos}}, "NaN"),
+        "nan_actions": ({0: {"obs/robot0_eef_pos": _positions(), "actions": nan_actions}}, "actions.*NaN"),
+        "nan_qpos": ({0: {"obs/robot0_eef_pos": _positions(), "obs/robot0_gripper_qpos": nan_qpos}}, "NaN"),
+        "pos_2d": ({0: {"obs/robot0_eef_pos": _positions(d=2)}}, "shape"),
+        "pos_1d": ({0: {"obs/robot0_eef_pos": np.zeros(N)}}, "shape"),
+        "quat_shape": ({0: {"obs/robot0_eef_pos": _positions(), "obs/robot0_eef_quat": _quats()[:, :3]}}, "shape"),
+        "actions_length": ({0: {"obs/robot0_eef_pos": _positions(), "actions": np.zeros((N - 1, 7))}}, "shape"),
+        "quat_not_unit": ({0: {"obs/robot0_eef_pos": _positions(), "obs/robot0_eef_quat": _quats() * 2}}, "unit"),
+        "too_few": ({0: {"obs/robot0_eef_pos": _positions(n=3)}}, "at least"),
+        "bad_dt": ({0: {"obs/robot0_eef_pos": _positions(), "attrs": {"dt": -1.0}}}, "dt"),
+    }
+
+
+@pytest.mark.parametrize("case", sorted(_bad_hdf5_cases()))
+def test_bad_hdf5_gives_demo_error_naming_file(tmp_path, case):
+    demos, pattern = _bad_hdf5_cases()[case]
+    path = _write_raw(tmp_path / f"bad_{case}.hdf5", demos)
+    with pytest.raises(DemoError, match=pattern) as info:
+        read_demo(path)
+    assert f"bad_{case}.hdf5" in str(info.value)
+    assert "demo_0" in str(info.value)
+
+
+def test_missing_data_group(tmp_path):
+    path = tmp_path / "nodata.hdf5"
+    with h5py.File(path, "w") as f:
+        f.create_dataset("something", data=np.zeros(3))
+    with pytest.raises(DemoError, match=r"nodata\.hdf5.*'data' group"):
+        read_demo(path)
+
+
+def test_not_an_hdf5_file(tmp_path):
+    path = tmp_path / "fake.hdf5"
+    path.write_text("hello, not hdf5")
+    with pytest.raises(DemoError, match=r"fake\.hdf5.*not an HDF5 file"):
+        read_demo(path)
+
+
+def test_bad_npz(tmp_path):
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"not a zip archive at all")
+    with pytest.raises(DemoError, match=r"garbage\.npz"):
+        read_demo(garbage)
+    nokey = tmp_path / "nokey.npz"
+    np.savez(nokey, something=np.zeros((N, 3)))
+    with pytest.raises(DemoError, match=r"nokey\.npz.*missing.*robot0_eef_pos"):
+        read_demo(nokey)
+    pickled = tmp_path / "pickled.npz"
+    np.savez(pickled, positions=np.array([object()] * N, dtype=object))
+    with pytest.raises(DemoError, match=r"pickled\.npz"):
+        read_demo(pickled)
+    nan_gripper = tmp_path / "nan_gripper.npz"
+    np.savez(nan_gripper, positions=_positions(), gripper=np.full(N, np.nan))
+    with pytest.raises(DemoError, match=r"nan_gripper\.npz.*NaN"):
+        read_demo(nan_gripper)
+    with pytest.raises(DemoError, match=r"nokey\.npz.*index 2"):
+        read_demo(nokey, 2)
+
+
+def test_unknown_suffix(tmp_path):
+    path = tmp_path / "demo.csv"
+    path.write_text("1,2,3\n")
+    with pytest.raises(DemoError, match=r"demo\.csv.*\.hdf5, \.h5, \.npz"):
+        read_demo(path)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(DemoError, match=r"absent\.hdf5.*does not exist"):
+        read_demo(tmp_path / "absent.hdf5")
+
+
+def test_shipped_example():
+    path = example_demo_path()
+    assert path.is_file() and path.stat().st_size < 100_000
+    demo = read_demo(path)
+    assert 180 <= demo.frames <= 220
+    assert demo.dim == 3
+    assert demo.dt == pytest.approx(0.05)
+    np.testing.assert_allclose(np.linalg.norm(demo.orientations, axis=1), 1.0, atol=1e-9)
+    toggles = np.flatnonzero(np.diff(demo.gripper)) + 1
+    assert len(toggles) == 2
+    assert demo.gripper[0] == OPEN
+    assert demo.gripper[toggles[0]] == CLOSE and demo.gripper[toggles[1]] == OPEN
+    lo, hi = demo.positions.min(axis=0), demo.positions.max(axis=0)
+    assert np.all(lo >= [0.3, -0.3, 0.02]) and np.all(hi <= [0.7, 0.3, 0.5])
