@@ -73,7 +73,7 @@ def constants(P: dict, s: Structure) -> dict:
     """Parameter-only terms shared by every point: I(0), grad I(0), MLP(0)."""
     c = {}
     c["m_0"] = np.tanh(P["c0"])
-    c["f0"] = np.einsum("kh,khd->kd", c["m_0"], P["A2"])
+    c["f0"] = (c["m_0"][:, None] @ P["A2"])[:, 0]
     if s.stable:
         u, c["du"], _ = squareplus(P["u_raw"])
         spb, sb, irb = squareplus(P["b"])

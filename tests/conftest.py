@@ -1,0 +1,34 @@
+"""Shared fixtures: small real things (demos, configs, stores), no mocks."""
+
+import numpy as np
+import pytest
+
+from skills import Demo, TrainConfig, read_demo
+from skills.demo_io import example_demo_path
+
+
+def pick_place_positions(n_per_segment: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """A 3-segment 3-D path: approach, carry, retreat, with the gripper closing then opening."""
+    a, b, c, d = (np.array(p) for p in ([0.4, 0.0, 0.4], [0.5, -0.1, 0.05], [0.45, 0.2, 0.1], [0.35, 0.1, 0.35]))
+    t = np.linspace(0.0, 1.0, n_per_segment, endpoint=False)[:, None]
+    bulge = np.sin(np.pi * t) * np.array([0.0, 0.0, 0.05])
+    path = np.concatenate([a + t * (b - a), b + t * (c - b) + bulge, c + t * (d - c), d[None]])
+    grip = np.full(len(path), -1.0)
+    grip[n_per_segment:2 * n_per_segment] = 1.0
+    return path, grip
+
+
+@pytest.fixture
+def small_demo() -> Demo:
+    positions, gripper = pick_place_positions()
+    return Demo(positions, None, gripper, 0.05, "small-demo")
+
+
+@pytest.fixture(scope="session")
+def example_demo() -> Demo:
+    return read_demo(example_demo_path())
+
+
+@pytest.fixture
+def fast_config() -> TrainConfig:
+    return TrainConfig(epochs=300)

@@ -1,0 +1,106 @@
+"""Artifacts: round trip, versions, and refusal of anything tampered, truncated or unknown."""
+
+import json
+
+import numpy as np
+import pytest
+
+from skills import ArtifactCorrupt, Cascade, NotFound, InvalidArgument, learn
+from skills.artifact import MANIFEST, WEIGHTS
+from skills.store import list_skills
+
+
+@pytest.fixture(scope="module")
+def trained():
+    from tests.conftest import pick_place_positions
+    from skills import Demo, TrainConfig
+
+    positions, gripper = pick_place_positions()
+    return learn.train(Demo(positions, None, gripper, 0.05, "small"), TrainConfig(epochs=200))
+
+
+def test_round_trip_gives_the_same_policies_and_subgoals(tmp_path, trained):
+    cascade = learn.save(trained, tmp_path, "pick")
+    loaded = Cascade.load(tmp_path / "pick")
+    X = np.random.default_rng(0).uniform(0.2, 0.6, size=(50, 3))
+    for a, b in zip(trained.policies, loaded.policies):
+        np.testing.assert_array_equal(a.velocity(X), b.velocity(X))
+        np.testing.assert_array_equal(a.lyapunov(X), b.lyapunov(X))
+    assert [s.end for s in trained.segments] == [s.end_frame for s in loaded.segments]
+    for seg, s in zip(loaded.segments, trained.segments):
+        np.testing.assert_array_equal(seg.subgoal, s.subgoal)
+        assert seg.gripper == s.gripper and seg.epsilon == 0.008
+    m = loaded.manifest
+    assert m["method"] == "ours" and m["dim"] == 3 and m["config"]["epochs"] == 200
+    assert len(m["files"][WEIGHTS]) == 64 and cascade.version == 1
+
+
+def test_versions_increase_and_the_name_resolves_to_the_newest(tmp_path, trained):
+    for _ in range(3):
+        learn.save(trained, tmp_path, "pick")
+    assert list_skills(tmp_path) == {"pick": [1, 2, 3]}
+    assert Cascade.load(tmp_path / "pick").version == 3
+    assert Cascade.load(tmp_path / "pick" / "2").version == 2
+    with pytest.raises(NotFound):
+        Cascade.load(tmp_path / "pick" / "9")
+    with pytest.raises(NotFound):
+        Cascade.load(tmp_path / "nothing")
+
+
+def test_bad_names_are_refused(tmp_path, trained):
+    for name in ("../up", "a/b", "", "12"):
+        with pytest.raises(InvalidArgument):
+            learn.save(trained, tmp_path, name)
+
+
+def tamper_weights(d):
+    data = bytearray((d / WEIGHTS).read_bytes())
+    data[-3] ^= 0xFF
+    (d / WEIGHTS).write_bytes(bytes(data))
+
+
+def truncate_weights(d):
+    data = (d / WEIGHTS).read_bytes()
+    (d / WEIGHTS).write_bytes(data[: len(data) // 2])
+
+
+def edit_subgoal(d):
+    m = json.loads((d / MANIFEST).read_text())
+    m["segments"][0]["subgoal"][0] += 0.01
+    (d / MANIFEST).write_text(json.dumps(m))
+
+
+def unknown_schema(d):
+    m = json.loads((d / MANIFEST).read_text())
+    m["schema"] = "skill-cascade/cascade/99"
+    (d / MANIFEST).write_text(json.dumps(m))
+
+
+def truncate_manifest(d):
+    text = (d / MANIFEST).read_text()
+    (d / MANIFEST).write_text(text[: len(text) // 2])
+
+
+def delete_weights(d):
+    (d / WEIGHTS).unlink()
+
+
+@pytest.mark.parametrize("damage, message", [
+    (tamper_weights, "sha256 mismatch"), (truncate_weights, "sha256 mismatch"),
+    (edit_subgoal, "manifest was edited"), (unknown_schema, "unknown schema"),
+    (truncate_manifest, "not valid JSON"), (delete_weights, "missing"),
+])
+def test_damaged_artifacts_are_refused(tmp_path, trained, damage, message):
+    cascade = learn.save(trained, tmp_path, "pick")
+    damage(cascade.path)
+    with pytest.raises(ArtifactCorrupt, match=message):
+        Cascade.load(cascade.path)
+
+
+def test_weights_are_safetensors_not_pickle(tmp_path, trained):
+    cascade = learn.save(trained, tmp_path, "pick")
+    raw = (cascade.path / WEIGHTS).read_bytes()
+    header_len = int.from_bytes(raw[:8], "little")
+    header = json.loads(raw[8:8 + header_len])
+    assert header["__metadata__"]["schema"].startswith("skill-cascade/")
+    assert all(v["dtype"] == "F64" for k, v in header.items() if k != "__metadata__")

@@ -1,0 +1,44 @@
+import pytest
+
+from skills import ConfigError, TrainConfig, load_config
+from skills.config import config_from_mapping
+
+
+def test_yaml_settings_are_applied_and_flags_override(tmp_path):
+    f = tmp_path / "train.yaml"
+    f.write_text("epochs: 123\ngamma: 0.25\nmethod: bc-seg\n")
+    cfg = load_config(f)
+    assert (cfg.epochs, cfg.gamma, cfg.method) == (123, 0.25, "bc-seg")
+    assert config_from_mapping({"epochs": 7}, cfg).epochs == 7
+    assert not cfg.stable and cfg.segmented
+
+
+@pytest.mark.parametrize("text, key", [
+    ("epoch: 5\n", "epoch"),
+    ("gamma: 1.5\n", "gamma"),
+    ("method: magic\n", "method"),
+    ("eta: -1\n", "eta"),
+    ("epochs: ten\n", "epochs"),
+])
+def test_bad_settings_name_the_key(tmp_path, text, key):
+    f = tmp_path / "train.yaml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=key):
+        load_config(f)
+
+
+def test_not_a_mapping_and_bad_yaml(tmp_path):
+    f = tmp_path / "train.yaml"
+    f.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="mapping"):
+        load_config(f)
+    f.write_text("epochs: [1\n")
+    with pytest.raises(ConfigError, match="YAML"):
+        load_config(f)
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_integers_are_accepted_for_float_settings():
+    assert config_from_mapping({"gamma": 1}).gamma == 1.0
+    assert TrainConfig().to_dict()["epochs"] == 10_000

@@ -1,0 +1,116 @@
+"""The numpy SNDS (training and control path) against its torch reference, and the two
+guarantees that hold for any weights: V is positive definite, dV/dt <= -alpha V."""
+
+import numpy as np
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from skills import snds
+from skills import snds_torch as ref
+from skills.policy import Policy
+
+torch.set_default_dtype(torch.float64)
+
+
+def bank(seed, stable=True, k=2, d=3, hidden=16, scale=1.0):
+    s = snds.Structure(dim=d, hidden=hidden, stable=stable, alpha=0.7, eps=0.02)
+    P = {n: scale * v for n, v in snds.init_params(s, k, np.random.default_rng(seed)).items()}
+    return s, P
+
+
+def rollout_loss_numpy(s, P, z0, target, dt):
+    """Velocity term at step 0 + squared rollout error, with gradients by the reverse pass."""
+    C = snds.constants(P, s)
+    zs, tapes = [z0], []
+    for _ in range(target.shape[2]):
+        pi, tape = snds.forward(P, C, s, zs[-1], keep=True)
+        tapes.append((pi, tape))
+        zs.append(zs[-1] + dt * pi)
+    H = target.shape[2]
+    loss = ((tapes[0][0] - target[:, :, 0]) ** 2).sum() + sum(((zs[t + 1] - target[:, :, t]) ** 2).sum() for t in range(H))
+    G, GC = snds.zero_grads(P), snds.new_constant_grads(C, s)
+    g_z = 2 * (zs[H] - target[:, :, H - 1])
+    for t in range(H - 1, -1, -1):
+        g_pi = dt * g_z + (2 * (tapes[0][0] - target[:, :, 0]) if t == 0 else 0)
+        g_z = g_z + snds.backward(P, C, s, tapes[t][1], g_pi, G, GC)
+        if t > 0:
+            g_z = g_z + 2 * (zs[t] - target[:, :, t - 1])
+    snds.backward_constants(P, C, s, GC, G)
+    return loss, G
+
+
+def rollout_loss_torch(s, P, z0, target, dt):
+    T = ref.as_torch(P)
+    z, tg = torch.tensor(z0), torch.tensor(target)
+    v0 = None
+    loss = 0.0
+    for t in range(target.shape[2]):
+        v = ref.velocity(T, s, z)
+        v0 = v if v0 is None else v0
+        z = z + dt * v
+        loss = loss + ((z - tg[:, :, t]) ** 2).sum()
+    loss = loss + ((v0 - tg[:, :, 0]) ** 2).sum()
+    loss.backward()
+    return loss.item(), {k: t.grad.numpy() for k, t in T.items()}
+
+
+def test_reverse_pass_equals_torch_autograd_through_rollouts():
+    rng = np.random.default_rng(3)
+    for stable in (True, False):
+        s, P = bank(1, stable)
+        z0, target = rng.normal(size=(2, 9, 3)), rng.normal(size=(2, 9, 4, 3))
+        loss, G = rollout_loss_numpy(s, P, z0, target, 0.1)
+        loss_t, G_t = rollout_loss_torch(s, P, z0, target, 0.1)
+        assert abs(loss - loss_t) <= 1e-9 * abs(loss_t)
+        assert set(G) == set(G_t) == set(s.param_names())
+        for name in G:
+            np.testing.assert_allclose(G[name], G_t[name], rtol=1e-8, atol=1e-10, err_msg=name)
+
+
+def test_numpy_policy_equals_torch_model_within_1e6():
+    s, P = bank(4, k=1, scale=2.0)
+    policy = Policy(s, P, goal=[0.5, 0.1, 0.2], length=0.3, duration=2.0)
+    X = np.random.default_rng(0).uniform(-0.5, 1.0, size=(500, 3))
+    z = torch.tensor(((X - policy.goal) / policy.length)[None])
+    T = ref.as_torch(P)
+    v_torch = ref.velocity(T, s, z).detach().numpy()[0] * policy.length / policy.duration
+    V_torch = ref.lyapunov(T, s, z).detach().numpy()[0]
+    np.testing.assert_allclose(policy.velocity(X), v_torch, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(policy.lyapunov(X), V_torch, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(policy.velocity(X[:1]), v_torch[:1], atol=1e-6, rtol=0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), scale=st.floats(0.1, 5.0), d=st.sampled_from([2, 3]),
+       spread=st.floats(1e-4, 100.0))
+def test_lyapunov_is_positive_definite_for_any_weights(seed, scale, d, spread):
+    s, P = bank(seed, d=d, scale=scale)
+    C = snds.constants(P, s)
+    z = np.random.default_rng(seed).normal(size=(2, 64, d)) * spread
+    V, gV = snds.lyapunov(P, C, s, z)
+    assert np.all(V >= s.eps * (z * z).sum(-1) * (1 - 1e-9))
+    assert np.all(V > 0)
+    V0, gV0 = snds.lyapunov(P, C, s, np.zeros((2, 1, d)))
+    assert np.all(np.abs(V0) <= 1e-12) and np.all(np.abs(gV0) <= 1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), scale=st.floats(0.1, 5.0), d=st.sampled_from([2, 3]),
+       spread=st.floats(1e-3, 30.0))
+def test_projection_makes_V_decrease_at_rate_alpha_for_any_weights(seed, scale, d, spread):
+    s, P = bank(seed, d=d, scale=scale)
+    C = snds.constants(P, s)
+    z = np.random.default_rng(seed + 1).normal(size=(2, 64, d)) * spread
+    V, gV = snds.lyapunov(P, C, s, z)
+    pi = snds.forward(P, C, s, z)
+    dV = (gV * pi).sum(-1)
+    tolerance = 1e-9 * np.maximum(1.0, np.abs(dV) + s.alpha * V)
+    assert np.all(dV + s.alpha * V <= tolerance)
+
+
+def test_equilibrium_is_exactly_the_goal():
+    s, P = bank(7)
+    C = snds.constants(P, s)
+    np.testing.assert_allclose(snds.forward(P, C, s, np.zeros((2, 1, 3))), 0.0, atol=1e-15)
+    np.testing.assert_allclose(snds.forward(P, C, s, np.zeros((2, 5, 3))), 0.0, atol=1e-15)

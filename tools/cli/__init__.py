@@ -1,0 +1,44 @@
+"""`cascade <verb>`: one module per verb, listed explicitly in VERBS.
+
+Each verb module has `add_arguments(parser)` and `run(args) -> int`. A SkillError from any verb
+becomes `error [<code>]: <message>` on stderr and the exit status in EXIT_CODES.
+"""
+
+import argparse
+import sys
+
+from skills.errors import SkillError
+from tools.cli import lasa, plot, skills_verb, train
+
+VERBS = {
+    "train": (train, "train a skill cascade from one demonstration"),
+    "skills": (skills_verb, "list, show or verify stored skills"),
+    "plot": (plot, "plot a stored cascade: demo vs rollouts, policy streamlines and V"),
+    "lasa": (lasa, "the LASA handwriting benchmark, single-shot"),
+}
+
+EXIT_CODES = {"InvalidArgument": 2, "InvalidDemo": 2, "InvalidConfig": 2, "NotFound": 3,
+              "ArtifactCorrupt": 4, "TrainingDiverged": 5}
+
+
+def parser() -> argparse.ArgumentParser:
+    root = argparse.ArgumentParser(prog="cascade", description=__doc__.splitlines()[0])
+    verbs = root.add_subparsers(dest="verb", required=True, metavar="VERB")
+    for name, (module, help_text) in VERBS.items():
+        sub = verbs.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(sub)
+        sub.set_defaults(run=module.run)
+    return root
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except SkillError as e:
+        print(f"error [{e.code}]: {e}", file=sys.stderr)
+        return EXIT_CODES.get(e.code, 1)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
