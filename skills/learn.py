@@ -54,7 +54,7 @@ def train(demo: Demo, cfg: TrainConfig, progress=None) -> Trained:
     trained_seconds = time.perf_counter() - start
     policies = [Policy(structure, {n: a[k:k + 1] for n, a in result.params.items()},
                        t.goal, t.length, t.duration) for k, t in enumerate(sets)]
-    certificates = [certify(p, part, cfg.certificate_points, cfg.certificate_starts, cfg.seed + k)
+    certificates = [certify(p, part, cfg.certificate_points, cfg.certificate_starts, cfg.seed + k, demo.dt)
                     for k, (p, part) in enumerate(zip(policies, parts))]
     return Trained(cfg, demo, segments, policies, result, [t.waypoints for t in sets], certificates,
                    trained_seconds, summary(demo, segments))

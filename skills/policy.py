@@ -21,6 +21,7 @@ class Policy:
         self.duration = float(duration)
         self.constants = snds.constants(self.params, structure)
         self._speed = self.length / self.duration
+        self._one = _SinglePoint(self)
 
     @property
     def dim(self) -> int:
@@ -40,6 +41,9 @@ class Policy:
 
     def velocity(self, X) -> np.ndarray:
         """(N, d) positions -> (N, d) velocities, m/s."""
+        X = np.asarray(X, dtype=np.float64)
+        if X.shape == (1, self.dim) and np.isfinite(X.sum()):
+            return self._one.velocity((X[0] - self.goal) / self.length)[None]
         z = self.normalise(X)
         return snds.forward(self.params, self.constants, self.structure, z)[0] * self._speed
 
@@ -59,3 +63,35 @@ class Policy:
     def _require_stable(self):
         if not self.stable:
             raise InvalidArgument("this policy is plain behaviour cloning: it has no Lyapunov candidate")
+
+
+class _SinglePoint:
+    """The control path's query, one position at a time: the same equations as snds.forward on
+    1-D arrays, with the two first layers fused into one product; about 3x faster at N = 1."""
+
+    def __init__(self, policy: Policy):
+        P, C, s = policy.params, policy.constants, policy.structure
+        self.stable, self.speed, self.h = s.stable, policy._speed, s.hidden
+        self.A2 = P["A2"][0]
+        if not self.stable:
+            self.first, self.bias = P["A0"][0], P["c0"][0]
+            return
+        self.first = np.concatenate([P["A0"][0], P["W"][0]], axis=1)
+        self.bias = np.concatenate([P["c0"][0], P["b"][0]])
+        self.f0, self.Wt = C["f0"][0], P["W"][0].T.copy()
+        self.u, self.J0, self.I0 = C["u"][0], C["J0"][0], float(C["I0"][0])
+        self.eps, self.alpha = s.eps, s.alpha
+
+    def velocity(self, z: np.ndarray) -> np.ndarray:
+        hidden = z @ self.first + self.bias
+        if not self.stable:
+            return np.tanh(hidden) @ self.A2 * self.speed
+        f = np.tanh(hidden[:self.h]) @ self.A2 - self.f0
+        a = hidden[self.h:]
+        r = np.sqrt(a * a + 1.0)
+        gV = (self.u + self.u * a / r) @ self.Wt + (2.0 * self.eps * z - self.J0)
+        V = (a + r) @ self.u - self.I0 + z @ (self.eps * z - self.J0)
+        q = gV @ f + self.alpha * V
+        if q > 0.0:
+            f -= gV * (q / max(gV @ gV, snds.TINY))
+        return f * self.speed

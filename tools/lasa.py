@@ -18,9 +18,12 @@ Metrics, per shape:
              forward Euler at the demo's dt, up to ROLLOUT_FACTOR times its frames, stopping
              within the convergence radius of the goal.
   converged: share of STARTS uniform starts in the certificate box of all 7 demos (their
-             bounding box grown by half its extent on every side) whose rollout (certificate
-             rollouts: step 1/200 of the demo duration, up to 100 durations) ends within
+             bounding box grown by half its extent on every side) whose flow (the
+             certificate's V-guarded adaptive integration, up to 100 durations) ends within
              RADIUS_SHARE of the extent of the goal.
+  conv. @dt: the same starts rolled out with fixed forward-Euler steps at demo 0's dt: what a
+             controller at the demo's rate would see; it can chatter where the projected field
+             is stiff, which the continuous-time guarantee does not exclude.
 """
 
 import contextlib
@@ -32,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from skills.certificate import certificate_box, rollout_distances
+from skills.certificate import certificate_box, flow_distances
 from skills.config import TrainConfig
 from skills.demo import OPEN, Demo
 from skills.errors import InvalidArgument
@@ -50,7 +53,8 @@ DTW_POINTS = 200
 ROLLOUT_FACTOR = 3
 ABLATION_GAMMA = 1.0
 METRICS = (("vel_rmse", "vel RMSE", "{:.2f}"), ("dtw", "DTW", "{:.2f}"),
-           ("converged", "conv.", "{:.2f}"), ("train_share_s", "train s", "{:.1f}"))
+           ("converged", "conv.", "{:.2f}"), ("converged_at_demo_rate", "conv. @dt", "{:.2f}"),
+           ("train_share_s", "train s", "{:.1f}"))
 
 
 @dataclass(frozen=True)
@@ -136,10 +140,12 @@ def evaluate(policy: Policy, shape: Shape, seed: int) -> dict:
     dtws = [dtw(resample(r), resample(p)) for r, p in zip(paths, shape.positions)]
     lo, hi = certificate_box(X)
     starts = np.random.default_rng(seed).uniform(lo, hi, size=(STARTS, 2))
-    final, _ = rollout_distances(policy, starts)
     radius = RADIUS_SHARE * shape.extent
+    flow, _ = flow_distances(policy, starts, adaptive=True)
+    fixed, _ = flow_distances(policy, starts, adaptive=False, step=shape.demo.dt / policy.duration)
     return {"vel_rmse": vel_rmse, "dtw": float(np.mean(dtws)), "dtw_per_demo": dtws,
-            "converged": float(np.mean(final <= radius)), "max_final_distance": float(final.max()),
+            "converged": float(np.mean(flow <= radius)), "max_final_distance": float(flow.max()),
+            "converged_at_demo_rate": float(np.mean(fixed <= radius)),
             "radius": radius, "eta": ETA_SHARE * shape.extent, "extent": shape.extent}
 
 
@@ -191,9 +197,10 @@ def table(results: dict) -> str:
              "vel RMSE: units/s against finite-difference velocities of all 7 demos; DTW: mean matched-point "
              f"distance (data units) of the rollout from each demo's start vs that demo, {results['dtw_points']} "
              "points each, mean over the 7 demos;",
-             f"conv.: share of {results['starts']} random starts in the certificate box ending within "
-             f"{results['radius_share']:.0%} of the shape's extent of the goal; eta = {results['eta_share']:.0%} "
-             "of the extent."]
+             f"conv.: share of {results['starts']} random starts in the certificate box whose flow (adaptive, "
+             f"V-guarded integration) ends within {results['radius_share']:.0%} of the shape's extent of the goal; "
+             "conv. @dt: the same with fixed Euler steps at the demo's dt; "
+             f"eta = {results['eta_share']:.0%} of the extent."]
     return "\n".join(lines + [""] + notes)
 
 
@@ -221,8 +228,9 @@ def plot_shape(shape: Shape, policies: dict[str, Policy], out: Path) -> Path:
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal")
-        ax.set_title(f"LASA {shape.name}, ours, {label} (trained on demo 0)", fontsize=10)
+        ax.set_title(f"ours, {label}", fontsize=10)
         ax.legend(loc="best", fontsize=8)
+    fig.suptitle(f"LASA {shape.name}: trained on demo 0, rollouts from the 7 demos' starts")
     fig.tight_layout()
     path = out / f"lasa_{shape.name}.png"
     fig.savefig(path)

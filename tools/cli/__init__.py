@@ -8,13 +8,14 @@ import argparse
 import sys
 
 from skills.errors import SkillError
-from tools.cli import lasa, plot, skills_verb, train
+from tools.cli import bench, lasa, plot, skills_verb, train
 
 VERBS = {
     "train": (train, "train a skill cascade from one demonstration"),
     "skills": (skills_verb, "list, show or verify stored skills"),
     "plot": (plot, "plot a stored cascade: demo vs rollouts, policy streamlines and V"),
     "lasa": (lasa, "the LASA handwriting benchmark, single-shot"),
+    "bench": (bench, "benchmarks of the learning core (training, waypoints, inference)"),
 }
 
 EXIT_CODES = {"InvalidArgument": 2, "InvalidDemo": 2, "InvalidConfig": 2, "NotFound": 3,

@@ -1,0 +1,95 @@
+"""The LASA benchmark on two shapes with few epochs, and the DTW it reports."""
+
+import json
+
+import numpy as np
+import pytest
+
+from skills import TrainConfig
+from skills.errors import InvalidArgument
+from tools.cli import main
+from tools.lasa import METRICS, benchmark, dtw, load_shape, resample, table
+
+SHAPES = ("GShape", "Worm")
+EPOCHS = 200
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lasa")
+    return benchmark(SHAPES, TrainConfig(epochs=EPOCHS), ablation=True, out=out), out
+
+
+def test_table_has_a_row_per_shape_and_finite_numbers(results):
+    res, out = results
+    text = table(res)
+    rows = [line for line in text.splitlines() if line.startswith("| ") and not line.startswith("| shape")]
+    assert [r.split("|")[1].strip() for r in rows] == list(SHAPES) + ["mean"]
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")[1:]]
+        assert len(cells) == 2 * len(METRICS) and all(np.isfinite(float(c)) for c in cells)
+    assert (out / "lasa.md").read_text().strip() == text.strip()
+    stored = json.loads((out / "lasa.json").read_text())
+    assert set(stored["variants"]) == {"gamma=0.5", "gamma=1"}
+    for variant in stored["variants"].values():
+        assert set(variant["per_shape"]) == set(SHAPES)
+        for m in variant["per_shape"].values():
+            assert m["vel_rmse"] > 0 and m["dtw"] > 0 and len(m["dtw_per_demo"]) == 7
+    for name in SHAPES:
+        assert (out / f"lasa_{name}.png").stat().st_size > 10_000
+
+
+def test_stable_models_converge_from_random_starts_even_undertrained(results):
+    res, _ = results
+    for variant in res["variants"].values():
+        for m in variant["per_shape"].values():
+            assert m["converged"] == 1.0
+            assert m["max_final_distance"] <= m["radius"]
+
+
+def test_dtw_of_identical_paths_is_zero_and_of_a_shifted_line_is_the_shift():
+    t = np.linspace(0, 1, 60)
+    line = np.stack([10 * t, np.zeros_like(t)], axis=1)
+    assert dtw(line, line) == 0.0
+    assert dtw(line, line + [0.0, 0.3]) == pytest.approx(0.3)
+    spacing = 10 / 59
+    assert 2.0 <= dtw(line, line[::2] + [0.0, -2.0]) <= np.hypot(2.0, spacing)
+
+
+def test_dtw_is_symmetric_and_ignores_timing():
+    rng = np.random.default_rng(0)
+    path = np.cumsum(rng.normal(size=(80, 2)), axis=0)
+    other = np.cumsum(rng.normal(size=(50, 2)), axis=0)
+    assert dtw(path, other) == pytest.approx(dtw(other, path))
+    slow = np.repeat(path, 3, axis=0)
+    assert dtw(path, slow) == 0.0
+    assert 0.0 < dtw(path, path + [1.0, 1.0]) <= np.sqrt(2) + 1e-12
+
+
+def test_resample_keeps_the_ends():
+    path = np.array([[0.0, 0.0], [1.0, 2.0], [3.0, 3.0]])
+    r = resample(path, 5)
+    assert r.shape == (5, 2)
+    np.testing.assert_allclose(r[[0, -1]], path[[0, -1]])
+
+
+def test_lasa_shape_loads_seven_demos_ending_at_the_origin():
+    shape = load_shape("Angle")
+    assert len(shape.positions) == 7 and shape.positions[0].shape == (1000, 2)
+    np.testing.assert_allclose(shape.demo.positions[-1], 0.0, atol=1e-9)
+    assert shape.demo.dt == pytest.approx(shape.times[0][1] - shape.times[0][0])
+
+
+def test_bad_input_is_a_typed_error():
+    with pytest.raises(InvalidArgument):
+        load_shape("NoSuchShape")
+    with pytest.raises(InvalidArgument):
+        benchmark(SHAPES, TrainConfig(method="bc", epochs=10), ablation=False)
+
+
+def test_lasa_verb_without_ablation(tmp_path, capsys):
+    out = tmp_path / "lasa"
+    assert main(["lasa", "--shapes", "Sine", "--epochs", "50", "--no-ablation", "--quiet", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| Sine |" in printed and "gamma=1 " not in printed
+    assert (out / "lasa.md").is_file() and (out / "lasa_Sine.png").is_file()

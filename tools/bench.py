@@ -1,0 +1,65 @@
+"""Benchmarks of the learning core; each prints what it measured (medians, one run)."""
+
+import platform
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from skills import TrainConfig, learn, read_demo
+from skills.demo_io import example_demo_path
+
+
+def machine() -> str:
+    import os
+
+    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
+
+
+def bench_training(repeats: int = 3, epochs: int = 10_000) -> dict:
+    """`ours` on the shipped 3-segment, 200-frame example demo, hybrid loss, all segments batched."""
+    demo = read_demo(example_demo_path())
+    cfg = replace(TrainConfig(), epochs=epochs)
+    fits, totals, last = [], [], None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        last = learn.train(demo, cfg)
+        totals.append(time.perf_counter() - start)
+        fits.append(last.seconds)
+    return {"frames": demo.frames, "segments": len(last.segments), "epochs": epochs, "gamma": cfg.gamma,
+            "horizon": cfg.horizon, "fit_seconds_median": float(np.median(fits)),
+            "with_certificate_seconds_median": float(np.median(totals)),
+            "final_loss": [float(x) for x in last.fit.final_loss],
+            "converged_fraction": [c["converged_fraction"] for c in last.certificates]}
+
+
+def bench_inference(calls: int = 20_000, repeats: int = 7) -> dict:
+    """One-point velocity and Lyapunov queries of a trained policy (the control path)."""
+    import timeit
+
+    import torch
+
+    from skills import snds_torch
+
+    demo = read_demo(example_demo_path())
+    policy = learn.train(demo, TrainConfig(epochs=300)).policies[0]
+    x = demo.positions[:1] + 0.01
+    velocity = [timeit.timeit(lambda: policy.velocity(x), number=calls) / calls * 1e6 for _ in range(repeats)]
+    lyapunov = [timeit.timeit(lambda: policy.lyapunov(x), number=calls) / calls * 1e6 for _ in range(repeats)]
+    X = np.random.default_rng(0).uniform(demo.positions.min(0) - 0.1, demo.positions.max(0) + 0.1, (2000, 3))
+    z = torch.tensor(((X - policy.goal) / policy.length)[None])
+    ref = snds_torch.velocity(snds_torch.as_torch(policy.params), policy.structure, z).detach().numpy()[0]
+    one = np.array([policy.velocity(X[i:i + 1])[0] for i in range(200)])
+    diff = max(np.abs(policy.velocity(X) - ref * policy.length / policy.duration).max(),
+               np.abs(one - ref[:200] * policy.length / policy.duration).max())
+    return {"velocity_us_median": float(np.median(velocity)), "lyapunov_us_median": float(np.median(lyapunov)),
+            "max_abs_diff_vs_torch": float(diff)}
+
+
+def bench_waypoints() -> dict:
+    from tools.bench_waypoints import bench_waypoints as run
+
+    return run()
+
+
+BENCHES = {"training": bench_training, "inference": bench_inference, "waypoints": bench_waypoints}

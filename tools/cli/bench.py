@@ -1,0 +1,24 @@
+"""cascade bench [training|inference|waypoints|all]: measure and print."""
+
+import json
+
+from tools.bench import BENCHES, machine
+
+
+def add_arguments(p):
+    p.add_argument("which", nargs="*", default=["all"], choices=[*BENCHES, "all"])
+    p.add_argument("--json", action="store_true", help="print the raw numbers as JSON")
+
+
+def run(args) -> int:
+    names = list(BENCHES) if "all" in args.which else args.which
+    results = {}
+    print(f"machine: {machine()}")
+    for name in names:
+        results[name] = BENCHES[name]()
+        print(f"\n## {name}")
+        for key, value in results[name].items():
+            print(f"{key:>34}: {value}")
+    if args.json:
+        print(json.dumps(results, indent=2))
+    return 0
