@@ -66,7 +66,7 @@ def squareplus(a):
 
 
 def _t(m):
-    return np.swapaxes(m, -1, -2)
+    return m.transpose(0, 2, 1)
 
 
 def constants(P: dict, s: Structure) -> dict:

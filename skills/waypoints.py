@@ -18,9 +18,10 @@ empty. Each rule is a necessary condition for feasibility, so no feasible span i
 * Cone: a projected frame k at distance rho > 2 eta from the projected p_i that is within eta of
   the projected segment is within eta of the ray from p_i through p_j, so the ray's direction is
   within asin(eta / rho) <= 30 degrees of the direction of p_k - p_i. Hence the direction of
-  p_j - p_i lies in W = the intersection of these arcs over all such k in (i, j) (if p_j projects
-  onto p_i, no direction exists and the span is infeasible), and once the arcs of the frames in
-  (i, l] have an empty intersection, every j > l is infeasible.
+  p_j - p_i lies in W = the intersection of these arcs over all such k in (i, j), and once the
+  arcs of the frames in (i, l] have an empty intersection, every j > l is infeasible. (Including
+  the arc of j itself changes nothing: p_j - p_i lies in it.) An undefined direction (p_j
+  projecting onto p_i) evaluates to NaN and never prunes.
 * Representation: angles are taken from the first frame with rho > 2 eta, whose own arc is at
   most +-30 degrees wide, so W lies within +-30 degrees of it; there tan is monotone and no arc
   wraps around. Slopes are clipped to [-1, 1] (monotone, so a clipped interval that is empty or
@@ -29,12 +30,13 @@ empty. Each rule is a necessary condition for feasibility, so no feasible span i
 
 Cost: O(d * sum_i (U_i - i)) for the sweep, where U_i is the stopping frame (about 1.2 times the
 longest feasible span from i on smooth curves), plus exact checks O(d * |C| * span) for the few
-frames the search expands, each against its still-unreached candidates C. A realistic 1000-frame
-3-D demo (spans of ~60 frames) takes ~20-30 ms. Worst cases: a dead-straight segment is one O(N)
-check; long straight or collinear stretches that are not one span (an L-shape, out and back along
-a line) keep W open, so the sweep and the candidate list grow to O(N^2) (time and memory); noise
-that keeps W open while spans keep failing can push the exact checks towards O(N^3). See
-tools/bench_waypoints.py for measured numbers.
+frames the search expands, each against its still-unreached candidates C. Worst cases: a
+dead-straight segment is one O(N) check; long straight or collinear stretches that are not one
+span (an L-shape, out and back along a line) keep W open, so the sweep and the candidate list
+grow to O(N^2) in time and memory; noise that keeps W open while spans keep failing pushes the
+exact checks towards O(N^3). Measured medians for 1000 frames, eta = 1 cm (tools/bench_waypoints):
+realistic 3-D demo (Bezier arcs, mm tremor, 12-17 waypoints) 17-28 ms, straight line 0.1 ms,
+tight spiral 8 ms, L-shape 50 ms, noisy line (sigma = eta / 2) 60 ms, out and back 100 ms.
 """
 
 import numpy as np
@@ -148,11 +150,11 @@ def _candidates(p, eta):
     ref = np.zeros((len(planes), 2, n - 1))
     lo = np.full((len(planes), n - 1), -np.inf)
     up = np.full((len(planes), n - 1), np.inf)
-    first_j, width = 1, 32
+    start, width = 1, 32
     found_i, found_j = [], []
     while pend.size:
         width = max(32, min(width, _CELLS // pend.size))
-        offs = np.arange(first_j, first_j + width)
+        offs = np.arange(start, start + width)
         jj = pend + offs[:, None]
         idx = np.minimum(jj, n - 1)
         diff = [row[idx] - row[pend] for row in q]
@@ -186,8 +188,8 @@ def _candidates(p, eta):
         found_j.append(pend[col] + offs[r])
         keep = ~stopped & (pend + offs[-1] < n - 1)
         pend, ref, lo, up = pend[keep], ref[:, :, keep], lo[:, keep], up[:, keep]
-        first_j += width
-        width *= 2
+        start += width
+        width = 32 if start < 256 else 2 * width
     fi = np.concatenate(found_i)
     order = np.argsort(fi, kind="stable")
     return np.searchsorted(fi[order], np.arange(n + 1)), np.concatenate(found_j)[order]

@@ -39,6 +39,9 @@ def main(argv=None) -> int:
     except SkillError as e:
         print(f"error [{e.code}]: {e}", file=sys.stderr)
         return EXIT_CODES.get(e.code, 1)
+    except OSError as e:
+        print(f"error [IOError]: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":
