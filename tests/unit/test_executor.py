@@ -1,0 +1,132 @@
+"""The executor on real kinematics (Pinocchio Panda) with a kinematic plant: q += qdot dt."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from robots.kinematics import ArmModel
+from service.executor import DONE, GRIPPING, Executor, ExecutorConfig, Observation, step
+from skills import InvalidArgument, TrainConfig, learn
+
+DT = 0.05
+
+
+@pytest.fixture(scope="module")
+def model():
+    return ArmModel()
+
+
+@pytest.fixture(scope="module")
+def cascade(tmp_path_factory, example_demo):
+    trained = learn.train(example_demo, TrainConfig(epochs=1500))
+    return learn.save(trained, tmp_path_factory.mktemp("store"), "pick")
+
+
+class KinematicArm:
+    """Integrates the commanded joint velocities; fingers move 1 cm/step toward the command."""
+
+    def __init__(self, model, q, noise=0.0, seed=0):
+        self.model, self.q, self.noise = model, np.array(q, float), noise
+        self.qd, self.width, self.t = np.zeros(7), 0.08, 0.0
+        self.rng = np.random.default_rng(seed)
+
+    def observe(self):
+        pos, quat = self.model.fk(self.q)
+        measured = pos + self.rng.normal(0.0, self.noise, 3) if self.noise else pos
+        return Observation(self.t, self.q.copy(), self.qd.copy(), measured, quat, self.width), pos
+
+    def apply(self, command):
+        self.qd = command.qdot
+        self.q = self.q + DT * command.qdot
+        target = 0.0 if command.gripper > 0 else 0.08
+        self.width += float(np.clip(target - self.width, -0.01, 0.01))
+        self.t += DT
+
+
+def run(executor, arm, steps):
+    log = []
+    for _ in range(steps):
+        obs, true_pos = arm.observe()
+        command = executor.step(obs)
+        log.append((command, true_pos))
+        arm.apply(command)
+        if command.phase == DONE and np.linalg.norm(true_pos - executor.plan.cascade.segments[-1].subgoal) < 0.004:
+            break
+    return log
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.01])
+def test_cascade_reaches_every_subgoal_in_order_with_gripper_actions(model, cascade, noise):
+    executor = Executor(cascade, model)
+    arm = KinematicArm(model, model.q_rest, noise=noise, seed=3)
+    log = run(executor, arm, 3000)
+    segments_seen = [c.segment for c, _ in log]
+    assert segments_seen == sorted(segments_seen) and segments_seen[-1] == 2
+    grips = [c.gripper for c, _ in log]
+    changes = [g for a, g in zip(grips, grips[1:]) if g != a]
+    assert changes == [1.0, -1.0]
+    for k, seg in enumerate(cascade.segments[:2]):
+        first_grip = next(pos for c, pos in log if c.segment == k and c.phase == GRIPPING)
+        assert np.linalg.norm(first_grip - seg.subgoal) < seg.epsilon + 3 * noise / 2 + 1e-3
+    assert log[-1][0].phase == DONE
+
+
+def test_the_arm_holds_still_while_the_fingers_settle(model, cascade):
+    executor = Executor(cascade, model)
+    log = run(executor, KinematicArm(model, model.q_rest), 3000)
+    gripping = [c for c, _ in log if c.phase == GRIPPING]
+    assert len(gripping) >= 2 * int(0.3 / DT)
+    assert all(np.all(c.qdot == 0.0) for c in gripping)
+
+
+def test_estimator_filters_centimetre_noise_at_rest(model, cascade):
+    executor = Executor(cascade, model)
+    arm = KinematicArm(model, model.q_rest, noise=0.01, seed=1)
+    truth = model.fk(arm.q)[0]
+    errors = []
+    for _ in range(80):
+        obs, _ = arm.observe()
+        executor.step(obs)
+        errors.append(np.linalg.norm(executor.state.estimate.position - truth))
+    assert np.median(errors[-20:]) < 0.004 and errors[0] > 0.002
+
+
+def test_bad_observation_is_a_typed_error_and_changes_nothing(model, cascade):
+    executor = Executor(cascade, model)
+    obs, _ = KinematicArm(model, model.q_rest).observe()
+    executor.step(obs)
+    before = executor.state
+    with pytest.raises(InvalidArgument, match="ee_position"):
+        executor.step(replace(obs, ee_position=np.array([np.nan, 0.0, 0.0])))
+    with pytest.raises(InvalidArgument, match="q"):
+        executor.step(replace(obs, q=np.zeros(6)))
+    assert executor.state is before
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31), spread=st.floats(0.0, 3.0), segment=st.integers(0, 2))
+def test_every_command_is_finite_and_within_limits(model, cascade, seed, spread, segment):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(model.q_min, model.q_max)
+    cfg = ExecutorConfig()
+    obs = Observation(1.0, q, rng.normal(0, 2.0, 7), rng.normal(0.4, spread, 3) + 0.0,
+                      np.array([1.0, 0.0, 0.0, 0.0]), 0.04)
+    plan = Executor(cascade, model, cfg).plan
+    from service.executor import ExecutorState
+
+    _, command = step(plan, ExecutorState(segment=segment), obs)
+    assert np.all(np.isfinite(command.qdot)) and np.all(np.abs(command.qdot) <= model.v_max + 1e-12)
+    assert np.linalg.norm(command.ee_velocity) <= cfg.max_speed + 1e-12
+
+
+def test_two_dimensional_cascades_are_refused(model, tmp_path):
+    from skills import Demo
+
+    t = np.linspace(0, 1, 30)
+    demo = Demo(np.stack([t, t * t], 1), None, np.full(30, -1.0), 0.05, "2d")
+    cascade = learn.save(learn.train(demo, TrainConfig(epochs=20)), tmp_path, "flat")
+    with pytest.raises(InvalidArgument, match="3-D"):
+        Executor(cascade, model)
