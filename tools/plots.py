@@ -59,8 +59,15 @@ def plot_rollouts(cascade: Cascade, out_dir, starts: np.ndarray | None = None,
     rollouts = [rollout_cascade(cascade, x0, dt, steps) for x0 in starts]
     paths = [np.vstack(r.paths) for r in rollouts]
     subgoals = np.array([s.subgoal for s in cascade.segments])
-    demo = cascade.demo_positions
-    projections = PROJECTIONS[dim]
+    verdict = "all subgoals reached" if all(rollouts[0].reached) else "NOT all subgoals reached"
+    title = (f"{cascade.method}: {len(cascade.segments)} segments, rollouts from "
+             f"{len(starts)} starts (from the demo start: {verdict})")
+    return [plot_paths(cascade.demo_positions, paths, subgoals, title, Path(out_dir) / "rollouts.png")]
+
+
+def plot_paths(demo: np.ndarray, paths: list[np.ndarray], subgoals: np.ndarray, title: str, file: Path) -> Path:
+    """Demo (blue), subgoals (crosses) and paths (red) in the xy/xz/yz projections (xy for 2-D)."""
+    projections = PROJECTIONS[demo.shape[1]]
     fig = new_figure(len(projections))
     for k, (i, j) in enumerate(projections):
         ax = fig.add_subplot(1, len(projections), k + 1)
@@ -75,11 +82,9 @@ def plot_rollouts(cascade: Cascade, out_dir, starts: np.ndarray | None = None,
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
     fig.axes[0].legend(loc="best", fontsize=8)
-    verdict = "all subgoals reached" if all(rollouts[0].reached) else "NOT all subgoals reached"
-    fig.suptitle(f"{cascade.method}: {len(cascade.segments)} segments, rollouts from "
-                 f"{len(starts)} starts (from the demo start: {verdict})")
+    fig.suptitle(title)
     fig.tight_layout()
-    return [_save(fig, Path(out_dir) / "rollouts.png")]
+    return _save(fig, file)
 
 
 def plane_basis(frames: np.ndarray) -> np.ndarray:

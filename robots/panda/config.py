@@ -1,0 +1,45 @@
+"""Franka Emika Panda as shipped with pybullet_data (`franka_panda/panda.urdf`)."""
+
+import os
+from dataclasses import dataclass, field
+
+import pybullet_data
+
+
+def default_urdf_path() -> str:
+    return os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
+
+
+@dataclass(frozen=True)
+class PandaConfig:
+    """The arm's model file and its limits; joint order is PyBullet's movable joints 0-6.
+
+    Position limits are the URDF's `<limit>` (not the tighter `soft_lower/upper_limit` of its
+    safety controller); velocity limits are Franka's datasheet values, equal to the URDF's.
+    """
+
+    urdf_path: str = field(default_factory=default_urdf_path)
+    ee_frame: str = "panda_grasptarget"
+    joint_names: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
+    finger_joint_names: tuple[str, ...] = ("panda_finger_joint1", "panda_finger_joint2")
+    q_min: tuple[float, ...] = (-2.9671, -1.8326, -2.9671, -3.1416, -2.9671, -0.0873, -2.9671)
+    q_max: tuple[float, ...] = (2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671)
+    v_max: tuple[float, ...] = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
+    q_rest: tuple[float, ...] = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+    finger_min: float = 0.0
+    finger_max: float = 0.04
+
+    def __post_init__(self):
+        n = len(self.joint_names)
+        for name in ("q_min", "q_max", "v_max", "q_rest"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"PandaConfig.{name} needs {n} values, got {len(getattr(self, name))}")
+        for i, (lo, hi, v, r) in enumerate(zip(self.q_min, self.q_max, self.v_max, self.q_rest)):
+            if not lo < hi:
+                raise ValueError(f"PandaConfig: joint {i} has q_min {lo} >= q_max {hi}")
+            if not v > 0:
+                raise ValueError(f"PandaConfig.v_max[{i}] must be > 0, got {v}")
+            if not lo <= r <= hi:
+                raise ValueError(f"PandaConfig.q_rest[{i}] = {r} is outside [{lo}, {hi}]")
+        if not 0 <= self.finger_min < self.finger_max:
+            raise ValueError(f"PandaConfig: finger limits [{self.finger_min}, {self.finger_max}] are not increasing")
