@@ -8,7 +8,7 @@ import argparse
 import sys
 
 from skills.errors import SkillError
-from tools.cli import bench, lasa, plot, skills_verb, train
+from tools.cli import bench, lasa, plot, record, skills_verb, train
 
 VERBS = {
     "train": (train, "train a skill cascade from one demonstration"),
@@ -16,6 +16,7 @@ VERBS = {
     "plot": (plot, "plot a stored cascade: demo vs rollouts, policy streamlines and V"),
     "lasa": (lasa, "the LASA handwriting benchmark, single-shot"),
     "bench": (bench, "benchmarks of the learning core (training, waypoints, inference)"),
+    "record": (record, "record a scripted expert demonstration in the PyBullet world"),
 }
 
 EXIT_CODES = {"InvalidArgument": 2, "InvalidDemo": 2, "InvalidConfig": 2, "NotFound": 3,

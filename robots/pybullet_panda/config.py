@@ -1,0 +1,39 @@
+"""Simulation settings of the PyBullet Panda world."""
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Physics and control settings; the defaults are the ones the tasks are tuned for.
+
+    Friction: facts.md measured that a 0.1 kg cube lifts with default friction and a 2 kg one
+    needs lateralFriction=1.5 on fingers and object; the task objects weigh 0.04-0.2 kg and use
+    1.5 on both sides so a squeezed grasp holds through the carry's accelerations.
+    """
+
+    time_step: float = 1.0 / 240.0
+    control_rate: float = 20.0
+    gravity: float = -9.81
+    finger_force: float = 30.0          # N per finger, POSITION_CONTROL limit: a physical squeeze
+    finger_open: float = 0.04           # m per finger
+    arm_forces: tuple = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)  # N m, the URDF's limits
+    finger_friction: float = 1.5
+    object_friction: float = 1.5
+    spinning_friction: float = 0.1     # Bullet multiplies the two bodies' values
+    table_friction: float = 1.0
+    solver_iterations: int = 50
+    gui: bool = False
+    seed: int = 0
+
+    @property
+    def control_dt(self) -> float:
+        return 1.0 / self.control_rate
+
+    @property
+    def substeps(self) -> int:
+        n = round(self.control_dt / self.time_step)
+        if n < 1 or abs(n * self.time_step - self.control_dt) > 1e-9:
+            raise ValueError(f"control period {self.control_dt} s is not a whole number of "
+                             f"{self.time_step} s physics steps")
+        return n

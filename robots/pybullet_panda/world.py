@@ -1,0 +1,181 @@
+"""PandaWorld: a Panda on a fixed base on a table, in its own PyBullet DIRECT client.
+
+Built only from pybullet_data's shipped Panda URDF and primitive shapes. Every call passes
+`physicsClientId`, so several worlds can live in one process. `reset` rebuilds the whole
+simulation, so a world replays bit for bit for a given task and seed.
+"""
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+from robots.pybullet_panda.config import SimConfig
+from robots.pybullet_panda.tasks import TASKS, ObjectState, Task, box
+
+ARM = tuple(range(7))
+FINGERS = (9, 10)
+EE_LINK = 11                  # panda_grasptarget, 0.105 m along the hand's z
+VEL_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+LOWER = np.array([-2.9671, -1.8326, -2.9671, -3.1416, -2.9671, -0.0873, -2.9671])
+UPPER = np.array([2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671])
+REST = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])   # hand down, y across
+TABLE = (box(0.65, 0.6, 0.02, 0.35, 0.0, -0.02),
+         *(box(0.03, 0.03, 0.34, x, y, -0.38) for x in (-0.25, 0.95) for y in (-0.55, 0.55)))
+FLOOR_Z = -0.72
+MAX_PARTS = 16                # createVisualShapeArray segfaults on 17 or more shapes (pybullet 3.2.7)
+
+
+class PandaWorld:
+    def __init__(self, config: SimConfig | None = None):
+        self.config = config or SimConfig()
+        self.client = p.connect(p.GUI if self.config.gui else p.DIRECT)
+        self.task: Task | None = None
+        self.bodies: dict[str, int] = {}
+        self.steps = 0
+        self._states: dict[int, tuple] = {}
+        self._gripper = -1.0
+
+    # --- building ---------------------------------------------------------------------------
+    def reset(self, task_name: str, seed: int | None = None) -> dict:
+        """Rebuild the scene with the task's objects (placement jittered by `seed`); arm at rest."""
+        if task_name not in TASKS:
+            raise ValueError(f"unknown task {task_name!r}; tasks: {', '.join(TASKS)}")
+        cfg, c = self.config, self.client
+        seed = cfg.seed if seed is None else seed
+        self.task = task = TASKS[task_name]
+        rng = np.random.default_rng(seed)
+        p.resetSimulation(physicsClientId=c)
+        p.setPhysicsEngineParameter(fixedTimeStep=cfg.time_step, numSolverIterations=cfg.solver_iterations,
+                                    deterministicOverlappingPairs=1, physicsClientId=c)
+        p.setGravity(0, 0, cfg.gravity, physicsClientId=c)
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
+        floor = p.loadURDF("plane.urdf", [0, 0, FLOOR_Z], physicsClientId=c)
+        table = self._spawn(TABLE, 0.0, (0, 0, 0), 0.0, (0.55, 0.4, 0.25, 1))
+        self.robot = p.loadURDF("franka_panda/panda.urdf", [0, 0, 0], useFixedBase=True, physicsClientId=c)
+        # The real hand's fingers are coupled (the URDF's <mimic>, which PyBullet ignores): a gear
+        # keeps them symmetric, else a squeezed object drifts sideways with both fingers at their
+        # force limit.
+        gear = p.createConstraint(self.robot, FINGERS[0], self.robot, FINGERS[1], p.JOINT_GEAR, [1, 0, 0],
+                                  [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=c)
+        for j in FINGERS:
+            p.changeDynamics(self.robot, j, lateralFriction=cfg.finger_friction,
+                             spinningFriction=cfg.spinning_friction, physicsClientId=c)
+        for body in (floor, table):
+            p.changeDynamics(body, -1, lateralFriction=cfg.table_friction, physicsClientId=c)
+        fx, fy = np.array(task.fixture_xy) + rng.uniform(-0.5, 0.5, 2) * task.jitter
+        fixture_yaw = rng.uniform(-0.5, 0.5) * task.yaw_jitter
+        ox, oy = np.array(task.object_xy) + rng.uniform(-1, 1, 2) * task.jitter
+        object_yaw = rng.uniform(-1, 1) * task.yaw_jitter
+        fixture = self._spawn(task.fixture_parts, 0.0, (fx, fy, task.fixture_z), fixture_yaw, task.fixture_color)
+        obj = self._spawn(task.object_parts, task.object_mass, (ox, oy, task.object_z), object_yaw,
+                          task.object_color)
+        p.changeDynamics(fixture, -1, lateralFriction=cfg.table_friction, physicsClientId=c)
+        p.changeDynamics(obj, -1, lateralFriction=cfg.object_friction, spinningFriction=cfg.spinning_friction,
+                         rollingFriction=0.0, restitution=0.0, physicsClientId=c)
+        self.bodies = {"object": obj, "fixture": fixture}
+        for j, q in zip(ARM, REST):
+            p.resetJointState(self.robot, j, q, physicsClientId=c)
+        for j in FINGERS:
+            p.resetJointState(self.robot, j, cfg.finger_open, physicsClientId=c)
+        self.steps, self._states = 0, {}
+        self.apply(np.zeros(7), -1.0)      # let the objects settle on the table, arm held still
+        self.steps = 0
+        return self.observe()
+
+    def _spawn(self, parts: tuple, mass: float, pos, yaw: float, color) -> int:
+        if len(parts) > MAX_PARTS:
+            raise ValueError(f"a compound body has at most {MAX_PARTS} parts in PyBullet, got {len(parts)}")
+        c = self.client
+        kinds = [p.GEOM_BOX if part.kind == "box" else p.GEOM_CYLINDER for part in parts]
+        half = [part.size if part.kind == "box" else (0, 0, 0) for part in parts]
+        radii = [part.size[0] if part.kind == "cylinder" else 0 for part in parts]
+        lengths = [part.size[1] if part.kind == "cylinder" else 0 for part in parts]
+        offsets = [part.offset for part in parts]
+        turns = [p.getQuaternionFromEuler((0, 0, part.yaw)) for part in parts]
+        shape = p.createCollisionShapeArray(kinds, radii=radii, halfExtents=half, lengths=lengths,
+                                            collisionFramePositions=offsets,
+                                            collisionFrameOrientations=turns, physicsClientId=c)
+        visual = p.createVisualShapeArray(kinds, radii=radii, halfExtents=half, lengths=lengths,
+                                          visualFramePositions=offsets, visualFrameOrientations=turns,
+                                          rgbaColors=[color] * len(parts), physicsClientId=c)
+        return p.createMultiBody(mass, shape, visual, pos, p.getQuaternionFromEuler((0, 0, yaw)),
+                                 physicsClientId=c)
+
+    # --- control ----------------------------------------------------------------------------
+    def observe(self) -> dict:
+        """The robot's state as measured in the simulation (noise-free)."""
+        c = self.client
+        arm = p.getJointStates(self.robot, ARM, physicsClientId=c)
+        fingers = np.array([s[0] for s in p.getJointStates(self.robot, FINGERS, physicsClientId=c)])
+        link = p.getLinkState(self.robot, EE_LINK, computeForwardKinematics=True, physicsClientId=c)
+        return {"t": self.steps * self.config.time_step,
+                "q": np.array([s[0] for s in arm]), "qd": np.array([s[1] for s in arm]),
+                "ee_pos": np.array(link[4]), "ee_quat": np.array(link[5]),
+                "fingers": fingers, "gripper_width": float(fingers.sum()), "gripper_command": self._gripper}
+
+    def apply(self, qdot, gripper: float) -> dict:
+        """Command joint velocities (clipped to the Panda's limits) and the gripper (-1 open /
+        +1 close, fingers position-controlled with a force limit) for one control period."""
+        cfg, c = self.config, self.client
+        qdot = np.clip(np.asarray(qdot, dtype=float).reshape(7), -VEL_LIMITS, VEL_LIMITS)
+        self._gripper = 1.0 if gripper > 0 else -1.0
+        finger = 0.0 if self._gripper > 0 else cfg.finger_open
+        p.setJointMotorControlArray(self.robot, ARM, p.VELOCITY_CONTROL, targetVelocities=qdot.tolist(),
+                                    forces=list(cfg.arm_forces), physicsClientId=c)
+        p.setJointMotorControlArray(self.robot, FINGERS, p.POSITION_CONTROL, targetPositions=[finger, finger],
+                                    forces=[cfg.finger_force] * 2, physicsClientId=c)
+        for _ in range(cfg.substeps):
+            p.stepSimulation(physicsClientId=c)
+        self.steps += cfg.substeps
+        return {"qdot": qdot, "gripper": self._gripper, "finger_target": finger}
+
+    def settle(self, seconds: float) -> None:
+        """Hold the arm still, gripper unchanged, for `seconds` (rounded to control periods)."""
+        for _ in range(int(round(seconds * self.config.control_rate))):
+            self.apply(np.zeros(7), self._gripper)
+
+    # --- ground truth and resets ------------------------------------------------------------
+    def object_states(self) -> dict[str, ObjectState]:
+        c, out = self.client, {}
+        for name, body in self.bodies.items():
+            pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=c)
+            lin, ang = p.getBaseVelocity(body, physicsClientId=c)
+            touching = len(p.getContactPoints(self.robot, body, physicsClientId=c)) > 0
+            out[name] = ObjectState(np.array(pos), np.array(quat), np.array(lin), np.array(ang), touching)
+        return out
+
+    def object_poses(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Ground-truth (position, xyzw quaternion) of the task's bodies; for scoring only."""
+        return {name: (s.pos, s.quat) for name, s in self.object_states().items()}
+
+    def success(self, task: str | None = None) -> bool:
+        """The task's predicate on the current physics state."""
+        if self.task is None:
+            raise RuntimeError("success() before reset()")
+        if task is not None and task != self.task.name:
+            raise ValueError(f"the world holds task {self.task.name!r}, not {task!r}")
+        s = self.object_states()
+        return bool(self.task.predicate(s["object"], s["fixture"]))
+
+    def save_state(self) -> int:
+        sid = p.saveState(physicsClientId=self.client)
+        self._states[sid] = (self.steps, self._gripper)
+        return sid
+
+    def restore_state(self, state_id: int) -> None:
+        if state_id not in self._states:
+            raise ValueError(f"no saved state {state_id} in this world (states are lost on reset)")
+        p.restoreState(stateId=state_id, physicsClientId=self.client)
+        self.steps, self._gripper = self._states[state_id]
+
+    def close(self) -> None:
+        if self.client is not None and p.isConnected(self.client):
+            p.disconnect(physicsClientId=self.client)
+        self.client = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

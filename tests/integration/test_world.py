@@ -1,0 +1,154 @@
+"""The PyBullet world, its five tasks' success predicates and the scripted expert, run for real."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pybullet as p
+import pytest
+
+from robots.pybullet_panda.config import SimConfig
+from robots.pybullet_panda.expert import record_demo
+from robots.pybullet_panda.tasks import TASKS, ObjectState
+from robots.pybullet_panda.world import VEL_LIMITS, PandaWorld
+from skills.demo_io import read_demo
+from skills.segment import gripper_events, segment
+
+ROOT = Path(__file__).resolve().parents[2]
+MISPLACED = (0.0, -0.15, 0.0)
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = PandaWorld()
+    yield w
+    w.close()
+
+
+@pytest.fixture(scope="module")
+def demos(world):
+    return {task: record_demo(task, 0, world) for task in TASKS}
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_the_expert_succeeds_with_three_subgoals_at_20_hz(demos, task):
+    result = demos[task]
+    demo = result.demo
+    assert result.success
+    assert 100 <= demo.frames <= 300
+    assert demo.dt == pytest.approx(0.05)
+    assert np.allclose(np.diff(result.times), 0.05)
+    assert len(gripper_events(demo.gripper)) >= 2
+    segments = segment(demo)
+    assert len(segments) >= 3 and [s.gripper for s in segments[:2]] == [1.0, -1.0]
+    assert np.allclose(np.linalg.norm(demo.orientations, axis=1), 1.0)
+    assert np.all(np.sum(demo.orientations[1:] * demo.orientations[:-1], axis=1) > 0)
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_the_grasp_is_physical_the_fingers_stop_on_the_object(world, demos, task):
+    result = demos[task]
+    closed = result.demo.gripper > 0
+    width = result.gripper_qpos[:, 0] - result.gripper_qpos[:, 1]
+    assert np.all(width[closed][5:] > 0.005)                 # held apart by the object
+    assert np.all(width[~closed][:5] > 0.079)                # open before the grasp
+    world.reset(task, 0)
+    assert p.getNumConstraints(physicsClientId=world.client) == 1   # the finger gear only, no weld
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_dropping_the_object_during_the_carry_fails(world, task):
+    assert not record_demo(task, 0, world, drop_midway=True).success
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_releasing_it_at_the_wrong_place_fails(world, task):
+    assert not record_demo(task, 0, world, place_shift=MISPLACED).success
+
+
+def test_the_predicates_need_a_resting_object_clear_of_the_robot():
+    fixture = ObjectState(np.zeros(3), np.array([0, 0, 0, 1.0]), np.zeros(3), np.zeros(3), False)
+    inside = {"ketchup": [0, 0, 0.02], "square": [0, 0, 0.012], "wine": [0, 0, 0.07],
+              "bowl": [0, 0, 0.17], "cheese": [0, 0, 0.0175]}
+    tipped = np.array([np.sin(np.radians(20) / 2), 0, 0, np.cos(np.radians(20) / 2)])
+    for name, pos in inside.items():
+        ok = TASKS[name].predicate
+        state = dict(pos=np.array(pos, float), quat=np.array([0, 0, 0, 1.0]), lin_vel=np.zeros(3),
+                     ang_vel=np.zeros(3), touching_robot=False)
+        assert ok(ObjectState(**state), fixture), name
+        assert not ok(ObjectState(**{**state, "touching_robot": True}), fixture), name
+        assert not ok(ObjectState(**{**state, "lin_vel": np.array([0.2, 0, 0])}), fixture), name
+        assert not ok(ObjectState(**{**state, "pos": np.array(pos) + [0.2, 0, 0]}), fixture), name
+        if name in ("square", "wine", "bowl"):
+            assert not ok(ObjectState(**{**state, "quat": tipped}), fixture), name
+
+
+def test_same_seed_same_demo_different_seed_different_placement(world, demos):
+    again = record_demo("square", 0)                          # a fresh world
+    first = demos["square"]
+    assert np.array_equal(again.demo.positions, first.demo.positions)
+    assert np.array_equal(again.demo.orientations, first.demo.orientations)
+    assert np.array_equal(again.gripper_qpos, first.gripper_qpos)
+    assert np.array_equal(again.demo.gripper, first.demo.gripper)
+    poses = []
+    for seed in (1, 1, 2):
+        world.reset("cheese", seed)
+        poses.append(world.object_poses()["object"][0])
+    assert np.array_equal(poses[0], poses[1]) and not np.allclose(poses[0], poses[2])
+
+
+def test_world_observe_apply_and_state_restore(world):
+    obs = world.reset("bowl", 3)
+    assert obs["t"] == 0.0 and obs["q"].shape == (7,) and obs["qd"].shape == (7,)
+    assert obs["ee_pos"].shape == (3,) and obs["ee_quat"].shape == (4,)
+    assert obs["gripper_width"] == pytest.approx(0.08, abs=1e-3)
+    assert set(world.object_poses()) == {"object", "fixture"}
+    applied = world.apply(np.full(7, 10.0), 1.0)
+    assert np.array_equal(applied["qdot"], VEL_LIMITS) and applied["gripper"] == 1.0
+    sid = world.save_state()
+    before = world.observe()
+    world.apply(-VEL_LIMITS, -1.0)
+    assert world.observe()["t"] == pytest.approx(0.1)
+    world.restore_state(sid)
+    after = world.observe()
+    assert after["t"] == before["t"] and np.allclose(after["q"], before["q"])
+    assert not world.success("bowl")
+    with pytest.raises(ValueError):
+        world.reset("teapot", 0)
+
+
+def test_the_hdf5_reads_back_with_the_measured_fingers(tmp_path, demos):
+    result = demos["wine"]
+    path = result.save(tmp_path / "wine.hdf5")
+    demo = read_demo(path)
+    assert np.array_equal(demo.positions, result.demo.positions)
+    assert np.array_equal(demo.gripper, result.demo.gripper) and demo.dt == pytest.approx(0.05)
+    with h5py.File(path) as f:
+        assert np.array_equal(f["data/demo_0/obs/robot0_gripper_qpos"][()], result.gripper_qpos)
+
+
+def cascade(*args):
+    return subprocess.run([sys.executable, "-m", "tools", *map(str, args)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_cli_record_writes_a_demo_that_reads_back(tmp_path):
+    out = tmp_path / "cheese.hdf5"
+    proc = cascade("record", "--task", "cheese", "--out", out, "--seed", 1)
+    assert proc.returncode == 0, proc.stderr
+    assert "3 segments" in proc.stdout and read_demo(out).frames > 100
+
+
+def test_cli_record_writes_nothing_when_the_expert_fails(tmp_path):
+    out = tmp_path / "dropped.hdf5"
+    proc = cascade("record", "--task", "ketchup", "--out", out, "--fault", "drop")
+    assert proc.returncode != 0 and "ExpertFailed" in proc.stderr
+    assert not out.exists()
+
+
+def test_sim_config_substeps():
+    assert SimConfig().substeps == 12
+    with pytest.raises(ValueError):
+        _ = SimConfig(control_rate=7.0).substeps
