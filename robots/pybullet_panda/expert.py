@@ -36,6 +36,8 @@ class ExpertResult:
     times: np.ndarray           # (N,) simulation time of each frame, s
     task: str
     seed: int
+    states: tuple = ()          # world.save_state() ids: the start, then after each gripper action;
+                                # valid in the recording world until its next reset
 
     def save(self, path) -> Path:
         """The robomimic HDF5 file, with the measured finger positions as robot0_gripper_qpos."""
@@ -153,10 +155,12 @@ def record_demo(task: str, seed: int = 0, world: PandaWorld | None = None, *, dr
         grasp = obj.pos + rotation(obj.quat) @ np.array(spec.grasp)
         grasp_yaw = yaw_of(obj.quat) + spec.grasp_yaw
         above = grasp + [0, 0, PREGRASP]
+        saved = [world.save_state()]
         rec.hold(start, rng.uniform(0.2, 0.4), OPEN)
         rec.track(bezier_move(start, above, "free", rng, fast, dt), grasp_yaw, OPEN)
         rec.track(bezier_move(above, grasp, "lower", rng, slow, dt), grasp_yaw, OPEN)
         rec.hold(grasp, rng.uniform(0.5, 0.7), CLOSE)
+        saved.append(world.save_state())
 
         ee = world.observe()
         states = world.object_states()
@@ -172,6 +176,7 @@ def record_demo(task: str, seed: int = 0, world: PandaWorld | None = None, *, dr
         g = OPEN if drop_midway else CLOSE
         rec.track(bezier_move(high, place, "lower", rng, slow, dt), place_yaw, g)
         rec.hold(place, rng.uniform(0.45, 0.6), OPEN)
+        saved.append(world.save_state())
         up = place + [0, 0, rng.uniform(0.08, 0.12)]
         rec.track(bezier_move(place, up, "lift", rng, slow, dt), place_yaw, OPEN)
         rec.track(bezier_move(up, RETREAT + rng.uniform(-0.03, 0.03, 3), "free", rng, fast, dt),
@@ -180,7 +185,7 @@ def record_demo(task: str, seed: int = 0, world: PandaWorld | None = None, *, dr
         success = world.success()
         demo = Demo(np.array(rec.pos), np.array(rec.quat), np.array(rec.grip), dt,
                     source=f"pybullet_panda:{task}:seed={seed}")
-        return ExpertResult(demo, success, np.array(rec.qpos), np.array(rec.t), task, seed)
+        return ExpertResult(demo, success, np.array(rec.qpos), np.array(rec.t), task, seed, tuple(saved))
     finally:
         if own:
             world.close()

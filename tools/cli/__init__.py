@@ -9,6 +9,7 @@ import sys
 
 from skills.errors import SkillError
 from tools.cli import bench, lasa, plot, record, skills_verb, train
+from tools.cli import eval as eval_verb
 
 VERBS = {
     "train": (train, "train a skill cascade from one demonstration"),
@@ -17,6 +18,7 @@ VERBS = {
     "lasa": (lasa, "the LASA handwriting benchmark, single-shot"),
     "bench": (bench, "benchmarks of the learning core (training, waypoints, inference)"),
     "record": (record, "record a scripted expert demonstration in the PyBullet world"),
+    "eval": (eval_verb, "the paper's evaluation in PyBullet: tasks x methods x conditions"),
 }
 
 EXIT_CODES = {"InvalidArgument": 2, "InvalidDemo": 2, "InvalidConfig": 2, "NotFound": 3,

@@ -1,0 +1,54 @@
+"""cascade eval --tasks all --methods ours,bc-seg,bc,snds --conditions deterministic,noisy,perturbed
+--seeds 3 --episodes 10 --out DIR: the paper's experiments in PyBullet (logic in tools/evaluate.py)."""
+
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from skills.config import METHODS
+from skills.errors import InvalidArgument
+from tools.conditions import CONDITIONS
+from tools.evaluate import EvalConfig, evaluate
+
+TASKS = EvalConfig().tasks
+
+
+def _choices(text: str, known, what: str) -> tuple:
+    chosen = tuple(known) if text == "all" else tuple(t.strip() for t in text.split(",") if t.strip())
+    unknown = [c for c in chosen if c not in known]
+    if unknown or not chosen:
+        raise InvalidArgument(f"--{what}: unknown {unknown or text!r}; choose from {', '.join(known)} or all")
+    return chosen
+
+
+def add_arguments(p):
+    p.add_argument("--tasks", default="all", help=f"comma-separated: {','.join(TASKS)} (default all)")
+    p.add_argument("--methods", default="ours,bc-seg,bc,snds")
+    p.add_argument("--conditions", default="deterministic,noisy,perturbed")
+    p.add_argument("--seeds", type=int, default=3, help="training seeds per method")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per seed and condition")
+    p.add_argument("--epochs", type=int, default=10_000)
+    p.add_argument("--eta", type=float, default=0.01)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--quiet", action="store_true")
+
+
+def run(args) -> int:
+    if args.seeds < 1 or args.episodes < 1 or args.epochs < 1:
+        raise InvalidArgument("--seeds, --episodes and --epochs must be positive")
+    cfg = EvalConfig(_choices(args.tasks, TASKS, "tasks"), _choices(args.methods, tuple(METHODS), "methods"),
+                     _choices(args.conditions, tuple(CONDITIONS), "conditions"), args.seeds, args.episodes,
+                     args.epochs, args.eta)
+    total = len(cfg.tasks) * len(cfg.methods) * cfg.seeds * len(cfg.conditions) * cfg.episodes
+    start = time.perf_counter()
+    with tqdm(total=total, desc="eval", unit="episode", disable=args.quiet) as bar:
+        def progress(episode):
+            bar.update(1)
+            bar.set_postfix(task=episode.task, method=episode.method, condition=episode.condition)
+
+        evaluate(cfg, args.out, progress)
+    print((args.out / "table.md").read_text())
+    print(f"{total} episodes in {time.perf_counter() - start:.0f} s; "
+          f"written: {args.out / 'results.json'}, {args.out / 'table.md'}, {args.out / 'plots'}/")
+    return 0

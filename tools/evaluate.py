@@ -1,0 +1,143 @@
+"""`cascade eval`: the paper's evaluation in PyBullet, in-process, with the executor.
+
+For each task: one scripted demo (recorded in the evaluation's own world, so the physics
+state at every subgoal is known), every method trained on it with every seed, then episodes
+under each condition. Scoring as in the paper: each subgoal is judged on its own — it succeeds
+when the executor completes its segment (arrives within eps_k on its own estimate and finishes
+the gripper action) within MAX_STEPS control steps; on a timeout the world is reset to the
+demo's state at that subgoal and the episode goes on with the next segment. The whole task
+counts only when every subgoal succeeded with no reset and the task predicate (physics state,
+after the arm has held still for a second) holds at the end.
+"""
+
+import json
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from robots.ik import solve
+from robots.kinematics import ArmModel
+from robots.pybullet_panda.config import SimConfig
+from robots.pybullet_panda.expert import record_demo
+from robots.pybullet_panda.world import PandaWorld
+from service.estimator import EstimatorConfig
+from service.executor import DONE, MOVING, Executor, ExecutorConfig, ExecutorState, Observation
+from skills import TrainConfig, learn
+from tools.conditions import CONDITIONS, Disturbance
+from tools.eval_report import plot_episodes, table
+
+MAX_STEPS = 1000
+SETTLE_S = 1.0
+MIN_SENSOR_SIGMA = 1e-3
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    tasks: tuple = ("ketchup", "square", "wine", "bowl", "cheese")
+    methods: tuple = ("ours", "bc-seg", "bc", "snds")
+    conditions: tuple = ("deterministic", "noisy", "perturbed")
+    seeds: int = 3
+    episodes: int = 10
+    epochs: int = 10_000
+    eta: float = 0.01
+    demo_seed: int = 0
+
+
+@dataclass
+class Episode:
+    task: str
+    method: str
+    condition: str
+    seed: int
+    episode: int
+    subgoal_success: list
+    subgoal_steps: list
+    resets: int
+    task_success: bool
+    path: list
+
+
+def record(world: PandaWorld, task: str, seed: int, out: Path):
+    """The task's demo, recorded in `world`; `.states` are its saved physics states at the start
+    and after each gripper action, valid until the world's next reset."""
+    result = record_demo(task, seed, world)
+    if not result.success:
+        raise RuntimeError(f"the scripted expert failed on {task} (seed {seed}); cannot evaluate it")
+    (out / "demos").mkdir(parents=True, exist_ok=True)
+    result.save(out / "demos" / f"{task}.hdf5")
+    return result
+
+
+def observation(state: dict, measured: np.ndarray) -> Observation:
+    return Observation(state["t"], state["q"], state["qd"], measured, state["ee_quat"], state["gripper_width"])
+
+
+def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg) -> tuple:
+    """One episode from the demo's initial state; returns per-subgoal results and the path."""
+    world.restore_state(expert.states[0])
+    cond = CONDITIONS[condition]
+    sensor = max(cond.noise, MIN_SENSOR_SIGMA)
+    cfg = replace(executor_cfg, estimator=replace(executor_cfg.estimator, measurement_noise=sensor))
+    executor = Executor(cascade, model, cfg)
+    disturbance = Disturbance(cond, rng, world.config.control_rate)
+    k_total = len(cascade.segments)
+    success, steps, path, resets = [False] * k_total, [0] * k_total, [], 0
+    k = 0
+    while k < k_total:
+        state = world.observe()
+        path.append(state["ee_pos"].tolist())
+        command = executor.step(observation(state, disturbance.measured(state["ee_pos"])))
+        steps[k] += 1
+        push = disturbance.shove(k, steps[k], command.phase == MOVING, state["ee_pos"])
+        qdot = command.qdot if push is None else solve(model, state["q"], push, np.zeros(3), cfg.ik).qdot
+        world.apply(qdot, command.gripper)
+        finished = executor.state.segment > k or (k == k_total - 1 and executor.state.phase == DONE)
+        if finished:
+            success[k] = True
+            k += 1
+        elif steps[k] >= MAX_STEPS:
+            resets += 1
+            if k + 1 < k_total:
+                world.restore_state(expert.states[k + 1])
+                executor.state = ExecutorState(segment=k + 1, gripper=cascade.segments[k].gripper)
+            k += 1
+    world.settle(SETTLE_S)
+    return success, steps, resets, bool(all(success) and resets == 0 and world.success()), path
+
+
+def train_cascade(task: str, demo, method: str, seed: int, cfg: EvalConfig, store: Path):
+    trained = learn.train(demo, TrainConfig(method=method, epochs=cfg.epochs, eta=cfg.eta, seed=seed))
+    return learn.save(trained, store, f"{task}-{method}-s{seed}")
+
+
+def evaluate(cfg: EvalConfig, out: Path, progress=None) -> list[Episode]:
+    out.mkdir(parents=True, exist_ok=True)
+    model, executor_cfg = ArmModel(), ExecutorConfig()
+    episodes, demos, subgoals = [], {}, {}
+    with PandaWorld(SimConfig(seed=cfg.demo_seed)) as world:
+        for t_i, task in enumerate(cfg.tasks):
+            expert = record(world, task, cfg.demo_seed, out)
+            demos[task] = expert.demo.positions
+            for m_i, method in enumerate(cfg.methods):
+                for seed in range(cfg.seeds):
+                    cascade = train_cascade(task, expert.demo, method, seed, cfg, out / "store")
+                    subgoals[task] = np.array([s.subgoal for s in cascade.segments])
+                    for c_i, condition in enumerate(cfg.conditions):
+                        for e in range(cfg.episodes):
+                            rng = np.random.default_rng([t_i, m_i, seed, c_i, e])
+                            ok, steps, resets, task_ok, path = run_episode(
+                                world, model, cascade, expert, condition, rng, executor_cfg)
+                            episodes.append(Episode(task, method, condition, seed, e, ok, steps, resets,
+                                                    task_ok, path))
+                            if progress is not None:
+                                progress(episodes[-1])
+    write_results(episodes, cfg, out)
+    plot_episodes(episodes, demos, subgoals, out)
+    return episodes
+
+
+def write_results(episodes: list[Episode], cfg: EvalConfig, out: Path) -> None:
+    records = [{k: v for k, v in asdict(e).items() if k != "path"} for e in episodes]
+    (out / "results.json").write_text(json.dumps({"config": asdict(cfg), "episodes": records}, indent=1) + "\n")
+    (out / "table.md").write_text(table(episodes, cfg) + "\n")
