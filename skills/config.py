@@ -26,7 +26,7 @@ class TrainConfig:
     samples: int = 32            # training points per segment, resampled from its waypoint polyline
     hidden: int = 32             # units in the Lyapunov network and in the nominal MLP
     alpha: float = 1.0           # dV/dt <= -alpha V, per segment duration (normalised time)
-    lyapunov_eps: float = 0.01   # V >= lyapunov_eps |z|^2
+    lyapunov_eps: float = 0.05   # eps |z|^2 <= V <= (1/2 + eps) |z|^2
     lr: float = 0.01             # Adam, cosine-decayed to lr_final
     lr_final: float = 1e-4
     grad_clip: float = 10.0      # per-policy gradient norm

@@ -4,11 +4,14 @@ Every policy works in its segment's normalised coordinates z = (x - g) / L, so i
 equilibrium is z = 0 (the subgoal) and the segment spans roughly the unit ball.
 
 Lyapunov candidate (positive definite and convex by construction):
-    I(z)  = sum_j u_j sq(w_j . z + b_j),  u = sq(u_raw) > 0   (input-convex; sq = squareplus)
+    I(z)  = sum_j u_j sq(w_j . z + b_j),  u = sq(u_raw) / c > 0   (input-convex; sq = squareplus)
+    with c = sum_j sq(u_raw_j) |w_j|^2, which bounds I's Hessian by the identity (sq'' <= 1)
     V(z)  = I(z) - I(0) - grad I(0) . z + eps |z|^2
 The first three terms are the Bregman divergence of a convex function (>= 0, = 0 at z = 0), so
-V(0) = 0, V(z) >= eps |z|^2 > 0 elsewhere, V is strictly convex and grad V(z) = 0 only at z = 0:
-positive definite by construction, for any weights.
+V(0) = 0, eps |z|^2 <= V(z) <= (1/2 + eps) |z|^2, V is strictly convex and grad V(z) = 0 only at
+z = 0: positive definite by construction, for any weights. The upper bound keeps V's level sets
+round to within sqrt((1/2 + eps) / eps) (3.3 for eps = 0.05): a trajectory, which never leaves
+its level set, never gets farther from the goal than that factor times its start distance.
 
 Nominal dynamics f(z) = MLP(z) - MLP(0) (so f(0) = 0), projected so that V decreases:
     pi(z) = f - grad V * relu(grad V . f + alpha V) / |grad V|^2    =>  dV/dt <= -alpha V.
@@ -37,7 +40,7 @@ class Structure:
     hidden: int
     stable: bool
     alpha: float = 1.0
-    eps: float = 0.01
+    eps: float = 0.05
 
     def param_names(self) -> tuple[str, ...]:
         return (LYAPUNOV_PARAMS if self.stable else ()) + MLP_PARAMS
@@ -76,11 +79,13 @@ def constants(P: dict, s: Structure) -> dict:
     c["f0"] = (c["m_0"][:, None] @ P["A2"])[:, 0]
     if s.stable:
         u, c["du"], _ = squareplus(P["u_raw"])
+        c["u_pos"], c["w2"] = u, (P["W"] * P["W"]).sum(1)
+        c["curvature"] = (u * c["w2"]).sum(-1)
         spb, sb, irb = squareplus(P["b"])
         c["ppb"] = irb * irb * irb
-        c["u"], c["sb"], c["spb"] = u, sb, spb
-        c["I0"] = (spb * u).sum(-1)
-        c["beta0"] = u * sb
+        c["u"], c["sb"], c["spb"] = u / c["curvature"][:, None], sb, spb
+        c["I0"] = (spb * c["u"]).sum(-1)
+        c["beta0"] = c["u"] * sb
         c["J0"] = np.einsum("kdh,kh->kd", P["W"], c["beta0"])
     return c
 
@@ -186,4 +191,8 @@ def backward_constants(P: dict, C: dict, s: Structure, GC: dict, G: dict) -> Non
     g_beta0 = np.einsum("kd,kdh->kh", g_J0, P["W"])
     g_u = GC["u"] + g_I0[:, None] * C["spb"] + g_beta0 * sb
     G["b"] += g_I0[:, None] * u * sb + g_beta0 * u * C["ppb"]
-    G["u_raw"] += g_u * C["du"]
+    # u = u_pos / curvature, curvature = sum_j u_pos_j |w_j|^2
+    c, u_pos = C["curvature"][:, None], C["u_pos"]
+    S = (g_u * u_pos).sum(-1)[:, None] / (c * c)
+    G["u_raw"] += (g_u / c - S * C["w2"]) * C["du"]
+    G["W"] -= 2.0 * (S * u_pos)[:, None, :] * P["W"]

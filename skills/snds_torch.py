@@ -17,7 +17,8 @@ def _squareplus(a):
 
 
 def _icnn(P, z):
-    u = _squareplus(P["u_raw"])[:, None]
+    u = _squareplus(P["u_raw"])
+    u = (u / (u * (P["W"] * P["W"]).sum(1)).sum(-1, keepdim=True))[:, None]
     return (_squareplus(z @ P["W"] + P["b"][:, None]) * u).sum(-1)
 
 

@@ -45,8 +45,9 @@ def table(episodes: list, cfg) -> str:
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
     lines.append(f"Success in %, mean ± std over {len(seeds)} training seeds of the rate over "
-                 f"{cfg.episodes} episodes; max 1000 control steps per subgoal; a timed-out subgoal "
-                 "resets the scene to the demo's state there, and the task then counts as failed.")
+                 f"{cfg.episodes} episodes (deterministic: 1 episode, since noise-free episodes are identical); "
+                 "max 1000 control steps per subgoal; a timed-out subgoal resets the scene to the demo's "
+                 "state there, and the task then counts as failed.")
     return "\n".join(lines)
 
 

@@ -11,6 +11,7 @@ after the arm has held still for a second) holds at the end.
 """
 
 import json
+import multiprocessing
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -106,35 +107,65 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
     return success, steps, resets, bool(all(success) and resets == 0 and world.success()), path
 
 
+def episodes_of(cfg: EvalConfig, condition: str) -> int:
+    """A condition without noise or shoves replays the same episode bit for bit (restored
+    physics state, fresh executor, no random draws), so one episode per seed stands for all."""
+    c = CONDITIONS[condition]
+    return cfg.episodes if c.noise > 0 or c.shoves else 1
+
+
 def train_cascade(task: str, demo, method: str, seed: int, cfg: EvalConfig, store: Path):
     trained = learn.train(demo, TrainConfig(method=method, epochs=cfg.epochs, eta=cfg.eta, seed=seed))
     return learn.save(trained, store, f"{task}-{method}-s{seed}")
 
 
-def evaluate(cfg: EvalConfig, out: Path, progress=None) -> list[Episode]:
-    out.mkdir(parents=True, exist_ok=True)
+def evaluate_task(cfg: EvalConfig, t_i: int, out: Path) -> tuple[str, list[Episode], np.ndarray, np.ndarray]:
+    """Everything for task number t_i in its own world: demo, training, episodes."""
+    task = cfg.tasks[t_i]
     model, executor_cfg = ArmModel(), ExecutorConfig()
-    episodes, demos, subgoals = [], {}, {}
+    episodes = []
     with PandaWorld(SimConfig(seed=cfg.demo_seed)) as world:
-        for t_i, task in enumerate(cfg.tasks):
-            expert = record(world, task, cfg.demo_seed, out)
-            demos[task] = expert.demo.positions
-            for m_i, method in enumerate(cfg.methods):
-                for seed in range(cfg.seeds):
-                    cascade = train_cascade(task, expert.demo, method, seed, cfg, out / "store")
-                    subgoals[task] = np.array([s.subgoal for s in cascade.segments])
-                    for c_i, condition in enumerate(cfg.conditions):
-                        for e in range(cfg.episodes):
-                            rng = np.random.default_rng([t_i, m_i, seed, c_i, e])
-                            ok, steps, resets, task_ok, path = run_episode(
-                                world, model, cascade, expert, condition, rng, executor_cfg)
-                            episodes.append(Episode(task, method, condition, seed, e, ok, steps, resets,
-                                                    task_ok, path))
-                            if progress is not None:
-                                progress(episodes[-1])
+        expert = record(world, task, cfg.demo_seed, out)
+        for m_i, method in enumerate(cfg.methods):
+            for seed in range(cfg.seeds):
+                cascade = train_cascade(task, expert.demo, method, seed, cfg, out / "store")
+                for c_i, condition in enumerate(cfg.conditions):
+                    for e in range(episodes_of(cfg, condition)):
+                        rng = np.random.default_rng([t_i, m_i, seed, c_i, e])
+                        ok, steps, resets, task_ok, path = run_episode(
+                            world, model, cascade, expert, condition, rng, executor_cfg)
+                        episodes.append(Episode(task, method, condition, seed, e, ok, steps, resets, task_ok, path))
+    subgoals = np.array([s.subgoal for s in cascade.segments])
+    return task, episodes, expert.demo.positions, subgoals
+
+
+def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[Episode]:
+    """All tasks, `jobs` of them at a time in worker processes (one PyBullet world each)."""
+    out.mkdir(parents=True, exist_ok=True)
+    by_task, demos, subgoals = {}, {}, {}
+    work = [(cfg, t_i, out) for t_i in range(len(cfg.tasks))]
+    if jobs > 1:
+        pool = multiprocessing.get_context("spawn").Pool(min(jobs, len(work)))
+        results = pool.imap_unordered(_evaluate_task, work)
+    else:
+        pool, results = None, map(_evaluate_task, work)
+    try:
+        for task, episodes, demo, goals in results:
+            by_task[task], demos[task], subgoals[task] = episodes, demo, goals
+            for episode in episodes if progress else ():
+                progress(episode)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    episodes = [e for task in cfg.tasks for e in by_task[task]]
     write_results(episodes, cfg, out)
     plot_episodes(episodes, demos, subgoals, out)
     return episodes
+
+
+def _evaluate_task(args):
+    return evaluate_task(*args)
 
 
 def write_results(episodes: list[Episode], cfg: EvalConfig, out: Path) -> None:

@@ -1,6 +1,7 @@
 """cascade eval --tasks all --methods ours,bc-seg,bc,snds --conditions deterministic,noisy,perturbed
 --seeds 3 --episodes 10 --out DIR: the paper's experiments in PyBullet (logic in tools/evaluate.py)."""
 
+import os
 import time
 from pathlib import Path
 
@@ -9,7 +10,7 @@ from tqdm import tqdm
 from skills.config import METHODS
 from skills.errors import InvalidArgument
 from tools.conditions import CONDITIONS
-from tools.evaluate import EvalConfig, evaluate
+from tools.evaluate import EvalConfig, episodes_of, evaluate
 
 TASKS = EvalConfig().tasks
 
@@ -31,6 +32,7 @@ def add_arguments(p):
     p.add_argument("--epochs", type=int, default=10_000)
     p.add_argument("--eta", type=float, default=0.01)
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="tasks evaluated in parallel processes")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -40,14 +42,14 @@ def run(args) -> int:
     cfg = EvalConfig(_choices(args.tasks, TASKS, "tasks"), _choices(args.methods, tuple(METHODS), "methods"),
                      _choices(args.conditions, tuple(CONDITIONS), "conditions"), args.seeds, args.episodes,
                      args.epochs, args.eta)
-    total = len(cfg.tasks) * len(cfg.methods) * cfg.seeds * len(cfg.conditions) * cfg.episodes
+    total = len(cfg.tasks) * len(cfg.methods) * cfg.seeds * sum(episodes_of(cfg, c) for c in cfg.conditions)
     start = time.perf_counter()
     with tqdm(total=total, desc="eval", unit="episode", disable=args.quiet) as bar:
         def progress(episode):
             bar.update(1)
             bar.set_postfix(task=episode.task, method=episode.method, condition=episode.condition)
 
-        evaluate(cfg, args.out, progress)
+        evaluate(cfg, args.out, progress, jobs=args.jobs)
     print((args.out / "table.md").read_text())
     print(f"{total} episodes in {time.perf_counter() - start:.0f} s; "
           f"written: {args.out / 'results.json'}, {args.out / 'table.md'}, {args.out / 'plots'}/")
