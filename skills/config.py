@@ -85,14 +85,14 @@ def config_from_mapping(values: dict, base: TrainConfig | None = None, where: st
     for key in values:
         if key not in known:
             raise ConfigError(f"{where}: unknown setting {key!r}; known settings: {', '.join(known)}")
-    cleaned = {k: _coerce(k, v, where) for k, v in values.items()}
+    cleaned = {k: _coerce(k, v) for k, v in values.items()}
     try:
         return replace(base or TrainConfig(), **cleaned)
     except ConfigError as e:
         raise ConfigError(f"{where}: {e}") from None
 
 
-def _coerce(key: str, value, where: str):
+def _coerce(key: str, value):
     default = getattr(TrainConfig, key)
     if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
         return float(value)

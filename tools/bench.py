@@ -1,6 +1,7 @@
 """Benchmarks of the learning core; each prints what it measured (medians, one run)."""
 
 import platform
+import tempfile
 import time
 from dataclasses import replace
 
@@ -62,4 +63,37 @@ def bench_waypoints() -> dict:
     return run()
 
 
-BENCHES = {"training": bench_training, "inference": bench_inference, "waypoints": bench_waypoints}
+def bench_ik() -> dict:
+    from tools.bench_kinematics import bench_ik as run
+
+    return run()
+
+
+def bench_executor(steps: int = 5000) -> dict:
+    """One executor tick (estimator + policy + SLERP + IK + limits) on real kinematics."""
+    import timeit
+
+    from robots.kinematics import ArmModel
+    from service.executor import Executor, Observation
+
+    demo = read_demo(example_demo_path())
+    trained = learn.train(demo, TrainConfig(epochs=300))
+    with tempfile.TemporaryDirectory() as store:
+        cascade = learn.save(trained, store, "bench")
+    model = ArmModel()
+    executor = Executor(cascade, model)
+    pos, quat = model.fk(model.q_rest)
+    obs = Observation(0.0, model.q_rest.copy(), np.zeros(7), pos, quat, 0.08)
+    executor.step(obs)
+    ticks = [timeit.timeit(lambda: executor.step(obs), number=steps) / steps * 1e6 for _ in range(5)]
+    return {"tick_us_median": float(np.median(ticks))}
+
+
+def bench_sim() -> dict:
+    from tools.bench_sim import bench_sim as run
+
+    return run()
+
+
+BENCHES = {"training": bench_training, "inference": bench_inference, "waypoints": bench_waypoints,
+           "ik": bench_ik, "executor": bench_executor, "sim": bench_sim}

@@ -1,0 +1,40 @@
+import numpy as np
+
+from tools.conditions import CONDITIONS, SHOVE_DISTANCE, WORKSPACE_HIGH, WORKSPACE_LOW, Disturbance
+
+
+def test_deterministic_passes_the_measurement_through_and_noisy_adds_centimetre_noise():
+    x = np.array([0.5, 0.0, 0.3])
+    d = Disturbance(CONDITIONS["deterministic"], np.random.default_rng(0), 20.0)
+    assert np.array_equal(d.measured(x), x)
+    n = Disturbance(CONDITIONS["noisy"], np.random.default_rng(0), 20.0)
+    samples = np.array([n.measured(x) for _ in range(4000)]) - x
+    assert abs(samples.std() - 0.01) < 0.001 and np.all(np.abs(samples.mean(axis=0)) < 0.001)
+    assert n.shove(0, 100, True, x) is None
+
+
+def test_one_shove_in_each_of_the_first_two_segments_of_half_a_second_and_ten_centimetres():
+    x = np.array([0.5, 0.0, 0.3])
+    d = Disturbance(CONDITIONS["perturbed"], np.random.default_rng(1), 20.0)
+    for segment in (0, 1, 2):
+        pushes = [d.shove(segment, step, True, x) for step in range(1, 80)]
+        active = [p for p in pushes if p is not None]
+        if segment == 2:
+            assert not active
+            continue
+        assert len(active) == 10
+        assert np.allclose(active, active[0])
+        travel = np.linalg.norm(sum(active) * 0.05)
+        assert abs(travel - SHOVE_DISTANCE) < 1e-9
+        target = x + active[0] * 0.5
+        assert np.all(target >= WORKSPACE_LOW) and np.all(target <= WORKSPACE_HIGH)
+
+
+def test_no_shove_while_the_arm_is_gripping_and_episodes_reproduce_from_their_seed():
+    x = np.array([0.5, 0.0, 0.3])
+    d = Disturbance(CONDITIONS["perturbed"], np.random.default_rng(2), 20.0)
+    assert all(d.shove(0, step, False, x) is None for step in range(1, 80))
+    a = Disturbance(CONDITIONS["perturbed"], np.random.default_rng(5), 20.0)
+    b = Disturbance(CONDITIONS["perturbed"], np.random.default_rng(5), 20.0)
+    assert a.at == b.at
+    assert np.array_equal(a.measured(x), b.measured(x))
