@@ -1,4 +1,4 @@
-"""Benchmarks of the learning core; each prints what it measured (medians, one run)."""
+"""Benchmarks behind BENCHMARKS.md (learning core, IK, executor, sim); each returns what it measured."""
 
 import platform
 import tempfile

@@ -16,7 +16,7 @@ VERBS = {
     "skills": (skills_verb, "list, show or verify stored skills"),
     "plot": (plot, "plot a stored cascade: demo vs rollouts, policy streamlines and V"),
     "lasa": (lasa, "the LASA handwriting benchmark, single-shot"),
-    "bench": (bench, "benchmarks of the learning core (training, waypoints, inference)"),
+    "bench": (bench, "benchmarks: training, inference, waypoints, ik, executor, sim"),
     "record": (record, "record a scripted expert demonstration in the PyBullet world"),
     "eval": (eval_verb, "the paper's evaluation in PyBullet: tasks x methods x conditions"),
 }
