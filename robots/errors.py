@@ -4,7 +4,21 @@
 """
 
 
+import numpy as np
+
+
 class KinematicsError(ValueError):
     """A joint configuration, twist or orientation passed in is malformed (shape, NaN, Inf)."""
 
     code = "InvalidArgument"
+
+
+def float_array(values, shape: tuple, name: str) -> np.ndarray:
+    """`values` as a float array of `shape`, or KinematicsError naming `name`."""
+    try:
+        a = np.asarray(values, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise KinematicsError(f"{name} is not numbers: {exc}") from None
+    if a.shape != shape:
+        raise KinematicsError(f"{name} needs shape {shape}, got {a.shape}")
+    return a

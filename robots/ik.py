@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg import lapack
 
-from robots.errors import KinematicsError
+from robots.errors import KinematicsError, float_array
 from robots.kinematics import ArmModel
 
 # Twists are shortened to this norm before solving: far above any reachable end-effector speed
@@ -81,13 +81,7 @@ def _dls(J: np.ndarray, r: np.ndarray, z: np.ndarray, config: IKConfig) -> tuple
 
 
 def _vector3(values, name: str) -> np.ndarray:
-    try:
-        a = np.asarray(values, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise KinematicsError(f"{name} is not numbers: {exc}") from None
-    if a.shape != (3,):
-        raise KinematicsError(f"{name} needs shape (3,), got {a.shape}")
-    return a
+    return float_array(values, (3,), name)
 
 
 def _twist(linear_velocity, angular_velocity) -> tuple[np.ndarray, bool]:

@@ -7,16 +7,11 @@ Quaternions are xyzw (scipy's and PyBullet's order) and need not be normalised.
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from robots.errors import KinematicsError
+from robots.errors import KinematicsError, float_array
 
 
 def _rotation(quaternion, name: str) -> Rotation:
-    try:
-        q = np.asarray(quaternion, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise KinematicsError(f"{name} is not numbers: {exc}") from None
-    if q.shape != (4,):
-        raise KinematicsError(f"{name} needs shape (4,) (x, y, z, w), got {q.shape}")
+    q = float_array(quaternion, (4,), f"{name} (x, y, z, w)")
     if not np.isfinite(q).all() or not np.linalg.norm(q) > 1e-9:
         raise KinematicsError(f"{name} must be a finite, non-zero quaternion, got {q}")
     return Rotation.from_quat(q)
