@@ -22,3 +22,11 @@ def float_array(values, shape: tuple, name: str) -> np.ndarray:
     if a.shape != shape:
         raise KinematicsError(f"{name} needs shape {shape}, got {a.shape}")
     return a
+
+
+class ProtocolError(ValueError):
+    """A wire message or key expression is malformed, oversized, non-finite or of the wrong type.
+
+    Decoding raises it before anything is applied: a message is taken whole or not at all."""
+
+    code = "InvalidArgument"

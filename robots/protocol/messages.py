@@ -1,0 +1,261 @@
+"""Wire messages: msgspec structs, JSON on the wire, a schema name per type.
+
+Every message has `timestamp` (the sender's wall clock, Foxglove's {sec, nsec}) and `seq`.
+Decoding validates types, lengths, ranges and finiteness (JSON has no NaN or Inf; a NaN that a
+sender let through arrives as null and is rejected), and unknown fields are refused: a
+message is taken whole or not at all. `encode` checks its own output the same way, so nothing
+leaves that a receiver would reject. Foxglove's shapes are used where one exists (Time, Pose,
+PoseInFrame, Log) so an MCAP of the traffic opens in Foxglove as is.
+"""
+
+import json
+import time
+from typing import Annotated, Literal
+
+import msgspec
+
+from robots.errors import ProtocolError
+
+MAX_BYTES = 64 * 1024
+_Seq = Annotated[int, msgspec.Meta(ge=0)]
+_Joints = Annotated[list[float], msgspec.Meta(min_length=1, max_length=32)]
+_Vector = Annotated[list[float], msgspec.Meta(min_length=3, max_length=3)]
+_Text = Annotated[str, msgspec.Meta(max_length=4096)]
+_Name = Annotated[str, msgspec.Meta(max_length=64)]
+Mode = Literal["unconfigured", "inactive", "active"]
+GoalState = Literal["accepted", "running", "succeeded", "aborted", "canceled"]
+
+
+class _Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    pass
+
+
+class Time(msgspec.Struct, forbid_unknown_fields=True):
+    sec: Annotated[int, msgspec.Meta(ge=0)]
+    nsec: Annotated[int, msgspec.Meta(ge=0, lt=1_000_000_000)]
+
+
+def now() -> Time:
+    ns = time.time_ns()
+    return Time(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+class Vector3(msgspec.Struct, forbid_unknown_fields=True):
+    x: float
+    y: float
+    z: float
+
+
+class Quaternion(msgspec.Struct, forbid_unknown_fields=True):
+    x: float
+    y: float
+    z: float
+    w: float
+
+
+class Pose(msgspec.Struct, forbid_unknown_fields=True):
+    position: Vector3
+    orientation: Quaternion
+
+
+class PoseInFrame(msgspec.Struct, forbid_unknown_fields=True):
+    timestamp: Time
+    frame_id: _Name
+    pose: Pose
+
+
+class JointStates(msgspec.Struct, forbid_unknown_fields=True):
+    name: list[_Name]
+    position: _Joints
+    velocity: _Joints
+
+
+class RobotState(_Message):
+    """driver -> `state`: what the robot measured at robot time `t` (s; sim time in simulation)."""
+
+    timestamp: Time
+    seq: _Seq
+    t: Annotated[float, msgspec.Meta(ge=0)]
+    joints: JointStates
+    ee_pose: PoseInFrame            # measured end-effector pose: noisy when the sensor is
+    gripper_width: Annotated[float, msgspec.Meta(ge=0, le=1)]
+    mode: Mode
+
+
+class JointVelocityCommand(_Message):
+    """service -> `cmd/joint_velocity`; applied until `ttl_s` after arrival, then zero."""
+
+    timestamp: Time
+    seq: _Seq
+    velocity: _Joints
+    ttl_s: Annotated[float, msgspec.Meta(gt=0, le=1)]
+    state_seq: Annotated[int, msgspec.Meta(ge=-1)] = -1   # the state this answers (lockstep)
+
+
+class GripperCommand(_Message):
+    timestamp: Time
+    seq: _Seq
+    command: Annotated[float, msgspec.Meta(ge=-1, le=1)]   # -1 open, +1 close
+
+
+class DriverInfo(_Message):
+    timestamp: Time
+    seq: _Seq
+    robot: _Name
+    driver: _Name                   # e.g. "pybullet-panda", "mock", "franka"
+    joint_names: list[_Name]
+    q_min: _Joints
+    q_max: _Joints
+    v_max: _Joints
+    rate_hz: Annotated[float, msgspec.Meta(gt=0)]
+    stepping: Literal["realtime", "lockstep", "hardware"]
+    urdf: _Text
+    urdf_sha256: _Name
+    mode: Mode
+
+
+class ModeRequest(_Message):
+    """`driver/mode` query payload; an empty transition asks for the mode without changing it."""
+
+    transition: Literal["", "configure", "activate", "deactivate"] = ""
+
+
+class DriverStatus(_Message):
+    timestamp: Time
+    seq: _Seq
+    robot: _Name
+    mode: Mode
+    ok: bool
+    message: _Text = ""
+    commands: _Seq = 0              # joint-velocity commands applied so far
+    expired: _Seq = 0               # times a command's time-to-live ran out
+
+
+class DriverFault(_Message):
+    timestamp: Time
+    seq: _Seq
+    robot: _Name
+    code: _Name
+    message: _Text
+
+
+class InvokeRequest(_Message):
+    version: Annotated[int, msgspec.Meta(ge=0)] = 0        # 0: the newest stored version
+
+
+class ErrorReply(_Message):
+    code: Literal["NOT_FOUND", "INVALID_STATE", "DRIVER_UNAVAILABLE", "INVALID_ARGUMENT"]
+    message: _Text
+
+
+class GoalAccepted(_Message):
+    goal_id: _Name
+    skill: _Name
+    version: _Seq
+
+
+class GoalStatus(_Message):
+    timestamp: Time
+    seq: _Seq
+    robot: _Name
+    goal_id: _Name
+    skill: _Name
+    version: _Seq
+    state: GoalState
+    segment: _Seq = 0               # 0-based index of the segment being executed
+    segments: _Seq = 0
+    phase: _Name = ""
+    progress: Annotated[float, msgspec.Meta(ge=0, le=1)] = 0.0   # within the segment
+    reason: _Text = ""
+
+
+class SkillInfo(msgspec.Struct, forbid_unknown_fields=True):
+    name: _Name
+    versions: list[int]
+    method: _Name
+    segments: _Seq
+
+
+class SkillList(_Message):
+    timestamp: Time
+    seq: _Seq
+    skills: list[SkillInfo]
+
+
+class ServiceStatus(_Message):
+    timestamp: Time
+    seq: _Seq
+    robot: _Name
+    driver_alive: bool
+    driver_mode: Mode | Literal["unknown"]
+    goal_id: _Name = ""
+    skill: _Name = ""
+    state: _Name = "idle"
+
+
+class ExecutorTrace(_Message):
+    """service -> log only: one executor decision (what `cascade replay --rerun` compares)."""
+
+    timestamp: Time
+    seq: _Seq
+    goal_id: _Name
+    state_seq: _Seq
+    t: float
+    segment: _Seq
+    phase: _Name
+    estimate: _Vector
+    ee_velocity: _Vector
+    qdot: _Joints
+    gripper: float
+
+
+class Log(_Message):
+    """foxglove.Log; level 1 debug, 2 info, 3 warning, 4 error, 5 fatal."""
+
+    timestamp: Time
+    level: Annotated[int, msgspec.Meta(ge=0, le=5)]
+    message: _Text
+    name: _Name
+    file: _Name = ""
+    line: _Seq = 0
+
+
+SCHEMAS: dict[type, str] = {
+    RobotState: "cascade.RobotState", JointVelocityCommand: "cascade.JointVelocityCommand",
+    GripperCommand: "cascade.GripperCommand", DriverInfo: "cascade.DriverInfo",
+    ModeRequest: "cascade.ModeRequest", DriverStatus: "cascade.DriverStatus",
+    DriverFault: "cascade.DriverFault", InvokeRequest: "cascade.InvokeRequest",
+    ErrorReply: "cascade.ErrorReply", GoalAccepted: "cascade.GoalAccepted",
+    GoalStatus: "cascade.GoalStatus", SkillList: "cascade.SkillList",
+    ServiceStatus: "cascade.ServiceStatus", ExecutorTrace: "cascade.ExecutorTrace",
+    PoseInFrame: "foxglove.PoseInFrame", Log: "foxglove.Log",
+}
+BY_SCHEMA = {name: cls for cls, name in SCHEMAS.items()}
+_ENCODER = msgspec.json.Encoder()
+_DECODERS = {cls: msgspec.json.Decoder(cls) for cls in SCHEMAS}
+
+
+def decode(payload: bytes, cls: type):
+    """A `cls` message from JSON bytes, or ProtocolError saying what is wrong with it."""
+    if len(payload) > MAX_BYTES:
+        raise ProtocolError(f"{SCHEMAS[cls]}: {len(payload)} bytes is over the {MAX_BYTES}-byte limit")
+    try:
+        return _DECODERS[cls].decode(payload)
+    except (msgspec.ValidationError, msgspec.DecodeError) as e:
+        raise ProtocolError(f"{SCHEMAS[cls]}: {e}") from None
+
+
+def encode(message) -> bytes:
+    """JSON bytes of `message`; ProtocolError if a receiver would reject them (NaN, range, size)."""
+    payload = _ENCODER.encode(message)
+    decode(payload, type(message))
+    return payload
+
+
+def schema_name(cls: type) -> str:
+    return SCHEMAS[cls]
+
+
+def json_schema(cls: type) -> bytes:
+    """The JSON Schema of `cls`, for MCAP schema records (encoding "jsonschema")."""
+    return json.dumps(msgspec.json.schema(cls)).encode()

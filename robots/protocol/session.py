@@ -1,0 +1,98 @@
+"""Zenoh sessions that stay where they are told: no multicast or gossip scouting, explicit endpoints.
+
+Zenoh's defaults scout by UDP multicast and listen on every interface. Here a session listens
+and connects exactly where its role and the flags say: by default the service (and a router)
+listen on tcp/127.0.0.1:7447 and drivers and clients connect there. `--zenoh-config FILE` is
+taken as the user wrote it (they may want scouting); `--listen` / `--connect` override its
+endpoints. Every command that opens a session adds these flags with `add_arguments`.
+"""
+
+import argparse
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from robots.errors import ProtocolError
+from robots.protocol.messages import encode, schema_name
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+LISTENER, CONNECTOR = "listener", "connector"
+_DEFAULTS = {
+    "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+    # A peer that restarts is found again in ~0.3 s instead of ~2 s (shared/facts.md).
+    "connect": {"timeout_ms": -1,
+                "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}},
+    # A hung peer is declared gone after 1 s instead of 10 s: liveliness then stops its robot.
+    "transport": {"link": {"tx": {"lease": 1000}}},
+}
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    mode: str = "peer"
+    listen: tuple = ()
+    connect: tuple = ()
+    config_file: str | None = None
+
+    @classmethod
+    def for_role(cls, role: str, mode: str = "peer") -> "ZenohSettings":
+        if role == LISTENER:
+            return cls(mode, listen=(DEFAULT_ENDPOINT,))
+        return cls(mode, connect=(DEFAULT_ENDPOINT,))
+
+
+def build_config(settings: ZenohSettings) -> zenoh.Config:
+    if settings.config_file:
+        path = Path(settings.config_file)
+        try:
+            config = zenoh.Config.from_file(str(path))
+        except Exception as e:  # zenoh raises ZError for both missing and malformed files
+            raise ProtocolError(f"--zenoh-config {path}: {e}") from None
+    else:
+        config = zenoh.Config()
+        for key, value in _DEFAULTS.items():
+            config.insert_json5(key, json.dumps(value))
+        config.insert_json5("mode", json.dumps(settings.mode))
+    if settings.listen or not settings.config_file:
+        config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    if settings.connect or not settings.config_file:
+        config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    return config
+
+
+def open_session(settings: ZenohSettings) -> zenoh.Session:
+    """An open session; use it as a context manager so it is closed on every path."""
+    try:
+        return zenoh.open(build_config(settings))
+    except zenoh.ZError as e:
+        raise ProtocolError(f"cannot open a Zenoh session ({settings}): {e}") from None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                       help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    group.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                       help="endpoint to connect to (repeatable)")
+    group.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file")
+
+
+def settings_from_args(args: argparse.Namespace, role: str, mode: str = "peer") -> ZenohSettings:
+    """The flags' settings; with none given, the role's loopback default."""
+    if not (args.listen or args.connect or args.zenoh_config):
+        return ZenohSettings.for_role(role, mode)
+    return ZenohSettings(mode, tuple(args.listen), tuple(args.connect), args.zenoh_config)
+
+
+def json_encoding(cls: type) -> zenoh.Encoding:
+    return zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(cls))
+
+
+def put(session_or_publisher, key_or_message, message=None) -> None:
+    """`put(publisher, msg)` or `put(session, key, msg)`: encoded, validated, schema named."""
+    if message is None:
+        session_or_publisher.put(encode(key_or_message), encoding=json_encoding(type(key_or_message)))
+    else:
+        session_or_publisher.put(key_or_message, encode(message), encoding=json_encoding(type(message)))
