@@ -15,6 +15,10 @@
     cascade/v1/<robot>/goals/<id>/cancel        queryable
     cascade/v1/<robot>/goals/<id>/status        service -> GoalStatus
     cascade/v1/<robot>/log                      service -> foxglove.Log (decisions, aborts)
+    cascade/v1/<robot>/sim/task                 simulated drivers only: queryable, the task's
+                                                success predicate on the physics state (TaskReport)
+    cascade/v1/<robot>/executor/trace           in session logs only: every executor decision
+    cascade/v1/<robot>/executor/config          in session logs only: a goal's skill and settings
 
 `cascade/v1/replay/...` is the same tree republished from a log: `replay` is not a robot id,
 so nothing can take replayed traffic for live data. No key has an `@` chunk, so
@@ -43,8 +47,12 @@ SERVICE_ALIVE = "service/alive"
 SERVICE_STATUS = "service/status"
 SKILLS_LIST = "skills/list"
 LOG = "log"
+EXECUTOR_TRACE = "executor/trace"
+EXECUTOR_CONFIG = "executor/config"
+SIM_TASK = "sim/task"
 _FIXED = {STATE, CMD_JOINT_VELOCITY, CMD_GRIPPER, DRIVER_INFO, DRIVER_MODE, DRIVER_STATUS,
-          DRIVER_FAULT, DRIVER_ALIVE, SERVICE_ALIVE, SERVICE_STATUS, SKILLS_LIST, LOG}
+          DRIVER_FAULT, DRIVER_ALIVE, SERVICE_ALIVE, SERVICE_STATUS, SKILLS_LIST, LOG, EXECUTOR_TRACE,
+          EXECUTOR_CONFIG, SIM_TASK}
 
 
 def check_id(value: str, what: str) -> str:
@@ -78,6 +86,24 @@ def goal_cancel(robot: str, goal: str) -> str:
 
 def goal_status(robot: str, goal: str) -> str:
     return f"{PREFIX}/{check_robot(robot)}/goals/{check_id(goal, 'goal id')}/status"
+
+
+def invoke_pattern(robot: str) -> str:
+    """What the service declares to answer invocations of any skill on `robot`."""
+    return f"{PREFIX}/{check_robot(robot)}/skills/*/invoke"
+
+
+def cancel_pattern(robot: str) -> str:
+    return f"{PREFIX}/{check_robot(robot)}/goals/*/cancel"
+
+
+def goal_status_pattern(robot: str) -> str:
+    return f"{PREFIX}/{check_robot(robot)}/goals/*/status"
+
+
+def cancel_any_robot(goal: str) -> str:
+    """`cascade cancel GOAL` does not know the robot: only the goal's owner answers."""
+    return f"{PREFIX}/*/goals/{check_id(goal, 'goal id')}/cancel"
 
 
 def robot_tree(robot: str) -> str:

@@ -144,7 +144,8 @@ class InvokeRequest(_Message):
 
 
 class ErrorReply(_Message):
-    code: Literal["NOT_FOUND", "INVALID_STATE", "DRIVER_UNAVAILABLE", "INVALID_ARGUMENT"]
+    code: Literal["NOT_FOUND", "INVALID_STATE", "DRIVER_UNAVAILABLE", "INVALID_ARGUMENT",
+                  "ARTIFACT_CORRUPT"]
     message: _Text
 
 
@@ -209,6 +210,29 @@ class ExecutorTrace(_Message):
     gripper: float
 
 
+class GoalConfig(_Message):
+    """service -> log only: what a goal ran with, so `cascade replay --rerun` can run it again."""
+
+    timestamp: Time
+    seq: _Seq
+    robot: _Name
+    goal_id: _Name
+    skill: _Name
+    version: _Seq
+    executor: dict                  # the ExecutorConfig, as msgspec.to_builtins wrote it
+
+
+class TaskReport(_Message):
+    """A simulated driver's answer on `sim/task`: ground truth, for scoring, never for control."""
+
+    timestamp: Time
+    seq: _Seq
+    robot: _Name
+    task: _Name
+    success: bool
+    detail: _Text = ""
+
+
 class Log(_Message):
     """foxglove.Log; level 1 debug, 2 info, 3 warning, 4 error, 5 fatal."""
 
@@ -228,6 +252,7 @@ SCHEMAS: dict[type, str] = {
     ErrorReply: "cascade.ErrorReply", GoalAccepted: "cascade.GoalAccepted",
     GoalStatus: "cascade.GoalStatus", SkillList: "cascade.SkillList",
     ServiceStatus: "cascade.ServiceStatus", ExecutorTrace: "cascade.ExecutorTrace",
+    GoalConfig: "cascade.GoalConfig", TaskReport: "cascade.TaskReport",
     PoseInFrame: "foxglove.PoseInFrame", Log: "foxglove.Log",
 }
 BY_SCHEMA = {name: cls for cls, name in SCHEMAS.items()}

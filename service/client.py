@@ -1,0 +1,137 @@
+"""The Python client for users' own programs.
+
+    from service import Client
+
+    with Client() as client:                       # connects to tcp/127.0.0.1:7447
+        print(client.skills("panda0"))
+        goal = client.invoke("pick", robot="panda0")
+        final = client.wait(goal, on_status=print)  # GoalStatus: succeeded / aborted / canceled
+        # client.cancel(goal) from another thread stops it
+
+Refusals raise `ServiceError` with the service's code (NOT_FOUND, INVALID_STATE,
+DRIVER_UNAVAILABLE, INVALID_ARGUMENT, ARTIFACT_CORRUPT); no answer at all raises
+`ServiceError("UNAVAILABLE")`.
+"""
+
+import queue
+from dataclasses import dataclass
+
+from zenoh import SampleKind
+
+from robots.errors import ProtocolError
+from robots.protocol import keys
+from robots.protocol import messages as m
+from robots.protocol.session import ZenohSettings, json_encoding, open_session
+
+TERMINAL = ("succeeded", "aborted", "canceled")
+
+
+class ServiceError(Exception):
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code, self.message = code, message
+
+
+@dataclass(frozen=True)
+class GoalHandle:
+    robot: str
+    goal_id: str
+    skill: str
+    version: int
+
+
+class Client:
+    def __init__(self, settings: ZenohSettings | None = None, timeout: float = 5.0):
+        self.timeout = timeout
+        self.session = open_session(settings or ZenohSettings.for_role("connector"))
+        self._watched: dict[str, tuple] = {}
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for subscribers, _ in self._watched.values():
+            for subscriber in subscribers:
+                subscriber.undeclare()
+        self.session.close()
+
+    def _get(self, key: str, cls: type, payload=None, first_only: bool = True):
+        """The replies to one query, decoded as `cls`; ServiceError for an error reply."""
+        options = {"payload": m.encode(payload), "encoding": json_encoding(type(payload))} if payload else {}
+        found = []
+        for reply in self.session.get(key, timeout=self.timeout, **options):
+            if reply.ok is None:
+                error = m.decode(reply.err.payload.to_bytes(), m.ErrorReply)
+                raise ServiceError(error.code, error.message)
+            found.append(m.decode(reply.ok.payload.to_bytes(), cls))
+            if first_only:
+                break
+        return found
+
+    def skills(self, robot: str) -> list[m.SkillInfo]:
+        found = self._get(keys.robot_key(robot, keys.SKILLS_LIST), m.SkillList)
+        if not found:
+            raise ServiceError("UNAVAILABLE", f"no service answers for {robot}")
+        return found[0].skills
+
+    def status(self) -> list[m.ServiceStatus]:
+        """What every robot of every reachable service is doing."""
+        return sorted(self._get(keys.all_robots(keys.SERVICE_STATUS), m.ServiceStatus, first_only=False),
+                      key=lambda s: s.robot)
+
+    def invoke(self, skill: str, robot: str, version: int = 0) -> GoalHandle:
+        # Subscribe first: a short goal may end before invoke() returns.
+        inbox: queue.Queue = queue.Queue()
+        subscribers = (
+            self.session.declare_subscriber(keys.goal_status_pattern(robot), inbox.put),
+            # The service going away ends every wait on its goals (None in the inbox).
+            self.session.liveliness().declare_subscriber(
+                keys.robot_key(robot, keys.SERVICE_ALIVE),
+                lambda s: inbox.put(None) if s.kind == SampleKind.DELETE else None),
+        )
+        try:
+            found = self._get(keys.invoke(robot, skill), m.GoalAccepted, m.InvokeRequest(version=version))
+            if not found:
+                raise ServiceError("UNAVAILABLE", f"no service answers for {robot}")
+        except BaseException:
+            for subscriber in subscribers:
+                subscriber.undeclare()
+            raise
+        handle = GoalHandle(robot, found[0].goal_id, found[0].skill, found[0].version)
+        self._watched[handle.goal_id] = (subscribers, inbox)
+        return handle
+
+    def cancel(self, goal: GoalHandle | str) -> None:
+        key = keys.goal_cancel(goal.robot, goal.goal_id) if isinstance(goal, GoalHandle) \
+            else keys.cancel_any_robot(goal)
+        if not self._get(key, m.GoalAccepted):
+            raise ServiceError("NOT_FOUND", f"no running goal {getattr(goal, 'goal_id', goal)}")
+
+    def wait(self, goal: GoalHandle, timeout: float | None = None, on_status=None) -> m.GoalStatus:
+        """Block until the goal ends; `on_status(GoalStatus)` sees every update on the way."""
+        subscribers, inbox = self._watched[goal.goal_id]
+        try:
+            while True:
+                try:
+                    sample = inbox.get(timeout=timeout)
+                except queue.Empty:
+                    raise ServiceError("TIMEOUT", f"goal {goal.goal_id} did not end within {timeout} s") from None
+                if sample is None:
+                    raise ServiceError("UNAVAILABLE", f"the service of {goal.robot} went away")
+                try:
+                    status = m.decode(sample.payload.to_bytes(), m.GoalStatus)
+                except ProtocolError:
+                    continue
+                if status.goal_id != goal.goal_id:
+                    continue
+                if on_status is not None:
+                    on_status(status)
+                if status.state in TERMINAL:
+                    return status
+        finally:
+            for subscriber in subscribers:
+                subscriber.undeclare()
+            del self._watched[goal.goal_id]

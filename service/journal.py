@@ -1,0 +1,96 @@
+"""Where a service's traffic is recorded: one MCAP file per goal, or one per service run.
+
+Everything on `cascade/v1/<robot>/**` is recorded as it arrives (the service's own commands
+and goal status included: a session receives its own publications), with the schema named by
+the sample's encoding, plus the executor's decisions (ExecutorTrace), which are logged but
+never published. A per-goal file stays open for a short grace period after the goal ends, so
+that the final status and the last commands, which arrive through the subscriber, are in it.
+"""
+
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+from robots.protocol import keys
+from service.config import LogPolicy
+from service.recorder import Recorder, service_run_path, session_path
+
+GRACE_S = 0.3
+
+
+def schema_of(sample) -> str:
+    """`application/json;cascade.RobotState` -> `cascade.RobotState`."""
+    _, _, schema = str(sample.encoding).partition(";")
+    return schema or "unknown"
+
+
+class Journal:
+    def __init__(self, session, robots: list[str], policy: LogPolicy, service_name: str = "service"):
+        self.policy, self.dir = policy, Path(policy.dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._current: dict[str, Recorder] = {}
+        self._closing: list[tuple[float, Recorder]] = []
+        self._run = None
+        self.paths: dict[str, Path] = {}          # goal id -> its log file
+        if policy.per == "run":
+            self._run = Recorder(service_run_path(self.dir, service_name, datetime.now()),
+                                 metadata={"service": service_name, "robots": ",".join(robots)})
+        self._subscribers = [session.declare_subscriber(keys.robot_tree(r), self._on_sample) for r in robots]
+
+    def _recorder(self, robot: str) -> Recorder | None:
+        return self._run if self._run is not None else self._current.get(robot)
+
+    def _on_sample(self, sample) -> None:
+        key = str(sample.key_expr)
+        robot = key.split("/", 3)[2]
+        with self._lock:
+            recorder = self._recorder(robot)
+            if recorder is not None:
+                recorder.write(key, schema_of(sample), sample.payload.to_bytes(), time.time_ns())
+
+    def goal_started(self, robot: str, goal, config) -> None:
+        """Open the goal's file (per-goal policy) and record what it runs with (`config`)."""
+        with self._lock:
+            if self._run is None:
+                path = session_path(self.dir, robot, goal.skill, goal.id, datetime.now())
+                self._current[robot] = Recorder(path, metadata={"robot": robot, "skill": goal.skill,
+                                                                "version": str(goal.version), "goal_id": goal.id})
+            recorder = self._recorder(robot)
+            self.paths[goal.id] = recorder.path
+            recorder.write_message(keys.robot_key(robot, keys.EXECUTOR_CONFIG), config, time.time_ns())
+
+    def trace(self, robot: str, message) -> None:
+        with self._lock:
+            recorder = self._recorder(robot)
+            if recorder is not None:
+                recorder.write_message(keys.robot_key(robot, keys.EXECUTOR_TRACE), message, time.time_ns())
+
+    def goal_ended(self, robot: str, goal) -> None:
+        with self._lock:
+            recorder = self._current.get(robot)
+            if self._run is None and recorder is not None:
+                self._closing.append((time.monotonic() + GRACE_S, recorder))
+
+    def tick(self, now: float) -> None:
+        """Close the per-goal files whose grace period is over."""
+        with self._lock:
+            due = [r for at, r in self._closing if at <= now]
+            self._closing = [(at, r) for at, r in self._closing if at > now]
+            for robot, recorder in list(self._current.items()):
+                if recorder in due:
+                    del self._current[robot]
+        for recorder in due:
+            recorder.close()
+
+    def close(self) -> None:
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        with self._lock:
+            open_now = {id(r): r for r in [*self._current.values(), *(r for _, r in self._closing)]}
+            if self._run is not None:
+                open_now[id(self._run)] = self._run
+            self._current, self._closing = {}, []
+        for recorder in open_now.values():
+            recorder.close()

@@ -1,0 +1,100 @@
+"""`cascade replay FILE --rerun`: a goal's recorded observations through its skill's executor, offline.
+
+The log holds, per goal, what it ran with (executor/config: skill, version, ExecutorConfig),
+every state the driver sent and every decision the executor took on one (executor/trace,
+naming the state's seq). Feeding the same states to a fresh executor must give the same
+commands bit for bit — the executor is a pure function of its observations — so the first
+step that differs points at the bug (or at a skill version that changed under the log).
+"""
+
+from dataclasses import dataclass
+
+import msgspec
+import numpy as np
+
+from robots.errors import ProtocolError
+from robots.kinematics import ArmModel
+from robots.protocol import keys
+from robots.protocol import messages as m
+from service.catalog import Catalog
+from service.executor import Executor, ExecutorConfig
+from service.logfile import read_messages
+from service.robot import observation
+from skills.errors import InvalidArgument
+
+
+@dataclass(frozen=True)
+class Divergence:
+    step: int
+    t: float
+    state_seq: int
+    logged: dict          # segment, phase, gripper, qdot as recorded
+    rerun: dict           # the same, as the executor computes them now
+
+
+@dataclass(frozen=True)
+class RerunReport:
+    goal_id: str
+    skill: str
+    version: int
+    steps: int            # decisions compared
+    divergence: Divergence | None
+
+    @property
+    def matches(self) -> bool:
+        return self.divergence is None
+
+
+def _decisions(path, goal_id: str | None):
+    config, states, traces = None, {}, []
+    for record in read_messages(path):
+        try:
+            key = keys.parse(record.topic)
+        except ProtocolError:
+            continue
+        if key.topic == keys.EXECUTOR_CONFIG and config is None:
+            candidate = m.decode(record.data, m.GoalConfig)
+            if goal_id in (None, candidate.goal_id):
+                config = candidate
+        elif key.topic == keys.STATE:
+            state = m.decode(record.data, m.RobotState)
+            states[(key.robot, state.seq)] = state
+        elif key.topic == keys.EXECUTOR_TRACE:
+            traces.append(m.decode(record.data, m.ExecutorTrace))
+    if config is None:
+        raise InvalidArgument(f"{path}: no goal {goal_id or ''} recorded in this log".replace("  ", " "))
+    return config, states, [t for t in traces if t.goal_id == config.goal_id]
+
+
+def _decision(segment, phase, gripper, qdot) -> dict:
+    return {"segment": segment, "phase": phase, "gripper": gripper, "qdot": list(qdot)}
+
+
+def rerun(path, store, goal_id: str | None = None) -> RerunReport:
+    config, states, traces = _decisions(path, goal_id)
+    cascade = Catalog(store).load(config.skill, config.version)
+    executor = Executor(cascade, ArmModel(), msgspec.convert(config.executor, ExecutorConfig))
+    for n, trace in enumerate(traces):
+        logged = _decision(trace.segment, trace.phase, trace.gripper, trace.qdot)
+        state = states.get((config.robot, trace.state_seq))
+        if state is None:
+            return RerunReport(config.goal_id, config.skill, config.version, n,
+                               Divergence(n, trace.t, trace.state_seq, logged, {"missing": "state not in the log"}))
+        command = executor.step(observation(state))
+        now = _decision(command.segment, command.phase, command.gripper, command.qdot.tolist())
+        if now != logged:
+            return RerunReport(config.goal_id, config.skill, config.version, n + 1,
+                               Divergence(n, state.t, state.seq, logged, now))
+    return RerunReport(config.goal_id, config.skill, config.version, len(traces), None)
+
+
+def describe(report: RerunReport) -> str:
+    head = f"goal {report.goal_id}: {report.skill} v{report.version}, {report.steps} decisions compared"
+    if report.matches:
+        return f"{head}: every command matches the log"
+    d = report.divergence
+    lines = [f"{head}: first divergence at decision {d.step} (t = {d.t:.3f} s, state seq {d.state_seq})"]
+    for name, decision in (("logged", d.logged), ("rerun", d.rerun)):
+        shown = {k: (np.round(v, 6).tolist() if k == "qdot" else v) for k, v in decision.items()}
+        lines.append(f"  {name:6s} {shown}")
+    return "\n".join(lines)

@@ -1,0 +1,276 @@
+"""One robot in the service: its goal, the executor on every state message, commands out.
+
+Zenoh calls `on_state`, the invoke/cancel/list/status queryables and the liveliness callback
+from its own threads; one lock per robot serialises them, and none of them blocks. On each
+state during a goal the loop calls the same `Executor.step` as `cascade eval` and publishes
+the command (joint velocities with a time-to-live, answering that state's seq, and the gripper
+whenever it changes). The goal ends succeeded when the executor is done with the last subgoal,
+aborted when a segment overruns, the driver goes away or stops talking, canceled on request.
+"""
+
+import math
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+
+import msgspec
+import numpy as np
+
+from robots.errors import KinematicsError, ProtocolError
+from robots.ik import IKConfig
+from robots.protocol import keys
+from robots.protocol import messages as m
+from robots.protocol.session import json_encoding, put
+from service.config import ServiceConfig
+from service.executor import DONE, Executor, ExecutorConfig, Observation
+from skills.errors import ArtifactCorrupt, NotFound, SkillError
+
+TERMINAL = ("succeeded", "aborted", "canceled")
+STATUS_EVERY_S = 0.5          # robot time between "running" updates within a segment
+DEFAULT_PERIOD_S = 0.05
+
+
+class Refused(Exception):
+    """An invocation the robot cannot take; `code` is an ErrorReply code."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass
+class Goal:
+    id: str
+    skill: str
+    version: int
+    executor: Executor
+    segments: int
+    state: str = "accepted"
+    segment: int = 0
+    phase: str = ""
+    segment_started_t: float | None = None
+    last_status_t: float = -math.inf
+    gripper: float | None = None
+    progress: float = 0.0
+    reason: str = ""
+
+
+def observation(state: m.RobotState) -> Observation:
+    p, o = state.ee_pose.pose.position, state.ee_pose.pose.orientation
+    return Observation(state.t, np.array(state.joints.position), np.array(state.joints.velocity),
+                       np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]), state.gripper_width)
+
+
+class RobotLoop:
+    def __init__(self, robot: str, session, catalog, config: ServiceConfig, model, journal):
+        self.robot, self.session, self.catalog, self.model = robot, session, catalog, model
+        self.config, self.journal = config, journal
+        self.goal: Goal | None = None
+        self.driver_alive = False
+        self.driver_mode = "unknown"
+        self.last_state_wall: float | None = None
+        self.last_t: float | None = None
+        self.period = DEFAULT_PERIOD_S
+        self.rejected = 0
+        self._seq = 0
+        self._lock = threading.RLock()
+        key = lambda topic: keys.robot_key(robot, topic)  # noqa: E731
+        self._velocity = session.declare_publisher(key(keys.CMD_JOINT_VELOCITY), express=True)
+        self._gripper = session.declare_publisher(key(keys.CMD_GRIPPER), express=True)
+        self._declared = [
+            self._velocity, self._gripper,
+            session.declare_subscriber(key(keys.STATE), self.on_state),
+            session.liveliness().declare_subscriber(key(keys.DRIVER_ALIVE), self.on_driver_alive,
+                                                    history=True),
+            session.declare_queryable(keys.invoke_pattern(robot), self.on_invoke),
+            session.declare_queryable(keys.cancel_pattern(robot), self.on_cancel),
+            session.declare_queryable(key(keys.SKILLS_LIST), self.on_list),
+            session.declare_queryable(key(keys.SERVICE_STATUS), self.on_status),
+            session.liveliness().declare_token(key(keys.SERVICE_ALIVE)),
+        ]
+
+    def close(self) -> None:
+        with self._lock:
+            if self.goal is not None:
+                self._end("aborted", "the service is shutting down")
+        for entity in reversed(self._declared):
+            entity.undeclare()
+
+    # -- inputs -------------------------------------------------------------------------------
+
+    def on_state(self, sample) -> None:
+        try:
+            state = m.decode(sample.payload.to_bytes(), m.RobotState)
+        except ProtocolError as e:
+            self.rejected += 1
+            self._log(3, f"rejected a state message: {e}")
+            return
+        with self._lock:
+            self.driver_mode, self.last_state_wall = state.mode, time.monotonic()
+            if self.last_t is not None and state.t > self.last_t:
+                self.period = state.t - self.last_t
+            self.last_t = state.t
+            if self.goal is not None:
+                self._step(self.goal, state)
+
+    def on_driver_alive(self, sample) -> None:
+        alive = sample.kind != sample.kind.DELETE
+        with self._lock:
+            self.driver_alive = alive
+            if not alive and self.goal is not None:
+                self._end("aborted", "DRIVER_UNAVAILABLE: the driver's liveliness token is gone")
+
+    def watchdog(self, now: float) -> None:
+        """Called by the service a few times a second: silence from the driver aborts the goal."""
+        with self._lock:
+            if self.goal is None or self.last_state_wall is None:
+                return
+            silent = now - self.last_state_wall
+            if silent > self.config.limits.state_timeout_s:
+                self._end("aborted", f"DRIVER_UNAVAILABLE: no state from the driver for {silent:.2f} s")
+
+    # -- queryables ---------------------------------------------------------------------------
+
+    def on_invoke(self, query) -> None:
+        try:
+            skill = keys.parse(str(query.key_expr)).name
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            request = m.decode(payload, m.InvokeRequest) if payload.strip() else m.InvokeRequest()
+            accepted = self.invoke(skill, request.version)
+        except ProtocolError as e:
+            return _reply_error(query, "INVALID_ARGUMENT", str(e))
+        except Refused as e:
+            return _reply_error(query, e.code, str(e))
+        _reply(query, accepted)
+
+    def invoke(self, skill: str, version: int = 0) -> m.GoalAccepted:
+        try:
+            cascade = self.catalog.load(skill, version)
+        except NotFound as e:
+            raise Refused("NOT_FOUND", str(e)) from None
+        except ArtifactCorrupt as e:
+            raise Refused("ARTIFACT_CORRUPT", str(e)) from None
+        except SkillError as e:
+            raise Refused("INVALID_ARGUMENT", str(e)) from None
+        with self._lock:
+            if self.goal is not None:
+                raise Refused("INVALID_STATE", f"{self.robot} is busy with goal {self.goal.id} ({self.goal.skill})")
+            if not self.driver_alive:
+                raise Refused("DRIVER_UNAVAILABLE", f"no driver for {self.robot} is alive")
+            if self.driver_mode != "active":
+                raise Refused("INVALID_STATE", f"the driver of {self.robot} is {self.driver_mode}, not active")
+            executor_config = ExecutorConfig(max_speed=self.config.limits.max_speed,
+                                             ik=IKConfig(dt=self.period))
+            try:
+                executor = Executor(cascade, self.model, executor_config)
+            except SkillError as e:
+                raise Refused("INVALID_ARGUMENT", str(e)) from None
+            goal = Goal(uuid.uuid4().hex[:12], skill, cascade.version or 0, executor, len(cascade.segments))
+            self.goal = goal
+            self.journal.goal_started(self.robot, goal, m.GoalConfig(
+                timestamp=m.now(), seq=self._next_seq(), robot=self.robot, goal_id=goal.id, skill=skill,
+                version=goal.version, executor=msgspec.to_builtins(executor_config)))
+            self._publish_status(goal)
+            return m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version)
+
+    def on_cancel(self, query) -> None:
+        try:
+            goal_id = keys.parse(str(query.key_expr)).name
+        except ProtocolError as e:
+            return _reply_error(query, "INVALID_ARGUMENT", str(e))
+        with self._lock:
+            if self.goal is None or self.goal.id != goal_id:
+                return   # not ours: the goal's robot answers (cancel goes to every robot)
+            goal = self.goal
+            self._end("canceled", "canceled on request")
+        _reply(query, m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version))
+
+    def on_list(self, query) -> None:
+        _reply(query, m.SkillList(timestamp=m.now(), seq=self._next_seq(), skills=self.catalog.list()))
+
+    def on_status(self, query) -> None:
+        with self._lock:
+            goal = self.goal
+            status = m.ServiceStatus(timestamp=m.now(), seq=self._next_seq(), robot=self.robot,
+                                     driver_alive=self.driver_alive, driver_mode=self.driver_mode,
+                                     goal_id=goal.id if goal else "", skill=goal.skill if goal else "",
+                                     state=goal.state if goal else "idle")
+        _reply(query, status)
+
+    # -- the goal -----------------------------------------------------------------------------
+
+    def _step(self, goal: Goal, state: m.RobotState) -> None:
+        try:
+            command = goal.executor.step(observation(state))
+        except (SkillError, KinematicsError) as e:
+            self._end("aborted", f"executor refused the observation: {e}", state.seq)
+            return
+        if goal.segment_started_t is None or command.segment != goal.segment:
+            goal.segment, goal.segment_started_t = command.segment, state.t
+            goal.last_status_t = -math.inf
+        if command.gripper != goal.gripper:
+            goal.gripper = command.gripper
+            put(self._gripper, m.GripperCommand(timestamp=m.now(), seq=self._next_seq(), command=command.gripper))
+        put(self._velocity, m.JointVelocityCommand(
+            timestamp=m.now(), seq=self._next_seq(), velocity=command.qdot.tolist(),
+            ttl_s=self.config.limits.command_ttl_s, state_seq=state.seq))
+        self.journal.trace(self.robot, m.ExecutorTrace(
+            timestamp=m.now(), seq=self._next_seq(), goal_id=goal.id, state_seq=state.seq, t=state.t,
+            segment=command.segment, phase=command.phase, estimate=command.estimate.tolist(),
+            ee_velocity=command.ee_velocity.tolist(), qdot=command.qdot.tolist(), gripper=command.gripper))
+        goal.state, goal.progress = "running", _progress(goal.executor)
+        if command.phase != goal.phase or state.t - goal.last_status_t >= STATUS_EVERY_S:
+            goal.phase, goal.last_status_t = command.phase, state.t
+            self._publish_status(goal)
+        if command.phase == DONE:
+            self._end("succeeded", "", state.seq)
+        elif state.t - goal.segment_started_t > self.config.limits.max_segment_s:
+            self._end("aborted", f"segment {goal.segment + 1} of {goal.segments} did not reach its subgoal "
+                                 f"within {self.config.limits.max_segment_s:g} s", state.seq)
+
+    def _end(self, outcome: str, reason: str, state_seq: int = -1) -> None:
+        """Stop the arm (a zero command, answering the last state in lockstep) and finish the goal."""
+        goal, self.goal = self.goal, None
+        put(self._velocity, m.JointVelocityCommand(timestamp=m.now(), seq=self._next_seq(), velocity=[0.0] * 7,
+                                                   ttl_s=self.config.limits.command_ttl_s, state_seq=state_seq))
+        goal.state, goal.reason = outcome, reason
+        if outcome == "succeeded":
+            goal.progress = 1.0
+        self._publish_status(goal)
+        if reason:
+            self._log(4 if outcome == "aborted" else 2, f"goal {goal.id} {outcome}: {reason}")
+        self.journal.goal_ended(self.robot, goal)
+
+    def _publish_status(self, goal: Goal) -> None:
+        put(self.session, keys.goal_status(self.robot, goal.id), m.GoalStatus(
+            timestamp=m.now(), seq=self._next_seq(), robot=self.robot, goal_id=goal.id, skill=goal.skill,
+            version=goal.version, state=goal.state, segment=goal.segment, segments=goal.segments,
+            phase=goal.phase, progress=goal.progress, reason=goal.reason))
+
+    def _log(self, level: int, text: str) -> None:
+        put(self.session, keys.robot_key(self.robot, keys.LOG),
+            m.Log(timestamp=m.now(), level=level, message=text[:4096], name=f"service/{self.robot}"))
+
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+
+def _progress(executor: Executor) -> float:
+    """Share of the current segment's start distance covered, on the executor's own estimate."""
+    state, plan = executor.state, executor.plan
+    if state.estimate is None or state.start_distance <= 0:
+        return 0.0
+    segment = plan.cascade.segments[min(state.segment, len(plan.cascade.segments) - 1)]
+    left = float(np.linalg.norm(state.estimate.position - segment.subgoal)) / state.start_distance
+    return float(min(max(1.0 - left, 0.0), 1.0))
+
+
+def _reply(query, message) -> None:
+    query.reply(query.key_expr, m.encode(message), encoding=json_encoding(type(message)))
+
+
+def _reply_error(query, code: str, message: str) -> None:
+    query.reply_err(m.encode(m.ErrorReply(code=code, message=message[:4096])),
+                    encoding=json_encoding(m.ErrorReply))

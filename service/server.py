@@ -1,0 +1,56 @@
+"""The long-running service: one Zenoh session, a skill catalog, a loop per robot, a journal.
+
+    with Service(config) as service:
+        service.run(stop)          # until the threading.Event `stop` is set
+
+A small housekeeping thread (every 0.1 s) runs each robot's watchdog (silence from a driver
+aborts its goal) and closes finished per-goal log files.
+"""
+
+import threading
+import time
+
+from robots.kinematics import ArmModel
+from robots.protocol.session import open_session
+from service.catalog import Catalog
+from service.config import ServiceConfig
+from service.journal import Journal
+from service.robot import RobotLoop
+
+HOUSEKEEPING_S = 0.1
+
+
+class Service:
+    def __init__(self, config: ServiceConfig, name: str = "service"):
+        self.config = config
+        self.session = open_session(config.zenoh.settings())
+        try:
+            self.catalog = Catalog(config.store)
+            self.journal = Journal(self.session, config.robots, config.log, name)
+            # One model per robot: its pin.Data is scratch space, and robots step in parallel.
+            self.robots = {robot: RobotLoop(robot, self.session, self.catalog, config, ArmModel(), self.journal)
+                           for robot in config.robots}
+        except BaseException:
+            self.session.close()
+            raise
+
+    def __enter__(self) -> "Service":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.wait(HOUSEKEEPING_S):
+            self.housekeeping(time.monotonic())
+
+    def housekeeping(self, now: float) -> None:
+        for robot in self.robots.values():
+            robot.watchdog(now)
+        self.journal.tick(now)
+
+    def close(self) -> None:
+        for robot in self.robots.values():
+            robot.close()
+        self.journal.close()
+        self.session.close()

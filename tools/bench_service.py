@@ -1,0 +1,116 @@
+"""Service benchmarks across real processes: `cascade serve` as a child, this process as the drivers.
+
+round trip  one robot, states at 1 kHz for 60 s: time from publishing state seq n to receiving
+            the service's JointVelocityCommand answering n (executor step, publish, logging and
+            two Zenoh hops included). Goal: p99 <= 1 ms.
+robots      8 robots on one service, 100 Hz each: the same round trip per robot. Goal: p99 <= 2 ms.
+
+The emulated drivers hold the arm still at the rest posture, so the goal runs for the whole
+measurement (segment timeout raised in the service's config); every state still goes through the
+full executor step and per-goal MCAP logging.
+"""
+
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from robots.kinematics import ArmModel
+from robots.protocol import keys
+from robots.protocol import messages as m
+from robots.protocol.session import ZenohSettings, open_session, put
+from service.client import Client
+from skills import TrainConfig, learn, read_demo
+from skills.demo_io import example_demo_path
+from tools.processes import free_endpoint, spawn, wait_for
+
+
+def _resting_state(model: ArmModel, seq: int, t: float) -> m.RobotState:
+    pos, quat = model.fk(model.q_rest)
+    names = [f"panda_joint{i + 1}" for i in range(7)]
+    pose = m.Pose(m.Vector3(*pos.tolist()), m.Quaternion(*quat.tolist()))
+    return m.RobotState(timestamp=m.now(), seq=seq, t=t,
+                        joints=m.JointStates(names, model.q_rest.tolist(), [0.0] * 7),
+                        ee_pose=m.PoseInFrame(m.now(), "world", pose), gripper_width=0.08, mode="active")
+
+
+def round_trips(robots: int, rate_hz: float, seconds: float, warmup_s: float = 2.0) -> dict:
+    """Per-state round trip (µs) of `robots` emulated drivers at `rate_hz` each."""
+    ids = [f"bench{i}" for i in range(robots)]
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), tmp / "store", "bench")
+        config = {"robots": ids, "store": str(tmp / "store"), "log": {"dir": str(tmp / "logs")},
+                  "limits": {"max_segment_s": 1e6, "state_timeout_s": 5.0}}
+        (tmp / "service.yaml").write_text(yaml.safe_dump(config))
+        endpoint = free_endpoint()
+        with spawn("serve", "--config", str(tmp / "service.yaml"), "--listen", endpoint, log=tmp / "serve.log"), \
+                open_session(ZenohSettings(connect=(endpoint,))) as session, \
+                Client(ZenohSettings(connect=(endpoint,))) as client:
+            return _measure(session, client, ids, rate_hz, seconds, warmup_s)
+
+
+def _measure(session, client, ids, rate_hz, seconds, warmup_s) -> dict:
+    model = ArmModel()
+    sent = {r: {} for r in ids}
+    received = {r: {} for r in ids}
+    lock = threading.Lock()
+
+    def on_command(robot):
+        def handler(sample):
+            now = time.perf_counter_ns()
+            command = m.decode(sample.payload.to_bytes(), m.JointVelocityCommand)
+            with lock:
+                received[robot][command.state_seq] = now
+        return handler
+
+    entities = [session.liveliness().declare_token(keys.robot_key(r, keys.DRIVER_ALIVE)) for r in ids]
+    entities += [session.declare_subscriber(keys.robot_key(r, keys.CMD_JOINT_VELOCITY), on_command(r)) for r in ids]
+    publishers = {r: session.declare_publisher(keys.robot_key(r, keys.STATE), express=True) for r in ids}
+    states = {r: _resting_state(model, 0, 0.0) for r in ids}
+
+    def publish_all(seq: int, t: float) -> None:
+        for r in ids:
+            state = states[r]
+            state.seq, state.t = seq, t
+            with lock:
+                sent[r][seq] = time.perf_counter_ns()
+            put(publishers[r], state)
+
+    def ready() -> bool:
+        publish_all(0, 0.0)        # the service learns the drivers' mode from their states
+        return sum(s.driver_alive and s.driver_mode == "active" for s in client.status()) == len(ids)
+
+    wait_for(ready, 60, 0.1, "the service to see the emulated drivers")
+    for r in ids:
+        client.invoke("bench", r)
+    period = 1.0 / rate_hz
+    total = int((seconds + warmup_s) * rate_hz)
+    first_measured = int(warmup_s * rate_hz)
+    start = time.perf_counter()
+    for n in range(1, total + 1):
+        publish_all(n, n * period)
+        delay = start + n * period - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+    time.sleep(0.2)
+    for entity in entities:
+        entity.undeclare()
+    latencies = [(received[r][n] - sent[r][n]) / 1e3 for r in ids for n in range(first_measured, total + 1)
+                 if n in received[r]]
+    expected = len(ids) * (total - first_measured + 1)
+    a = np.array(latencies)
+    return {"robots": len(ids), "rate_hz": rate_hz, "seconds": seconds, "states": expected,
+            "answered": len(a), "p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)),
+            "max_us": float(a.max())}
+
+
+def bench_round_trip(seconds: float = 60.0) -> dict:
+    return round_trips(1, 1000.0, seconds)
+
+
+def bench_robots(seconds: float = 30.0) -> dict:
+    return round_trips(8, 100.0, seconds)

@@ -1,0 +1,46 @@
+"""cascade serve --robot panda0 [--robot panda1 ...] --store DIR --log-dir DIR [--config service.yaml]
+
+The long-running service. Flags override the YAML file; `--print-config` prints the effective
+configuration and exits.
+"""
+
+import sys
+
+from robots.protocol.session import add_arguments as add_zenoh_arguments
+from service.config import from_mapping, load, merge
+from service.server import Service
+from tools.cli.lifecycle import stop_on_signals
+
+
+def add_arguments(p):
+    p.add_argument("--config", help="service YAML file (robots, store, log, limits, zenoh)")
+    p.add_argument("--robot", action="append", dest="robots", metavar="ID", help="robot id (repeatable)")
+    p.add_argument("--store", help="skill store directory (default store)")
+    p.add_argument("--log-dir", help="directory of the MCAP session logs (default logs)")
+    p.add_argument("--log-per", choices=("goal", "run"), help="one log file per goal (default) or per run")
+    p.add_argument("--max-speed", type=float, help="Cartesian speed cap in m/s (default 0.25)")
+    p.add_argument("--print-config", action="store_true", help="print the effective configuration and exit")
+    add_zenoh_arguments(p)
+
+
+def effective_config(args):
+    values = load(args.config) if args.config else {}
+    overrides = {"robots": args.robots, "store": args.store, "log.dir": args.log_dir, "log.per": args.log_per,
+                 "limits.max_speed": args.max_speed, "zenoh.config_file": args.zenoh_config,
+                 "zenoh.listen": args.listen or None, "zenoh.connect": args.connect or None}
+    if args.zenoh_config and not args.listen:
+        overrides["zenoh.listen"] = []     # the file's endpoints, not the default one
+    return from_mapping(merge(values, overrides), where=args.config or "command line")
+
+
+def run(args) -> int:
+    config = effective_config(args)
+    if args.print_config:
+        sys.stdout.write(config.to_yaml())
+        return 0
+    stop = stop_on_signals()
+    with Service(config) as service:
+        print(f"serving {', '.join(config.robots)} from {config.store} on "
+              f"{', '.join(config.zenoh.listen) or config.zenoh.config_file}; logs in {config.log.dir}", flush=True)
+        service.run(stop)
+    return 0
