@@ -176,7 +176,7 @@ class RobotLoop:
 
     def on_cancel(self, query) -> None:
         try:
-            goal_id = keys.parse(str(query.key_expr)).name
+            goal_id = keys.cancelled_goal(str(query.key_expr))
         except ProtocolError as e:
             return _reply_error(query, "INVALID_ARGUMENT", str(e))
         with self._lock:
@@ -184,7 +184,8 @@ class RobotLoop:
                 return   # not ours: the goal's robot answers (cancel goes to every robot)
             goal = self.goal
             self._end("canceled", "canceled on request")
-        _reply(query, m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version))
+        _reply(query, m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version),
+               keys.goal_cancel(self.robot, goal.id))
 
     def on_list(self, query) -> None:
         _reply(query, m.SkillList(timestamp=m.now(), seq=self._next_seq(), skills=self.catalog.list()))
@@ -196,7 +197,7 @@ class RobotLoop:
                                      driver_alive=self.driver_alive, driver_mode=self.driver_mode,
                                      goal_id=goal.id if goal else "", skill=goal.skill if goal else "",
                                      state=goal.state if goal else "idle")
-        _reply(query, status)
+        _reply(query, status, keys.robot_key(self.robot, keys.SERVICE_STATUS))
 
     # -- the goal -----------------------------------------------------------------------------
 
@@ -267,8 +268,10 @@ def _progress(executor: Executor) -> float:
     return float(min(max(1.0 - left, 0.0), 1.0))
 
 
-def _reply(query, message) -> None:
-    query.reply(query.key_expr, m.encode(message), encoding=json_encoding(type(message)))
+def _reply(query, message, key: str | None = None) -> None:
+    """Answer on the concrete `key` (default: the query's): a get on a wildcard consolidates
+    replies that share a key into one, so every robot must answer on its own."""
+    query.reply(key or query.key_expr, m.encode(message), encoding=json_encoding(type(message)))
 
 
 def _reply_error(query, code: str, message: str) -> None:

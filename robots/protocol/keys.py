@@ -106,6 +106,14 @@ def cancel_any_robot(goal: str) -> str:
     return f"{PREFIX}/*/goals/{check_id(goal, 'goal id')}/cancel"
 
 
+def cancelled_goal(key: str) -> str:
+    """The goal id of a cancel query, whose robot chunk may be `*` (see cancel_any_robot)."""
+    parts = str(key).split("/")
+    if len(parts) != 6 or "/".join(parts[:2]) != PREFIX or parts[3] != "goals" or parts[5] != "cancel":
+        raise ProtocolError(f"{key!r} is not a {PREFIX}/<robot>/goals/<id>/cancel key")
+    return check_id(parts[4], "goal id")
+
+
 def robot_tree(robot: str) -> str:
     """Everything of one robot, for the recorder."""
     return f"{PREFIX}/{check_robot(robot)}/**"

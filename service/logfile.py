@@ -1,0 +1,297 @@
+"""Reading session logs back: finished files and files whose writer was killed.
+
+A finished log (summary and footer present) is read with mcap's `make_reader`. A log whose
+writer died has no summary: it is read front to back with `NonSeekingReader`, which stops at
+the first damaged or truncated record; everything before it is intact, because the recorder
+only ever appends whole records (see service/recorder.py). `recover` rewrites what survived into
+a valid, indexed file. Messages come back in file order, which is the order they were recorded.
+"""
+
+import csv
+import os
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator, NamedTuple, TextIO
+
+import msgspec
+from mcap.exceptions import EndOfFile, McapError
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Header
+from mcap.stream_reader import StreamReader
+from mcap.writer import Writer
+
+from robots.errors import ProtocolError
+from robots.protocol import keys, messages
+from skills.errors import InvalidArgument, NotFound, SkillError
+
+MAGIC = b"\x89MCAP0\r\n"
+# A damaged length field must not make the reader allocate gigabytes: protocol messages are at
+# most 64 KiB and our records never reach this.
+RECORD_SIZE_LIMIT = 64 * 2**20
+# What a truncated or overwritten record raises inside the mcap reader (CRC errors are
+# ValueErrors, a cut string is a UnicodeDecodeError).
+_DAMAGE = (McapError, struct.error, ValueError)
+
+
+class LogCorrupt(SkillError):
+    """A file is not an MCAP log, or is damaged beyond what can be read."""
+
+    code = "LogCorrupt"
+
+
+class LogMessage(NamedTuple):
+    topic: str
+    schema_name: str        # "" for a channel without schema
+    encoding: str           # the channel's message encoding, "json" for the recorder's logs
+    data: bytes
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    topic: str
+    schema_name: str
+    messages: int
+
+
+@dataclass(frozen=True)
+class GoalInfo:
+    robot: str
+    goal_id: str
+    skill: str
+    version: int
+    state: str              # the last state recorded: accepted | running | succeeded | aborted | canceled
+    reason: str
+    first_ns: int
+    last_ns: int
+
+
+@dataclass(frozen=True)
+class LogInfo:
+    path: Path
+    complete: bool          # False: the writer died; the counts are what could be salvaged
+    damage: str             # where and why reading stopped ("" when it read to the end)
+    messages: int
+    topics: tuple[TopicInfo, ...]
+    start_ns: int           # first and last log time (0 when there are no messages)
+    end_ns: int
+    goals: tuple[GoalInfo, ...]
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) / 1e9
+
+
+class _Log:
+    """One log file: checked at once, then read in passes (a NonSeekingReader reads only once)."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise NotFound(f"{self.path}: no such log file")
+        if not self.path.is_file():
+            raise InvalidArgument(f"{self.path} is not a file; pass an .mcap log")
+        with open(self.path, "rb") as f:
+            head = f.read(len(MAGIC))
+        if not head:
+            raise LogCorrupt(f"{self.path} is empty: its writer stopped before writing anything "
+                             "(a chunked writer killed with kill -9 leaves this); nothing to read")
+        if head != MAGIC:
+            raise LogCorrupt(f"{self.path} is not an MCAP file (it does not start with the MCAP magic)")
+        self.complete = self._has_summary()
+        self.damage = ""
+
+    def _has_summary(self) -> bool:
+        """A valid footer and summary at the end: only a writer that finished leaves them."""
+        with open(self.path, "rb") as f:
+            try:
+                make_reader(f).get_summary()
+                return True
+            except (*_DAMAGE, OSError):   # OSError: a file shorter than a footer
+                return False
+
+    def _reader(self, f):
+        return make_reader(f) if self.complete else NonSeekingReader(f, record_size_limit=RECORD_SIZE_LIMIT)
+
+    def _guarded(self, records: Iterator, f) -> Iterator:
+        """`records` up to the first damage; the damage is noted, not raised."""
+        while True:
+            try:
+                item = next(records)
+            except StopIteration:
+                return
+            except _DAMAGE as e:
+                # A short read is EndOfFile or, inside a fixed-size field, struct.error.
+                cut = isinstance(e, (EndOfFile, struct.error))
+                why = "the file is truncated (no footer)" if cut else f"{type(e).__name__}: {e}"
+                self.damage = f"reading stopped near byte {f.tell()}: {why}"
+                return
+            yield item
+
+    def records(self) -> Iterator:
+        """(schema or None, channel, message) mcap records, in file order."""
+        with open(self.path, "rb") as f:
+            yield from self._guarded(self._reader(f).iter_messages(log_time_order=False), f)
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        with open(self.path, "rb") as f:
+            return {m.name: dict(m.metadata) for m in self._guarded(self._reader(f).iter_metadata(), f)}
+
+    def header(self) -> Header:
+        with open(self.path, "rb") as f:
+            first = next(self._guarded(StreamReader(f, record_size_limit=RECORD_SIZE_LIMIT).records, f), None)
+        if not isinstance(first, Header):
+            raise LogCorrupt(f"{self.path}: no MCAP header record after the magic; nothing to read")
+        return first
+
+
+def read_messages(path) -> Iterator[LogMessage]:
+    """Every readable message of a finished or unfinished log, in file order.
+
+    The file is checked when this is called (NotFound, LogCorrupt), not at the first message."""
+    log = _Log(path)
+    return (_message(schema, channel, msg) for schema, channel, msg in log.records())
+
+
+def is_complete(path) -> bool:
+    """Whether the log's writer finished it (summary and footer present)."""
+    return _Log(path).complete
+
+
+def _message(schema, channel, msg) -> LogMessage:
+    return LogMessage(channel.topic, schema.name if schema else "", channel.message_encoding,
+                      msg.data, msg.log_time, msg.publish_time, msg.sequence)
+
+
+def info(path) -> LogInfo:
+    """Topics with schema and count, time span, goals with their last state, completeness."""
+    log = _Log(path)
+    counts: dict[tuple[str, str], int] = {}
+    goals: dict[tuple[str, str], GoalInfo] = {}
+    start = end = 0
+    for n, (schema, channel, msg) in enumerate(log.records()):
+        m = _message(schema, channel, msg)
+        counts[(m.topic, m.schema_name)] = counts.get((m.topic, m.schema_name), 0) + 1
+        start = m.log_time_ns if n == 0 else min(start, m.log_time_ns)
+        end = max(end, m.log_time_ns)
+        _note_goal(goals, m)
+    return LogInfo(log.path, log.complete, log.damage, sum(counts.values()),
+                   tuple(TopicInfo(t, s, c) for (t, s), c in counts.items()), start, end,
+                   tuple(goals.values()), log.metadata())
+
+
+def _note_goal(goals: dict, m: LogMessage) -> None:
+    """Fold a `goals/<id>/status` message into the goal's entry; other messages are ignored."""
+    try:
+        key = keys.parse(m.topic)
+    except ProtocolError:        # not a live protocol key (e.g. a replayed one): not a goal event
+        return
+    if key.topic != "goal/status":
+        return
+    try:
+        status = messages.decode(m.data, messages.GoalStatus)
+    except ProtocolError:
+        # A status the protocol rejects was never acted on by a client either; the topic
+        # count in `info` still shows it.
+        return
+    first = goals.get((key.robot, status.goal_id))
+    goals[(key.robot, status.goal_id)] = GoalInfo(
+        key.robot, status.goal_id, status.skill, status.version, status.state, status.reason,
+        first.first_ns if first else m.log_time_ns, m.log_time_ns)
+
+
+def export_csv(path, topic: str, out) -> int:
+    """Write `topic`'s messages as CSV to `out` (a path or a text stream); returns the row count.
+
+    Columns: log_time, publish_time (ns since the Unix epoch), then the JSON payload's fields,
+    nested keys joined with '.' and list items as key.0, key.1, ... in order of first appearance."""
+    log = _Log(path)
+    rows, columns = [], {"log_time": None, "publish_time": None}
+    topics = set()
+    for schema, channel, msg in log.records():
+        topics.add(channel.topic)
+        if channel.topic != topic:
+            continue
+        if channel.message_encoding != "json":
+            raise InvalidArgument(f"{log.path}: topic {topic} is {channel.message_encoding!r}, "
+                                  "only JSON messages can be exported as CSV")
+        try:
+            payload = msgspec.json.decode(msg.data)
+        except msgspec.DecodeError as e:
+            raise LogCorrupt(f"{log.path}: {topic} message at log time {msg.log_time} is not "
+                             f"JSON: {e}") from None
+        row = {"log_time": msg.log_time, "publish_time": msg.publish_time, **_flatten(payload)}
+        columns.update(dict.fromkeys(row))
+        rows.append(row)
+    if topic not in topics:
+        raise NotFound(f"{log.path} has no topic {topic!r}; it has: {', '.join(sorted(topics)) or 'none'}")
+    if isinstance(out, (str, os.PathLike)):
+        with open(out, "w", newline="") as f:
+            _write_csv(f, list(columns), rows)
+    else:
+        _write_csv(out, list(columns), rows)
+    return len(rows)
+
+
+def _flatten(value, prefix: str = "") -> dict:
+    if isinstance(value, dict) and value:
+        return {k: v for key, item in value.items() for k, v in _flatten(item, f"{prefix}{key}.").items()}
+    if isinstance(value, list) and value:
+        return {k: v for i, item in enumerate(value) for k, v in _flatten(item, f"{prefix}{i}.").items()}
+    return {prefix[:-1] or "value": _cell(value)}
+
+
+def _cell(value):
+    """CSV text of a JSON leaf: JSON spelling for booleans, empty for null, [] / {} as such."""
+    if value is None:
+        return ""
+    if isinstance(value, (bool, list, dict)):
+        return msgspec.json.encode(value).decode()
+    return value
+
+
+def _write_csv(f: TextIO, columns: list, rows: list) -> None:
+    writer = csv.DictWriter(f, fieldnames=columns, restval="", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+
+
+def recover(path, out) -> int:
+    """Rewrite every readable message of `path` into a valid, indexed (chunked) MCAP at `out`,
+    with the same schemas, channels, metadata and header; returns the number of messages.
+
+    Written under a temporary name and renamed, so `out` never holds half a file."""
+    log = _Log(path)
+    out = Path(out)
+    if out.resolve() == log.path.resolve():
+        raise InvalidArgument(f"recover {log.path}: the output must be another file (e.g. --out "
+                              f"{log.path.with_suffix('.recovered.mcap')})")
+    header, metadata = log.header(), log.metadata()
+    partial = out.with_name(out.name + ".partial")
+    count = 0
+    try:
+        with open(partial, "wb") as f:
+            writer = Writer(f)
+            writer.start(header.profile, header.library)
+            for name, data in metadata.items():
+                writer.add_metadata(name, data)
+            schema_ids, channel_ids = {0: 0}, {}
+            for schema, channel, msg in log.records():
+                if schema is not None and schema.id not in schema_ids:
+                    schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                if channel.id not in channel_ids:
+                    channel_ids[channel.id] = writer.register_channel(
+                        channel.topic, channel.message_encoding, schema_ids[channel.schema_id],
+                        dict(channel.metadata))
+                writer.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time,
+                                   msg.sequence)
+                count += 1
+            writer.finish()
+        os.replace(partial, out)
+    finally:
+        partial.unlink(missing_ok=True)
+    return count

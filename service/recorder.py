@@ -1,0 +1,175 @@
+"""Session logs: an MCAP writer that survives a kill -9 of the process that writes it.
+
+The mcap library's default writer buffers 1 MiB chunks in memory and writes the index only
+in `finish()`, so a service killed with kill -9 leaves a 0-byte file (measured, see
+shared/facts.md). Here messages are written unchunked, straight into the file's buffer, and a
+background thread pushes that buffer to the operating system every `flush_interval_s` (also
+when no message arrives), so a killed process loses at most the last interval. The page cache
+outlives the process, so no fsync is needed for that guarantee (it would be for power loss).
+`service.logfile` reads such a file back up to the damage and `recover` rebuilds its index.
+
+Messages are JSON (message encoding "json") with their JSON Schema registered (schema encoding
+"jsonschema"), so Foxglove opens a log as is. Zenoh callbacks arrive on Zenoh's threads, so
+every write holds one lock.
+"""
+
+import importlib.metadata
+import threading
+from datetime import datetime
+from pathlib import Path
+
+from mcap.writer import Writer
+
+from robots.protocol import keys, messages
+
+PERMISSIVE_SCHEMA = b'{"type": "object"}'
+
+
+def _library() -> str:
+    """The header's writer name, so a log says which release wrote it."""
+    try:
+        return f"skill-cascade {importlib.metadata.version('skill-cascade')}"
+    except importlib.metadata.PackageNotFoundError:    # run from a source tree, not installed
+        return "skill-cascade"
+
+
+class Recorder:
+    """`with Recorder(path) as rec: rec.write(topic, schema_name, payload, log_time_ns)`.
+
+    `metadata` (str -> str, e.g. robot, skill, goal id, service version) is stored as one MCAP
+    metadata record named "session". Closing writes the summary; a file whose writer died
+    without closing is still readable with `service.logfile`."""
+
+    def __init__(self, path, *, flush_interval_s: float = 0.05, metadata: dict | None = None):
+        if not flush_interval_s > 0:
+            raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        # "xb": a log is never overwritten; session_path picks a name that is free.
+        self._file = open(self.path, "xb")
+        self._writer = Writer(self._file, use_chunking=False)
+        self._lock = threading.Lock()
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
+        self._sequence: dict[int, int] = {}
+        self._dirty = False
+        self._closed = False
+        self._flush_error: BaseException | None = None
+        self._writer.start(profile="", library=_library())
+        if metadata:
+            self._writer.add_metadata("session", {str(k): str(v) for k, v in metadata.items()})
+        # The header is on disk at once: even a recorder killed before its first message leaves
+        # a file that reads as an empty log rather than as "not an MCAP file".
+        self._file.flush()
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_loop, args=(flush_interval_s,),
+                                         name=f"mcap-flush {self.path.name}", daemon=True)
+        self._flusher.start()
+
+    def write(self, topic: str, schema_name: str, payload: bytes, log_time_ns: int,
+              publish_time_ns: int | None = None) -> None:
+        """Append one JSON message; its schema and channel are registered on first use.
+
+        `schema_name` is the Zenoh encoding's schema (e.g. "cascade.RobotState"); a name the
+        protocol does not know gets a permissive object schema, and "" no schema at all."""
+        with self._lock:
+            self._check_open()
+            channel_id = self._channels.get((topic, schema_name))
+            if channel_id is None:
+                channel_id = self._register_channel(topic, schema_name)
+            sequence = self._sequence[channel_id]
+            self._sequence[channel_id] = sequence + 1
+            self._writer.add_message(channel_id, log_time=log_time_ns, data=bytes(payload),
+                                     publish_time=log_time_ns if publish_time_ns is None
+                                     else publish_time_ns, sequence=sequence)
+            self._dirty = True
+
+    def write_message(self, topic: str, msg, log_time_ns: int) -> None:
+        """Append a protocol message (validated like a wire message); its publish time is the
+        sender's `timestamp` when it has one."""
+        stamp = getattr(msg, "timestamp", None)
+        publish = stamp.sec * 1_000_000_000 + stamp.nsec if isinstance(stamp, messages.Time) else None
+        self.write(topic, messages.schema_name(type(msg)), messages.encode(msg), log_time_ns, publish)
+
+    def close(self) -> None:
+        """Write the summary and close the file; idempotent."""
+        if self._closed:
+            return
+        self._stop.set()
+        self._flusher.join()
+        with self._lock:
+            self._closed = True
+            try:
+                self._writer.finish()
+            finally:
+                self._file.close()
+        if self._flush_error is not None:
+            raise self._flush_error
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _register_channel(self, topic: str, schema_name: str) -> int:
+        schema_id = 0   # MCAP's "no schema": allowed for self-describing JSON
+        if schema_name:
+            schema_id = self._schemas.get(schema_name)
+            if schema_id is None:
+                cls = messages.BY_SCHEMA.get(schema_name)
+                data = messages.json_schema(cls) if cls else PERMISSIVE_SCHEMA
+                schema_id = self._writer.register_schema(schema_name, "jsonschema", data)
+                self._schemas[schema_name] = schema_id
+        channel_id = self._writer.register_channel(topic, "json", schema_id)
+        self._channels[(topic, schema_name)] = channel_id
+        self._sequence[channel_id] = 0
+        return channel_id
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ValueError(f"{self.path}: write to a closed Recorder")
+        if self._flush_error is not None:
+            raise self._flush_error
+
+    def _flush_loop(self, interval: float) -> None:
+        # Event.wait returns early on close, so closing never waits a whole interval.
+        while not self._stop.wait(interval):
+            with self._lock:
+                if not self._dirty:
+                    continue
+                try:
+                    self._file.flush()
+                    self._dirty = False
+                except OSError as e:     # e.g. disk full: reported by the next write or close
+                    self._flush_error = e
+                    return
+
+
+def session_path(log_dir, robot: str, skill: str, goal_id: str, started_at) -> Path:
+    """`<log_dir>/<YYYYmmdd-HHMMSS>_<robot>_<skill>_<goal_id>.mcap`: one file per goal.
+
+    `started_at` is a datetime or Unix seconds (shown in local time, as a person looks for it)."""
+    parts = (keys.check_robot(robot), keys.check_id(skill, "skill name"),
+             keys.check_id(goal_id, "goal id"))
+    return _free(Path(log_dir), _stamp(started_at), parts)
+
+
+def service_run_path(log_dir, service: str, started_at) -> Path:
+    """`<log_dir>/<YYYYmmdd-HHMMSS>_<service>.mcap`: one file per service run."""
+    return _free(Path(log_dir), _stamp(started_at), (keys.check_id(service, "service name"),))
+
+
+def _stamp(started_at) -> str:
+    when = started_at if isinstance(started_at, datetime) else datetime.fromtimestamp(started_at)
+    return when.strftime("%Y%m%d-%H%M%S")
+
+
+def _free(log_dir: Path, stamp: str, parts: tuple) -> Path:
+    """The name, or with `-2`, `-3`, ... when a run in the same second already has it."""
+    base = "_".join((stamp, *parts))
+    path, n = log_dir / f"{base}.mcap", 1
+    while path.exists():
+        n += 1
+        path = log_dir / f"{base}-{n}.mcap"
+    return path

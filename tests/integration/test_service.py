@@ -1,0 +1,156 @@
+"""The service across real processes: `cascade serve` and mock drivers as children, real Zenoh
+on a free loopback port, the Python client in the test, MCAP logs read back."""
+
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from robots.protocol import keys
+from robots.protocol import messages as m
+from service.client import Client, ServiceError
+from service.logfile import info, read_messages
+from service.rerun import rerun
+from skills import TrainConfig, learn, read_demo
+from skills.demo_io import example_demo_path
+from tools.cli import main
+from tests.processes import client_settings, free_endpoint, spawn, wait_for
+
+LIVE, SPARE, NO_DRIVER, INACTIVE = "panda0", "panda1", "panda2", "panda3"
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    store = tmp_path_factory.mktemp("store")
+    learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), store, "pick")
+    return store
+
+
+@pytest.fixture(scope="module")
+def system(store, tmp_path_factory):
+    """A service for four robots: a lockstep mock, a realtime mock, none, an inactive mock."""
+    tmp = tmp_path_factory.mktemp("service")
+    endpoint = free_endpoint()
+    serve = ["serve", "--store", str(store), "--log-dir", str(tmp / "logs"), "--listen", endpoint]
+    for robot in (LIVE, SPARE, NO_DRIVER, INACTIVE):
+        serve += ["--robot", robot]
+    driver = ("driver", "--kind", "mock", "--connect", endpoint)
+    with spawn(*serve, log=tmp / "serve.log"), \
+            spawn(*driver, "--robot", LIVE, "--lockstep", log=tmp / "live.log"), \
+            spawn(*driver, "--robot", INACTIVE, "--inactive", log=tmp / "inactive.log"), \
+            Client(client_settings(endpoint)) as client:
+        def ready():
+            found = {s.robot: s for s in client.status()}
+            return len(found) == 4 and found[LIVE].driver_mode == "active" and found[INACTIVE].driver_alive
+
+        wait_for(ready, 60, 0.1, "the service and its drivers")
+        yield {"client": client, "endpoint": endpoint, "logs": tmp / "logs", "store": store, "tmp": tmp}
+
+
+def test_invoke_runs_the_cascade_to_success_and_logs_every_topic(system, capsys):
+    client = system["client"]
+    goal = client.invoke("pick", LIVE)
+    seen = []
+    final = client.wait(goal, 120, on_status=seen.append)
+    assert final.state == "succeeded", final.reason
+    assert [s.segment for s in seen] == sorted(s.segment for s in seen)
+    assert {s.segment for s in seen} == {0, 1, 2}
+
+    log = wait_for(lambda: next(iter(system["logs"].glob(f"*{goal.goal_id}.mcap")), None), 10, 0.1, "the log")
+    wait_for(lambda: info(log).complete, 10, 0.1, "the log to be closed")
+    summary = info(log)
+    topics = {t.topic: t for t in summary.topics}
+    for topic, schema in ((keys.STATE, m.RobotState), (keys.CMD_JOINT_VELOCITY, m.JointVelocityCommand),
+                          (keys.CMD_GRIPPER, m.GripperCommand), (keys.EXECUTOR_TRACE, m.ExecutorTrace),
+                          (keys.EXECUTOR_CONFIG, m.GoalConfig)):
+        entry = topics[keys.robot_key(LIVE, topic)]
+        assert entry.schema_name == m.schema_name(schema) and entry.messages > 0
+    assert topics[keys.goal_status(LIVE, goal.goal_id)].schema_name == "cascade.GoalStatus"
+    assert [g.state for g in summary.goals if g.goal_id == goal.goal_id] == ["succeeded"]
+    # Every recorded message decodes as its schema says.
+    for record in read_messages(log):
+        m.decode(record.data, m.BY_SCHEMA[record.schema_name])
+
+    report = rerun(log, system["store"])
+    assert report.goal_id == goal.goal_id and report.steps > 100
+    assert report.matches, report.divergence
+    assert main(["replay", str(log), "--rerun", "--store", str(system["store"])]) == 0
+
+    # A skill that is not the one the log ran (same name and version, other weights) diverges at once.
+    other = system["tmp"] / "other-store"
+    learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=50, seed=7)), other, "pick")
+    capsys.readouterr()
+    assert main(["replay", str(log), "--rerun", "--store", str(other)]) == 1
+    assert "first divergence at decision 0" in capsys.readouterr().out
+
+
+def test_a_busy_robot_refuses_a_second_goal_and_cancel_stops_the_first(system):
+    client = system["client"]
+    goal = client.invoke("pick", LIVE)
+    with pytest.raises(ServiceError) as refused:
+        client.invoke("pick", LIVE)
+    assert refused.value.code == "INVALID_STATE"
+    client.cancel(goal.goal_id)
+    assert client.wait(goal, 30).state == "canceled"
+
+
+@pytest.mark.parametrize("robot, skill, code", [
+    (LIVE, "no-such-skill", "NOT_FOUND"),
+    (NO_DRIVER, "pick", "DRIVER_UNAVAILABLE"),
+    (INACTIVE, "pick", "INVALID_STATE"),
+])
+def test_invocations_that_cannot_run_get_a_coded_refusal(system, robot, skill, code):
+    with pytest.raises(ServiceError) as refused:
+        system["client"].invoke(skill, robot)
+    assert refused.value.code == code
+
+
+def test_a_malformed_invoke_payload_is_refused(system):
+    client = system["client"]
+    replies = list(client.session.get(keys.invoke(LIVE, "pick"), payload=b'{"version": "newest"}', timeout=5))
+    assert len(replies) == 1 and replies[0].ok is None
+    assert m.decode(replies[0].err.payload.to_bytes(), m.ErrorReply).code == "INVALID_ARGUMENT"
+
+
+def test_a_new_version_is_picked_up_without_a_restart(system):
+    client = system["client"]
+    learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=100, seed=1)), system["store"], "pick")
+    assert next(s for s in client.skills(LIVE) if s.name == "pick").versions == [1, 2]
+    goal = client.invoke("pick", LIVE)
+    assert goal.version == 2
+    client.cancel(goal)
+    assert client.wait(goal, 30).state == "canceled"
+
+
+def test_a_killed_driver_aborts_its_goal(system):
+    client = system["client"]
+    with spawn("driver", "--kind", "mock", "--robot", SPARE, "--connect", system["endpoint"],
+               log=system["tmp"] / "spare.log") as driver:
+        wait_for(lambda: any(s.robot == SPARE and s.driver_mode == "active" for s in client.status()),
+                 30, 0.1, "the spare driver")
+        goal = client.invoke("pick", SPARE)
+        wait_for(lambda: next(s for s in client.status() if s.robot == SPARE).state == "running", 10, 0.05,
+                 "the goal to run")
+        os.kill(driver.pid, signal.SIGKILL)
+        final = client.wait(goal, 20)
+    assert final.state == "aborted" and "DRIVER_UNAVAILABLE" in final.reason
+
+
+def test_print_config_shows_the_effective_configuration(tmp_path):
+    (tmp_path / "service.yaml").write_text("robots: [a]\nlimits: {max_speed: 0.2, command_ttl_s: 0.1}\n")
+    out = subprocess.run([sys.executable, "-m", "tools.cli", "serve", "--config", str(tmp_path / "service.yaml"),
+                          "--robot", "b", "--max-speed", "0.1", "--print-config"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    shown = yaml.safe_load(out.stdout)
+    assert shown["robots"] == ["b"] and shown["limits"]["max_speed"] == 0.1
+    assert shown["limits"]["command_ttl_s"] == 0.1 and shown["zenoh"]["listen"] == ["tcp/127.0.0.1:7447"]
+
+
+def test_a_bad_configuration_names_the_key(tmp_path):
+    (tmp_path / "service.yaml").write_text("robots: [a]\nlimits: {max_sped: 0.2}\n")
+    out = subprocess.run([sys.executable, "-m", "tools.cli", "serve", "--config", str(tmp_path / "service.yaml"),
+                          "--print-config"], capture_output=True, text=True)
+    assert out.returncode == 2 and "max_sped" in out.stderr

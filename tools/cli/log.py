@@ -1,0 +1,89 @@
+"""cascade log info FILE | export FILE --topic T --csv [--out OUT.csv] | recover FILE [--out OUT]."""
+
+import sys
+from datetime import datetime
+from pathlib import Path
+
+from service import logfile
+from skills.errors import InvalidArgument
+
+
+def add_arguments(p):
+    actions = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    info = actions.add_parser("info", help="topics, counts, duration, goals and their outcomes")
+    info.add_argument("file", type=Path)
+    export = actions.add_parser("export", help="one topic's messages as a table")
+    export.add_argument("file", type=Path)
+    export.add_argument("--topic", required=True, help="the full topic, e.g. cascade/v1/panda0/state")
+    fmt = export.add_mutually_exclusive_group(required=True)
+    fmt.add_argument("--csv", action="store_true", help="CSV: log_time, publish_time (ns), then "
+                     "the payload's fields, nested keys joined with '.'")
+    export.add_argument("--out", type=Path, help="output file (default: stdout)")
+    recover = actions.add_parser("recover", help="rebuild a valid, indexed file from a log whose "
+                                 "writer was killed")
+    recover.add_argument("file", type=Path)
+    recover.add_argument("--out", type=Path, help="output file (default: FILE with .recovered.mcap)")
+
+
+def run(args) -> int:
+    return ACTIONS[args.action](args)
+
+
+def _info(args) -> int:
+    print(render_info(logfile.info(args.file)))
+    return 0
+
+
+def render_info(log: logfile.LogInfo) -> str:
+    lines = [f"{log.path}"]
+    if log.complete:
+        lines.append(f"complete, but damaged: {log.damage}" if log.damage else "complete")
+    else:
+        lines.append(f"INCOMPLETE (its writer did not finish; {log.damage}); counts are what was "
+                     f"salvaged; `cascade log recover {log.path}` writes a valid copy")
+    if log.messages:
+        lines.append(f"{log.messages} messages over {log.duration_s:.3f} s, "
+                     f"{_clock(log.start_ns)} to {_clock(log.end_ns)}")
+    else:
+        lines.append("no messages")
+    for name, data in log.metadata.items():
+        lines.append(f"{name}: " + ", ".join(f"{k}={v}" for k, v in data.items()))
+    if log.topics:
+        lines.append("")
+        lines.append(f"{'messages':>9}  {'schema':<28} topic")
+        lines += [f"{t.messages:>9}  {t.schema_name or '-':<28} {t.topic}" for t in log.topics]
+    lines.append("")
+    if not log.goals:
+        lines.append("no goals")
+    for g in log.goals:
+        reason = f": {g.reason}" if g.reason else ""
+        lines.append(f"goal {g.goal_id} on {g.robot}: {g.skill} v{g.version} {g.state}{reason} "
+                     f"({(g.last_ns - g.first_ns) / 1e9:.3f} s)")
+    return "\n".join(lines)
+
+
+def _clock(ns: int) -> str:
+    return datetime.fromtimestamp(ns / 1e9).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+
+
+def _export(args) -> int:
+    if args.out is None:
+        rows = logfile.export_csv(args.file, args.topic, sys.stdout)
+    else:
+        rows = logfile.export_csv(args.file, args.topic, args.out)
+        print(f"{rows} rows of {args.topic} -> {args.out}")
+    return 0
+
+
+def _recover(args) -> int:
+    out = args.out or args.file.with_suffix(".recovered.mcap")
+    if out.exists():
+        raise InvalidArgument(f"{out} exists; remove it or pass another --out")
+    was_complete = logfile.is_complete(args.file)
+    count = logfile.recover(args.file, out)
+    note = " (the file was already complete)" if was_complete else ""
+    print(f"recovered {count} messages{note} -> {out}")
+    return 0
+
+
+ACTIONS = {"info": _info, "export": _export, "recover": _recover}
