@@ -1,6 +1,10 @@
 """Simulation settings of the PyBullet Panda world."""
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from robots.driver import DriverConfigError
+from robots.pybullet_panda.disturbance import DisturbanceConfig
+from robots.pybullet_panda.tasks import TASKS
 
 
 @dataclass(frozen=True)
@@ -37,3 +41,26 @@ class SimConfig:
             raise ValueError(f"control period {self.control_dt} s is not a whole number of "
                              f"{self.time_step} s physics steps")
         return n
+
+
+@dataclass(frozen=True)
+class PandaDriverConfig:
+    """The PyBullet Panda as a driver (`cascade sim`): which task's scene, how it steps, and what
+    the world does to the sensor and the arm. `sim.control_rate` is the driver's rate."""
+
+    task: str = "ketchup"
+    seed: int = 0                       # object placement, noise and shoves
+    stepping: str = "realtime"          # "realtime" (wall-clock rate) or "lockstep" (one period per command)
+    sim: SimConfig = field(default_factory=SimConfig)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+
+    def __post_init__(self):
+        if self.task not in TASKS:
+            raise DriverConfigError(f"task {self.task!r} is unknown; tasks: {', '.join(TASKS)}")
+        if self.stepping not in ("realtime", "lockstep"):
+            raise DriverConfigError(f"stepping must be 'realtime' or 'lockstep', got {self.stepping!r}")
+        try:
+            self.sim.substeps
+        except ValueError as e:
+            raise DriverConfigError(f"rate {self.sim.control_rate} Hz: {e}; use a divisor of "
+                                    f"{round(1 / self.sim.time_step)} Hz (e.g. 20, 40, 60, 120, 240)") from None

@@ -7,11 +7,14 @@ becomes `error [<code>]: <message>` on stderr and the exit status in EXIT_CODES.
 import argparse
 import sys
 
+from robots.errors import ProtocolError
 from skills.errors import SkillError
-from tools.cli import bench, lasa, plot, record, skills_verb, train
+from tools.cli import (bench, cancel, demo, driver, invoke, lasa, log, plot, record, replay, router, serve,
+                       sim, skills_verb, status, train)
 from tools.cli import eval as eval_verb
 
 VERBS = {
+    "demo": (demo, "the whole job on embedded defaults: sim driver, service, train, execute, log"),
     "train": (train, "train a skill cascade from one demonstration"),
     "skills": (skills_verb, "list, show or verify stored skills"),
     "plot": (plot, "plot a stored cascade: demo vs rollouts, policy streamlines and V"),
@@ -19,10 +22,19 @@ VERBS = {
     "bench": (bench, "benchmarks: training, inference, waypoints, ik, executor, sim"),
     "record": (record, "record a scripted expert demonstration in the PyBullet world"),
     "eval": (eval_verb, "the paper's evaluation in PyBullet: tasks x methods x conditions"),
+    "serve": (serve, "the long-running service: skills over Zenoh, every session logged to MCAP"),
+    "invoke": (invoke, "run a stored skill on a robot through the service"),
+    "cancel": (cancel, "cancel a running goal"),
+    "status": (status, "what the service's robots are doing"),
+    "router": (router, "a Zenoh router, for deployments across hosts"),
+    "sim": (sim, "the PyBullet Panda as a driver process over Zenoh (realtime or lockstep)"),
+    "driver": (driver, "run a driver (kind: mock) as a node process over Zenoh"),
+    "log": (log, "session logs (MCAP): info, export a topic as CSV, recover a killed recording"),
+    "replay": (replay, "replay a session log: republish it under cascade/v1/replay/..., or rerun its executor"),
 }
 
 EXIT_CODES = {"InvalidArgument": 2, "InvalidDemo": 2, "InvalidConfig": 2, "NotFound": 3,
-              "ArtifactCorrupt": 4, "TrainingDiverged": 5}
+              "ArtifactCorrupt": 4, "LogCorrupt": 4, "TrainingDiverged": 5}
 
 
 def parser() -> argparse.ArgumentParser:
@@ -42,6 +54,9 @@ def main(argv=None) -> int:
     except SkillError as e:
         print(f"error [{e.code}]: {e}", file=sys.stderr)
         return EXIT_CODES.get(e.code, 1)
+    except ProtocolError as e:
+        print(f"error [{e.code}]: {e}", file=sys.stderr)
+        return 2
     except OSError as e:
         print(f"error [IOError]: {e}", file=sys.stderr)
         return 1

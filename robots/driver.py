@@ -1,0 +1,229 @@
+"""The driver interface every robot driver implements (lerobot / ros2_control style).
+
+A driver owns one arm and its gripper and knows nothing of Zenoh; `robots.node.DriverNode` runs
+any driver over the wire protocol. Lifecycle as in ros2_control:
+
+    unconfigured --configure--> inactive --activate--> active --deactivate--> inactive
+
+A transition from the wrong mode returns `Result(ok=False, ...)` and changes nothing. `write`
+is honest about what it sent: velocities scaled into `v_max`, and zero when the driver is not
+active or the command is malformed. Simulated drivers move only in `advance(seconds)`;
+hardware drivers (`stepping == "hardware"`) advance by themselves and ignore it.
+
+`Driver` implements the lifecycle and the checks of `write` once; a concrete driver fills in
+the `_on_*` hooks, `_read`, `_send` and `_advance`.
+"""
+
+import abc
+import functools
+import hashlib
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+Stepping = Literal["realtime", "lockstep", "hardware"]
+STEPPINGS = ("realtime", "lockstep", "hardware")
+UNCONFIGURED, INACTIVE, ACTIVE = "unconfigured", "inactive", "active"
+# transition -> (the mode it starts from, the mode it ends in)
+TRANSITIONS = {"configure": (UNCONFIGURED, INACTIVE), "activate": (INACTIVE, ACTIVE),
+               "deactivate": (ACTIVE, INACTIVE)}
+OPEN, CLOSE = -1.0, 1.0          # gripper commands, as in messages.GripperCommand
+
+
+class DriverError(RuntimeError):
+    """The driver cannot do what was asked in its current mode (e.g. `read` before `configure`)."""
+
+    code = "InvalidState"
+
+
+class DriverConfigError(ValueError):
+    """A driver setting is out of range; the message names the setting and what would fix it."""
+
+    code = "InvalidArgument"
+
+
+@functools.lru_cache(maxsize=8)
+def file_sha256(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+@dataclass(frozen=True)
+class Description:
+    """What a driver is: published as `driver/info`."""
+
+    driver: str                     # e.g. "mock", "pybullet-panda", "franka"
+    joint_names: tuple[str, ...]
+    q_min: tuple[float, ...]
+    q_max: tuple[float, ...]
+    v_max: tuple[float, ...]
+    rate_hz: float
+    stepping: Stepping
+    urdf: str
+    urdf_sha256: str
+
+    def __post_init__(self):
+        n = len(self.joint_names)
+        if not n or any(len(getattr(self, f)) != n for f in ("q_min", "q_max", "v_max")):
+            raise DriverConfigError(f"{self.driver}: q_min, q_max and v_max need one value per joint ({n})")
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise DriverConfigError(f"{self.driver}: rate_hz must be finite and > 0, got {self.rate_hz}")
+        if self.stepping not in STEPPINGS:
+            raise DriverConfigError(f"{self.driver}: stepping {self.stepping!r} is not one of {STEPPINGS}")
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+
+@dataclass(frozen=True)
+class Result:
+    """The outcome of a lifecycle transition: ros2_control's OK / ERROR with a reason."""
+
+    ok: bool
+    mode: str                       # the mode after the call
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One measurement. `ee_position` is what the sensor says (noisy when configured)."""
+
+    t: float                        # robot time, s (simulation time in simulation)
+    q: np.ndarray
+    qd: np.ndarray
+    ee_position: np.ndarray         # (3,) world frame
+    ee_orientation_xyzw: np.ndarray  # (4,)
+    gripper_width: float            # m between the fingers
+
+
+@dataclass(frozen=True)
+class Written:
+    """What `write` actually sent to the arm and gripper."""
+
+    ok: bool
+    qdot_sent: np.ndarray
+    gripper_sent: float
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class TaskOutcome:
+    """A simulated driver's ground truth on its task, for scoring only."""
+
+    task: str
+    success: bool
+    detail: str = ""
+
+
+class Driver(abc.ABC):
+    """Lifecycle and command checks shared by every driver; subclasses fill in the hooks."""
+
+    scores_task = False     # True: `task_outcome()` judges a simulated task (the node offers sim/task)
+
+    def __init__(self, description: Description):
+        self.description = description
+        self.mode = UNCONFIGURED
+        self._v_max = np.array(description.v_max, dtype=float)
+        self._zero = np.zeros(description.n_joints)
+        self._gripper = OPEN         # the latched gripper command
+
+    # --- lifecycle ---------------------------------------------------------------------------
+    def configure(self) -> Result:
+        return self._transition("configure", self._on_configure)
+
+    def activate(self) -> Result:
+        return self._transition("activate", self._on_activate)
+
+    def deactivate(self) -> Result:
+        return self._transition("deactivate", self._on_deactivate)
+
+    def transition(self, name: str) -> Result:
+        """`configure`, `activate` or `deactivate` by name (as `driver/mode` requests them)."""
+        if name not in TRANSITIONS:
+            return Result(False, self.mode, f"unknown transition {name!r}; use one of {', '.join(TRANSITIONS)}")
+        return getattr(self, name)()
+
+    def _transition(self, name: str, hook) -> Result:
+        start, end = TRANSITIONS[name]
+        if self.mode != start:
+            return Result(False, self.mode, f"cannot {name} in mode {self.mode!r}: {name} needs mode {start!r}")
+        try:
+            hook()
+        except Exception as e:   # a failed hook leaves the mode as it was, as in ros2_control
+            return Result(False, self.mode, f"{name} failed: {type(e).__name__}: {e}")
+        self.mode = end
+        if end != ACTIVE:
+            self._send(self._zero, self._gripper)
+        return Result(True, self.mode)
+
+    # --- I/O ---------------------------------------------------------------------------------
+    def read(self) -> Reading:
+        if self.mode == UNCONFIGURED:
+            raise DriverError(f"{self.description.driver}: read() before configure()")
+        return self._read()
+
+    def write(self, qdot, gripper: float) -> Written:
+        """Command joint velocities (rad/s) and the gripper (<= 0 open, > 0 close) until the next
+        write. Velocities over `v_max` are scaled down together, so the end effector keeps its
+        direction of motion; anything malformed sends zero velocity and keeps the gripper."""
+        if self.mode != ACTIVE:   # the transition out of active already sent zero
+            return Written(False, self._zero.copy(), self._gripper, f"driver is {self.mode}: command not applied")
+        try:
+            qdot = np.asarray(qdot, dtype=float).reshape(self.description.n_joints)
+            gripper = float(gripper)
+        except (TypeError, ValueError) as e:
+            self._send(self._zero, self._gripper)
+            return Written(False, self._zero.copy(), self._gripper, f"malformed command: {e}")
+        if not (np.isfinite(qdot).all() and math.isfinite(gripper)):
+            self._send(self._zero, self._gripper)
+            return Written(False, self._zero.copy(), self._gripper, "non-finite command: zero velocity sent")
+        worst = float(np.max(np.abs(qdot) / self._v_max))
+        if worst > 1.0:
+            qdot = qdot / worst
+        self._gripper = CLOSE if gripper > 0 else OPEN
+        self._send(qdot, self._gripper)
+        return Written(True, qdot, self._gripper, "scaled into v_max" if worst > 1.0 else "")
+
+    def advance(self, seconds: float) -> None:
+        """Simulated drivers: move the world `seconds` ahead with the last command written."""
+        if self.mode == UNCONFIGURED:
+            raise DriverError(f"{self.description.driver}: advance() before configure()")
+        if not (math.isfinite(seconds) and seconds > 0):
+            raise DriverError(f"{self.description.driver}: advance() needs a finite duration > 0 s, got {seconds}")
+        self._advance(seconds)
+
+    def close(self) -> None:
+        """Release the robot or the simulation; the default has nothing to release."""
+
+    def task_outcome(self) -> TaskOutcome:
+        """Drivers with `scores_task`: the task's success predicate on the current physics state."""
+        raise DriverError(f"{self.description.driver} has no task to score")
+
+    # --- hooks -------------------------------------------------------------------------------
+    def _on_configure(self) -> None:
+        """Load models, connect, build the scene."""
+
+    def _on_activate(self) -> None:
+        """Prepare to accept commands."""
+
+    def _on_deactivate(self) -> None:
+        """Stop accepting commands (the base class then sends zero velocity)."""
+
+    @abc.abstractmethod
+    def _read(self) -> Reading:
+        ...
+
+    @abc.abstractmethod
+    def _advance(self, seconds: float) -> None:
+        """Simulate `seconds`; a hardware driver, which moves by itself, does nothing here."""
+
+    @abc.abstractmethod
+    def _send(self, qdot: np.ndarray, gripper: float) -> None:
+        """Hold `qdot` (already checked and within v_max) and `gripper` (OPEN or CLOSE)."""

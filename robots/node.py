@@ -1,0 +1,347 @@
+"""DriverNode: runs any `robots.driver.Driver` over Zenoh with the cascade/v1 protocol.
+
+Topics (keys from robots.protocol.keys, relative to cascade/v1/<robot>/):
+    state               published every period while configured (RobotState)
+    cmd/joint_velocity  newest command wins; applied while its ttl_s holds, measured from its
+                        arrival; then zero velocity: silence stops the arm
+    cmd/gripper         latched: the last command holds until the next
+    driver/info         queryable -> DriverInfo
+    driver/mode         queryable, payload ModeRequest -> DriverStatus (ok False: refused, unchanged)
+    driver/status       published at 1 Hz and on every transition
+    driver/fault        a rejected command or a driver error (DriverFault)
+    driver/alive        liveliness token, held while the node runs
+    sim/task            queryable -> TaskReport, only for drivers that score a simulated task
+                        (ground truth for the evaluator; nothing in the control path reads it)
+
+Commands that fail to decode (malformed, oversized, null for NaN, wrong joint count) are
+rejected whole and reported on driver/fault; the previous command keeps its own ttl. Commands
+that arrive while the driver is not active are dropped, never stored for later.
+
+Stepping (the driver's `description.stepping`):
+    realtime  tick at wall-clock rate: publish state, wait for the next deadline, then write the
+              live command (or zero) and advance one period.
+    lockstep  publish state seq n, wait up to `lockstep_timeout` s of wall time for a command with
+              state_seq == n, write it (or zero when none came) and advance exactly one period.
+              Time moves only while active: an inactive driver is paused and republishes its
+              state every `lockstep_timeout`. Send cmd/gripper before the cmd/joint_velocity of the
+              same state: one session's samples arrive in order, so the gripper is then latched.
+    hardware  like realtime, but the robot moves by itself: no advance.
+
+Threads: Zenoh callbacks only decode, store and wake the loop; every driver call (transitions
+included, so a `driver/mode` query is answered from the loop) happens on the thread of `run`.
+"""
+
+import collections
+import itertools
+import threading
+import time
+
+import numpy as np
+
+from robots.driver import ACTIVE, UNCONFIGURED, Driver, Result
+from robots.errors import ProtocolError
+from robots.protocol import keys
+from robots.protocol import messages as m
+from robots.protocol.session import json_encoding, put
+
+STATUS_PERIOD = 1.0
+LOCKSTEP_TIMEOUT = 0.1
+_MAX_WAIT = 0.1           # s; the loop looks at the stop flag at least this often
+
+
+class DriverNode:
+    def __init__(self, driver: Driver, robot_id: str, session, *, lockstep_timeout: float = LOCKSTEP_TIMEOUT,
+                 status_period: float = STATUS_PERIOD):
+        if not lockstep_timeout > 0:
+            raise ValueError(f"lockstep_timeout must be > 0 s, got {lockstep_timeout}")
+        self.driver, self.robot, self.session = driver, keys.check_robot(robot_id), session
+        self.description = d = driver.description
+        self.lockstep_timeout, self.status_period = lockstep_timeout, status_period
+        self._zero = np.zeros(d.n_joints)
+        self._wake = threading.Condition()       # guards everything the callbacks write
+        self._command: tuple[m.JointVelocityCommand, float] | None = None   # newest, arrival time
+        self._counted = None                     # the last command counted in `commands`
+        self._answer: m.JointVelocityCommand | None = None   # lockstep: the reply to `_awaiting`
+        self._awaiting = -1                      # lockstep: the seq of the state awaiting its answer
+        self._gripper = -1.0                     # latched gripper command, starts open
+        self._requests: collections.deque = collections.deque()   # (query, answer(query)) for the loop
+        self._faults: collections.deque = collections.deque()     # (code, message)
+        self._seq = {name: itertools.count() for name in ("status", "fault", "info", "task")}
+        self._state_seq = 0                      # of the next state; lockstep answers refer to it
+        self.commands = self.expired = 0
+        self._message = ""
+        self._next_status = 0.0
+        # The last reading, until the driver moves or changes mode: a paused lockstep driver
+        # republishes it instead of reading again, so a noisy sensor's draws do not depend on
+        # how long it sat paused (which would break reproducibility).
+        self._reading = None
+        self._stop = threading.Event()
+        self._entities: list = []
+
+    # --- setup and teardown -------------------------------------------------------------------
+    def _key(self, topic: str) -> str:
+        return keys.robot_key(self.robot, topic)
+
+    def start(self) -> "DriverNode":
+        s = self.session
+        # express: a state goes out at once instead of waiting to be batched (the 1 kHz loop)
+        self._state_pub = s.declare_publisher(self._key(keys.STATE), express=True)
+        self._status_pub = s.declare_publisher(self._key(keys.DRIVER_STATUS))
+        self._fault_pub = s.declare_publisher(self._key(keys.DRIVER_FAULT))
+        # Plain callbacks, not the default 256-deep FIFO: each stores the newest sample and returns.
+        self._entities = [self._state_pub, self._status_pub, self._fault_pub,
+                          s.declare_subscriber(self._key(keys.CMD_JOINT_VELOCITY), self._on_velocity),
+                          s.declare_subscriber(self._key(keys.CMD_GRIPPER), self._on_gripper),
+                          s.declare_queryable(self._key(keys.DRIVER_INFO), self._on_info),
+                          s.declare_queryable(self._key(keys.DRIVER_MODE), self._on_mode),
+                          s.liveliness().declare_token(self._key(keys.DRIVER_ALIVE))]
+        if self.driver.scores_task:
+            self._entities.insert(-1, s.declare_queryable(self._key(keys.SIM_TASK), self._on_task))
+        self._publish_status()
+        return self
+
+    def stop(self) -> None:
+        """Ask `run` to return; safe from a signal handler."""
+        self._stop.set()
+
+    def close(self) -> None:
+        """Zero velocity (deactivate), withdraw every declaration (the liveliness token first, so
+        the service sees the driver gone at once), release the driver."""
+        try:
+            if self.driver.mode == ACTIVE:
+                self.change_mode("deactivate")
+        except Exception as e:    # a broken driver must not keep the declarations alive
+            self._message = f"deactivate on close failed: {e}"
+        with self._wake:
+            pending, self._requests = list(self._requests), collections.deque()
+        for query, _ in pending:
+            self._reply_error(query, "INVALID_STATE", f"driver {self.robot} is shutting down")
+        for entity in reversed(self._entities):
+            entity.undeclare()
+        self._entities = []
+        self.driver.close()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # --- callbacks (Zenoh threads): decode, store, wake ----------------------------------------
+    def _on_velocity(self, sample) -> None:
+        arrival = time.monotonic()
+        cmd = self._decode(sample, m.JointVelocityCommand)
+        if cmd is None:
+            return
+        if len(cmd.velocity) != self.description.n_joints:
+            return self._fault("INVALID_COMMAND", f"{sample.key_expr}: {len(cmd.velocity)} velocities for "
+                               f"{self.description.n_joints} joints; command rejected")
+        with self._wake:
+            if self.driver.mode != ACTIVE:
+                return
+            self._command = (cmd, arrival)
+            if cmd.state_seq == self._awaiting:
+                self._answer = cmd
+                self._wake.notify()
+
+    def _on_gripper(self, sample) -> None:
+        cmd = self._decode(sample, m.GripperCommand)
+        if cmd is not None and self.driver.mode == ACTIVE:
+            with self._wake:
+                self._gripper = cmd.command
+
+    def _decode(self, sample, cls):
+        try:
+            return m.decode(sample.payload.to_bytes(), cls)
+        except ProtocolError as e:
+            self._fault("INVALID_COMMAND", f"{sample.key_expr}: {e}; command rejected, "
+                        "the previous command holds until its ttl")
+            return None
+
+    def _fault(self, code: str, message: str) -> None:
+        with self._wake:
+            self._faults.append((code, message))
+            self._wake.notify()
+
+    def _on_info(self, query) -> None:
+        d = self.description
+        info = m.DriverInfo(timestamp=m.now(), seq=next(self._seq["info"]), robot=self.robot, driver=d.driver,
+                            joint_names=list(d.joint_names), q_min=list(d.q_min), q_max=list(d.q_max),
+                            v_max=list(d.v_max), rate_hz=d.rate_hz, stepping=d.stepping, urdf=d.urdf,
+                            urdf_sha256=d.urdf_sha256, mode=self.driver.mode)
+        query.reply(self._key(keys.DRIVER_INFO), m.encode(info), encoding=json_encoding(m.DriverInfo))
+
+    def _on_mode(self, query) -> None:
+        payload = query.payload
+        try:
+            request = m.decode(payload.to_bytes(), m.ModeRequest) if payload is not None else m.ModeRequest()
+        except ProtocolError as e:
+            self._reply_error(query, "INVALID_ARGUMENT", f"{self._key(keys.DRIVER_MODE)}: {e}")
+            return
+        self._enqueue(query, lambda q: self._answer_mode(q, request))
+
+    def _on_task(self, query) -> None:
+        self._enqueue(query, self._answer_task)
+
+    def _enqueue(self, query, answer) -> None:
+        with self._wake:   # answered from the loop, which owns the driver
+            self._requests.append((query, answer))
+            self._wake.notify()
+
+    def _reply_error(self, query, code: str, message: str, drop: bool = True) -> None:
+        query.reply_err(m.encode(m.ErrorReply(code=code, message=message)), encoding=json_encoding(m.ErrorReply))
+        if drop:
+            query.drop()
+
+    # --- the loop (one thread owns the driver) -------------------------------------------------
+    def change_mode(self, transition: str) -> Result:
+        """Run a lifecycle transition; any stored command is forgotten, status is published."""
+        result = self.driver.transition(transition)
+        if result.ok:
+            self._reading = None
+            with self._wake:
+                # The gripper stays latched: deactivating must not drop what the hand holds.
+                self._command, self._answer = None, None
+        self._message = result.message or f"{transition}: now {result.mode}"
+        self._publish_status()
+        return result
+
+    def run(self) -> None:
+        """Serve until `stop()`. A driver exception is reported on driver/fault and re-raised."""
+        period = self.description.period
+        lockstep = self.description.stepping == "lockstep"
+        next_tick = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                self._service()
+                if self.driver.mode == UNCONFIGURED:
+                    self._wait(time.monotonic() + period, until_transition=True)
+                elif lockstep:
+                    self._lockstep()
+                else:
+                    self._publish_state()
+                    next_tick += period
+                    if next_tick < time.monotonic() - period:   # fell behind: do not burst to catch up
+                        next_tick = time.monotonic()
+                    self._wait(next_tick)
+                    self._step(self._live_velocity())
+        except Exception as e:
+            self._publish_fault("DRIVER_ERROR", f"{type(e).__name__}: {e}; the node stops")
+            raise
+
+    def _lockstep(self) -> None:
+        """One lockstep state: publish it, wait for its answer, advance one period (or pause)."""
+        active = self.driver.mode == ACTIVE
+        with self._wake:
+            # Set before the state leaves: the answer can arrive before `put` returns.
+            self._awaiting, self._answer = (self._state_seq if active else -1), None
+        self._publish_state()
+        if not active:                  # paused: time moves only under a controller
+            self._wait(time.monotonic() + self.lockstep_timeout, until_transition=True)
+            return
+        cmd = self._wait(time.monotonic() + self.lockstep_timeout, until_transition=True, answer=True)
+        if self.driver.mode == ACTIVE:   # a transition during the wait skips the step
+            self._step(self._zero if cmd is None else self._applied(cmd))
+
+    def _wait(self, deadline: float, until_transition: bool = False, answer: bool = False):
+        """Serve mode requests and faults until `deadline` or `stop()`; return early on a mode
+        change if `until_transition`, and with the lockstep answer (returned) if `answer`."""
+        mode = self.driver.mode
+        while True:
+            with self._wake:
+                if answer and self._answer is not None:
+                    cmd, self._answer = self._answer, None
+                    return cmd
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or self._stop.is_set():
+                    return None
+                if not (self._requests or self._faults):
+                    self._wake.wait(min(remaining, _MAX_WAIT))
+            self._service()
+            if until_transition and self.driver.mode != mode:
+                return None
+
+    def _service(self) -> None:
+        while True:
+            with self._wake:
+                if not self._requests:
+                    break
+                query, answer = self._requests.popleft()
+            answer(query)
+            query.drop()
+        while True:
+            with self._wake:
+                if not self._faults:
+                    break
+                code, message = self._faults.popleft()
+            self._publish_fault(code, message)
+        if time.monotonic() >= self._next_status:
+            self._publish_status()
+
+    def _answer_mode(self, query, request: m.ModeRequest) -> None:
+        result = self.change_mode(request.transition) if request.transition else Result(True, self.driver.mode)
+        status = self._status(result.ok, result.message)
+        query.reply(self._key(keys.DRIVER_MODE), m.encode(status), encoding=json_encoding(m.DriverStatus))
+
+    def _answer_task(self, query) -> None:
+        if self.driver.mode == UNCONFIGURED:
+            return self._reply_error(query, "INVALID_STATE", f"driver {self.robot} is unconfigured: no scene yet",
+                                     drop=False)
+        outcome = self.driver.task_outcome()
+        report = m.TaskReport(timestamp=m.now(), seq=next(self._seq["task"]), robot=self.robot, task=outcome.task,
+                              success=outcome.success, detail=outcome.detail)
+        query.reply(self._key(keys.SIM_TASK), m.encode(report), encoding=json_encoding(m.TaskReport))
+
+    def _live_velocity(self) -> np.ndarray:
+        """The newest command's velocity while its ttl holds, else zero (counted once as expired)."""
+        with self._wake:
+            if self._command is None:
+                return self._zero
+            cmd, arrival = self._command
+            if time.monotonic() - arrival < cmd.ttl_s:
+                return self._applied(cmd)
+            self._command = None
+            self.expired += 1
+            return self._zero
+
+    def _applied(self, cmd: m.JointVelocityCommand) -> list:
+        if cmd is not self._counted:
+            self.commands += 1
+            self._counted = cmd
+        return cmd.velocity
+
+    def _step(self, qdot) -> None:
+        if self.driver.mode == ACTIVE:
+            written = self.driver.write(qdot, self._gripper)
+            if not written.ok:
+                self._publish_fault("WRITE_REFUSED", written.message)
+        if self.description.stepping != "hardware":
+            self.driver.advance(self.description.period)
+        self._reading = None
+
+    # --- publishing ----------------------------------------------------------------------------
+    def _publish_state(self) -> None:
+        if self._reading is None:
+            self._reading = self.driver.read()
+        r, d, stamp = self._reading, self.description, m.now()
+        seq, self._state_seq = self._state_seq, self._state_seq + 1
+        x, y, z = r.ee_position.tolist()
+        qx, qy, qz, qw = r.ee_orientation_xyzw.tolist()
+        put(self._state_pub, m.RobotState(
+            timestamp=stamp, seq=seq, t=r.t,
+            joints=m.JointStates(list(d.joint_names), r.q.tolist(), r.qd.tolist()),
+            ee_pose=m.PoseInFrame(stamp, "world", m.Pose(m.Vector3(x, y, z), m.Quaternion(qx, qy, qz, qw))),
+            gripper_width=r.gripper_width, mode=self.driver.mode))
+
+    def _status(self, ok: bool = True, message: str | None = None) -> m.DriverStatus:
+        return m.DriverStatus(timestamp=m.now(), seq=next(self._seq["status"]), robot=self.robot,
+                              mode=self.driver.mode, ok=ok, message=self._message if message is None else message,
+                              commands=self.commands, expired=self.expired)
+
+    def _publish_status(self) -> None:
+        put(self._status_pub, self._status())
+        self._next_status = time.monotonic() + self.status_period
+
+    def _publish_fault(self, code: str, message: str) -> None:
+        put(self._fault_pub, m.DriverFault(timestamp=m.now(), seq=next(self._seq["fault"]), robot=self.robot,
+                                           code=code, message=message[:4096]))

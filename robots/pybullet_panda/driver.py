@@ -1,0 +1,97 @@
+"""PandaSimDriver: the PyBullet Panda world of one task, as a driver.
+
+It speaks exactly what a hardware driver speaks: joint states, a measured end-effector pose
+(noisy when configured), the gripper width. Ground truth (object poses, the task's success
+predicate) stays in `self.world` for whoever scores a run in-process; it is never published.
+"""
+
+import numpy as np
+
+from robots.driver import ACTIVE, Description, Driver, DriverError, Reading, TaskOutcome, file_sha256
+from robots.ik import IKConfig, solve
+from robots.kinematics import ArmModel
+from robots.panda.config import PandaConfig
+from robots.pybullet_panda.config import PandaDriverConfig
+from robots.pybullet_panda.disturbance import Disturbance
+
+
+class PandaSimDriver(Driver):
+    scores_task = True
+    def __init__(self, config: PandaDriverConfig | None = None):
+        self.config = config = config or PandaDriverConfig()
+        self.arm = arm = PandaConfig()
+        super().__init__(Description("pybullet-panda", tuple(arm.joint_names), tuple(arm.q_min),
+                                     tuple(arm.q_max), tuple(arm.v_max), config.sim.control_rate,
+                                     config.stepping, arm.urdf_path, file_sha256(arm.urdf_path)))
+        noise_seed, shove_seed = np.random.SeedSequence(config.seed).spawn(2)
+        self.disturbance = Disturbance(config.disturbance, np.random.default_rng(noise_seed),
+                                       np.random.default_rng(shove_seed))
+        self.world = None
+        self.model: ArmModel | None = None       # only for converting shoves to joint velocities
+        self._qdot = np.zeros(len(arm.joint_names))
+
+    def _on_configure(self) -> None:
+        # Imported here: pybullet prints a banner on import, and the config alone needs none of it.
+        from robots.pybullet_panda.world import PandaWorld
+
+        world = PandaWorld(self.config.sim)
+        try:
+            world.reset(self.config.task, self.config.seed)
+        except Exception:
+            world.close()
+            raise
+        self.world = world
+        if self.config.disturbance.perturb:
+            self.model = ArmModel(self.arm)
+            self.ik = IKConfig(dt=self.config.sim.control_dt)
+
+    def _on_activate(self) -> None:
+        self.disturbance.restart()
+
+    def _on_deactivate(self) -> None:
+        self.disturbance.restart()                # a shove under way ends with the activation
+
+    def _read(self) -> Reading:
+        s = self.world.observe()
+        # Closed on nothing, the fingers sink a fraction of a millimetre past zero in PyBullet's
+        # contact solver; a width sensor would read 0.
+        return Reading(s["t"], s["q"], s["qd"], self.disturbance.measured(s["ee_pos"]), s["ee_quat"],
+                       max(s["gripper_width"], 0.0))
+
+    def _send(self, qdot: np.ndarray, gripper: float) -> None:
+        self._qdot = qdot.copy()
+        self._gripper = gripper
+
+    def _advance(self, seconds: float) -> None:
+        dt = self.config.sim.control_dt
+        periods = round(seconds / dt)
+        if periods < 1 or abs(periods * dt - seconds) > 1e-9:
+            raise DriverError(f"pybullet-panda advances in whole control periods of {dt} s, not {seconds} s")
+        for _ in range(periods):
+            qdot = self._qdot
+            if self.model is not None:
+                qdot = self._shoved(qdot, dt)
+            self.world.apply(qdot, self._gripper)
+
+    def _shoved(self, qdot: np.ndarray, dt: float) -> np.ndarray:
+        moving = self.mode == ACTIVE and bool(np.any(qdot != 0.0))
+        s = self.world.observe()
+        push = self.disturbance.shove(dt, moving, s["ee_pos"])
+        if push is None:
+            return qdot
+        return solve(self.model, s["q"], push, np.zeros(3), self.ik).qdot
+
+    def task_outcome(self) -> TaskOutcome:
+        if self.world is None:
+            raise DriverError("pybullet-panda: task_outcome() before configure()")
+        states = self.world.object_states()
+        obj, fixture = states["object"], states["fixture"]
+        x, y, z = fixture.local(obj.pos)
+        return TaskOutcome(self.config.task, self.world.success(),
+                           f"object at ({x:+.3f}, {y:+.3f}, {z:+.3f}) m in the fixture frame, "
+                           f"{'resting' if obj.resting() else 'moving or held'}")
+
+    def close(self) -> None:
+        if self.world is not None:
+            self.world.close()
+            self.world = None

@@ -1,0 +1,63 @@
+"""What `cascade sim` and `cascade driver` share: the node flags, and running a driver as a
+DriverNode over Zenoh until SIGINT or SIGTERM. Not a verb itself."""
+
+import signal
+import sys
+
+from robots.driver import DriverConfigError
+from robots.errors import ProtocolError
+from robots.node import LOCKSTEP_TIMEOUT, DriverNode
+from robots.protocol import keys
+from robots.protocol.session import CONNECTOR, add_arguments, open_session, settings_from_args
+
+
+def add_node_arguments(p, default_rate: float) -> None:
+    p.add_argument("--robot", required=True, help="robot id: the <robot> in cascade/v1/<robot>/...")
+    stepping = p.add_mutually_exclusive_group()
+    stepping.add_argument("--realtime", dest="stepping", action="store_const", const="realtime",
+                          help="step at wall-clock rate, like hardware (default)")
+    stepping.add_argument("--lockstep", dest="stepping", action="store_const", const="lockstep",
+                          help="advance one control period per command (state_seq), as fast as the "
+                               "controller answers; reproducible")
+    p.set_defaults(stepping="realtime")
+    p.add_argument("--rate", type=float, default=default_rate, help=f"control rate, Hz (default {default_rate:g})")
+    p.add_argument("--lockstep-timeout", type=float, default=LOCKSTEP_TIMEOUT, metavar="S",
+                   help=f"lockstep: wall-clock wait for a command before a zero-velocity step "
+                        f"(default {LOCKSTEP_TIMEOUT} s)")
+    p.add_argument("--inactive", action="store_true",
+                   help="configure but do not activate (commands are then ignored until a "
+                        "driver/mode activate request)")
+    add_arguments(p)
+
+
+def serve(build_driver, args) -> int:
+    """Build the driver with `build_driver()`, configure (and activate) it, serve until a signal."""
+    try:
+        driver = build_driver()
+        settings = settings_from_args(args, CONNECTOR)
+        keys.check_robot(args.robot)
+    except (DriverConfigError, ProtocolError) as e:
+        print(f"error [{e.code}]: {e}", file=sys.stderr)
+        return 2
+    try:
+        session = open_session(settings)
+    except ProtocolError as e:
+        driver.close()
+        print(f"error [{e.code}]: {e}", file=sys.stderr)
+        return 2
+    with session:
+        node = DriverNode(driver, args.robot, session, lockstep_timeout=args.lockstep_timeout)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: node.stop())
+        with node:
+            for transition in ("configure",) if args.inactive else ("configure", "activate"):
+                result = node.change_mode(transition)
+                if not result.ok:
+                    print(f"error [InvalidState]: {args.robot}: {result.message}", file=sys.stderr)
+                    return 1
+            d = driver.description
+            print(f"{d.driver} driver {args.robot} ready: {d.stepping} at {d.rate_hz:g} Hz, {driver.mode}, "
+                  f"state on {keys.robot_key(args.robot, keys.STATE)}, zenoh listen={list(settings.listen)} "
+                  f"connect={list(settings.connect)}", flush=True)
+            node.run()
+    return 0
