@@ -4,7 +4,7 @@
     store: store
     log: {dir: logs, per: goal}          # per: goal | run
     limits: {max_speed: 0.25, command_ttl_s: 0.2, state_timeout_s: 1.0, max_segment_s: 50.0}
-    zenoh: {mode: peer, listen: [tcp/127.0.0.1:7447], connect: [], config_file: null}
+    zenoh: {mode: router, listen: [tcp/127.0.0.1:7447], connect: [], config_file: null}
 
 Every key is optional except `robots`; an unknown key or a bad value is a ConfigError that
 names the key (`limits.max_speed: Expected ...`). `cascade serve --print-config` shows the
@@ -38,7 +38,7 @@ class Limits(msgspec.Struct, forbid_unknown_fields=True):
 
 
 class ZenohEndpoints(msgspec.Struct, forbid_unknown_fields=True):
-    mode: Literal["peer", "client", "router"] = "peer"
+    mode: Literal["peer", "client", "router"] = "router"   # the hub: routes drivers <-> clients
     listen: list[str] = msgspec.field(default_factory=lambda: [DEFAULT_ENDPOINT])
     connect: list[str] = msgspec.field(default_factory=list)
     config_file: str | None = None

@@ -27,6 +27,7 @@ from tools.processes import free_endpoint, spawn, wait_for
 ROBOT = "panda0"
 READY_S = 60.0
 GOAL_TIMEOUT_S = 300.0
+SETTLE_S = 1.0        # robot time the arm holds still before the task is judged, as in `cascade eval`
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,24 @@ def train(settings: DemoSettings, demo_file: Path, say) -> Path:
     return store
 
 
-def task_report(client: Client) -> m.TaskReport | None:
+class RobotClock:
+    """The newest robot time `t` the driver reported (a subscriber on its state)."""
+
+    def __init__(self, session):
+        self.t = 0.0
+        self._subscriber = session.declare_subscriber(keys.robot_key(ROBOT, keys.STATE), self._on_state)
+
+    def _on_state(self, sample) -> None:
+        self.t = max(self.t, m.decode(sample.payload.to_bytes(), m.RobotState).t)
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+
+
+def task_report(client: Client, clock: RobotClock) -> m.TaskReport | None:
+    """The sim's task predicate once the arm has held still for SETTLE_S of robot time."""
+    settled_at = clock.t + SETTLE_S
+    wait_for(lambda: clock.t >= settled_at, 60, 0.05, "the scene to settle")
     for reply in client.session.get(keys.robot_key(ROBOT, keys.SIM_TASK), timeout=client.timeout):
         if reply.ok is not None:
             return m.decode(reply.ok.payload.to_bytes(), m.TaskReport)
@@ -104,6 +122,7 @@ def run_demo(settings: DemoSettings, say=print) -> DemoResult:
             Client(ZenohSettings(connect=(endpoint,))) as client:
         wait_for(lambda: any(s.driver_alive and s.driver_mode == "active" for s in client.status()),
                  READY_S, 0.2, "the service and the sim driver")
+        clock = RobotClock(client.session)
         say(f"running     service + sim driver ({ROBOT}, {settings.task}, noise {settings.noise} m) on {endpoint}")
         goal = client.invoke(settings.task, ROBOT)
         reached = [False] * next(s.segments for s in client.skills(ROBOT) if s.name == settings.task)
@@ -117,7 +136,8 @@ def run_demo(settings: DemoSettings, say=print) -> DemoResult:
         final = client.wait(goal, GOAL_TIMEOUT_S, on_status=progress)
         if final.state == "succeeded":
             reached = [True] * len(reached)
-        report = task_report(client)
+        report = task_report(client, clock)
+        clock.close()
     log = next(iter(sorted(logs.glob(f"*{goal.goal_id}*.mcap"))), None)
     plot = None
     if log is not None:

@@ -1,8 +1,12 @@
 """Zenoh sessions that stay where they are told: no multicast or gossip scouting, explicit endpoints.
 
 Zenoh's defaults scout by UDP multicast and listen on every interface. Here a session listens
-and connects exactly where its role and the flags say: by default the service (and a router)
-listen on tcp/127.0.0.1:7447 and drivers and clients connect there. `--zenoh-config FILE` is
+and connects exactly where its role and the flags say: by default the service (and `cascade
+router`) is a Zenoh *router* listening on tcp/127.0.0.1:7447, and drivers and clients connect
+there in *client* mode. The router is the hub: with gossip off, peers connected to one another
+through a third do not hear each other, while a router forwards between its clients (so a
+user's program connected to the service sees the driver's state, and `sim/task` reaches the
+sim). A client started before its router waits for it, and reconnects after a restart. `--zenoh-config FILE` is
 taken as the user wrote it (they may want scouting); `--listen` / `--connect` override its
 endpoints. Every command that opens a session adds these flags with `add_arguments`.
 """
@@ -19,6 +23,7 @@ from robots.protocol.messages import encode, schema_name
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LISTENER, CONNECTOR = "listener", "connector"
+ROLE_MODES = {LISTENER: "router", CONNECTOR: "client"}
 _DEFAULTS = {
     "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
     # A peer that restarts is found again in ~0.3 s instead of ~2 s (shared/facts.md).
@@ -31,16 +36,16 @@ _DEFAULTS = {
 
 @dataclass(frozen=True)
 class ZenohSettings:
-    mode: str = "peer"
+    mode: str = "client"
     listen: tuple = ()
     connect: tuple = ()
     config_file: str | None = None
 
     @classmethod
-    def for_role(cls, role: str, mode: str = "peer") -> "ZenohSettings":
+    def for_role(cls, role: str) -> "ZenohSettings":
         if role == LISTENER:
-            return cls(mode, listen=(DEFAULT_ENDPOINT,))
-        return cls(mode, connect=(DEFAULT_ENDPOINT,))
+            return cls(ROLE_MODES[role], listen=(DEFAULT_ENDPOINT,))
+        return cls(ROLE_MODES[role], connect=(DEFAULT_ENDPOINT,))
 
 
 def build_config(settings: ZenohSettings) -> zenoh.Config:
@@ -79,11 +84,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file")
 
 
-def settings_from_args(args: argparse.Namespace, role: str, mode: str = "peer") -> ZenohSettings:
-    """The flags' settings; with none given, the role's loopback default."""
+def settings_from_args(args: argparse.Namespace, role: str) -> ZenohSettings:
+    """The flags' settings in the role's mode; with none given, the role's loopback default."""
     if not (args.listen or args.connect or args.zenoh_config):
-        return ZenohSettings.for_role(role, mode)
-    return ZenohSettings(mode, tuple(args.listen), tuple(args.connect), args.zenoh_config)
+        return ZenohSettings.for_role(role)
+    return ZenohSettings(ROLE_MODES[role], tuple(args.listen), tuple(args.connect), args.zenoh_config)
 
 
 def json_encoding(cls: type) -> zenoh.Encoding:

@@ -81,7 +81,7 @@ class Peer:
 def driver_process(*args, tmp_path=None):
     """A driver process connected to this test's listening session; yields (process, Peer)."""
     endpoint = free_endpoint()
-    with open_session(ZenohSettings(listen=(endpoint,))) as session:
+    with open_session(ZenohSettings("router", listen=(endpoint,))) as session:
         peer = Peer(session)
         log = tmp_path / f"driver-{time.monotonic_ns()}.log" if tmp_path else None
         with spawn(*args, "--robot", ROBOT, "--connect", endpoint, log=log) as proc:

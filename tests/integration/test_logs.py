@@ -169,7 +169,7 @@ def test_republish_sends_every_live_message_under_replay_in_order_and_paced(tmp_
     path = tmp_path / "session.mcap"
     expected = recorded_session(path, span_s=0.8)
     endpoint = free_endpoint()
-    with open_session(ZenohSettings(listen=(endpoint,))) as publisher, \
+    with open_session(ZenohSettings("router", listen=(endpoint,))) as publisher, \
             open_session(client_settings(endpoint)) as subscriber:
         listener = ReplayListener(subscriber)
         listener.wait_connected(publisher)
@@ -187,7 +187,7 @@ def test_replay_cli_republishes_to_a_listening_peer(tmp_path, capsys):
     path = tmp_path / "session.mcap"
     expected = recorded_session(path, n=12)
     endpoint = free_endpoint()
-    with open_session(ZenohSettings(listen=(endpoint,))) as viewer:
+    with open_session(ZenohSettings("router", listen=(endpoint,))) as viewer:
         listener = ReplayListener(viewer)
         assert main(["replay", str(path), "--republish", "--as-fast-as-possible", "--connect", endpoint]) == 0
         assert listener.take(len(expected)) == as_received(expected)

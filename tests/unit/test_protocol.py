@@ -88,7 +88,7 @@ def test_default_config_is_loopback_without_scouting():
 def test_two_sessions_on_loopback_exchange_a_validated_message():
     endpoint = free_endpoint()
     received, got = [], threading.Event()
-    with open_session(ZenohSettings(listen=(endpoint,))) as a, \
+    with open_session(ZenohSettings("router", listen=(endpoint,))) as a, \
             open_session(ZenohSettings(connect=(endpoint,))) as b:
         key = keys.robot_key("panda0", keys.STATE)
 

@@ -14,7 +14,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    settings = settings_from_args(args, LISTENER, mode="router")
+    settings = settings_from_args(args, LISTENER)
     stop = stop_on_signals()
     with open_session(settings):
         print(f"router listening on {', '.join(settings.listen) or settings.config_file}", flush=True)
