@@ -124,11 +124,15 @@ def _velocity_scale(model: ArmModel, qdot: np.ndarray) -> float:
     return 1.0 / worst if math.isfinite(worst) else 0.0
 
 
-def solve(model: ArmModel, q, linear_velocity, angular_velocity, config: IKConfig) -> IKResult:
-    """Joint velocities that realise the world-frame twist (m/s, rad/s) at joint positions q."""
+def solve(model: ArmModel, q, linear_velocity, angular_velocity, config: IKConfig,
+          jacobian: np.ndarray | None = None) -> IKResult:
+    """Joint velocities that realise the world-frame twist (m/s, rad/s) at joint positions q.
+
+    `jacobian`: `model.jacobian(q)` when the caller already has it (the executor needs it for
+    its estimator too); it must be the Jacobian at this q, which is not checked."""
     q = model.check_q(q)
     v, limited = _twist(linear_velocity, angular_velocity)
-    J = model.jacobian_unchecked(q)
+    J = model.jacobian_unchecked(q) if jacobian is None else jacobian
     z = config.null_gain * (model.q_rest - q)
     qdot, damping = _dls(J, v, z, config)
 

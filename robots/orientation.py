@@ -1,49 +1,61 @@
 """Orientation along a segment: SLERP from the start orientation to the subgoal's, and the
 angular velocity that turns the end effector toward a target orientation.
 
-Quaternions are xyzw (scipy's and PyBullet's order) and need not be normalised.
+Quaternions are xyzw (scipy's, PyBullet's and Pinocchio's coefficient order) and need not be
+normalised. The algebra is Pinocchio's (Eigen's quaternions: `slerp`, `log3` on a quaternion):
+the executor calls this every control tick, and scipy's `Rotation`/`Slerp` objects cost about
+40 µs per construction, several times the whole tick budget.
 """
 
+import math
+
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+import pinocchio as pin
 
 from robots.errors import KinematicsError, float_array
 
 
-def _rotation(quaternion, name: str) -> Rotation:
+def _quaternion(quaternion, name: str) -> pin.Quaternion:
+    """A unit `pin.Quaternion` from xyzw coefficients, or KinematicsError."""
     q = float_array(quaternion, (4,), f"{name} (x, y, z, w)")
-    if not np.isfinite(q).all() or not np.linalg.norm(q) > 1e-9:
+    norm = math.hypot(*q.tolist())   # NaN or inf for NaN or Inf entries
+    if not (math.isfinite(norm) and norm > 1e-9):
         raise KinematicsError(f"{name} must be a finite, non-zero quaternion, got {q}")
-    return Rotation.from_quat(q)
+    return pin.Quaternion(q / norm)
 
 
 class OrientationPlan:
     """Shortest-arc SLERP from `q_start` (s = 0) to `q_goal` (s = 1)."""
 
     def __init__(self, q_start, q_goal):
-        self.start = _rotation(q_start, "q_start")
-        self.goal = _rotation(q_goal, "q_goal")
-        self._slerp = Slerp([0.0, 1.0], Rotation.concatenate([self.start, self.goal]))
+        self.start = _quaternion(q_start, "q_start")
+        self.goal = _quaternion(q_goal, "q_goal")
 
-    def at(self, s: float) -> np.ndarray:
-        """Orientation xyzw at progress s; s is clipped to [0, 1] (NaN is an error)."""
+    def quaternion_at(self, s: float) -> pin.Quaternion:
+        """`at` as a `pin.Quaternion` (no copy into numpy), for callers that go on computing."""
         s = float(s)
         if s != s:
             raise KinematicsError("progress s must be a number, got NaN")
-        return self._slerp(min(max(s, 0.0), 1.0)).as_quat()
+        # Eigen's slerp flips the sign of the goal when the dot product is negative: short arc.
+        return self.start.slerp(min(max(s, 0.0), 1.0), self.goal)
+
+    def at(self, s: float) -> np.ndarray:
+        """Orientation xyzw at progress s; s is clipped to [0, 1] (NaN is an error)."""
+        return self.quaternion_at(s).coeffs().copy()
 
     @property
     def angle(self) -> float:
         """Rotation angle (rad) from start to goal along the plan."""
-        return float((self.goal * self.start.inv()).magnitude())
+        return float(self.start.angularDistance(self.goal))
 
 
 def angular_velocity_toward(q_current, q_target, gain: float) -> np.ndarray:
     """World-frame angular velocity (3,) = gain x rotation vector of R_target R_current^T.
 
-    The rotation vector has angle <= pi, so this turns the short way round.
+    `q_target` may also be a `pin.Quaternion` (as `OrientationPlan.quaternion_at` returns).
+    The quaternion logarithm has angle <= pi, so this turns the short way round.
     """
-    if not (np.isfinite(gain) and gain >= 0):
+    if not (math.isfinite(gain) and gain >= 0):
         raise KinematicsError(f"gain must be finite and >= 0, got {gain}")
-    error = _rotation(q_target, "q_target") * _rotation(q_current, "q_current").inv()
-    return gain * error.as_rotvec()
+    target = q_target if isinstance(q_target, pin.Quaternion) else _quaternion(q_target, "q_target")
+    return gain * pin.log3(target * _quaternion(q_current, "q_current").conjugate())

@@ -15,6 +15,7 @@ sees ground truth, only the measured, possibly noisy, end-effector position); th
 Every command is finite and within the Cartesian speed cap and the joint velocity limits.
 """
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -79,21 +80,31 @@ class Plan:
     config: ExecutorConfig = ExecutorConfig()
 
 
-def check_observation(obs: Observation) -> None:
-    for name, shape in (("q", (7,)), ("qd", (7,)), ("ee_position", (3,)), ("ee_orientation", (4,))):
-        value = np.asarray(getattr(obs, name), dtype=float)
-        if value.shape != shape or not np.all(np.isfinite(value)):
-            raise InvalidArgument(f"observation.{name}: expected {shape} finite values, got {value!r}")
-    if not (np.isfinite(obs.t) and np.isfinite(obs.gripper_width)):
+def check_observation(obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """q, qd, ee_position, ee_orientation as float arrays, or InvalidArgument naming the field."""
+    arrays = []
+    for name, size in (("q", 7), ("qd", 7), ("ee_position", 3), ("ee_orientation", 4)):
+        try:
+            value = np.asarray(getattr(obs, name), dtype=float)
+        except (TypeError, ValueError):
+            value = None
+        # A finite sum proves every entry finite; np.isfinite only settles the rare rest (overflow).
+        if (value is None or value.shape != (size,)
+                or not (math.isfinite(sum(value.tolist())) or np.isfinite(value).all())):
+            raise InvalidArgument(f"observation.{name}: expected ({size},) finite values, got {value!r}")
+        arrays.append(value)
+    if not (math.isfinite(obs.t) and math.isfinite(obs.gripper_width)):
         raise InvalidArgument("observation.t and observation.gripper_width must be finite")
+    return tuple(arrays)
 
 
 def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorState, Command]:
-    check_observation(obs)
+    q, qd, measured, quat = check_observation(obs)
     cfg, segments = plan.config, plan.cascade.segments
-    ee_velocity = plan.model.jacobian(obs.q)[:3] @ obs.qd
-    estimate = update(cfg.estimator, state.estimate, np.asarray(obs.ee_position, float), ee_velocity, obs.t)
-    state = replace(state, estimate=estimate)
+    # One Jacobian per tick: the estimator's motion model and the IK both use it.
+    J = plan.model.jacobian_unchecked(q)
+    estimate = update(cfg.estimator, state.estimate, measured, np.dot(J[:3], qd), obs.t)
+    state = _with_estimate(state, estimate)
     x = estimate.position
     if state.phase == GRIPPING:
         settled = abs(obs.gripper_width - state.last_width) < cfg.grip_settle_width
@@ -101,11 +112,12 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
         if not ((waited >= cfg.grip_min_s and settled) or waited >= cfg.grip_timeout_s):
             state = replace(state, last_width=obs.gripper_width)
             return state, _hold(state, x)
-        state = _begin(plan, replace(state, segment=state.segment + 1, phase=MOVING), x, obs)
+        state = _begin(plan, replace(state, segment=state.segment + 1, phase=MOVING), x, quat)
     if state.orientation is None:
-        state = _begin(plan, state, x, obs)
+        state = _begin(plan, state, x, quat)
     seg = segments[state.segment]
-    if state.phase == MOVING and np.linalg.norm(x - seg.subgoal) <= seg.epsilon:
+    distance = _norm(x - seg.subgoal)
+    if state.phase == MOVING and distance <= seg.epsilon:
         if seg.gripper != 0.0:
             state = replace(state, phase=GRIPPING, gripper=seg.gripper, grip_since=obs.t,
                             last_width=obs.gripper_width)
@@ -113,31 +125,41 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
         state = replace(state, phase=DONE)
     if state.phase == GRIPPING:
         return state, _hold(state, x)
-    return state, _follow(plan, state, seg, x, obs)
+    return state, _follow(plan, state, seg, x, distance, q, quat, J)
 
 
-def _begin(plan: Plan, state: ExecutorState, x: np.ndarray, obs: Observation) -> ExecutorState:
+def _with_estimate(state: ExecutorState, estimate: Estimate) -> ExecutorState:
+    """replace(state, estimate=estimate) at a third of its cost: this runs every tick."""
+    return ExecutorState(state.segment, state.phase, state.gripper, estimate, state.orientation,
+                         state.start_distance, state.grip_since, state.last_width)
+
+
+def _norm(v: np.ndarray) -> float:
+    return math.hypot(*v.tolist())   # a fifth of np.linalg.norm's call cost for 3 entries
+
+
+def _begin(plan: Plan, state: ExecutorState, x: np.ndarray, quat: np.ndarray) -> ExecutorState:
     segments = plan.cascade.segments
     if state.segment >= len(segments):
         return replace(state, segment=len(segments) - 1, phase=DONE)
     seg = segments[state.segment]
-    goal_q = obs.ee_orientation if seg.orientation is None else seg.orientation
-    return replace(state, orientation=OrientationPlan(np.asarray(obs.ee_orientation, float), goal_q),
-                   start_distance=float(np.linalg.norm(x - seg.subgoal)))
+    goal_q = quat if seg.orientation is None else seg.orientation
+    return replace(state, orientation=OrientationPlan(quat, goal_q), start_distance=_norm(x - seg.subgoal))
 
 
-def _follow(plan: Plan, state: ExecutorState, seg, x: np.ndarray, obs: Observation) -> Command:
+def _follow(plan: Plan, state: ExecutorState, seg, x: np.ndarray, distance: float, q: np.ndarray,
+            quat: np.ndarray, J: np.ndarray) -> Command:
     cfg = plan.config
-    v = seg.policy.velocity(x[None])[0]
-    speed = float(np.linalg.norm(v))
-    if not np.isfinite(speed):
+    v = seg.policy.velocity_at(x)         # x: the estimate, finite (checked inputs, finite filter)
+    speed = _norm(v)
+    if not math.isfinite(speed):
         v, speed = np.zeros(3), 0.0
     if speed > cfg.max_speed:
         v = v * (cfg.max_speed / speed)
-    progress = 1.0 - np.linalg.norm(x - seg.subgoal) / max(state.start_distance, 1e-9)
-    target = state.orientation.at(float(np.clip(progress, 0.0, 1.0)))
-    w = angular_velocity_toward(np.asarray(obs.ee_orientation, float), target, cfg.ik.orientation_gain)
-    qdot = _limited(plan, solve(plan.model, np.asarray(obs.q, float), v, w, cfg.ik).qdot)
+    progress = 1.0 - distance / max(state.start_distance, 1e-9)
+    target = state.orientation.quaternion_at(min(max(progress, 0.0), 1.0))
+    w = angular_velocity_toward(quat, target, cfg.ik.orientation_gain)
+    qdot = _limited(plan, solve(plan.model, q, v, w, cfg.ik, jacobian=J).qdot)
     return Command(qdot, state.gripper, state.segment, state.phase, v, x)
 
 
@@ -147,10 +169,10 @@ def _hold(state: ExecutorState, x: np.ndarray) -> Command:
 
 def _limited(plan: Plan, qdot: np.ndarray) -> np.ndarray:
     """Last line of defence after the IK: finite, and within the joint velocity limits."""
-    if not np.all(np.isfinite(qdot)):
+    if not (math.isfinite(sum(qdot.tolist())) or np.isfinite(qdot).all()):
         return np.zeros(7)
     limit = plan.model.v_max
-    return np.clip(qdot, -limit, limit)
+    return np.maximum(np.minimum(qdot, limit), -limit)   # np.clip: 4x the call overhead
 
 
 class Executor:

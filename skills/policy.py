@@ -47,6 +47,11 @@ class Policy:
         z = self.normalise(X)
         return snds.forward(self.params, self.constants, self.structure, z)[0] * self._speed
 
+    def velocity_at(self, x: np.ndarray) -> np.ndarray:
+        """One position (d,) -> its velocity (d,), m/s: the executor's per-tick query, without
+        the batch wrapper. `x` must be a finite float array of shape (d,); not checked here."""
+        return self._one.velocity((x - self.goal) / self.length)
+
     def lyapunov(self, X) -> np.ndarray:
         """(N, d) positions -> (N,) values of the Lyapunov candidate (stable policies only)."""
         self._require_stable()
@@ -67,7 +72,10 @@ class Policy:
 
 class _SinglePoint:
     """The control path's query, one position at a time: the same equations as snds.forward on
-    1-D arrays, with the two first layers fused into one product; about 3x faster at N = 1."""
+    1-D arrays, with the two first layers fused into one product and the constant part of ∇V
+    folded. Written for numpy's per-call overhead (~0.5 µs, which is what one point costs):
+    np.dot rather than `@` (half the dispatch cost for 1-D operands), in-place updates, no
+    Python-scalar broadcasts where an array will do; about 5x faster than snds.forward at N = 1."""
 
     def __init__(self, policy: Policy):
         P, C, s = policy.params, policy.constants, policy.structure
@@ -81,17 +89,30 @@ class _SinglePoint:
         self.f0, self.Wt = C["f0"][0], P["W"][0].T.copy()
         self.u, self.J0, self.I0 = C["u"][0], C["J0"][0], float(C["I0"][0])
         self.eps, self.alpha = s.eps, s.alpha
+        # grad V = (u + u a / r) W^T + 2 eps z - J0; its z-independent part u W^T - J0, once.
+        self.gV0 = self.u @ self.Wt - self.J0
+        self.ones = np.ones(self.h)
 
     def velocity(self, z: np.ndarray) -> np.ndarray:
-        hidden = z @ self.first + self.bias
+        hidden = np.dot(z, self.first)
+        hidden += self.bias
         if not self.stable:
-            return np.tanh(hidden) @ self.A2 * self.speed
-        f = np.tanh(hidden[:self.h]) @ self.A2 - self.f0
+            return np.dot(np.tanh(hidden), self.A2) * self.speed
+        f = np.dot(np.tanh(hidden[:self.h]), self.A2)
+        f -= self.f0
         a = hidden[self.h:]
-        r = np.sqrt(a * a + 1.0)
-        gV = (self.u + self.u * a / r) @ self.Wt + (2.0 * self.eps * z - self.J0)
-        V = (a + r) @ self.u - self.I0 + z @ (self.eps * z - self.J0)
-        q = gV @ f + self.alpha * V
+        r = np.hypot(a, self.ones)                       # sqrt(a^2 + 1) of the squareplus units
+        s = a / r
+        s *= self.u
+        ez = self.eps * z
+        gV = np.dot(s, self.Wt)
+        gV += self.gV0
+        gV += ez
+        gV += ez
+        a += r
+        V = np.dot(a, self.u) + np.dot(z, ez - self.J0) - self.I0
+        q = np.dot(gV, f) + self.alpha * V
         if q > 0.0:
-            f -= gV * (q / max(gV @ gV, snds.TINY))
-        return f * self.speed
+            f -= gV * (q / max(np.dot(gV, gV), snds.TINY))
+        f *= self.speed
+        return f

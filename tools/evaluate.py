@@ -22,7 +22,6 @@ from robots.kinematics import ArmModel
 from robots.pybullet_panda.config import SimConfig
 from robots.pybullet_panda.expert import record_demo
 from robots.pybullet_panda.world import PandaWorld
-from service.estimator import EstimatorConfig
 from service.executor import DONE, MOVING, Executor, ExecutorConfig, ExecutorState, Observation
 from skills import TrainConfig, learn
 from tools.conditions import CONDITIONS, Disturbance
@@ -59,14 +58,16 @@ class Episode:
     path: list
 
 
-def record(world: PandaWorld, task: str, seed: int, out: Path):
-    """The task's demo, recorded in `world`; `.states` are its saved physics states at the start
-    and after each gripper action, valid until the world's next reset."""
+def record(world: PandaWorld, task: str, seed: int, out: Path | None):
+    """The task's demo, recorded in `world` (and saved under `out`/demos unless out is None);
+    `.states` are its saved physics states at the start and after each gripper action, valid
+    until the world's next reset."""
     result = record_demo(task, seed, world)
     if not result.success:
         raise RuntimeError(f"the scripted expert failed on {task} (seed {seed}); cannot evaluate it")
-    (out / "demos").mkdir(parents=True, exist_ok=True)
-    result.save(out / "demos" / f"{task}.hdf5")
+    if out is not None:
+        (out / "demos").mkdir(parents=True, exist_ok=True)
+        result.save(out / "demos" / f"{task}.hdf5")
     return result
 
 
@@ -119,53 +120,71 @@ def train_cascade(task: str, demo, method: str, seed: int, cfg: EvalConfig, stor
     return learn.save(trained, store, f"{task}-{method}-s{seed}")
 
 
-def evaluate_task(cfg: EvalConfig, t_i: int, out: Path) -> tuple[str, list[Episode], np.ndarray, np.ndarray]:
-    """Everything for task number t_i in its own world: demo, training, episodes."""
-    task = cfg.tasks[t_i]
+# Slowest first, so that the pool's last units are short ones: unsegmented baselines time out on
+# every subgoal (3 x MAX_STEPS control steps an episode), the segmented methods mostly do not.
+_COST_ORDER = {"bc": 0, "snds": 0, "bc-seg": 1, "ours": 2}
+
+
+def units_of(cfg: EvalConfig) -> list[tuple[int, int, int]]:
+    """(task, method, seed) indices, the unit of work: 60 of them for the full table, so two
+    workers stay busy to the end (a task per unit left one worker idle for a third of the run).
+    Results do not depend on this order (see evaluate_unit)."""
+    units = [(t, m, s) for t in range(len(cfg.tasks)) for m in range(len(cfg.methods)) for s in range(cfg.seeds)]
+    return sorted(units, key=lambda u: (_COST_ORDER.get(cfg.methods[u[1]], 1), u))
+
+
+def evaluate_unit(cfg: EvalConfig, unit: tuple[int, int, int], out: Path) -> tuple:
+    """Train one method with one seed on one task and run all its episodes, in a fresh world.
+
+    A unit never shares its world: Bullet's restoreState does not bring back everything a world
+    has been through (contact caches), so an episode's outcome could depend on which units ran
+    before it in the same process, i.e. on the pool's scheduling. Recording the demo again
+    (deterministic for a seed) costs about a second a unit."""
+    t_i, m_i, seed = unit
+    task, method = cfg.tasks[t_i], cfg.methods[m_i]
     model, executor_cfg = ArmModel(), ExecutorConfig()
     episodes = []
     with PandaWorld(SimConfig(seed=cfg.demo_seed)) as world:
-        expert = record(world, task, cfg.demo_seed, out)
-        for m_i, method in enumerate(cfg.methods):
-            for seed in range(cfg.seeds):
-                cascade = train_cascade(task, expert.demo, method, seed, cfg, out / "store")
-                for c_i, condition in enumerate(cfg.conditions):
-                    for e in range(episodes_of(cfg, condition)):
-                        rng = np.random.default_rng([t_i, m_i, seed, c_i, e])
-                        ok, steps, resets, task_ok, path = run_episode(
-                            world, model, cascade, expert, condition, rng, executor_cfg)
-                        episodes.append(Episode(task, method, condition, seed, e, ok, steps, resets, task_ok, path))
+        expert = record(world, task, cfg.demo_seed, out if (m_i, seed) == (0, 0) else None)
+        cascade = train_cascade(task, expert.demo, method, seed, cfg, out / "store")
+        for c_i, condition in enumerate(cfg.conditions):
+            for e in range(episodes_of(cfg, condition)):
+                rng = np.random.default_rng([t_i, m_i, seed, c_i, e])
+                ok, steps, resets, task_ok, path = run_episode(world, model, cascade, expert, condition, rng,
+                                                               executor_cfg)
+                episodes.append(Episode(task, method, condition, seed, e, ok, steps, resets, task_ok, path))
     subgoals = np.array([s.subgoal for s in cascade.segments])
-    return task, episodes, expert.demo.positions, subgoals
+    return unit, episodes, expert.demo.positions, subgoals
 
 
 def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[Episode]:
-    """All tasks, `jobs` of them at a time in worker processes (one PyBullet world each)."""
+    """All (task, method, seed) units, `jobs` at a time in worker processes (a world per task each)."""
     out.mkdir(parents=True, exist_ok=True)
-    by_task, demos, subgoals = {}, {}, {}
-    work = [(cfg, t_i, out) for t_i in range(len(cfg.tasks))]
+    by_unit, demos, subgoals = {}, {}, {}
+    work = [(cfg, unit, out) for unit in units_of(cfg)]
     if jobs > 1:
         pool = multiprocessing.get_context("spawn").Pool(min(jobs, len(work)))
-        results = pool.imap_unordered(_evaluate_task, work)
+        results = pool.imap_unordered(_evaluate_unit, work)
     else:
-        pool, results = None, map(_evaluate_task, work)
+        pool, results = None, map(_evaluate_unit, work)
     try:
-        for task, episodes, demo, goals in results:
-            by_task[task], demos[task], subgoals[task] = episodes, demo, goals
+        for unit, episodes, demo, goals in results:
+            task = cfg.tasks[unit[0]]
+            by_unit[unit], demos[task], subgoals[task] = episodes, demo, goals
             for episode in episodes if progress else ():
                 progress(episode)
     finally:
         if pool is not None:
             pool.close()
             pool.join()
-    episodes = [e for task in cfg.tasks for e in by_task[task]]
+    episodes = [e for unit in sorted(by_unit) for e in by_unit[unit]]
     write_results(episodes, cfg, out)
     plot_episodes(episodes, demos, subgoals, out)
     return episodes
 
 
-def _evaluate_task(args):
-    return evaluate_task(*args)
+def _evaluate_unit(args):
+    return evaluate_unit(*args)
 
 
 def write_results(episodes: list[Episode], cfg: EvalConfig, out: Path) -> None:

@@ -130,3 +130,27 @@ def test_two_dimensional_cascades_are_refused(model, tmp_path):
     cascade = learn.save(learn.train(demo, TrainConfig(epochs=20)), tmp_path, "flat")
     with pytest.raises(InvalidArgument, match="3-D"):
         Executor(cascade, model)
+
+
+def test_the_hot_path_state_copy_is_a_replace(model, cascade):
+    """_with_estimate spells out ExecutorState's fields in order; a new field must be added there."""
+    from dataclasses import fields
+
+    from service.executor import ExecutorState, _with_estimate
+
+    executor = Executor(cascade, model)
+    run(executor, KinematicArm(model, model.q_rest), 90)          # a state with every field set
+    state = replace(executor.state, grip_since=1.5, last_width=0.03)
+    estimate = replace(state.estimate, t=state.estimate.t + 1.0)
+    copied = _with_estimate(state, estimate)
+    assert copied == replace(state, estimate=estimate)
+    assert len(fields(ExecutorState)) == 8
+
+
+def test_one_point_policy_query_equals_the_batched_equations(cascade):
+    """velocity_at (the executor's query, hand-fused 1-D code) against snds.forward on a batch."""
+    X = np.random.default_rng(0).normal(0.4, 0.3, (50, 3))
+    for seg in cascade.segments:
+        batched = seg.policy.velocity(X)                 # N > 1: the batched snds.forward path
+        one = np.array([seg.policy.velocity_at(x) for x in X])
+        np.testing.assert_allclose(one, batched, rtol=1e-12, atol=1e-14)

@@ -197,3 +197,31 @@ def test_bad_quaternions_raise_a_typed_error(bad):
         OrientationPlan(bad, [0.0, 0.0, 0.0, 1.0])
     with pytest.raises(KinematicsError):
         angular_velocity_toward(bad, [0.0, 0.0, 0.0, 1.0], 1.0)
+
+
+def test_the_pinocchio_path_matches_scipy_rotations_on_random_orientations():
+    """The executor's per-tick path (quaternion_at + a pin.Quaternion target) against scipy."""
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        start, goal, current = Rotation.random(3, random_state=rng.integers(1 << 30))
+        scale = rng.uniform(0.1, 3.0)            # unnormalised inputs are allowed
+        plan = OrientationPlan(scale * start.as_quat(), -goal.as_quat())
+        s = rng.uniform(0, 1)
+        expected = Slerp([0, 1], Rotation.concatenate([start, goal]))(s)
+        assert same_rotation(plan.at(s), expected.as_quat(), atol=1e-12)
+        assert same_rotation(plan.quaternion_at(s).coeffs(), expected.as_quat(), atol=1e-12)
+        reference = 2.0 * (expected * current.inv()).as_rotvec()
+        for target in (plan.at(s), plan.quaternion_at(s)):
+            np.testing.assert_allclose(angular_velocity_toward(current.as_quat(), target, 2.0), reference,
+                                       atol=1e-11)
+
+
+def test_a_jacobian_passed_in_gives_the_same_command():
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        q = np.clip(MODEL.q_rest + rng.uniform(-0.5, 0.5, 7), MODEL.q_min, MODEL.q_max)
+        v, w = rng.uniform(-0.2, 0.2, 3), rng.uniform(-1, 1, 3)
+        config = IKConfig(dt=0.05)
+        a = solve(MODEL, q, v, w, config)
+        b = solve(MODEL, q, v, w, config, jacobian=MODEL.jacobian(q))
+        assert np.array_equal(a.qdot, b.qdot) and a.locked == b.locked
