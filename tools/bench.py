@@ -1,4 +1,5 @@
-"""Benchmarks behind BENCHMARKS.md (learning core, IK, executor, sim); each returns what it measured."""
+"""Benchmarks behind BENCHMARKS.md (learning core, IK, executor, sim, the service across processes);
+each returns what it measured."""
 
 import platform
 import tempfile
@@ -95,5 +96,18 @@ def bench_sim() -> dict:
     return run()
 
 
+def bench_round_trip() -> dict:
+    from tools.bench_service import bench_round_trip as run
+
+    return run()
+
+
+def bench_robots() -> dict:
+    from tools.bench_service import bench_robots as run
+
+    return run()
+
+
 BENCHES = {"training": bench_training, "inference": bench_inference, "waypoints": bench_waypoints,
-           "ik": bench_ik, "executor": bench_executor, "sim": bench_sim}
+           "ik": bench_ik, "executor": bench_executor, "sim": bench_sim, "round-trip": bench_round_trip,
+           "robots": bench_robots}

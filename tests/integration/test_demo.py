@@ -1,0 +1,24 @@
+"""`cascade demo` end to end: README command 1, exactly as a user runs it (child processes,
+real Zenoh on loopback, PyBullet in lockstep with 1 cm sensor noise, MCAP log read back)."""
+
+import subprocess
+import sys
+
+from service.logfile import info
+from tests.processes import ROOT
+
+
+def test_cascade_demo_trains_serves_executes_and_logs(tmp_path):
+    out = tmp_path / "demo"
+    run = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--out", str(out)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "sg1 ok sg2 ok sg3 ok" in run.stdout and "task        SUCCESS" in run.stdout
+    logs = list((out / "logs").glob("*_panda0_ketchup_*.mcap"))
+    assert len(logs) == 1 and str(logs[0]) in run.stdout
+    summary = info(logs[0])
+    assert summary.complete and [g.state for g in summary.goals] == ["succeeded"]
+    assert (out / "executed.png").stat().st_size > 10_000
+    # Both children were stopped: their logs end with no traceback.
+    for child in ("serve.log", "sim.log"):
+        assert "Traceback" not in (out / child).read_text()
