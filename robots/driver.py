@@ -63,6 +63,7 @@ class Description:
     stepping: Stepping
     urdf: str
     urdf_sha256: str
+    position_sigma: float = 0.0     # m, the end-effector position sensor's noise (the estimator uses it)
 
     def __post_init__(self):
         n = len(self.joint_names)
@@ -205,6 +206,10 @@ class Driver(abc.ABC):
     def task_outcome(self) -> TaskOutcome:
         """Drivers with `scores_task`: the task's success predicate on the current physics state."""
         raise DriverError(f"{self.description.driver} has no task to score")
+
+    def restore_demo_state(self, k: int) -> None:
+        """Drivers with `scores_task`: the scene as the task's scripted demo had it at state k."""
+        raise DriverError(f"{self.description.driver} has no scene to reset")
 
     # --- hooks -------------------------------------------------------------------------------
     def _on_configure(self) -> None:

@@ -12,6 +12,8 @@ Topics (keys from robots.protocol.keys, relative to cascade/v1/<robot>/):
     driver/alive        liveliness token, held while the node runs
     sim/task            queryable -> TaskReport, only for drivers that score a simulated task
                         (ground truth for the evaluator; nothing in the control path reads it)
+    sim/reset           queryable, payload SimReset -> DriverStatus: the scene back to a state of
+                        the task's scripted demo (the evaluator's resets); same drivers only
 
 Commands that fail to decode (malformed, oversized, null for NaN, wrong joint count) are
 rejected whole and reported on driver/fault; the previous command keeps its own ttl. Commands
@@ -23,8 +25,10 @@ Stepping (the driver's `description.stepping`):
     lockstep  publish state seq n, wait up to `lockstep_timeout` s of wall time for a command with
               state_seq == n, write it (or zero when none came) and advance exactly one period.
               Time moves only while active: an inactive driver is paused and republishes its
-              state every `lockstep_timeout`. Send cmd/gripper before the cmd/joint_velocity of the
-              same state: one session's samples arrive in order, so the gripper is then latched.
+              state every `lockstep_timeout`; so does an active one after a sim/reset, until a
+              command answers (the restored scene is the episode's first observation). Send
+              cmd/gripper before the cmd/joint_velocity of the same state: one session's samples
+              arrive in order, so the gripper is then latched.
     hardware  like realtime, but the robot moves by itself: no advance.
 
 Threads: Zenoh callbacks only decode, store and wake the loop; every driver call (transitions
@@ -38,7 +42,7 @@ import time
 
 import numpy as np
 
-from robots.driver import ACTIVE, UNCONFIGURED, Driver, Result
+from robots.driver import ACTIVE, UNCONFIGURED, Driver, DriverError, Result
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
@@ -75,6 +79,7 @@ class DriverNode:
         # republishes it instead of reading again, so a noisy sensor's draws do not depend on
         # how long it sat paused (which would break reproducibility).
         self._reading = None
+        self._hold = False                       # lockstep after a sim/reset: no step until commanded
         self._stop = threading.Event()
         self._entities: list = []
 
@@ -97,6 +102,7 @@ class DriverNode:
                           s.liveliness().declare_token(self._key(keys.DRIVER_ALIVE))]
         if self.driver.scores_task:
             self._entities.insert(-1, s.declare_queryable(self._key(keys.SIM_TASK), self._on_task))
+            self._entities.insert(-1, s.declare_queryable(self._key(keys.SIM_RESET), self._on_reset))
         self._publish_status()
         return self
 
@@ -168,7 +174,7 @@ class DriverNode:
         info = m.DriverInfo(timestamp=m.now(), seq=next(self._seq["info"]), robot=self.robot, driver=d.driver,
                             joint_names=list(d.joint_names), q_min=list(d.q_min), q_max=list(d.q_max),
                             v_max=list(d.v_max), rate_hz=d.rate_hz, stepping=d.stepping, urdf=d.urdf,
-                            urdf_sha256=d.urdf_sha256, mode=self.driver.mode)
+                            urdf_sha256=d.urdf_sha256, mode=self.driver.mode, position_sigma=d.position_sigma)
         query.reply(self._key(keys.DRIVER_INFO), m.encode(info), encoding=json_encoding(m.DriverInfo))
 
     def _on_mode(self, query) -> None:
@@ -182,6 +188,15 @@ class DriverNode:
 
     def _on_task(self, query) -> None:
         self._enqueue(query, self._answer_task)
+
+    def _on_reset(self, query) -> None:
+        payload = query.payload
+        try:
+            request = m.decode(payload.to_bytes(), m.SimReset) if payload is not None else m.SimReset()
+        except ProtocolError as e:
+            self._reply_error(query, "INVALID_ARGUMENT", f"{self._key(keys.SIM_RESET)}: {e}")
+            return
+        self._enqueue(query, lambda q: self._answer_reset(q, request))
 
     def _enqueue(self, query, answer) -> None:
         with self._wake:   # answered from the loop, which owns the driver
@@ -240,6 +255,9 @@ class DriverNode:
             self._wait(time.monotonic() + self.lockstep_timeout, until_transition=True)
             return
         cmd = self._wait(time.monotonic() + self.lockstep_timeout, until_transition=True, answer=True)
+        if cmd is None and self._hold:   # held after a reset: wait for the controller's first answer
+            return
+        self._hold = False
         if self.driver.mode == ACTIVE:   # a transition during the wait skips the step
             self._step(self._zero if cmd is None else self._applied(cmd))
 
@@ -282,6 +300,19 @@ class DriverNode:
         result = self.change_mode(request.transition) if request.transition else Result(True, self.driver.mode)
         status = self._status(result.ok, result.message)
         query.reply(self._key(keys.DRIVER_MODE), m.encode(status), encoding=json_encoding(m.DriverStatus))
+
+    def _answer_reset(self, query, request: m.SimReset) -> None:
+        try:
+            self.driver.restore_demo_state(request.demo_state)
+        except DriverError as e:
+            return self._reply_error(query, "INVALID_STATE", str(e), drop=False)
+        with self._wake:
+            self._command, self._answer = None, None
+        # Lockstep: time stands still after a reset until a controller answers a state, so the
+        # first observation of an episode is the restored scene itself (as in `cascade eval`).
+        self._reading, self._hold = None, True
+        query.reply(self._key(keys.SIM_RESET), m.encode(self._status(True, f"reset to demo state {request.demo_state}")),
+                    encoding=json_encoding(m.DriverStatus))
 
     def _answer_task(self, query) -> None:
         if self.driver.mode == UNCONFIGURED:

@@ -82,7 +82,7 @@ class Client:
         return sorted(self._get(keys.all_robots(keys.SERVICE_STATUS), m.ServiceStatus, first_only=False),
                       key=lambda s: s.robot)
 
-    def invoke(self, skill: str, robot: str, version: int = 0) -> GoalHandle:
+    def invoke(self, skill: str, robot: str, version: int = 0, start_segment: int = 0) -> GoalHandle:
         # Subscribe first: a short goal may end before invoke() returns.
         inbox: queue.Queue = queue.Queue()
         subscribers = (
@@ -93,7 +93,7 @@ class Client:
                 lambda s: inbox.put(None) if s.kind == SampleKind.DELETE else None),
         )
         try:
-            found = self._get(keys.invoke(robot, skill), m.GoalAccepted, m.InvokeRequest(version=version))
+            found = self._get(keys.invoke(robot, skill), m.GoalAccepted, m.InvokeRequest(version=version, start_segment=start_segment))
             if not found:
                 raise ServiceError("UNAVAILABLE", f"no service answers for {robot}")
         except BaseException:

@@ -3,7 +3,7 @@
     robots: [panda0, panda1]
     store: store
     log: {dir: logs, per: goal}          # per: goal | run
-    limits: {max_speed: 0.25, command_ttl_s: 0.2, state_timeout_s: 1.0, max_segment_s: 50.0}
+    limits: {max_speed: 0.25, command_ttl_s: 0.2, state_timeout_s: 1.0, max_segment_steps: 1000}
     zenoh: {mode: router, listen: [tcp/127.0.0.1:7447], connect: [], config_file: null}
 
 Every key is optional except `robots`; an unknown key or a bad value is a ConfigError that
@@ -34,7 +34,7 @@ class Limits(msgspec.Struct, forbid_unknown_fields=True):
     max_speed: Annotated[float, msgspec.Meta(gt=0, le=1.0)] = 0.25   # Cartesian cap (m/s)
     command_ttl_s: Annotated[float, msgspec.Meta(gt=0, le=1.0)] = 0.2
     state_timeout_s: _Positive = 1.0     # no state for this long aborts the goal
-    max_segment_s: _Positive = 50.0      # a segment that takes longer aborts (1000 steps at 20 Hz)
+    max_segment_steps: Annotated[int, msgspec.Meta(ge=1)] = 1000   # control steps per segment (the paper's)
 
 
 class ZenohEndpoints(msgspec.Struct, forbid_unknown_fields=True):

@@ -18,10 +18,19 @@ from dataclasses import dataclass
 import numpy as np
 
 
+MIN_SENSOR_SIGMA = 1e-3   # m: even a noise-free sensor is trusted to 1 mm, or the filter would
+                          # stop listening to it and ride the encoders' motion model alone
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
     measurement_noise: float = 0.01   # sigma of the position the controller receives (m)
     process_noise: float = 0.001      # sigma of the motion model's error (m per sqrt(s))
+
+    @classmethod
+    def for_sensor(cls, sigma: float) -> "EstimatorConfig":
+        """The filter for a sensor of noise `sigma` (m), as the driver or the condition states it."""
+        return cls(measurement_noise=max(float(sigma), MIN_SENSOR_SIGMA))
 
 
 @dataclass(frozen=True)

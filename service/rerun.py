@@ -18,8 +18,8 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from service.catalog import Catalog
 from service.executor import Executor, ExecutorConfig
+from service.robot import observation, resumed_state
 from service.logfile import read_messages
-from service.robot import observation
 from skills.errors import InvalidArgument
 
 
@@ -74,6 +74,8 @@ def rerun(path, store, goal_id: str | None = None) -> RerunReport:
     config, states, traces = _decisions(path, goal_id)
     cascade = Catalog(store).load(config.skill, config.version)
     executor = Executor(cascade, ArmModel(), msgspec.convert(config.executor, ExecutorConfig))
+    if config.start_segment:
+        executor.state = resumed_state(cascade, config.start_segment)
     for n, trace in enumerate(traces):
         logged = _decision(trace.segment, trace.phase, trace.gripper, trace.qdot)
         state = states.get((config.robot, trace.state_seq))

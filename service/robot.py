@@ -23,7 +23,8 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import json_encoding, put
 from service.config import ServiceConfig
-from service.executor import DONE, Executor, ExecutorConfig, Observation
+from service.estimator import EstimatorConfig
+from service.executor import DONE, Executor, ExecutorConfig, ExecutorState, Observation
 from skills.errors import ArtifactCorrupt, NotFound, SkillError
 
 TERMINAL = ("succeeded", "aborted", "canceled")
@@ -49,7 +50,7 @@ class Goal:
     state: str = "accepted"
     segment: int = 0
     phase: str = ""
-    segment_started_t: float | None = None
+    segment_steps: int = 0          # control steps spent in `segment` (the paper's 1000-action limit)
     last_status_t: float = -math.inf
     gripper: float | None = None
     progress: float = 0.0
@@ -69,6 +70,7 @@ class RobotLoop:
         self.goal: Goal | None = None
         self.driver_alive = False
         self.driver_mode = "unknown"
+        self.driver_info: m.DriverInfo | None = None
         self.last_state_wall: float | None = None
         self.last_t: float | None = None
         self.period = DEFAULT_PERIOD_S
@@ -117,9 +119,24 @@ class RobotLoop:
     def on_driver_alive(self, sample) -> None:
         alive = sample.kind != sample.kind.DELETE
         with self._lock:
-            self.driver_alive = alive
+            self.driver_alive, self.driver_info = alive, None
             if not alive and self.goal is not None:
                 self._end("aborted", "DRIVER_UNAVAILABLE: the driver's liveliness token is gone")
+        if alive:   # a query must not run inside a Zenoh callback: ask from a thread
+            threading.Thread(target=self._fetch_driver_info, daemon=True).start()
+
+    def _fetch_driver_info(self) -> None:
+        """The driver's rate and sensor noise set the executor's IK period and estimator."""
+        for reply in self.session.get(keys.robot_key(self.robot, keys.DRIVER_INFO), timeout=5.0):
+            if reply.ok is not None:
+                try:
+                    info = m.decode(reply.ok.payload.to_bytes(), m.DriverInfo)
+                except ProtocolError as e:
+                    self._log(3, f"rejected the driver's info: {e}")
+                    continue
+                with self._lock:
+                    self.driver_info = info
+                return
 
     def watchdog(self, now: float) -> None:
         """Called by the service a few times a second: silence from the driver aborts the goal."""
@@ -137,14 +154,14 @@ class RobotLoop:
             skill = keys.parse(str(query.key_expr)).name
             payload = query.payload.to_bytes() if query.payload is not None else b""
             request = m.decode(payload, m.InvokeRequest) if payload.strip() else m.InvokeRequest()
-            accepted = self.invoke(skill, request.version)
+            accepted = self.invoke(skill, request.version, request.start_segment)
         except ProtocolError as e:
             return _reply_error(query, "INVALID_ARGUMENT", str(e))
         except Refused as e:
             return _reply_error(query, e.code, str(e))
         _reply(query, accepted)
 
-    def invoke(self, skill: str, version: int = 0) -> m.GoalAccepted:
+    def invoke(self, skill: str, version: int = 0, start_segment: int = 0) -> m.GoalAccepted:
         try:
             cascade = self.catalog.load(skill, version)
         except NotFound as e:
@@ -160,19 +177,32 @@ class RobotLoop:
                 raise Refused("DRIVER_UNAVAILABLE", f"no driver for {self.robot} is alive")
             if self.driver_mode != "active":
                 raise Refused("INVALID_STATE", f"the driver of {self.robot} is {self.driver_mode}, not active")
-            executor_config = ExecutorConfig(max_speed=self.config.limits.max_speed,
-                                             ik=IKConfig(dt=self.period))
+            if start_segment >= len(cascade.segments):
+                raise Refused("INVALID_ARGUMENT", f"start_segment {start_segment}: {skill} has "
+                                                  f"{len(cascade.segments)} segments")
+            executor_config = self._executor_config()
             try:
                 executor = Executor(cascade, self.model, executor_config)
             except SkillError as e:
                 raise Refused("INVALID_ARGUMENT", str(e)) from None
-            goal = Goal(uuid.uuid4().hex[:12], skill, cascade.version or 0, executor, len(cascade.segments))
+            if start_segment:
+                executor.state = resumed_state(cascade, start_segment)
+            goal = Goal(uuid.uuid4().hex[:12], skill, cascade.version or 0, executor, len(cascade.segments),
+                        segment=start_segment)
             self.goal = goal
             self.journal.goal_started(self.robot, goal, m.GoalConfig(
                 timestamp=m.now(), seq=self._next_seq(), robot=self.robot, goal_id=goal.id, skill=skill,
-                version=goal.version, executor=msgspec.to_builtins(executor_config)))
+                version=goal.version, executor=msgspec.to_builtins(executor_config), start_segment=start_segment))
             self._publish_status(goal)
             return m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version)
+
+    def _executor_config(self) -> ExecutorConfig:
+        """The limits of the service's config; the IK period and the estimator's sensor noise
+        from the driver's description (before it arrives: the observed period, a 1 cm sensor)."""
+        info = self.driver_info
+        estimator = EstimatorConfig.for_sensor(info.position_sigma) if info else EstimatorConfig()
+        period = 1.0 / info.rate_hz if info else self.period
+        return ExecutorConfig(max_speed=self.config.limits.max_speed, estimator=estimator, ik=IKConfig(dt=period))
 
     def on_cancel(self, query) -> None:
         try:
@@ -207,9 +237,10 @@ class RobotLoop:
         except (SkillError, KinematicsError) as e:
             self._end("aborted", f"executor refused the observation: {e}", state.seq)
             return
-        if goal.segment_started_t is None or command.segment != goal.segment:
-            goal.segment, goal.segment_started_t = command.segment, state.t
-            goal.last_status_t = -math.inf
+        # Counted as `cascade eval` counts: the step belongs to the segment it started in.
+        goal.segment_steps += 1
+        if command.segment != goal.segment:
+            goal.segment, goal.segment_steps, goal.last_status_t = command.segment, 0, -math.inf
         if command.gripper != goal.gripper:
             goal.gripper = command.gripper
             put(self._gripper, m.GripperCommand(timestamp=m.now(), seq=self._next_seq(), command=command.gripper))
@@ -226,9 +257,9 @@ class RobotLoop:
             self._publish_status(goal)
         if command.phase == DONE:
             self._end("succeeded", "", state.seq)
-        elif state.t - goal.segment_started_t > self.config.limits.max_segment_s:
+        elif goal.segment_steps >= self.config.limits.max_segment_steps:
             self._end("aborted", f"segment {goal.segment + 1} of {goal.segments} did not reach its subgoal "
-                                 f"within {self.config.limits.max_segment_s:g} s", state.seq)
+                                 f"within {self.config.limits.max_segment_steps} control steps", state.seq)
 
     def _end(self, outcome: str, reason: str, state_seq: int = -1) -> None:
         """Stop the arm (a zero command, answering the last state in lockstep) and finish the goal."""
@@ -256,6 +287,11 @@ class RobotLoop:
     def _next_seq(self) -> int:
         self._seq += 1
         return self._seq
+
+
+def resumed_state(cascade, k: int) -> ExecutorState:
+    """Where an executor resumes at segment k: segment k-1 ended, its gripper action done."""
+    return ExecutorState(segment=k, gripper=cascade.segments[k - 1].gripper)
 
 
 def _progress(executor: Executor) -> float:

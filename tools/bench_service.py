@@ -44,7 +44,7 @@ def round_trips(robots: int, rate_hz: float, seconds: float, warmup_s: float = 2
         tmp = Path(tmp)
         learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), tmp / "store", "bench")
         config = {"robots": ids, "store": str(tmp / "store"), "log": {"dir": str(tmp / "logs")},
-                  "limits": {"max_segment_s": 1e6, "state_timeout_s": 5.0}}
+                  "limits": {"max_segment_steps": 10**9, "state_timeout_s": 5.0}}
         (tmp / "service.yaml").write_text(yaml.safe_dump(config))
         endpoint = free_endpoint()
         with spawn("serve", "--config", str(tmp / "service.yaml"), "--listen", endpoint, log=tmp / "serve.log"), \

@@ -17,6 +17,8 @@
     cascade/v1/<robot>/log                      service -> foxglove.Log (decisions, aborts)
     cascade/v1/<robot>/sim/task                 simulated drivers only: queryable, the task's
                                                 success predicate on the physics state (TaskReport)
+    cascade/v1/<robot>/sim/reset                simulated drivers only: queryable, the scene back to a
+                                                state of the task's scripted demo (SimReset)
     cascade/v1/<robot>/executor/trace           in session logs only: every executor decision
     cascade/v1/<robot>/executor/config          in session logs only: a goal's skill and settings
 
@@ -50,9 +52,10 @@ LOG = "log"
 EXECUTOR_TRACE = "executor/trace"
 EXECUTOR_CONFIG = "executor/config"
 SIM_TASK = "sim/task"
+SIM_RESET = "sim/reset"
 _FIXED = {STATE, CMD_JOINT_VELOCITY, CMD_GRIPPER, DRIVER_INFO, DRIVER_MODE, DRIVER_STATUS,
           DRIVER_FAULT, DRIVER_ALIVE, SERVICE_ALIVE, SERVICE_STATUS, SKILLS_LIST, LOG, EXECUTOR_TRACE,
-          EXECUTOR_CONFIG, SIM_TASK}
+          EXECUTOR_CONFIG, SIM_TASK, SIM_RESET}
 
 
 def check_id(value: str, what: str) -> str:

@@ -112,6 +112,7 @@ class DriverInfo(_Message):
     urdf: _Text
     urdf_sha256: _Name
     mode: Mode
+    position_sigma: Annotated[float, msgspec.Meta(ge=0)] = 0.0   # m: the ee position sensor's noise
 
 
 class ModeRequest(_Message):
@@ -141,6 +142,14 @@ class DriverFault(_Message):
 
 class InvokeRequest(_Message):
     version: Annotated[int, msgspec.Meta(ge=0)] = 0        # 0: the newest stored version
+    start_segment: Annotated[int, msgspec.Meta(ge=0)] = 0  # resume a cascade at segment k (evaluation resets)
+
+
+class SimReset(_Message):
+    """`sim/reset` query payload: put the scene in the state the task's scripted demo had at
+    `demo_state` (0: its start, k: after its k-th gripper action), as `cascade eval` resets do."""
+
+    demo_state: Annotated[int, msgspec.Meta(ge=0)] = 0
 
 
 class ErrorReply(_Message):
@@ -220,6 +229,7 @@ class GoalConfig(_Message):
     skill: _Name
     version: _Seq
     executor: dict                  # the ExecutorConfig, as msgspec.to_builtins wrote it
+    start_segment: _Seq = 0
 
 
 class TaskReport(_Message):
@@ -252,7 +262,7 @@ SCHEMAS: dict[type, str] = {
     ErrorReply: "cascade.ErrorReply", GoalAccepted: "cascade.GoalAccepted",
     GoalStatus: "cascade.GoalStatus", SkillList: "cascade.SkillList",
     ServiceStatus: "cascade.ServiceStatus", ExecutorTrace: "cascade.ExecutorTrace",
-    GoalConfig: "cascade.GoalConfig", TaskReport: "cascade.TaskReport",
+    GoalConfig: "cascade.GoalConfig", TaskReport: "cascade.TaskReport", SimReset: "cascade.SimReset",
     PoseInFrame: "foxglove.PoseInFrame", Log: "foxglove.Log",
 }
 BY_SCHEMA = {name: cls for cls, name in SCHEMAS.items()}

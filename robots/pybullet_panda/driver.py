@@ -22,11 +22,13 @@ class PandaSimDriver(Driver):
         self.arm = arm = PandaConfig()
         super().__init__(Description("pybullet-panda", tuple(arm.joint_names), tuple(arm.q_min),
                                      tuple(arm.q_max), tuple(arm.v_max), config.sim.control_rate,
-                                     config.stepping, arm.urdf_path, file_sha256(arm.urdf_path)))
+                                     config.stepping, arm.urdf_path, file_sha256(arm.urdf_path),
+                                     config.disturbance.noise))
         noise_seed, shove_seed = np.random.SeedSequence(config.seed).spawn(2)
         self.disturbance = Disturbance(config.disturbance, np.random.default_rng(noise_seed),
                                        np.random.default_rng(shove_seed))
         self.world = None
+        self._demo_states = None                 # saved physics states of the scripted demo, once recorded
         self.model: ArmModel | None = None       # only for converting shoves to joint velocities
         self._qdot = np.zeros(len(arm.joint_names))
 
@@ -53,10 +55,8 @@ class PandaSimDriver(Driver):
 
     def _read(self) -> Reading:
         s = self.world.observe()
-        # Closed on nothing, the fingers sink a fraction of a millimetre past zero in PyBullet's
-        # contact solver; a width sensor would read 0.
         return Reading(s["t"], s["q"], s["qd"], self.disturbance.measured(s["ee_pos"]), s["ee_quat"],
-                       max(s["gripper_width"], 0.0))
+                       s["gripper_width"])
 
     def _send(self, qdot: np.ndarray, gripper: float) -> None:
         self._qdot = qdot.copy()
@@ -90,6 +90,25 @@ class PandaSimDriver(Driver):
         return TaskOutcome(self.config.task, self.world.success(),
                            f"object at ({x:+.3f}, {y:+.3f}, {z:+.3f}) m in the fixture frame, "
                            f"{'resting' if obj.resting() else 'moving or held'}")
+
+    def restore_demo_state(self, k: int) -> None:
+        """The scene as the task's scripted demo (this driver's task and seed) left it at its
+        k-th saved state: 0 its start, k after its k-th gripper action. The demo is recorded in
+        this world the first time, exactly as `cascade eval` records it in its own world, so an
+        evaluation through the service starts every episode from the same physics state."""
+        from robots.pybullet_panda.expert import record_demo
+
+        if self.world is None:
+            raise DriverError("pybullet-panda: configure the driver before resetting its scene")
+        if self._demo_states is None:
+            result = record_demo(self.config.task, self.config.seed, self.world)
+            if not result.success:
+                raise DriverError(f"the scripted expert failed on {self.config.task}; no demo states")
+            self._demo_states = result.states
+        if not 0 <= k < len(self._demo_states):
+            raise DriverError(f"demo state {k} does not exist (the demo has {len(self._demo_states)})")
+        self.world.restore_state(self._demo_states[k])
+        self._qdot = np.zeros(len(self._qdot))
 
     def close(self) -> None:
         if self.world is not None:

@@ -112,7 +112,10 @@ class PandaWorld:
         return {"t": self.steps * self.config.time_step,
                 "q": np.array([s[0] for s in arm]), "qd": np.array([s[1] for s in arm]),
                 "ee_pos": np.array(link[4]), "ee_quat": np.array(link[5]),
-                "fingers": fingers, "gripper_width": float(fingers.sum()), "gripper_command": self._gripper}
+                "fingers": fingers, "gripper_command": self._gripper,
+                # Closed on nothing, the fingers sink a fraction of a millimetre past zero in
+                # PyBullet's contact solver; a width sensor would read 0.
+                "gripper_width": max(float(fingers.sum()), 0.0)}
 
     def apply(self, qdot, gripper: float) -> dict:
         """Command joint velocities (clipped to the Panda's limits) and the gripper (-1 open /

@@ -39,7 +39,7 @@ def system(store, tmp_path_factory):
         serve += ["--robot", robot]
     driver = ("driver", "--kind", "mock", "--connect", endpoint)
     with spawn(*serve, log=tmp / "serve.log"), \
-            spawn(*driver, "--robot", LIVE, "--lockstep", log=tmp / "live.log"), \
+            spawn(*driver, "--robot", LIVE, "--lockstep", "--rate", "20", log=tmp / "live.log"), \
             spawn(*driver, "--robot", INACTIVE, "--inactive", log=tmp / "inactive.log"), \
             Client(client_settings(endpoint)) as client:
         def ready():
