@@ -50,6 +50,7 @@ from robots.protocol.session import json_encoding, put
 
 STATUS_PERIOD = 1.0
 LOCKSTEP_TIMEOUT = 0.1
+HOLD_REPUBLISH_S = 0.05
 _MAX_WAIT = 0.1           # s; the loop looks at the stop flag at least this often
 
 
@@ -254,7 +255,9 @@ class DriverNode:
         if not active:                  # paused: time moves only under a controller
             self._wait(time.monotonic() + self.lockstep_timeout, until_transition=True)
             return
-        cmd = self._wait(time.monotonic() + self.lockstep_timeout, until_transition=True, answer=True)
+        # Held, the state is republished often: the controller that will answer may not be listening yet.
+        timeout = min(self.lockstep_timeout, HOLD_REPUBLISH_S) if self._hold else self.lockstep_timeout
+        cmd = self._wait(time.monotonic() + timeout, until_transition=True, answer=True)
         if cmd is None and self._hold:   # held after a reset: wait for the controller's first answer
             return
         self._hold = False

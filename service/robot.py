@@ -50,7 +50,7 @@ class Goal:
     state: str = "accepted"
     segment: int = 0
     phase: str = ""
-    segment_steps: int = 0          # control steps spent in `segment` (the paper's 1000-action limit)
+    steps: list = None              # control steps spent per segment (the paper's 1000-action limit)
     last_status_t: float = -math.inf
     gripper: float | None = None
     progress: float = 0.0
@@ -188,7 +188,7 @@ class RobotLoop:
             if start_segment:
                 executor.state = resumed_state(cascade, start_segment)
             goal = Goal(uuid.uuid4().hex[:12], skill, cascade.version or 0, executor, len(cascade.segments),
-                        segment=start_segment)
+                        segment=start_segment, steps=[0] * len(cascade.segments))
             self.goal = goal
             self.journal.goal_started(self.robot, goal, m.GoalConfig(
                 timestamp=m.now(), seq=self._next_seq(), robot=self.robot, goal_id=goal.id, skill=skill,
@@ -238,9 +238,10 @@ class RobotLoop:
             self._end("aborted", f"executor refused the observation: {e}", state.seq)
             return
         # Counted as `cascade eval` counts: the step belongs to the segment it started in.
-        goal.segment_steps += 1
-        if command.segment != goal.segment:
-            goal.segment, goal.segment_steps, goal.last_status_t = command.segment, 0, -math.inf
+        goal.steps[goal.segment] += 1
+        spent, switched = goal.steps[goal.segment], command.segment != goal.segment
+        if switched:
+            goal.segment, goal.last_status_t = command.segment, -math.inf
         if command.gripper != goal.gripper:
             goal.gripper = command.gripper
             put(self._gripper, m.GripperCommand(timestamp=m.now(), seq=self._next_seq(), command=command.gripper))
@@ -257,7 +258,7 @@ class RobotLoop:
             self._publish_status(goal)
         if command.phase == DONE:
             self._end("succeeded", "", state.seq)
-        elif goal.segment_steps >= self.config.limits.max_segment_steps:
+        elif not switched and spent >= self.config.limits.max_segment_steps:
             self._end("aborted", f"segment {goal.segment + 1} of {goal.segments} did not reach its subgoal "
                                  f"within {self.config.limits.max_segment_steps} control steps", state.seq)
 
@@ -278,7 +279,8 @@ class RobotLoop:
         put(self.session, keys.goal_status(self.robot, goal.id), m.GoalStatus(
             timestamp=m.now(), seq=self._next_seq(), robot=self.robot, goal_id=goal.id, skill=goal.skill,
             version=goal.version, state=goal.state, segment=goal.segment, segments=goal.segments,
-            phase=goal.phase, progress=goal.progress, reason=goal.reason))
+            phase=goal.phase, progress=goal.progress, reason=goal.reason, steps=list(goal.steps),
+            t=self.last_t or 0.0))
 
     def _log(self, level: int, text: str) -> None:
         put(self.session, keys.robot_key(self.robot, keys.LOG),

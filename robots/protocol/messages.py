@@ -177,6 +177,8 @@ class GoalStatus(_Message):
     phase: _Name = ""
     progress: Annotated[float, msgspec.Meta(ge=0, le=1)] = 0.0   # within the segment
     reason: _Text = ""
+    steps: list[_Seq] = []          # control steps spent in each segment so far
+    t: Annotated[float, msgspec.Meta(ge=0)] = 0.0   # robot time of the last state the goal stepped on
 
 
 class SkillInfo(msgspec.Struct, forbid_unknown_fields=True):

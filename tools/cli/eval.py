@@ -33,6 +33,9 @@ def add_arguments(p):
     p.add_argument("--eta", type=float, default=0.01)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="tasks evaluated in parallel processes")
+    p.add_argument("--through-service", action="store_true",
+                   help="deterministic condition only: run every unit in-process and again through "
+                        "`cascade serve` + `cascade sim --lockstep`, and compare them episode by episode")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -42,6 +45,8 @@ def run(args) -> int:
     cfg = EvalConfig(_choices(args.tasks, TASKS, "tasks"), _choices(args.methods, tuple(METHODS), "methods"),
                      _choices(args.conditions, tuple(CONDITIONS), "conditions"), args.seeds, args.episodes,
                      args.epochs, args.eta)
+    if args.through_service:
+        return _through_service(cfg, args.out)
     total = len(cfg.tasks) * len(cfg.methods) * cfg.seeds * sum(episodes_of(cfg, c) for c in cfg.conditions)
     start = time.perf_counter()
     with tqdm(total=total, desc="eval", unit="episode", disable=args.quiet) as bar:
@@ -54,3 +59,17 @@ def run(args) -> int:
     print(f"{total} episodes in {time.perf_counter() - start:.0f} s; "
           f"written: {args.out / 'results.json'}, {args.out / 'table.md'}, {args.out / 'plots'}/")
     return 0
+
+
+def _through_service(cfg, out: Path) -> int:
+    from tools.eval_service import compare
+
+    start = time.perf_counter()
+    report = compare(cfg, out)
+    for row in report["episodes"]:
+        mark = "same" if row["same"] else "DIFFERENT"
+        print(f"{row['task']:8s} {row['method']:7s} seed {row['seed']}  {mark:9s} in-process {row['in_process']}"
+              + ("" if row["same"] else f"\n{'':35s}through service {row['through_service']}"))
+    print(f"{len(report['episodes'])} deterministic episodes, {report['different']} different, "
+          f"{time.perf_counter() - start:.0f} s; written: {out / 'service_comparison.json'}")
+    return 0 if report["different"] == 0 else 1
