@@ -14,7 +14,7 @@ DRIVER_UNAVAILABLE, INVALID_ARGUMENT, ARTIFACT_CORRUPT); no answer at all raises
 """
 
 import queue
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from zenoh import SampleKind
 
@@ -24,6 +24,7 @@ from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, json_encoding, open_session
 
 TERMINAL = ("succeeded", "aborted", "canceled")
+CLI_CONNECT_TIMEOUT_S = 5.0    # the command-line clients: a missing service is an error, not a hang
 
 
 class ServiceError(Exception):
@@ -41,9 +42,14 @@ class GoalHandle:
 
 
 class Client:
-    def __init__(self, settings: ZenohSettings | None = None, timeout: float = 5.0):
+    def __init__(self, settings: ZenohSettings | None = None, timeout: float = 5.0, connect_timeout: float = 30.0):
+        """`timeout`: per query (s); `connect_timeout`: how long to wait for the service to be
+        reachable before ProtocolError (unless `settings.wait_s` says otherwise)."""
         self.timeout = timeout
-        self.session = open_session(settings or ZenohSettings.for_role("connector"))
+        settings = settings or ZenohSettings.for_role("connector")
+        if settings.wait_s is None:
+            settings = replace(settings, wait_s=connect_timeout)
+        self.session = open_session(settings)
         self._watched: dict[str, tuple] = {}
 
     def __enter__(self) -> "Client":

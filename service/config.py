@@ -73,7 +73,7 @@ def from_mapping(values, where: str = "configuration") -> ServiceConfig:
     try:
         return msgspec.convert(values, ServiceConfig)
     except msgspec.ValidationError as e:
-        raise ConfigError(f"{where}: {_key_named(str(e))}") from None
+        raise ConfigError(f"{where}: {key_named(str(e))}") from None
 
 
 def load(path) -> dict:
@@ -105,7 +105,7 @@ def merge(values: dict, overrides: dict) -> dict:
     return merged
 
 
-def _key_named(message: str) -> str:
+def key_named(message: str) -> str:
     """msgspec says "Expected `float`, got `str` - at `$.limits.max_speed`": lead with the key."""
     text, sep, where = message.rpartition(" - at `$.")
     if not sep:

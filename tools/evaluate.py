@@ -20,8 +20,6 @@ import numpy as np
 from robots.ik import solve
 from robots.kinematics import ArmModel
 from robots.pybullet_panda.config import SimConfig
-from robots.pybullet_panda.expert import record_demo
-from robots.pybullet_panda.world import PandaWorld
 from service.executor import DONE, MOVING, Executor, ExecutorConfig, ExecutorState, Observation
 from skills import TrainConfig, learn
 from tools.conditions import CONDITIONS, Disturbance
@@ -58,10 +56,12 @@ class Episode:
     path: list
 
 
-def record(world: PandaWorld, task: str, seed: int, out: Path | None):
+def record(world, task: str, seed: int, out: Path | None):
     """The task's demo, recorded in `world` (and saved under `out`/demos unless out is None);
     `.states` are its saved physics states at the start and after each gripper action, valid
     until the world's next reset."""
+    from robots.pybullet_panda.expert import record_demo   # pybullet prints a banner on import: not
+                                                           # at every `cascade` start, only here
     result = record_demo(task, seed, world)
     if not result.success:
         raise RuntimeError(f"the scripted expert failed on {task} (seed {seed}); cannot evaluate it")
@@ -144,6 +144,8 @@ def evaluate_unit(cfg: EvalConfig, unit: tuple[int, int, int], out: Path) -> tup
     task, method = cfg.tasks[t_i], cfg.methods[m_i]
     model, executor_cfg = ArmModel(), ExecutorConfig()
     episodes = []
+    from robots.pybullet_panda.world import PandaWorld
+
     with PandaWorld(SimConfig(seed=cfg.demo_seed)) as world:
         expert = record(world, task, cfg.demo_seed, out if (m_i, seed) == (0, 0) else None)
         cascade = train_cascade(task, expert.demo, method, seed, cfg, out / "store")

@@ -40,6 +40,7 @@ class ZenohSettings:
     listen: tuple = ()
     connect: tuple = ()
     config_file: str | None = None
+    wait_s: float | None = None     # how long opening waits for a `connect` endpoint; None: for ever
 
     @classmethod
     def for_role(cls, role: str) -> "ZenohSettings":
@@ -64,6 +65,8 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
         config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     if settings.connect or not settings.config_file:
         config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    if settings.wait_s is not None:
+        config.insert_json5("connect/timeout_ms", str(max(int(settings.wait_s * 1000), 1)))
     return config
 
 
@@ -72,6 +75,10 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
     try:
         return zenoh.open(build_config(settings))
     except zenoh.ZError as e:
+        if "Timeout" in str(e):
+            raise ProtocolError(f"nothing answered at {', '.join(settings.connect) or settings.config_file} within "
+                                f"{settings.wait_s:g} s: is `cascade serve` (or `cascade router`) running "
+                                "there? (--connect chooses another endpoint)") from None
         raise ProtocolError(f"cannot open a Zenoh session ({settings}): {e}") from None
 
 

@@ -1,7 +1,7 @@
 """cascade cancel GOAL: stop a running goal (the robot that runs it answers)."""
 
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, settings_from_args
-from service.client import Client, ServiceError
+from service.client import CLI_CONNECT_TIMEOUT_S, Client, ServiceError
 
 
 def add_arguments(p):
@@ -10,7 +10,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    with Client(settings_from_args(args, CONNECTOR)) as client:
+    with Client(settings_from_args(args, CONNECTOR), connect_timeout=CLI_CONNECT_TIMEOUT_S) as client:
         try:
             client.cancel(args.goal)
         except ServiceError as e:

@@ -2,7 +2,7 @@
 it to the end (exit 0 only when it succeeded)."""
 
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, settings_from_args
-from service.client import Client, ServiceError
+from service.client import CLI_CONNECT_TIMEOUT_S, Client, ServiceError
 
 EXIT = {"succeeded": 0, "aborted": 6, "canceled": 7}
 
@@ -23,7 +23,7 @@ def describe(status) -> str:
 
 
 def run(args) -> int:
-    with Client(settings_from_args(args, CONNECTOR)) as client:
+    with Client(settings_from_args(args, CONNECTOR), connect_timeout=CLI_CONNECT_TIMEOUT_S) as client:
         try:
             goal = client.invoke(args.name, args.robot, args.version)
         except ServiceError as e:

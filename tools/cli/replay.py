@@ -8,6 +8,7 @@ prints the first decision that differs from the logged one (exit 1), if any.
 """
 
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from robots.protocol.session import CONNECTOR, open_session, settings_from_args
@@ -47,7 +48,7 @@ def run(args) -> int:
 def _republish(args) -> int:
     speed = 0.0 if args.as_fast_as_possible else check_speed(args.speed)
     logfile.is_complete(args.file)      # a missing or non-MCAP file fails before any networking
-    settings = settings_from_args(args, CONNECTOR)
+    settings = replace(settings_from_args(args, CONNECTOR), wait_s=PEER_TIMEOUT_S)
     with open_session(settings) as session:
         _wait_for_peer(session, settings)
         result = republish(args.file, session, speed)

@@ -1,32 +1,95 @@
 """cascade sim --robot panda0 --task ketchup [--gui] [--realtime | --lockstep] [--noise 0.01]
-[--perturb] [--seed S] [--rate HZ] [--inactive]: the PyBullet Panda as a driver process."""
+[--perturb] [--seed S] [--rate HZ] [--inactive] [--config sim.yaml] [--print-config]:
+the PyBullet Panda as a driver process.
 
+The scene and the conditions can come from one YAML file (keys: task, seed, stepping, rate,
+gui, noise, perturb, shoves, first_after, next_after); flags override it, errors name the key,
+`--print-config` prints the effective settings and exits.
+"""
+
+import sys
+
+import msgspec
+import yaml
+
+from robots.driver import DriverConfigError
 from robots.pybullet_panda.config import PandaDriverConfig, SimConfig
 from robots.pybullet_panda.disturbance import DisturbanceConfig
 from robots.pybullet_panda.tasks import TASKS
+from service.config import key_named
+from skills.errors import ConfigError
 from tools.cli.node_runner import add_node_arguments, serve
 
 
+class SimSettings(msgspec.Struct, forbid_unknown_fields=True):
+    task: str = "ketchup"
+    seed: int = 0
+    stepping: str = "realtime"
+    rate: float = SimConfig().control_rate
+    gui: bool = False
+    noise: float = 0.0
+    perturb: bool = False
+    shoves: int = 2
+    first_after: tuple[float, float] = DisturbanceConfig().first_after
+    next_after: tuple[float, float] = DisturbanceConfig().next_after
+
+    def driver_config(self) -> PandaDriverConfig:
+        return PandaDriverConfig(
+            task=self.task, seed=self.seed, stepping=self.stepping,
+            sim=SimConfig(control_rate=self.rate, gui=self.gui, seed=self.seed),
+            disturbance=DisturbanceConfig(noise=self.noise, perturb=self.perturb, shoves=self.shoves,
+                                          first_after=self.first_after, next_after=self.next_after))
+
+
+FLAGS = ("task", "seed", "stepping", "rate", "gui", "noise", "perturb", "shoves")
+
+
 def add_arguments(p):
-    p.add_argument("--task", default="ketchup", choices=list(TASKS), help="the scene (default ketchup)")
-    p.add_argument("--gui", action="store_true", help="open the PyBullet window")
-    p.add_argument("--noise", type=float, default=0.0, metavar="SIGMA",
+    p.add_argument("--task", choices=list(TASKS), help="the scene (default ketchup)")
+    p.add_argument("--gui", action="store_true", default=None, help="open the PyBullet window")
+    p.add_argument("--noise", type=float, metavar="SIGMA",
                    help="Gaussian noise on the measured end-effector position, m per axis (default 0)")
-    p.add_argument("--perturb", action="store_true",
+    p.add_argument("--perturb", action="store_true", default=None,
                    help="shove the arm ~10 cm for 0.5 s at random times while it is commanded to move")
-    p.add_argument("--shoves", type=int, default=2, help="with --perturb: at most this many per activation")
-    p.add_argument("--seed", type=int, default=0, help="object placement, noise and shoves (default 0)")
+    p.add_argument("--shoves", type=int, help="with --perturb: at most this many per activation (default 2)")
+    p.add_argument("--seed", type=int, help="object placement, noise and shoves (default 0)")
+    p.add_argument("--config", help="YAML file of these settings; flags override it")
+    p.add_argument("--print-config", action="store_true", help="print the effective settings and exit")
     add_node_arguments(p, default_rate=SimConfig().control_rate)
+    p.set_defaults(stepping=None, rate=None)   # not given: the file's value, else SimSettings'
+
+
+def settings(args) -> SimSettings:
+    values = {}
+    if args.config:
+        try:
+            with open(args.config) as f:
+                values = yaml.safe_load(f) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{args.config}: not valid YAML: {e}") from None
+        if not isinstance(values, dict):
+            raise ConfigError(f"{args.config}: expected a mapping of settings")
+    values.update({k: getattr(args, k) for k in FLAGS if getattr(args, k) is not None})
+    try:
+        return msgspec.convert(values, SimSettings)
+    except msgspec.ValidationError as e:
+        raise ConfigError(f"{args.config or 'command line'}: {key_named(str(e))}") from None
 
 
 def build(args):
     from robots.pybullet_panda.driver import PandaSimDriver   # imports pybullet: only when serving
 
-    return PandaSimDriver(PandaDriverConfig(
-        task=args.task, seed=args.seed, stepping=args.stepping,
-        sim=SimConfig(control_rate=args.rate, gui=args.gui, seed=args.seed),
-        disturbance=DisturbanceConfig(noise=args.noise, perturb=args.perturb, shoves=args.shoves)))
+    return PandaSimDriver(settings(args).driver_config())
 
 
 def run(args) -> int:
+    chosen = settings(args)
+    try:
+        chosen.driver_config()
+    except DriverConfigError as e:
+        raise ConfigError(f"{args.config or 'command line'}: {e}") from None
+    if args.print_config:
+        sys.stdout.write(yaml.safe_dump(msgspec.to_builtins(chosen), sort_keys=False))
+        return 0
+    args.stepping, args.rate = chosen.stepping, chosen.rate   # the node runner reads these two
     return serve(lambda: build(args), args)

@@ -1,7 +1,7 @@
 """cascade status: every robot the reachable services run, its driver, and its goal."""
 
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, settings_from_args
-from service.client import Client
+from service.client import CLI_CONNECT_TIMEOUT_S, Client
 
 
 def add_arguments(p):
@@ -9,7 +9,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    with Client(settings_from_args(args, CONNECTOR)) as client:
+    with Client(settings_from_args(args, CONNECTOR), connect_timeout=CLI_CONNECT_TIMEOUT_S) as client:
         found = client.status()
     if not found:
         print("no service answered")
