@@ -179,25 +179,23 @@ class DriverNode:
         query.reply(self._key(keys.DRIVER_INFO), m.encode(info), encoding=json_encoding(m.DriverInfo))
 
     def _on_mode(self, query) -> None:
-        payload = query.payload
-        try:
-            request = m.decode(payload.to_bytes(), m.ModeRequest) if payload is not None else m.ModeRequest()
-        except ProtocolError as e:
-            self._reply_error(query, "INVALID_ARGUMENT", f"{self._key(keys.DRIVER_MODE)}: {e}")
-            return
-        self._enqueue(query, lambda q: self._answer_mode(q, request))
+        self._enqueue_request(query, keys.DRIVER_MODE, m.ModeRequest, self._answer_mode)
 
     def _on_task(self, query) -> None:
         self._enqueue(query, self._answer_task)
 
     def _on_reset(self, query) -> None:
-        payload = query.payload
+        self._enqueue_request(query, keys.SIM_RESET, m.SimReset, self._answer_reset)
+
+    def _enqueue_request(self, query, topic: str, cls, answer) -> None:
+        """Decode the query's payload as `cls` here (a malformed one is refused at once) and
+        leave `answer(query, request)` to the loop."""
         try:
-            request = m.decode(payload.to_bytes(), m.SimReset) if payload is not None else m.SimReset()
+            request = m.decode_request(query.payload, cls)
         except ProtocolError as e:
-            self._reply_error(query, "INVALID_ARGUMENT", f"{self._key(keys.SIM_RESET)}: {e}")
+            self._reply_error(query, "INVALID_ARGUMENT", f"{self._key(topic)}: {e}")
             return
-        self._enqueue(query, lambda q: self._answer_reset(q, request))
+        self._enqueue(query, lambda q: answer(q, request))
 
     def _enqueue(self, query, answer) -> None:
         with self._wake:   # answered from the loop, which owns the driver

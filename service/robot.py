@@ -152,8 +152,7 @@ class RobotLoop:
     def on_invoke(self, query) -> None:
         try:
             skill = keys.parse(str(query.key_expr)).name
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            request = m.decode(payload, m.InvokeRequest) if payload.strip() else m.InvokeRequest()
+            request = m.decode_request(query.payload, m.InvokeRequest)
             accepted = self.invoke(skill, request.version, request.start_segment)
         except ProtocolError as e:
             return _reply_error(query, "INVALID_ARGUMENT", str(e))

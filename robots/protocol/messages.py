@@ -282,6 +282,12 @@ def decode(payload: bytes, cls: type):
         raise ProtocolError(f"{SCHEMAS[cls]}: {e}") from None
 
 
+def decode_request(payload, cls: type):
+    """A query's payload (a ZBytes, bytes or None) as `cls`; no or blank payload: the defaults."""
+    data = b"" if payload is None else payload if isinstance(payload, bytes) else payload.to_bytes()
+    return decode(data, cls) if data.strip() else cls()
+
+
 def encode(message) -> bytes:
     """JSON bytes of `message`; ProtocolError if a receiver would reject them (NaN, range, size)."""
     payload = _ENCODER.encode(message)
