@@ -154,3 +154,23 @@ def test_a_bad_configuration_names_the_key(tmp_path):
     out = subprocess.run([sys.executable, "-m", "tools.cli", "serve", "--config", str(tmp_path / "service.yaml"),
                           "--print-config"], capture_output=True, text=True)
     assert out.returncode == 2 and "max_sped" in out.stderr
+
+
+def test_one_log_per_run_holds_every_goal(store, tmp_path):
+    endpoint = free_endpoint()
+    with spawn("serve", "--robot", LIVE, "--store", str(store), "--log-dir", str(tmp_path / "logs"), "--log-per",
+               "run", "--listen", endpoint, log=tmp_path / "serve.log"), \
+            spawn("driver", "--kind", "mock", "--robot", LIVE, "--lockstep", "--rate", "20", "--connect", endpoint,
+                  log=tmp_path / "driver.log"), \
+            Client(client_settings(endpoint)) as client:
+        wait_for(lambda: any(s.driver_mode == "active" for s in client.status()), 60, 0.1, "the driver")
+        goals = []
+        for _ in range(2):
+            goals.append(client.invoke("pick", LIVE))
+            assert client.wait(goals[-1], 120).state == "succeeded"
+    logs = list((tmp_path / "logs").glob("*.mcap"))
+    assert len(logs) == 1                 # closed when the service stopped
+    summary = info(logs[0])
+    assert summary.complete and sorted(g.goal_id for g in summary.goals) == sorted(g.goal_id for g in goals)
+    for goal in goals:
+        assert rerun(logs[0], store, goal.goal_id).matches
