@@ -74,7 +74,12 @@ class RobotLoop:
         self.last_state_wall: float | None = None
         self.last_t: float | None = None
         self.period = DEFAULT_PERIOD_S
-        self.rejected = 0
+        self.rejected = self.dropped = 0
+        self._arrived = threading.Condition()
+        self._newest: bytes | None = None
+        self._closing = False
+        self._worker = threading.Thread(target=self._work, name=f"robot-{robot}", daemon=True)
+        self._worker.start()
         self._seq = 0
         self._lock = threading.RLock()
         key = lambda topic: keys.robot_key(robot, topic)  # noqa: E731
@@ -93,6 +98,10 @@ class RobotLoop:
         ]
 
     def close(self) -> None:
+        with self._arrived:
+            self._closing = True
+            self._arrived.notify()
+        self._worker.join(5.0)
         with self._lock:
             if self.goal is not None:
                 self._end("aborted", "the service is shutting down")
@@ -102,8 +111,30 @@ class RobotLoop:
     # -- inputs -------------------------------------------------------------------------------
 
     def on_state(self, sample) -> None:
+        """Zenoh's thread: keep the newest state and wake the worker. A controller acts on the
+        freshest observation: if a step ever takes longer than the driver's period, the states
+        that arrived meanwhile are dropped (counted) instead of queueing up latency. (A lockstep
+        driver sends the next state only after this one is answered, so it never loses one.)"""
+        payload = sample.payload.to_bytes()
+        with self._arrived:
+            if self._newest is not None:
+                self.dropped += 1
+            self._newest = payload
+            self._arrived.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._arrived:
+                while self._newest is None and not self._closing:
+                    self._arrived.wait()
+                if self._closing:
+                    return
+                payload, self._newest = self._newest, None
+            self._handle_state(payload)
+
+    def _handle_state(self, payload: bytes) -> None:
         try:
-            state = m.decode(sample.payload.to_bytes(), m.RobotState)
+            state = m.decode(payload, m.RobotState)
         except ProtocolError as e:
             self.rejected += 1
             self._log(3, f"rejected a state message: {e}")
