@@ -174,3 +174,16 @@ def test_one_log_per_run_holds_every_goal(store, tmp_path):
     assert summary.complete and sorted(g.goal_id for g in summary.goals) == sorted(g.goal_id for g in goals)
     for goal in goals:
         assert rerun(logs[0], store, goal.goal_id).matches
+
+
+def test_a_router_joins_service_driver_and_client_that_never_meet(store, tmp_path):
+    """The deployment across hosts, on loopback: everything connects to `cascade router`."""
+    router = free_endpoint()
+    with spawn("router", "--listen", router, log=tmp_path / "router.log"), \
+            spawn("serve", "--robot", LIVE, "--store", str(store), "--log-dir", str(tmp_path / "logs"),
+                  "--connect", router, log=tmp_path / "serve.log"), \
+            spawn("driver", "--kind", "mock", "--robot", LIVE, "--lockstep", "--rate", "20", "--connect", router,
+                  log=tmp_path / "driver.log"), \
+            Client(client_settings(router)) as client:
+        wait_for(lambda: any(s.driver_mode == "active" for s in client.status()), 60, 0.1, "service and driver")
+        assert client.wait(client.invoke("pick", LIVE), 120).state == "succeeded"
