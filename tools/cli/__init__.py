@@ -5,6 +5,7 @@ becomes `error [<code>]: <message>` on stderr and the exit status in EXIT_CODES.
 """
 
 import argparse
+import os
 import sys
 
 from robots.errors import ProtocolError
@@ -57,6 +58,9 @@ def main(argv=None) -> int:
     except ProtocolError as e:
         print(f"error [{e.code}]: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:   # `cascade log export ... | head`: the reader has what it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except OSError as e:
         print(f"error [IOError]: {e}", file=sys.stderr)
         return 1
