@@ -8,6 +8,7 @@ whenever it changes). The goal ends succeeded when the executor is done with the
 aborted when a segment overruns, the driver goes away or stops talking, canceled on request.
 """
 
+import collections
 import math
 import threading
 import time
@@ -29,6 +30,7 @@ from skills.errors import ArtifactCorrupt, NotFound, SkillError
 
 TERMINAL = ("succeeded", "aborted", "canceled")
 STATUS_EVERY_S = 0.5          # robot time between "running" updates within a segment
+TICKS_KEPT = 10_000           # goal steps whose duration service/status summarises
 DEFAULT_PERIOD_S = 0.05
 
 
@@ -64,9 +66,9 @@ def observation(state: m.RobotState) -> Observation:
 
 
 class RobotLoop:
-    def __init__(self, robot: str, session, catalog, config: ServiceConfig, model, journal):
+    def __init__(self, robot: str, session, catalog, config: ServiceConfig, model, journal, inbox):
         self.robot, self.session, self.catalog, self.model = robot, session, catalog, model
-        self.config, self.journal = config, journal
+        self.config, self.journal, self.inbox = config, journal, inbox
         self.goal: Goal | None = None
         self.driver_alive = False
         self.driver_mode = "unknown"
@@ -74,12 +76,8 @@ class RobotLoop:
         self.last_state_wall: float | None = None
         self.last_t: float | None = None
         self.period = DEFAULT_PERIOD_S
-        self.rejected = self.dropped = 0
-        self._arrived = threading.Condition()
-        self._newest: bytes | None = None
-        self._closing = False
-        self._worker = threading.Thread(target=self._work, name=f"robot-{robot}", daemon=True)
-        self._worker.start()
+        self.rejected = 0
+        self.ticks: collections.deque = collections.deque(maxlen=TICKS_KEPT)   # s per goal step
         self._seq = 0
         self._lock = threading.RLock()
         key = lambda topic: keys.robot_key(robot, topic)  # noqa: E731
@@ -98,10 +96,6 @@ class RobotLoop:
         ]
 
     def close(self) -> None:
-        with self._arrived:
-            self._closing = True
-            self._arrived.notify()
-        self._worker.join(5.0)
         with self._lock:
             if self.goal is not None:
                 self._end("aborted", "the service is shutting down")
@@ -111,28 +105,11 @@ class RobotLoop:
     # -- inputs -------------------------------------------------------------------------------
 
     def on_state(self, sample) -> None:
-        """Zenoh's thread: keep the newest state and wake the worker. A controller acts on the
-        freshest observation: if a step ever takes longer than the driver's period, the states
-        that arrived meanwhile are dropped (counted) instead of queueing up latency. (A lockstep
-        driver sends the next state only after this one is answered, so it never loses one.)"""
-        payload = sample.payload.to_bytes()
-        with self._arrived:
-            if self._newest is not None:
-                self.dropped += 1
-            self._newest = payload
-            self._arrived.notify()
+        """Zenoh's thread: hand the state to the service's worker (service/inbox.py)."""
+        self.inbox.put(self.robot, sample.payload.to_bytes())
 
-    def _work(self) -> None:
-        while True:
-            with self._arrived:
-                while self._newest is None and not self._closing:
-                    self._arrived.wait()
-                if self._closing:
-                    return
-                payload, self._newest = self._newest, None
-            self._handle_state(payload)
-
-    def _handle_state(self, payload: bytes) -> None:
+    def handle_state(self, payload: bytes) -> None:
+        """The worker's thread: one state, start to end."""
         try:
             state = m.decode(payload, m.RobotState)
         except ProtocolError as e:
@@ -145,7 +122,9 @@ class RobotLoop:
                 self.period = state.t - self.last_t
             self.last_t = state.t
             if self.goal is not None:
+                started = time.perf_counter()
                 self._step(self.goal, state)
+                self.ticks.append(time.perf_counter() - started)
 
     def on_driver_alive(self, sample) -> None:
         alive = sample.kind != sample.kind.DELETE
@@ -253,10 +232,14 @@ class RobotLoop:
     def on_status(self, query) -> None:
         with self._lock:
             goal = self.goal
+            ticks = np.array(self.ticks) * 1e6 if self.ticks else np.zeros(1)
             status = m.ServiceStatus(timestamp=m.now(), seq=self._next_seq(), robot=self.robot,
                                      driver_alive=self.driver_alive, driver_mode=self.driver_mode,
                                      goal_id=goal.id if goal else "", skill=goal.skill if goal else "",
-                                     state=goal.state if goal else "idle")
+                                     state=goal.state if goal else "idle",
+                                     tick_us_p50=float(np.percentile(ticks, 50)),
+                                     tick_us_p99=float(np.percentile(ticks, 99)),
+                                     dropped=self.inbox.dropped[self.robot])
         _reply(query, status, keys.robot_key(self.robot, keys.SERVICE_STATUS))
 
     # -- the goal -----------------------------------------------------------------------------

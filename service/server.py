@@ -14,6 +14,7 @@ from robots.kinematics import ArmModel
 from robots.protocol.session import open_session
 from service.catalog import Catalog
 from service.config import ServiceConfig
+from service.inbox import Inbox
 from service.journal import Journal
 from service.robot import RobotLoop
 
@@ -27,12 +28,19 @@ class Service:
         try:
             self.catalog = Catalog(config.store)
             self.journal = Journal(self.session, config.robots, config.log, name)
-            # One model per robot: its pin.Data is scratch space, and robots step in parallel.
-            self.robots = {robot: RobotLoop(robot, self.session, self.catalog, config, ArmModel(), self.journal)
-                           for robot in config.robots}
+            self.robots: dict[str, RobotLoop] = {}
+            self.inbox = Inbox(self._handle_state)
+            for robot in config.robots:   # one model each: its pin.Data is scratch space
+                self.robots[robot] = RobotLoop(robot, self.session, self.catalog, config, ArmModel(),
+                                               self.journal, self.inbox)
         except BaseException:
             self.session.close()
             raise
+
+    def _handle_state(self, robot: str, payload: bytes) -> None:
+        loop = self.robots.get(robot)   # None while the loops are still being set up
+        if loop is not None:
+            loop.handle_state(payload)
 
     def __enter__(self) -> "Service":
         return self
@@ -50,6 +58,7 @@ class Service:
         self.journal.tick(now)
 
     def close(self) -> None:
+        self.inbox.close()
         for robot in self.robots.values():
             robot.close()
         self.journal.close()

@@ -203,6 +203,9 @@ class ServiceStatus(_Message):
     goal_id: _Name = ""
     skill: _Name = ""
     state: _Name = "idle"
+    tick_us_p50: Annotated[float, msgspec.Meta(ge=0)] = 0.0   # one state's handling, over the last ticks
+    tick_us_p99: Annotated[float, msgspec.Meta(ge=0)] = 0.0
+    dropped: _Seq = 0               # states superseded by a newer one before they were handled
 
 
 class ExecutorTrace(_Message):
