@@ -7,15 +7,18 @@
    which equals J# v + (I - J# J) z for the damped pseudo-inverse J# = J^T (J J^T + lambda^2 I)^-1.
    lambda^2 = damping^2 + (1 - (sigma_min/threshold)^2) damping_max^2 while the smallest singular
    value sigma_min of J is below `singular_threshold`, else damping^2 (Chiaverini's scheme);
-   in that damped case z is first projected onto the exact null space of J.
+   in that damped case z is first projected onto the exact null space of J. The eigenvalue is
+   only computed when a cheaper test cannot prove sigma_min >= singular_threshold (see _dls).
 2. Joint limits: within dt no joint may cross [q_min + margin, q_max - margin], and a joint
    already outside that band may not move further out. Joints that would are locked at their
    bound and the task is re-solved with the free joints, until no free joint would.
 3. Uniform scaling of the whole qdot so that |qdot_i| <= v_max_i; the achieved twist keeps its
-   direction. The joint-limit bounds contain 0, so scaling never breaks step 2.
+   direction. The joint-limit bounds contain 0, so scaling never breaks step 2. The result is
+   within the velocity limits exactly (not to rounding): callers need not clip it again.
 """
 
 import math
+import operator
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -29,6 +32,10 @@ from robots.kinematics import ArmModel
 # (so the direction stays the caller's), far below overflow of the 1/lambda^2 gain.
 _TWIST_CAP = 1e3
 _EYE6 = np.eye(6)
+# The shifted-Cholesky test in _dls proves sigma_min^2 > threshold^2 + margin, margin this
+# fraction of threshold^2; the rounding it must absorb is ~1e-14 trace(J J^T) (see there).
+_MARGIN = 1e-6
+_ROUNDING = 1e-12
 
 
 @dataclass(frozen=True)
@@ -50,6 +57,12 @@ class IKConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise KinematicsError(f"IKConfig.{name} must be finite and >= 0, got {value}")
+        # Per-tick constants of _dls, made once (not fields: they follow from the fields).
+        eps2 = self.singular_threshold * self.singular_threshold
+        object.__setattr__(self, "_damped_eye", (self.damping * self.damping) * _EYE6)
+        object.__setattr__(self, "_shift_eye", (eps2 * (1.0 + _MARGIN)) * _EYE6)
+        object.__setattr__(self, "_max_trace", eps2 * _MARGIN / _ROUNDING)
+        object.__setattr__(self, "_lambda0", math.sqrt(self.damping * self.damping))
 
 
 class IKResult(NamedTuple):
@@ -63,13 +76,23 @@ class IKResult(NamedTuple):
 
 def _dls(J: np.ndarray, r: np.ndarray, z: np.ndarray, config: IKConfig) -> tuple[np.ndarray, float]:
     """z + J^T (J J^T + lambda^2 I)^-1 (r - J z), lambda adapted to the smallest singular value."""
-    A = np.dot(J, J.T)
+    Jt = J.T
+    A = J.dot(Jt)
+    # A - s I has a Cholesky factor iff every eigenvalue of A exceeds s. With s = threshold^2
+    # (1 + _MARGIN), a factor proves that the eigenvalue test below takes the undamped branch,
+    # at a fifth of dsyev's cost. Rounding: forming A and A - s I and factoring are exact for a
+    # matrix within ~100 u trace(A) of A (u = 1.1e-16; Higham, Accuracy and Stability of
+    # Numerical Algorithms, thm 10.3), and dsyev's smallest eigenvalue is as close to A's; the
+    # margin threshold^2 _MARGIN covers both a hundred times over while trace(A) <= _max_trace
+    # (2.5e3 for the defaults, far above any arm's, whose Jacobian columns have norm ~1).
+    if (lapack.dpotrf(A - config._shift_eye)[1] == 0
+            and sum(A.diagonal().tolist()) <= config._max_trace):
+        return _undamped(A, Jt, J, r, z, config)
     sigma2 = max(float(lapack.dsyev(A, compute_v=0)[0][0]), 0.0)
-    lam2 = config.damping * config.damping
     eps2 = config.singular_threshold * config.singular_threshold
     if sigma2 >= eps2:
-        x = lapack.dposv(A + lam2 * _EYE6, r - np.dot(J, z))[1]
-        return z + np.dot(J.T, x), math.sqrt(lam2)
+        return _undamped(A, Jt, J, r, z, config)
+    lam2 = config.damping * config.damping
     lam2 += (1.0 - sigma2 / eps2) * config.damping_max * config.damping_max
     # With a large lambda, I - J# J is no projector: up to lambda |z| / 2 of the null-space pull
     # would leak into the task. With A = U diag(w) U^T, B = J^T U has orthogonal columns of norm
@@ -80,14 +103,24 @@ def _dls(J: np.ndarray, r: np.ndarray, z: np.ndarray, config: IKConfig) -> tuple
     return z + np.dot(B, np.dot(r, U) / (w + lam2)), math.sqrt(lam2)
 
 
+def _undamped(A, Jt, J, r, z, config) -> tuple[np.ndarray, float]:
+    x = lapack.dposv(A + config._damped_eye, r - J.dot(z))[1]
+    qdot = Jt.dot(x)
+    qdot += z
+    return qdot, config._lambda0
+
+
 def _vector3(values, name: str) -> np.ndarray:
     return float_array(values, (3,), name)
 
 
 def _twist(linear_velocity, angular_velocity) -> tuple[np.ndarray, bool]:
     """The 6-D twist, shortened to _TWIST_CAP; KinematicsError for NaN or Inf."""
-    v = np.concatenate((_vector3(linear_velocity, "linear_velocity"),
-                        _vector3(angular_velocity, "angular_velocity")))
+    return _capped(np.concatenate((_vector3(linear_velocity, "linear_velocity"),
+                                   _vector3(angular_velocity, "angular_velocity"))))
+
+
+def _capped(v: np.ndarray) -> tuple[np.ndarray, bool]:
     norm = math.hypot(*v.tolist())  # NaN or inf for NaN or Inf entries; no overflow below 1.3e308
     if norm <= _TWIST_CAP:
         return v, False
@@ -116,12 +149,27 @@ def _respect_limits(model, q, J, v, z, qdot, config) -> tuple[np.ndarray, tuple]
 
 
 def _velocity_scale(model: ArmModel, qdot: np.ndarray) -> float:
-    """The largest factor <= 1 that brings every |qdot_i| within v_max_i (0 for NaN)."""
-    worst = max((np.abs(qdot) / model.v_max).tolist())  # list max: a third of numpy's call cost
-    if worst <= 1.0:
-        return 1.0
+    """The largest factor <= 1 that brings every |qdot_i| within v_max_i (0 for NaN or Inf)."""
+    ratios = (qdot / model.v_max).tolist()   # |a| / b = |a / b|: one numpy call, not two
     # NaN or inf only come from overflow (q of absurd size); no motion is then the safe command.
-    return 1.0 / worst if math.isfinite(worst) else 0.0
+    # max() can step over a NaN, sum() cannot (and an overflowing sum only costs the exact test).
+    if not (math.isfinite(sum(ratios)) or np.isfinite(qdot).all()):
+        return 0.0
+    worst = max(max(ratios), -min(ratios))
+    return 1.0 if worst <= 1.0 else 1.0 / worst   # 1 / inf = 0 for an overflowing ratio
+
+
+def _may_leave_band(model: ArmModel, q: np.ndarray, qdot: np.ndarray, config: IKConfig) -> bool:
+    """False only if no joint can leave [q_min + margin, q_max - margin] within dt, for a qdot
+    within the velocity limits. Cheapest test first, on q alone in Python floats: a joint
+    inside `clear_band` cannot leave at any velocity the scaling lets through, which settles
+    most ticks; then q + qdot dt itself."""
+    lower, upper = model.clear_band(config.limit_margin, config.dt)
+    q_list = q.tolist()
+    if all(map(operator.lt, lower, q_list)) and all(map(operator.lt, q_list, upper)):
+        return False
+    overshoot = max((np.abs(q + qdot * config.dt - model.q_mid) - model.q_half_range).tolist())
+    return overshoot > -config.limit_margin
 
 
 def solve(model: ArmModel, q, linear_velocity, angular_velocity, config: IKConfig,
@@ -133,23 +181,40 @@ def solve(model: ArmModel, q, linear_velocity, angular_velocity, config: IKConfi
     q = model.check_q(q)
     v, limited = _twist(linear_velocity, angular_velocity)
     J = model.jacobian_unchecked(q) if jacobian is None else jacobian
-    z = config.null_gain * (model.q_rest - q)
+    qdot, scaled, scale, damping, locked = _solve(model, q, v, J, config)
+    return IKResult(qdot, np.dot(J, qdot), limited or scaled, scale, damping, locked)
+
+
+def joint_velocities(model: ArmModel, q: np.ndarray, twist: np.ndarray, jacobian: np.ndarray,
+                     config: IKConfig) -> np.ndarray:
+    """`solve(...).qdot` for inputs the caller has already checked (the executor's hot path):
+    `q` accepted by `model.check_q`, `twist` the (6,) float (linear, angular) twist, `jacobian`
+    = J(q); only the twist's finiteness is checked (it is shortened as `solve` does)."""
+    return _solve(model, q, _capped(twist)[0], jacobian, config)[0]
+
+
+def _solve(model, q, v, J, config) -> tuple[np.ndarray, bool, float, float, tuple]:
+    """qdot, whether a limit changed it, the velocity scale, lambda and the locked joints."""
+    z = model.q_rest - q
+    z *= config.null_gain
     qdot, damping = _dls(J, v, z, config)
 
     # Scaling first as well, so that the joint-limit look-ahead sees velocities the arm can reach.
     scale = _velocity_scale(model, qdot)
     if scale == 0.0:
-        return IKResult(np.zeros(model.nq), np.zeros(6), True, 0.0, damping, ())
-    if scale < 1.0:
+        return np.zeros(model.nq), True, 0.0, damping, ()
+    limited = scale < 1.0
+    if limited:
         qdot, v, z = qdot * scale, v * scale, z * scale
-        limited = True
     locked = ()
-    # Cheap test: q + qdot dt inside [q_min + margin, q_max - margin]? Only if not, find bounds.
-    overshoot = max((np.abs(q + qdot * config.dt - model.q_mid) - model.q_half_range).tolist())
-    if overshoot > -config.limit_margin:
+    if _may_leave_band(model, q, qdot, config):
         qdot, locked = _respect_limits(model, q, J, v, z, qdot, config)
         if locked:
             limited = True
             rescale = _velocity_scale(model, qdot)
             qdot, scale = qdot * rescale, scale * rescale
-    return IKResult(qdot, np.dot(J, qdot), limited, scale, damping, locked)
+    if scale < 1.0:
+        # qdot * (1 / worst) may pass a limit by an ulp. An unscaled qdot cannot: in floating
+        # point |a| / b <= 1 implies |a| <= b, so the clip is only needed here.
+        qdot = np.maximum(np.minimum(qdot, model.v_max), -model.v_max)
+    return qdot, limited, scale, damping, locked

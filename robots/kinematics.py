@@ -48,6 +48,7 @@ class ArmModel:
         self.q_rest = _readonly(config.q_rest)
         self.q_mid = _readonly((self.q_min + self.q_max) / 2)
         self.q_half_range = _readonly((self.q_max - self.q_min) / 2)
+        self._bands = {}
 
     @classmethod
     def from_config(cls, config: PandaConfig) -> "ArmModel":
@@ -80,6 +81,16 @@ class ArmModel:
     def jacobian_unchecked(self, q: np.ndarray) -> np.ndarray:
         """`jacobian` for a `q` that `check_q` already accepted (the IK hot path)."""
         return pin.computeFrameJacobian(self.model, self.data, q, self.ee_frame_id, _LWA)
+
+    def clear_band(self, margin: float, dt: float) -> tuple[list, list]:
+        """(lower, upper) joint positions, as lists, strictly between which no joint gets within
+        `margin` of its limits in `dt` at any velocity within v_max (1e-9 rad to spare, for
+        rounding). Memoised per (margin, dt): the IK tests every tick's q against it."""
+        band = self._bands.get((margin, dt))
+        if band is None:
+            reach = margin + self.v_max * (dt * (1.0 + 1e-9)) + 1e-9
+            band = self._bands[(margin, dt)] = ((self.q_min + reach).tolist(), (self.q_max - reach).tolist())
+        return band
 
     def within_limits(self, q, tolerance: float = 0.0) -> bool:
         q = self.check_q(q)

@@ -18,10 +18,15 @@ from robots.errors import KinematicsError, float_array
 def _quaternion(quaternion, name: str) -> pin.Quaternion:
     """A unit `pin.Quaternion` from xyzw coefficients, or KinematicsError."""
     q = float_array(quaternion, (4,), f"{name} (x, y, z, w)")
-    norm = math.hypot(*q.tolist())   # NaN or inf for NaN or Inf entries
+    x, y, z, w = q.tolist()
+    norm = math.hypot(x, y, z, w)   # NaN or inf for NaN or Inf entries
     if not (math.isfinite(norm) and norm > 1e-9):
         raise KinematicsError(f"{name} must be a finite, non-zero quaternion, got {q}")
-    return pin.Quaternion(q / norm)
+    # Identity() and four setters cost 60 % of the constructor, whose boost.python overload
+    # resolution tries every signature; the values are those of pin.Quaternion(q / norm).
+    unit = pin.Quaternion.Identity()
+    unit.x, unit.y, unit.z, unit.w = x / norm, y / norm, z / norm, w / norm
+    return unit
 
 
 class OrientationPlan:
@@ -57,5 +62,11 @@ def angular_velocity_toward(q_current, q_target, gain: float) -> np.ndarray:
     """
     if not (math.isfinite(gain) and gain >= 0):
         raise KinematicsError(f"gain must be finite and >= 0, got {gain}")
+    return gain * rotation_toward(q_current, q_target)
+
+
+def rotation_toward(q_current, q_target) -> np.ndarray:
+    """The rotation vector (3,) of R_target R_current^T, rad: `angular_velocity_toward` before
+    the gain, for callers that scale it themselves (the executor, in Python floats)."""
     target = q_target if isinstance(q_target, pin.Quaternion) else _quaternion(q_target, "q_target")
-    return gain * pin.log3(target * _quaternion(q_current, "q_current").conjugate())
+    return pin.log3(target * _quaternion(q_current, "q_current").conjugate())

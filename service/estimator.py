@@ -47,7 +47,12 @@ def update(cfg: EstimatorConfig, prior: Estimate | None, measured: np.ndarray, v
     if prior is None:
         return Estimate(measured.copy(), r, t)
     dt = max(t - prior.t, 0.0)
-    x = prior.position + velocity * dt
     p = prior.variance + cfg.process_noise ** 2 * dt
     k = p / (p + r) if p + r > 0 else 1.0
-    return Estimate(x + k * (measured - x), (1.0 - k) * p, t)
+    # In Python floats, axis by axis (the same operations as the vector form
+    # x = prior + velocity dt, x + k (measured - x)): on 3 entries each numpy call costs
+    # ten times the arithmetic, and this runs every control tick.
+    (x0, x1, x2), (v0, v1, v2) = prior.position.tolist(), velocity.tolist()
+    m0, m1, m2 = measured.tolist()
+    x0, x1, x2 = x0 + v0 * dt, x1 + v1 * dt, x2 + v2 * dt
+    return Estimate(np.array((x0 + k * (m0 - x0), x1 + k * (m1 - x1), x2 + k * (m2 - x2))), (1.0 - k) * p, t)

@@ -20,13 +20,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from robots.ik import IKConfig, solve
-from robots.orientation import OrientationPlan, angular_velocity_toward
+from robots.ik import IKConfig, joint_velocities
+from robots.orientation import OrientationPlan, rotation_toward
 from service.estimator import Estimate, EstimatorConfig, update
 from skills.cascade import Cascade
 from skills.errors import InvalidArgument
 
 MOVING, GRIPPING, DONE = "moving", "gripping", "done"
+_SHAPES = {"q": (7,), "qd": (7,), "ee_position": (3,), "ee_orientation": (4,)}
 
 
 @dataclass(frozen=True)
@@ -80,10 +81,36 @@ class Plan:
     config: ExecutorConfig = ExecutorConfig()
 
 
+_new, _set = object.__new__, object.__setattr__
+
+
+def _frozen(cls, values: dict):
+    """cls(**values) for a frozen dataclass without __post_init__, at half the cost: its
+    generated __init__ sets every field through object.__setattr__ (~0.15 µs each)."""
+    instance = _new(cls)
+    _set(instance, "__dict__", values)
+    return instance
+
+
 def check_observation(obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """q, qd, ee_position, ee_orientation as float arrays, or InvalidArgument naming the field."""
+    try:
+        q, qd = np.asarray(obs.q, dtype=float), np.asarray(obs.qd, dtype=float)
+        p, o = np.asarray(obs.ee_position, dtype=float), np.asarray(obs.ee_orientation, dtype=float)
+        # One finite sum proves every entry finite; anything else (a bad shape, a NaN, an
+        # overflowing sum of finite values) goes to the field-by-field check below.
+        if (q.shape == (7,) and qd.shape == (7,) and p.shape == (3,) and o.shape == (4,)
+                and math.isfinite(sum(q.tolist()) + sum(qd.tolist()) + sum(p.tolist()) + sum(o.tolist())
+                                  + obs.t + obs.gripper_width)):
+            return q, qd, p, o
+    except (TypeError, ValueError):
+        pass
+    return _check_each_field(obs)
+
+
+def _check_each_field(obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     arrays = []
-    for name, size in (("q", 7), ("qd", 7), ("ee_position", 3), ("ee_orientation", 4)):
+    for name, (size,) in _SHAPES.items():
         try:
             value = np.asarray(getattr(obs, name), dtype=float)
         except (TypeError, ValueError):
@@ -103,7 +130,7 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
     cfg, segments = plan.config, plan.cascade.segments
     # One Jacobian per tick: the estimator's motion model and the IK both use it.
     J = plan.model.jacobian_unchecked(q)
-    estimate = update(cfg.estimator, state.estimate, measured, np.dot(J[:3], qd), obs.t)
+    estimate = update(cfg.estimator, state.estimate, measured, J[:3].dot(qd), obs.t)
     state = _with_estimate(state, estimate)
     x = estimate.position
     if state.phase == GRIPPING:
@@ -116,7 +143,7 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
     if state.orientation is None:
         state = _begin(plan, state, x, quat)
     seg = segments[state.segment]
-    distance = _norm(x - seg.subgoal)
+    distance = _distance(x, seg.subgoal)
     if state.phase == MOVING and distance <= seg.epsilon:
         if seg.gripper != 0.0:
             state = replace(state, phase=GRIPPING, gripper=seg.gripper, grip_since=obs.t,
@@ -129,13 +156,16 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
 
 
 def _with_estimate(state: ExecutorState, estimate: Estimate) -> ExecutorState:
-    """replace(state, estimate=estimate) at a third of its cost: this runs every tick."""
-    return ExecutorState(state.segment, state.phase, state.gripper, estimate, state.orientation,
-                         state.start_distance, state.grip_since, state.last_width)
+    """replace(state, estimate=estimate) at a sixth of its cost: this runs every tick."""
+    values = state.__dict__.copy()
+    values["estimate"] = estimate
+    return _frozen(ExecutorState, values)
 
 
-def _norm(v: np.ndarray) -> float:
-    return math.hypot(*v.tolist())   # a fifth of np.linalg.norm's call cost for 3 entries
+def _distance(a: np.ndarray, b: np.ndarray) -> float:
+    """|a - b| for 3-vectors, in Python floats: a fifth of np.linalg.norm's call cost."""
+    (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+    return math.hypot(a0 - b0, a1 - b1, a2 - b2)
 
 
 def _begin(plan: Plan, state: ExecutorState, x: np.ndarray, quat: np.ndarray) -> ExecutorState:
@@ -144,35 +174,41 @@ def _begin(plan: Plan, state: ExecutorState, x: np.ndarray, quat: np.ndarray) ->
         return replace(state, segment=len(segments) - 1, phase=DONE)
     seg = segments[state.segment]
     goal_q = quat if seg.orientation is None else seg.orientation
-    return replace(state, orientation=OrientationPlan(quat, goal_q), start_distance=_norm(x - seg.subgoal))
+    return replace(state, orientation=OrientationPlan(quat, goal_q), start_distance=_distance(x, seg.subgoal))
 
 
 def _follow(plan: Plan, state: ExecutorState, seg, x: np.ndarray, distance: float, q: np.ndarray,
             quat: np.ndarray, J: np.ndarray) -> Command:
     cfg = plan.config
     v = seg.policy.velocity_at(x)         # x: the estimate, finite (checked inputs, finite filter)
-    speed = _norm(v)
+    vx, vy, vz = v.tolist()
+    speed = math.hypot(vx, vy, vz)
     if not math.isfinite(speed):
-        v, speed = np.zeros(3), 0.0
+        v, vx, vy, vz, speed = np.zeros(3), 0.0, 0.0, 0.0, 0.0
     if speed > cfg.max_speed:
         v = v * (cfg.max_speed / speed)
+        vx, vy, vz = v.tolist()
     progress = 1.0 - distance / max(state.start_distance, 1e-9)
     target = state.orientation.quaternion_at(min(max(progress, 0.0), 1.0))
-    w = angular_velocity_toward(quat, target, cfg.ik.orientation_gain)
-    qdot = _limited(plan, solve(plan.model, q, v, w, cfg.ik, jacobian=J).qdot)
-    return Command(qdot, state.gripper, state.segment, state.phase, v, x)
+    # gain * rotation vector in floats, straight into the twist (the gain is checked by IKConfig).
+    wx, wy, wz = rotation_toward(quat, target).tolist()
+    gain = cfg.ik.orientation_gain
+    twist = np.array((vx, vy, vz, gain * wx, gain * wy, gain * wz))
+    qdot = _finite(joint_velocities(plan.model, q, twist, J, cfg.ik))
+    return _frozen(Command, {"qdot": qdot, "gripper": state.gripper, "segment": state.segment,
+                             "phase": state.phase, "ee_velocity": v, "estimate": x})
 
 
 def _hold(state: ExecutorState, x: np.ndarray) -> Command:
     return Command(np.zeros(7), state.gripper, state.segment, state.phase, np.zeros(3), x)
 
 
-def _limited(plan: Plan, qdot: np.ndarray) -> np.ndarray:
-    """Last line of defence after the IK: finite, and within the joint velocity limits."""
+def _finite(qdot: np.ndarray) -> np.ndarray:
+    """Last line of defence after the IK, which promises finite values within the velocity
+    limits exactly (robots/ik.py, step 3; tests/unit/test_ik.py holds it to that)."""
     if not (math.isfinite(sum(qdot.tolist())) or np.isfinite(qdot).all()):
         return np.zeros(7)
-    limit = plan.model.v_max
-    return np.maximum(np.minimum(qdot, limit), -limit)   # np.clip: 4x the call overhead
+    return qdot
 
 
 class Executor:

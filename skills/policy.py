@@ -43,14 +43,14 @@ class Policy:
         """(N, d) positions -> (N, d) velocities, m/s."""
         X = np.asarray(X, dtype=np.float64)
         if X.shape == (1, self.dim) and np.isfinite(X.sum()):
-            return self._one.velocity((X[0] - self.goal) / self.length)[None]
+            return self._one.velocity(X[0])[None]
         z = self.normalise(X)
         return snds.forward(self.params, self.constants, self.structure, z)[0] * self._speed
 
     def velocity_at(self, x: np.ndarray) -> np.ndarray:
         """One position (d,) -> its velocity (d,), m/s: the executor's per-tick query, without
         the batch wrapper. `x` must be a finite float array of shape (d,); not checked here."""
-        return self._one.velocity((x - self.goal) / self.length)
+        return self._one.velocity(x)
 
     def lyapunov(self, X) -> np.ndarray:
         """(N, d) positions -> (N,) values of the Lyapunov candidate (stable policies only)."""
@@ -71,48 +71,67 @@ class Policy:
 
 
 class _SinglePoint:
-    """The control path's query, one position at a time: the same equations as snds.forward on
-    1-D arrays, with the two first layers fused into one product and the constant part of ∇V
-    folded. Written for numpy's per-call overhead (~0.5 µs, which is what one point costs):
-    np.dot rather than `@` (half the dispatch cost for 1-D operands), in-place updates, no
-    Python-scalar broadcasts where an array will do; about 5x faster than snds.forward at N = 1."""
+    """The control path's query, one position at a time: the equations of snds.forward on 1-D
+    arrays, rearranged for numpy's per-call overhead (~0.5 µs a call, which is what one point
+    costs; a Python comprehension over 3 floats costs as much), so what counts is the number of
+    calls:
+    - the normalisation (x - g) / L and the speed L / T are folded into the weights;
+    - one product gives both first layers, a zero block, y = x - g (an identity block) and a
+      constant 1; tanh, r = sqrt(a^2 + 1) and the squareplus slope a / r are written into that
+      vector in place, so a second product with a block matrix gives the MLP output, grad V
+      and V but for its quadratic term, each with its constant (the row of the 1).
+    ndarray.dot rather than np.dot: numpy 2 wraps np.dot in a Python-level dispatcher."""
 
     def __init__(self, policy: Policy):
         P, C, s = policy.params, policy.constants, policy.structure
-        self.stable, self.speed, self.h = s.stable, policy._speed, s.hidden
-        self.A2 = P["A2"][0]
+        self.stable, self.goal, self.h, d = s.stable, policy.goal, s.hidden, s.dim
+        inv_length, speed = 1.0 / policy.length, policy._speed
         if not self.stable:
-            self.first, self.bias = P["A0"][0], P["c0"][0]
+            self.first, self.bias = P["A0"][0] * inv_length, P["c0"][0]
+            self.second = P["A2"][0] * speed
             return
-        self.first = np.concatenate([P["A0"][0], P["W"][0]], axis=1)
-        self.bias = np.concatenate([P["c0"][0], P["b"][0]])
-        self.f0, self.Wt = C["f0"][0], P["W"][0].T.copy()
-        self.u, self.J0, self.I0 = C["u"][0], C["J0"][0], float(C["I0"][0])
-        self.eps, self.alpha = s.eps, s.alpha
-        # grad V = (u + u a / r) W^T + 2 eps z - J0; its z-independent part u W^T - J0, once.
-        self.gV0 = self.u @ self.Wt - self.J0
-        self.ones = np.ones(self.h)
+        h = s.hidden
+        u, W, J0 = C["u"][0], P["W"][0], C["J0"][0]
+        # hidden = [A0 z + c0 | a = W z + b | 0 (room for r) | y | 1]  (W, A0: (d, h) as stored)
+        self.first = np.concatenate([P["A0"][0] * inv_length, W * inv_length, np.zeros((d, h)), np.eye(d),
+                                     np.zeros((d, 1))], axis=1)
+        self.bias = np.concatenate([P["c0"][0], P["b"][0], np.zeros(h + d), [1.0]])
+        # With r = sqrt(a^2 + 1), sq(a) = a + r, sq'(a) = 1 + a / r:
+        #   grad V = sum_j u_j (1 + a_j / r_j) w_j - J0 + 2 eps z
+        #          = (u a / r) W^T + gI0 + (2 eps / L) y,                       gI0 = W u - J0
+        #   V      = u . (a + r) - I0 - J0 . z + eps |z|^2
+        #          = u . r + gI0 . y / L + (eps / L^2) |y|^2 + u . b - I0     (u . a = (W u) . z + u . b)
+        # so [tanh(A0 z + c0) | a / r | r | y | 1] @ second = [speed f | grad V | V - (eps/L^2)|y|^2].
+        gI0 = W @ u - J0
+        self.second = np.zeros((3 * h + d + 1, 2 * d + 1))
+        self.second[:h, :d] = P["A2"][0] * speed
+        self.second[h:2 * h, d:2 * d] = u[:, None] * W.T
+        self.second[2 * h:3 * h, 2 * d] = u
+        self.second[3 * h:-1, d:2 * d] = np.eye(d) * (2.0 * s.eps * inv_length)
+        self.second[3 * h:-1, 2 * d] = gI0 * inv_length
+        self.second[-1] = np.concatenate([-C["f0"][0] * speed, gI0, [u @ P["b"][0] - C["I0"][0]]])
+        self.ones, self.d = np.ones(h), d
+        self.quadratic = s.eps * inv_length * inv_length
+        # The projection pi = f - grad V relu(grad V . f + alpha V) / |grad V|^2 is homogeneous
+        # in (f, alpha): f already carries the speed factor, so alpha does too.
+        self.alpha = s.alpha * speed
 
-    def velocity(self, z: np.ndarray) -> np.ndarray:
-        hidden = np.dot(z, self.first)
+    def velocity(self, x: np.ndarray) -> np.ndarray:
+        y = x - self.goal
+        hidden = y.dot(self.first)
         hidden += self.bias
         if not self.stable:
-            return np.dot(np.tanh(hidden), self.A2) * self.speed
-        f = np.dot(np.tanh(hidden[:self.h]), self.A2)
-        f -= self.f0
-        a = hidden[self.h:]
-        r = np.hypot(a, self.ones)                       # sqrt(a^2 + 1) of the squareplus units
-        s = a / r
-        s *= self.u
-        ez = self.eps * z
-        gV = np.dot(s, self.Wt)
-        gV += self.gV0
-        gV += ez
-        gV += ez
-        a += r
-        V = np.dot(a, self.u) + np.dot(z, ez - self.J0) - self.I0
-        q = np.dot(gV, f) + self.alpha * V
+            return np.tanh(hidden).dot(self.second)
+        h, d = self.h, self.d
+        m, a, r = hidden[:h], hidden[h:2 * h], hidden[2 * h:3 * h]
+        np.tanh(m, out=m)
+        np.hypot(a, self.ones, out=r)
+        a /= r
+        out = hidden.dot(self.second)
+        f, gV = out[:d], out[d:2 * d]
+        V = out[2 * d] + self.quadratic * y.dot(y)
+        q = gV.dot(f) + self.alpha * V
         if q > 0.0:
-            f -= gV * (q / max(np.dot(gV, gV), snds.TINY))
-        f *= self.speed
+            gV *= q / max(gV.dot(gV), snds.TINY)   # gV (a view into out) is not needed after this
+            f -= gV
         return f

@@ -1,5 +1,6 @@
 """The executor on real kinematics (Pinocchio Panda) with a kinematic plant: q += qdot dt."""
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -8,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robots.kinematics import ArmModel
+from robots.ik import IKConfig
 from service.executor import DONE, GRIPPING, Executor, ExecutorConfig, Observation, step
 from skills import InvalidArgument, TrainConfig, learn
 
@@ -154,3 +156,108 @@ def test_one_point_policy_query_equals_the_batched_equations(cascade):
         batched = seg.policy.velocity(X)                 # N > 1: the batched snds.forward path
         one = np.array([seg.policy.velocity_at(x) for x in X])
         np.testing.assert_allclose(one, batched, rtol=1e-12, atol=1e-14)
+
+
+# --- The hot path against reference forms of its pieces --------------------------------------
+# Each fast piece (the fused one-point policy, the shifted-Cholesky screen and Python-float
+# bookkeeping of the IK, the scalar Kalman update) is swapped for the plain vector form it
+# replaced, and the executor replays recorded closed-loop observations; commands must agree to
+# 1e-9 rad/s, with the same decisions.
+
+def reference_dls(J, r, z, config):
+    """robots.ik._dls as it was: always the eigen-decomposition."""
+    from scipy.linalg import lapack
+
+    A = J @ J.T
+    sigma2 = max(float(lapack.dsyev(A, compute_v=0)[0][0]), 0.0)
+    lam2 = config.damping * config.damping
+    eps2 = config.singular_threshold * config.singular_threshold
+    if sigma2 >= eps2:
+        return z + J.T @ lapack.dposv(A + lam2 * np.eye(6), r - J @ z)[1], math.sqrt(lam2)
+    lam2 += (1.0 - sigma2 / eps2) * config.damping_max * config.damping_max
+    w, U, _ = lapack.dsyev(A)
+    B = J.T @ U
+    z = z - B @ ((z @ B) / np.maximum(w, max(1e-10 * float(w[-1]), 1e-300)))
+    return z + B @ ((r @ U) / (w + lam2)), math.sqrt(lam2)
+
+
+def reference_update(cfg, prior, measured, velocity, t):
+    from service.estimator import Estimate
+
+    r = cfg.measurement_noise ** 2
+    if prior is None:
+        return Estimate(measured.copy(), r, t)
+    dt = max(t - prior.t, 0.0)
+    x = prior.position + velocity * dt
+    p = prior.variance + cfg.process_noise ** 2 * dt
+    k = p / (p + r)
+    return Estimate(x + k * (measured - x), (1.0 - k) * p, t)
+
+
+def reference_velocity_at(policy, x):
+    from skills import snds
+
+    z = ((x - policy.goal) / policy.length)[None, None]
+    return snds.forward(policy.params, policy.constants, policy.structure, z)[0, 0] * policy.length / policy.duration
+
+
+def reference_joint_velocities(model, q, twist, J, config):
+    from robots.ik import solve
+
+    qdot = solve(model, q, twist[:3], twist[3:], config, jacobian=J).qdot
+    return np.clip(qdot, -model.v_max, model.v_max)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.01])
+def test_the_hot_path_equals_reference_forms_on_a_recorded_closed_loop(model, cascade, noise, monkeypatch):
+    import robots.ik
+    import service.executor as executor_module
+    from skills.policy import Policy
+
+    rng = np.random.default_rng(11)
+    episodes = []
+    for q0 in (model.q_rest, model.q_rest + rng.normal(0.0, 0.1, 7), rng.uniform(model.q_min, model.q_max)):
+        executor, arm = Executor(cascade, model), KinematicArm(model, np.clip(q0, model.q_min, model.q_max),
+                                                               noise=noise, seed=5)
+        recorded = []
+        for _ in range(400):
+            obs, _ = arm.observe()
+            command = executor.step(obs)
+            recorded.append((obs, command))
+            arm.apply(command)
+        episodes.append(recorded)
+    phases = {c.phase for recorded in episodes for _, c in recorded}
+    assert {GRIPPING, "moving"} <= phases
+
+    monkeypatch.setattr(robots.ik, "_dls", reference_dls)
+    monkeypatch.setattr(executor_module, "update", reference_update)
+    monkeypatch.setattr(executor_module, "joint_velocities", reference_joint_velocities)
+    monkeypatch.setattr(Policy, "velocity_at", reference_velocity_at)
+    for recorded in episodes:
+        executor = Executor(cascade, model)
+        for obs, fast in recorded:
+            ref = executor.step(obs)
+            assert (ref.segment, ref.phase, ref.gripper) == (fast.segment, fast.phase, fast.gripper)
+            np.testing.assert_allclose(fast.qdot, ref.qdot, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(fast.ee_velocity, ref.ee_velocity, rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(fast.estimate, ref.estimate)
+            assert np.all(np.abs(fast.qdot) <= model.v_max)          # exactly, not to rounding
+
+
+def test_the_cholesky_screen_takes_the_undamped_branch_only_where_the_eigenvalues_do(model):
+    """Random and nearly stretched arms (sigma_min around the threshold): same branch, same qdot."""
+    from robots.ik import _dls
+
+    config, rng, damped = IKConfig(), np.random.default_rng(2), 0
+    for i in range(400):
+        q = rng.uniform(model.q_min, model.q_max)
+        if i % 2:
+            q[[1, 3, 5]] = rng.uniform([-0.2, -0.5, 0.0], [0.2, -0.07, 0.6])   # near the stretched singularity
+        J = model.jacobian(q)
+        r, z = rng.normal(0.0, 0.3, 6), rng.normal(0.0, 0.3, 7)
+        fast, lam = _dls(J, r, z, config)
+        ref, lam_ref = reference_dls(J, r, z, config)
+        assert lam == lam_ref
+        np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
+        damped += lam > config.damping
+    assert 20 < damped < 380          # both branches were exercised
