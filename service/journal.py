@@ -1,9 +1,9 @@
 """Where a service's traffic is recorded: one MCAP file per goal, or one per service run.
 
-Everything on `cascade/v1/<robot>/**` is recorded as it arrives (the service's own commands
-and goal status included: a session receives its own publications), with the schema named by
-the sample's encoding, plus the executor's decisions (ExecutorTrace), which are logged but
-never published. A per-goal file stays open for a short grace period after the goal ends, so
+Everything on `cascade/v1/<robot>/**` is recorded: what others publish as it arrives (a
+subscriber, the schema named by the sample's encoding), what the service publishes as it goes
+out (`record`), plus the executor's decisions (ExecutorTrace), which are logged but never
+published. A per-goal file stays open for a short grace period after the goal ends, so
 that the final status and the last commands, which arrive through the subscriber, are in it.
 """
 
@@ -11,6 +11,8 @@ import threading
 import time
 from datetime import datetime
 from pathlib import Path
+
+import zenoh
 
 from robots.protocol import keys
 from service.config import LogPolicy
@@ -37,18 +39,23 @@ class Journal:
         if policy.per == "run":
             self._run = Recorder(service_run_path(self.dir, service_name, datetime.now()),
                                  metadata={"service": service_name, "robots": ",".join(robots)})
-        self._subscribers = [session.declare_subscriber(keys.robot_tree(r), self._on_sample) for r in robots]
+        # Remote traffic only: the service's own publications are recorded by `record`.
+        self._subscribers = [session.declare_subscriber(keys.robot_tree(r), self._on_sample,
+                                                        allowed_origin=zenoh.Locality.REMOTE) for r in robots]
 
     def _recorder(self, robot: str) -> Recorder | None:
         return self._run if self._run is not None else self._current.get(robot)
 
     def _on_sample(self, sample) -> None:
         key = str(sample.key_expr)
-        robot = key.split("/", 3)[2]
+        self.record(key.split("/", 3)[2], key, schema_of(sample), sample.payload.to_bytes())
+
+    def record(self, robot: str, key: str, schema_name: str, payload: bytes) -> None:
+        """One message on `key`, as it went out or came in."""
         with self._lock:
             recorder = self._recorder(robot)
             if recorder is not None:
-                recorder.write(key, schema_of(sample), sample.payload.to_bytes(), time.time_ns())
+                recorder.write(key, schema_name, payload, time.time_ns())
 
     def goal_started(self, robot: str, goal, config) -> None:
         """Open the goal's file (per-goal policy) and record what it runs with (`config`)."""

@@ -22,7 +22,7 @@ from robots.errors import KinematicsError, ProtocolError
 from robots.ik import IKConfig
 from robots.protocol import keys
 from robots.protocol import messages as m
-from robots.protocol.session import json_encoding, put
+from robots.protocol.session import json_encoding
 from service.config import ServiceConfig
 from service.estimator import EstimatorConfig
 from service.executor import DONE, Executor, ExecutorConfig, ExecutorState, Observation
@@ -81,10 +81,10 @@ class RobotLoop:
         self._seq = 0
         self._lock = threading.RLock()
         key = lambda topic: keys.robot_key(robot, topic)  # noqa: E731
-        self._velocity = session.declare_publisher(key(keys.CMD_JOINT_VELOCITY), express=True)
-        self._gripper = session.declare_publisher(key(keys.CMD_GRIPPER), express=True)
+        self._publishers = {topic: session.declare_publisher(key(topic), express=True)
+                            for topic in (keys.CMD_JOINT_VELOCITY, keys.CMD_GRIPPER)}
         self._declared = [
-            self._velocity, self._gripper,
+            *self._publishers.values(),
             session.declare_subscriber(key(keys.STATE), self.on_state),
             session.liveliness().declare_subscriber(key(keys.DRIVER_ALIVE), self.on_driver_alive,
                                                     history=True),
@@ -257,8 +257,8 @@ class RobotLoop:
             goal.segment, goal.last_status_t = command.segment, -math.inf
         if command.gripper != goal.gripper:
             goal.gripper = command.gripper
-            put(self._gripper, m.GripperCommand(timestamp=m.now(), seq=self._next_seq(), command=command.gripper))
-        put(self._velocity, m.JointVelocityCommand(
+            self._publish(keys.CMD_GRIPPER, m.GripperCommand(timestamp=m.now(), seq=self._next_seq(), command=command.gripper))
+        self._publish(keys.CMD_JOINT_VELOCITY, m.JointVelocityCommand(
             timestamp=m.now(), seq=self._next_seq(), velocity=command.qdot.tolist(),
             ttl_s=self.config.limits.command_ttl_s, state_seq=state.seq))
         self.journal.trace(self.robot, m.ExecutorTrace(
@@ -278,7 +278,7 @@ class RobotLoop:
     def _end(self, outcome: str, reason: str, state_seq: int = -1) -> None:
         """Stop the arm (a zero command, answering the last state in lockstep) and finish the goal."""
         goal, self.goal = self.goal, None
-        put(self._velocity, m.JointVelocityCommand(timestamp=m.now(), seq=self._next_seq(), velocity=[0.0] * 7,
+        self._publish(keys.CMD_JOINT_VELOCITY, m.JointVelocityCommand(timestamp=m.now(), seq=self._next_seq(), velocity=[0.0] * 7,
                                                    ttl_s=self.config.limits.command_ttl_s, state_seq=state_seq))
         goal.state, goal.reason = outcome, reason
         if outcome == "succeeded":
@@ -289,15 +289,29 @@ class RobotLoop:
         self.journal.goal_ended(self.robot, goal)
 
     def _publish_status(self, goal: Goal) -> None:
-        put(self.session, keys.goal_status(self.robot, goal.id), m.GoalStatus(
+        self._publish(keys.goal_status(self.robot, goal.id), m.GoalStatus(
             timestamp=m.now(), seq=self._next_seq(), robot=self.robot, goal_id=goal.id, skill=goal.skill,
             version=goal.version, state=goal.state, segment=goal.segment, segments=goal.segments,
             phase=goal.phase, progress=goal.progress, reason=goal.reason, steps=list(goal.steps),
             t=self.last_t or 0.0))
 
     def _log(self, level: int, text: str) -> None:
-        put(self.session, keys.robot_key(self.robot, keys.LOG),
+        self._publish(keys.robot_key(self.robot, keys.LOG),
             m.Log(timestamp=m.now(), level=level, message=text[:4096], name=f"service/{self.robot}"))
+
+    def _publish(self, topic_or_key: str, message) -> None:
+        """Publish (on the robot's declared publishers where it has one) and record it: the
+        journal hears only remote traffic, since delivering the service's own samples back to
+        it cost as much as the executor step (~90 µs a tick)."""
+        payload, encoding = m.encode(message), json_encoding(type(message))
+        publisher = self._publishers.get(topic_or_key)
+        if publisher is not None:
+            key = keys.robot_key(self.robot, topic_or_key)
+            publisher.put(payload, encoding=encoding)
+        else:
+            key = topic_or_key
+            self.session.put(key, payload, encoding=encoding)
+        self.journal.record(self.robot, key, m.schema_name(type(message)), payload)
 
     def _next_seq(self) -> int:
         self._seq += 1
