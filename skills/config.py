@@ -24,6 +24,9 @@ class TrainConfig:
     gamma: float = 0.5           # hybrid loss: weight of the velocity term, 1 - gamma on rollouts
     horizon: int = 4             # forward-Euler steps per rollout in the hybrid loss
     samples: int = 32            # training points per segment, resampled from its waypoint polyline
+    tube_samples: int = 32       # extra points beside the demo, pulled back onto it (train._tube)
+    tube_radius: float = 0.08    # m, how far beside the demo they lie at most
+    tube_gain: float = 4.0       # per segment duration: how fast the flow there returns to the demo
     hidden: int = 32             # units in the Lyapunov network and in the nominal MLP
     alpha: float = 1.0           # dV/dt <= -alpha V, per segment duration (normalised time)
     lyapunov_eps: float = 0.05   # eps |z|^2 <= V <= (1/2 + eps) |z|^2
@@ -31,6 +34,9 @@ class TrainConfig:
     lr_final: float = 1e-4
     grad_clip: float = 10.0      # per-policy gradient norm
     seed: int = 0
+    restarts: int = 1            # initialisations per policy, trained in the same batch
+    select_snapshots: int = 20   # evenly spaced snapshots per restart compared by demo tracking
+    select_slack: float = 0.003  # m: the lowest-loss snapshot within this of the best tracking
     min_hold: int = 3            # a gripper toggle must hold this many frames to be a subgoal
     switch_radius: float = 0.008  # epsilon_k: distance at which the executor switches (m)
     min_length: float = 0.01     # floor of the normalising length scale (m)
@@ -52,8 +58,10 @@ class TrainConfig:
         return asdict(self)
 
 
-_POSITIVE_INT = ("epochs", "horizon", "hidden", "min_hold", "certificate_points", "certificate_starts")
-_POSITIVE = ("eta", "alpha", "lyapunov_eps", "lr", "lr_final", "grad_clip", "switch_radius", "min_length")
+_POSITIVE_INT = ("epochs", "restarts", "select_snapshots", "horizon", "hidden", "min_hold",
+                 "certificate_points", "certificate_starts")
+_POSITIVE = ("eta", "select_slack", "tube_radius", "tube_gain", "alpha", "lyapunov_eps", "lr", "lr_final",
+             "grad_clip", "switch_radius", "min_length")
 
 
 def _validate(c: TrainConfig) -> None:
@@ -65,8 +73,10 @@ def _validate(c: TrainConfig) -> None:
             raise ConfigError(f"{name}: must be a positive integer, got {v!r}")
     if isinstance(c.samples, bool) or not isinstance(c.samples, int) or c.samples < 4:
         raise ConfigError(f"samples: must be an integer >= 4, got {c.samples!r}")
-    if isinstance(c.seed, bool) or not isinstance(c.seed, int) or c.seed < 0:
-        raise ConfigError(f"seed: must be a non-negative integer, got {c.seed!r}")
+    for name in ("seed", "tube_samples"):
+        v = getattr(c, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ConfigError(f"{name}: must be a non-negative integer, got {v!r}")
     for name in _POSITIVE:
         v = getattr(c, name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and v < float("inf")):

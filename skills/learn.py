@@ -79,6 +79,9 @@ def manifest_of(t: Trained, name: str, version: int, demo_file: Path | None, dem
                          "final_velocity_loss": float(t.fit.final_velocity_loss[k]),
                          "final_rollout_loss": float(t.fit.final_rollout_loss[k]),
                          "loss_curve": [float(x) for x in t.fit.curve[:, k]],
+                         "selection": {"restart": int(t.fit.restart[k]), "epoch": int(t.fit.epoch[k]),
+                                       "tracking_error_m": float(t.fit.tracking[k]),
+                                       "last_epoch_tracking_error_m": float(t.fit.candidates[-1, :, k].min())},
                          "certificate": t.certificates[k]})
     s = structure_for(cfg, t.demo.dim)
     return {

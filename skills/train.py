@@ -19,6 +19,11 @@ where z^pi_{j,h} is the h-step forward-Euler rollout (step ds = one sample) from
 the position error by the elapsed time squared puts both terms in velocity units, so gamma
 weighs like with like. The K policies share no weights; their losses are summed and optimised
 together with Adam, every array carrying the policy index first (one numpy op serves all K).
+
+Two additions, both explained where they live: the tube (_tube: velocity-only points beside the
+demo that pull back onto it, so a shoved arm rejoins the demo instead of cutting across), and
+restarts with snapshot selection (fit, select_snapshot, skills/selection.py: the kept policy is
+the one whose rollout tracks the demo, which the loss alone does not see).
 """
 
 from dataclasses import dataclass
@@ -28,6 +33,7 @@ import numpy as np
 from skills import snds
 from skills.config import TrainConfig
 from skills.errors import SkillError
+from skills.selection import tracking_errors
 from skills.waypoints import waypoints
 
 
@@ -43,9 +49,16 @@ class TrainingSet:
     length: float           # L, metres
     duration: float         # T, seconds
     waypoints: np.ndarray   # waypoint frame indices within the piece
-    z: np.ndarray           # (M, d) samples
-    v: np.ndarray           # (M, d) target velocities dz/ds
-    rollout: np.ndarray     # (M, H, d) positions 1..H sample-steps later
+    z: np.ndarray           # (M + A, d) samples: M on the demo, then A off it (the tube)
+    v: np.ndarray           # (M + A, d) target velocities dz/ds
+    rollout: np.ndarray     # (M + A, H, d) positions 1..H sample-steps later (tube rows unused)
+    dt: float               # the demo's time step (s), the rate of the selection rollouts
+    on_demo: int            # M
+
+    @property
+    def demo(self) -> np.ndarray:
+        """(M, d) the samples on the demo (its denoised polyline), in time order."""
+        return self.z[:self.on_demo]
 
 
 def training_set(positions: np.ndarray, dt: float, cfg: TrainConfig) -> TrainingSet:
@@ -63,7 +76,30 @@ def training_set(positions: np.ndarray, dt: float, cfg: TrainConfig) -> Training
     x = _polyline(t_v, p_v, s * duration)
     xr = _polyline(t_v, p_v, np.minimum(steps, 1.0) * duration)
     v = _slope(t_v, p_v, s * duration) * duration / length
-    return TrainingSet(goal, length, duration, wp, (x - goal) / length, v, (xr - goal) / length)
+    z, zr = (x - goal) / length, (xr - goal) / length
+    if cfg.tube_samples:
+        zt, vt = _tube(z, v, cfg.tube_radius / length, cfg)
+        z, v = np.concatenate([z, zt]), np.concatenate([v, vt])
+        zr = np.concatenate([zr, np.zeros((len(zt),) + zr.shape[1:])])
+    return TrainingSet(goal, length, duration, wp, z, v, zr, dt, cfg.samples)
+
+
+def _tube(z: np.ndarray, v: np.ndarray, radius: float, cfg: TrainConfig):
+    """Points off the demo, uniform in balls of `radius` (normalised) around its samples, each
+    with the velocity of the nearest demo sample plus a pull back onto it: v_j - gain (p - z_j).
+
+    Why: the demo alone says nothing about the flow beside it, and after a shove (the perturbed
+    condition, ~10 cm) the stable flow went for the subgoal in a straight line, so the carried
+    object met its fixture from the side. With the tube the flow near the demo rejoins it and
+    arrives the way the demo does. The velocity term of the loss sees these points; the rollout
+    term does not (their rollouts have no demo to follow)."""
+    rng = np.random.default_rng([cfg.seed, 0x7b])
+    n, d = cfg.tube_samples, z.shape[1]
+    direction = rng.normal(size=(n, d))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    points = z[rng.integers(0, len(z), n)] + direction * radius * rng.uniform(0, 1, (n, 1)) ** (1 / d)
+    nearest = np.argmin(np.linalg.norm(points[:, None] - z[None], axis=-1), axis=1)
+    return points, v[nearest] - cfg.tube_gain * (points - z[nearest])
 
 
 def _polyline(t_v, p_v, t):
@@ -95,68 +131,128 @@ class _Flat:
 @dataclass
 class FitResult:
     params: dict               # name -> (K, ...) arrays
-    final_loss: np.ndarray     # (K,) hybrid loss at the end
+    final_loss: np.ndarray     # (K,) hybrid loss of the kept snapshot
     final_velocity_loss: np.ndarray
     final_rollout_loss: np.ndarray
-    curve: np.ndarray          # (checkpoints, K) loss every `epochs / 100` epochs
+    curve: np.ndarray          # (checkpoints, K) loss every `epochs / 100` epochs, of the kept restart
+    tracking: np.ndarray       # (K,) the kept policies' tracking error (m, skills/selection.py)
+    restart: np.ndarray        # (K,) which restart was kept
+    epoch: np.ndarray          # (K,) at which epoch its snapshot was taken
+    candidates: np.ndarray     # (snapshots, restarts, K) the tracking error of every snapshot (m)
 
 
 def fit(sets: list[TrainingSet], structure: snds.Structure, cfg: TrainConfig, progress=None) -> FitResult:
-    """Train one policy per training set, all at once. `progress(epoch, losses)` is called
-    every 1% of the epochs."""
-    k = len(sets)
-    z0 = np.stack([t.z for t in sets])[:, :, :]
-    v = np.stack([t.v for t in sets])
-    target = np.stack([t.rollout for t in sets])
-    m, h = cfg.samples, cfg.horizon
-    ds = 1.0 / (m - 1)
-    weight_h = 1.0 / (ds * np.arange(1, h + 1)) ** 2
-    wv, wr = cfg.gamma / m, (1.0 - cfg.gamma) / (m * h)
-    rng = np.random.default_rng(cfg.seed)
-    shapes = structure.param_shapes(k)
-    params, grads = _Flat(shapes), _Flat(shapes)
-    for name, value in snds.init_params(structure, k, rng).items():
-        params.views[name][...] = value
-    P, G = params.views, grads.views
-    adam_m, adam_v = np.zeros_like(params.flat), np.zeros_like(params.flat)
-    owner = np.concatenate([np.repeat(np.arange(k), int(np.prod(s[1:]))) for s in shapes.values()])
-    every = max(cfg.epochs // 100, 1)
-    curve = []
-    for epoch in range(1, cfg.epochs + 1):
-        grads.flat.fill(0.0)
-        C = snds.constants(P, structure)
-        GC = snds.new_constant_grads(C, structure)
-        z, tapes, err = z0, [], []
-        for step in range(h):
-            pi, tape = snds.forward(P, C, structure, z, keep=True)
-            if step == 0:
-                dv = pi - v
-            z = z + ds * pi
-            tapes.append(tape)
-            err.append(z - target[:, :, step])
-        g_z = 2.0 * wr * weight_h[-1] * err[-1]
-        for step in range(h - 1, -1, -1):
-            g_pi = ds * g_z
-            if step == 0:
-                g_pi = g_pi + 2.0 * wv * dv
-            g_z = g_z + snds.backward(P, C, structure, tapes[step], g_pi, G, GC)
-            if step > 0:
-                g_z = g_z + 2.0 * wr * weight_h[step - 1] * err[step - 1]
-        snds.backward_constants(P, C, structure, GC, G)
-        if epoch % every == 0 or epoch == cfg.epochs:
-            lv = (dv * dv).sum(-1).mean(-1)
-            lr_ = sum(w * (e * e).sum(-1).mean(-1) for w, e in zip(weight_h, err)) / h
-            loss = cfg.gamma * lv + (1.0 - cfg.gamma) * lr_
-            if not np.all(np.isfinite(loss)):
-                raise TrainingDiverged(f"training diverged at epoch {epoch} (loss {loss}); "
-                                       f"try a smaller lr than {cfg.lr}")
-            curve.append(loss)
-            if progress is not None:
-                progress(epoch, loss)
-        norms = np.sqrt(np.bincount(owner, grads.flat * grads.flat, minlength=k))
-        scale = np.minimum(1.0, cfg.grad_clip / np.maximum(norms, 1e-12))
-        _adam(params.flat, grads.flat * scale[owner], adam_m, adam_v, epoch, _lr(cfg, epoch))
-    return FitResult({n: a.copy() for n, a in P.items()}, curve[-1], lv, lr_, np.array(curve))
+    """Train one policy per training set, all at once; `progress(epoch, losses)` is called
+    every 1% of the epochs.
+
+    Every set is trained from cfg.restarts initialisations in the same batch (restarts x K rows);
+    at `select_snapshots` evenly spaced epochs (the last included) each row is snapshotted with
+    its loss and its tracking error; per set the kept policy is select_snapshot()'s choice."""
+    k, r = len(sets), cfg.restarts
+    rows = sets * r                                     # restart-major: row = restart * k + set
+    trainer = _Trainer(rows, structure, cfg)
+    ends = np.unique(np.linspace(0, cfg.epochs, cfg.select_snapshots + 1).round().astype(int)[1:])
+    ends = ends[ends >= 1]                              # more snapshots than epochs: one per epoch
+    snaps, tracking, losses, first = [], [], [], 1
+    for end in ends:
+        trainer.run(first, end, progress)
+        first = end + 1
+        snaps.append(({n: a.copy() for n, a in trainer.params.views.items()}, trainer.lv, trainer.lr_))
+        tracking.append(tracking_errors(trainer.params.views, structure, rows, cfg.switch_radius))
+        losses.append(cfg.gamma * trainer.lv + (1.0 - cfg.gamma) * trainer.lr_)
+    tracking = np.array(tracking).reshape(len(ends), r, k)
+    snap, restart = select_snapshot(tracking, np.array(losses).reshape(len(ends), r, k), cfg.select_slack)
+    row = restart * k + np.arange(k)
+
+    def pick(per_snapshot):         # row `row[i]` of snapshot `snap[i]`, for every set i
+        return np.stack([per_snapshot[s][j] for j, s in zip(row, snap)])
+
+    params = {n: pick([p[n] for p, _, _ in snaps]) for n in snaps[0][0]}
+    lv, lr_ = pick([v for _, v, _ in snaps]), pick([x for _, _, x in snaps])
+    return FitResult(params, cfg.gamma * lv + (1.0 - cfg.gamma) * lr_, lv, lr_,
+                     np.array(trainer.curve)[:, row], tracking[snap, restart, np.arange(k)], restart,
+                     ends[snap], tracking)
+
+
+def select_snapshot(tracking: np.ndarray, losses: np.ndarray, slack: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per set k, the (snapshot, restart) with the lowest loss among those whose tracking error
+    is within `slack` of the best one's. Tracking decides the geometry (the loss cannot see a cut
+    corner, skills/selection.py); among policies that track alike, the loss picks the best fit of
+    the demo's velocities. tracking, losses: (snapshots, restarts, K)."""
+    n, r, k = tracking.shape
+    flat_t, flat_l = tracking.reshape(n * r, k), losses.reshape(n * r, k)
+    ok = flat_t <= flat_t.min(axis=0) + slack
+    best = np.argmin(np.where(ok, flat_l, np.inf), axis=0)
+    return best // r, best % r
+
+
+class _Trainer:
+    """Adam on the hybrid loss of a bank of policies, one row per training set, run in pieces
+    (run(first, last)) so that fit() can snapshot the rows in between; the losses of the last
+    epoch of a piece are in lv (velocity term) and lr_ (rollout term)."""
+
+    def __init__(self, sets: list[TrainingSet], structure: snds.Structure, cfg: TrainConfig):
+        self.structure, self.cfg = structure, cfg
+        self.z0 = np.stack([t.z for t in sets])
+        self.v = np.stack([t.v for t in sets])
+        self.target = np.stack([t.rollout for t in sets])
+        self.on_demo = sets[0].on_demo          # the rollout term covers the demo's samples only
+        shapes = structure.param_shapes(len(sets))
+        self.params, self.grads = _Flat(shapes), _Flat(shapes)
+        for name, value in snds.init_params(structure, len(sets), np.random.default_rng(cfg.seed)).items():
+            self.params.views[name][...] = value
+        self.m, self.s = _Flat(shapes), _Flat(shapes)      # Adam's first and second moments
+        self.curve: list[np.ndarray] = []
+        self.k = len(sets)
+        self.owner = np.concatenate([np.repeat(np.arange(self.k), int(np.prod(s[1:]))) for s in shapes.values()])
+
+    def run(self, first: int, last: int, progress=None) -> None:
+        cfg, structure = self.cfg, self.structure
+        m, h = cfg.samples, cfg.horizon
+        ds = 1.0 / (m - 1)
+        weight_h = 1.0 / (ds * np.arange(1, h + 1)) ** 2
+        wv, wr = cfg.gamma / self.v.shape[1], (1.0 - cfg.gamma) / (m * h)
+        mask = (np.arange(self.v.shape[1]) < self.on_demo)[None, :, None].astype(float)
+        P, G = self.params.views, self.grads.views
+        v, target = self.v, self.target
+        every = max(cfg.epochs // 100, 1)
+        for epoch in range(first, last + 1):
+            self.grads.flat.fill(0.0)
+            C = snds.constants(P, structure)
+            GC = snds.new_constant_grads(C, structure)
+            z, tapes, err = self.z0, [], []
+            for step in range(h):
+                pi, tape = snds.forward(P, C, structure, z, keep=True)
+                if step == 0:
+                    dv = pi - v
+                z = z + ds * pi
+                tapes.append(tape)
+                err.append((z - target[:, :, step]) * mask)
+            g_z = 2.0 * wr * weight_h[-1] * err[-1]
+            for step in range(h - 1, -1, -1):
+                g_pi = ds * g_z
+                if step == 0:
+                    g_pi = g_pi + 2.0 * wv * dv
+                g_z = g_z + snds.backward(P, C, structure, tapes[step], g_pi, G, GC)
+                if step > 0:
+                    g_z = g_z + 2.0 * wr * weight_h[step - 1] * err[step - 1]
+            snds.backward_constants(P, C, structure, GC, G)
+            logged = epoch % every == 0 or epoch == cfg.epochs
+            if logged or epoch == last:
+                self.lv = (dv * dv).sum(-1).mean(-1)
+                self.lr_ = sum(w * (e * e).sum(-1).sum(-1) for w, e in zip(weight_h, err)) / (m * h)
+                loss = cfg.gamma * self.lv + (1.0 - cfg.gamma) * self.lr_
+                if not np.all(np.isfinite(loss)):
+                    raise TrainingDiverged(f"training diverged at epoch {epoch} (loss {loss}); "
+                                           f"try a smaller lr than {cfg.lr}")
+            if logged:
+                self.curve.append(loss)
+                if progress is not None:
+                    progress(epoch, loss)
+            norms = np.sqrt(np.bincount(self.owner, self.grads.flat * self.grads.flat, minlength=self.k))
+            scale = np.minimum(1.0, cfg.grad_clip / np.maximum(norms, 1e-12))
+            _adam(self.params.flat, self.grads.flat * scale[self.owner], self.m.flat, self.s.flat, epoch,
+                  _lr(cfg, epoch))
 
 
 def _lr(cfg: TrainConfig, epoch: int) -> float:

@@ -26,7 +26,10 @@ class SimConfig:
     object_friction: float = 1.5
     spinning_friction: float = 0.1     # Bullet multiplies the two bodies' values
     table_friction: float = 1.0
-    solver_iterations: int = 50
+    solver_iterations: int = 50         # 25 would cost 1/1.5 of the physics time with an object in the
+                                        # hand and every expert demo (5 tasks x 12 seeds) still succeeds,
+                                        # but the learned square cascades then lose the nut at the lift
+                                        # (0 of 9 noisy episodes, 50: all); 10 broke square and wine demos
     gui: bool = False
     seed: int = 0
 

@@ -5,6 +5,10 @@ Built only from pybullet_data's shipped Panda URDF and primitive shapes. Every c
 simulation, so a world replays bit for bit for a given task and seed.
 """
 
+import os
+import sys
+from contextlib import contextmanager
+
 import numpy as np
 import pybullet as p
 import pybullet_data
@@ -13,8 +17,16 @@ from robots.pybullet_panda.config import SimConfig
 from robots.pybullet_panda.tasks import TASKS, ObjectState, Task, box
 
 ARM = tuple(range(7))
-FINGERS = (9, 10)
-EE_LINK = 11                  # panda_grasptarget, 0.105 m along the hand's z
+# The Panda is loaded with URDF_MERGE_FIXED_LINKS: panda_link8, panda_hand and panda_grasptarget
+# hang on fixed joints and become part of panda_link7, which leaves one rigid body where Bullet
+# had four (38 instead of 53-66 us per physics step for the arm alone, measured). The finger
+# joints then follow the arm's directly, and the grasp target is a fixed offset of link 7.
+FINGERS = (7, 8)
+HAND_LINK = 6                 # panda_link7, carrying the merged hand
+# panda_joint8 (0.107 m along z) + panda_hand_joint (-pi/4 about z) + panda_grasptarget_hand
+# (0.105 m along z): link 7 -> grasp target (the end effector), from pybullet_data's panda.urdf
+GRASP_OFFSET = ((0.0, 0.0, 0.212), (0.0, 0.0, -np.sin(np.pi / 8), np.cos(np.pi / 8)))
+_TO_HAND_LINK = p.invertTransform(*GRASP_OFFSET)
 VEL_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 LOWER = np.array([-2.9671, -1.8326, -2.9671, -3.1416, -2.9671, -0.0873, -2.9671])
 UPPER = np.array([2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671])
@@ -51,7 +63,9 @@ class PandaWorld:
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=c)
         floor = p.loadURDF("plane.urdf", [0, 0, FLOOR_Z], physicsClientId=c)
         table = self._spawn(TABLE, 0.0, (0, 0, 0), 0.0, (0.55, 0.4, 0.25, 1))
-        self.robot = p.loadURDF("franka_panda/panda.urdf", [0, 0, 0], useFixedBase=True, physicsClientId=c)
+        with _quiet_stdout():             # the merge logs every link to the C stdout
+            self.robot = p.loadURDF("franka_panda/panda.urdf", [0, 0, 0], useFixedBase=True,
+                                    flags=p.URDF_MERGE_FIXED_LINKS, physicsClientId=c)
         # The real hand's fingers are coupled (the URDF's <mimic>, which PyBullet ignores): a gear
         # keeps them symmetric, else a squeezed object drifts sideways with both fingers at their
         # force limit.
@@ -108,10 +122,11 @@ class PandaWorld:
         c = self.client
         arm = p.getJointStates(self.robot, ARM, physicsClientId=c)
         fingers = np.array([s[0] for s in p.getJointStates(self.robot, FINGERS, physicsClientId=c)])
-        link = p.getLinkState(self.robot, EE_LINK, computeForwardKinematics=True, physicsClientId=c)
+        link = p.getLinkState(self.robot, HAND_LINK, computeForwardKinematics=True, physicsClientId=c)
+        ee_pos, ee_quat = p.multiplyTransforms(link[4], link[5], *GRASP_OFFSET)
         return {"t": self.steps * self.config.time_step,
                 "q": np.array([s[0] for s in arm]), "qd": np.array([s[1] for s in arm]),
-                "ee_pos": np.array(link[4]), "ee_quat": np.array(link[5]),
+                "ee_pos": np.array(ee_pos), "ee_quat": np.array(ee_quat),
                 "fingers": fingers, "gripper_command": self._gripper,
                 # Closed on nothing, the fingers sink a fraction of a millimetre past zero in
                 # PyBullet's contact solver; a width sensor would read 0.
@@ -182,3 +197,27 @@ class PandaWorld:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def hand_link_pose(ee_pos, ee_quat) -> tuple:
+    """The pose of link 7 (HAND_LINK) that puts the grasp target at (ee_pos, ee_quat xyzw):
+    what PyBullet's IK is asked for, since the grasp target is no link of its own here."""
+    return p.multiplyTransforms(list(ee_pos), list(ee_quat), *_TO_HAND_LINK)
+
+
+@contextmanager
+def _quiet_stdout():
+    """Silence the C library's stdout (file descriptor 1) for the duration."""
+    try:
+        fd = os.dup(1)
+    except OSError:             # no stdout to silence
+        yield
+        return
+    sys.stdout.flush()          # what Python buffered belongs before the silence
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(fd, 1)
+        os.close(fd)

@@ -7,6 +7,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pybullet as p
+import pybullet_data
 import pytest
 
 from robots.pybullet_panda.config import SimConfig
@@ -117,6 +118,36 @@ def test_world_observe_apply_and_state_restore(world):
     assert not world.success("bowl")
     with pytest.raises(ValueError):
         world.reset("teapot", 0)
+
+
+def test_the_end_effector_is_the_urdf_grasp_target_though_the_hand_is_merged(world):
+    """The world merges the hand's fixed links into link 7 (cheaper physics) and derives the
+    grasp target from it: it must agree with panda_grasptarget of the Panda loaded as written
+    (PyBullet reports float32 poses) and with the Pinocchio model the executor uses."""
+    from robots.kinematics import ArmModel
+
+    world.reset("cheese", 0)
+    model = ArmModel()
+    ref_client = p.connect(p.DIRECT)
+    try:
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=ref_client)
+        ref = p.loadURDF("franka_panda/panda.urdf", useFixedBase=True, physicsClientId=ref_client)
+        assert p.getJointInfo(ref, 11, physicsClientId=ref_client)[12].decode() == "panda_grasptarget"
+        rng = np.random.default_rng(4)
+        for _ in range(25):
+            q = rng.uniform(model.q_min, model.q_max)
+            for j in range(7):
+                p.resetJointState(world.robot, j, q[j], physicsClientId=world.client)
+                p.resetJointState(ref, j, q[j], physicsClientId=ref_client)
+            obs = world.observe()
+            link = p.getLinkState(ref, 11, computeForwardKinematics=True, physicsClientId=ref_client)
+            position, quat = model.fk(q)
+            np.testing.assert_allclose(obs["ee_pos"], link[4], atol=1e-6)
+            np.testing.assert_allclose(obs["ee_pos"], position, atol=1e-6)
+            assert abs(abs(np.dot(obs["ee_quat"], link[5])) - 1.0) < 1e-6
+            assert abs(abs(np.dot(obs["ee_quat"], quat)) - 1.0) < 1e-6
+    finally:
+        p.disconnect(ref_client)
 
 
 def test_the_hdf5_reads_back_with_the_measured_fingers(tmp_path, demos):

@@ -12,16 +12,52 @@ from skills.train import training_set
 
 
 def test_training_set_is_normalised_and_ends_at_rest_on_the_subgoal(small_demo):
-    cfg = TrainConfig()
+    cfg = TrainConfig(tube_samples=0)
     piece = small_demo.positions[:21]
     t = training_set(piece, small_demo.dt, cfg)
     assert t.z.shape == (cfg.samples, 3) and t.rollout.shape == (cfg.samples, cfg.horizon, 3)
+    np.testing.assert_array_equal(t.demo, t.z)
     np.testing.assert_allclose(t.z[-1], 0.0, atol=1e-12)
     np.testing.assert_allclose(t.v[-1], 0.0)
     np.testing.assert_allclose(t.rollout[-1], 0.0, atol=1e-12)
     assert np.max(np.linalg.norm(t.z, axis=1)) <= 1.0 + 1e-9
     np.testing.assert_allclose(t.z[0] * t.length + t.goal, piece[0], atol=1e-12)
     assert t.duration == pytest.approx(20 * small_demo.dt)
+
+
+def test_tube_points_lie_beside_the_demo_and_point_back_onto_it(small_demo):
+    cfg = TrainConfig(tube_samples=40, tube_radius=0.03, tube_gain=4.0)
+    t = training_set(small_demo.positions[:21], small_demo.dt, cfg)
+    plain = training_set(small_demo.positions[:21], small_demo.dt, replace(cfg, tube_samples=0))
+    assert t.z.shape == (cfg.samples + 40, 3) and t.on_demo == cfg.samples
+    np.testing.assert_array_equal(t.demo, plain.z)
+    np.testing.assert_array_equal(t.v[:cfg.samples], plain.v)
+    tube, tube_v = t.z[cfg.samples:], t.v[cfg.samples:]
+    gap = np.linalg.norm(tube[:, None] - plain.z[None], axis=-1)
+    nearest = gap.argmin(1)
+    assert gap.min(1).max() * t.length <= 0.03 + 1e-12 and gap.min(1).max() > 0
+    # the demo's velocity there plus a pull back onto the demo
+    np.testing.assert_allclose(tube_v, plain.v[nearest] - 4.0 * (tube - plain.z[nearest]))
+    assert np.all(np.einsum("nd,nd->n", tube_v - plain.v[nearest], tube - plain.z[nearest]) < 0)
+
+
+def test_tube_points_do_not_enter_the_rollout_term(small_demo):
+    """Loss and gradients of the demo's rollouts ignore the tube rows: changing a tube point's
+    rollout target (which has no meaning) changes nothing."""
+    from skills.learn import structure_for
+    from skills.train import _Trainer
+
+    cfg = TrainConfig(tube_samples=8, gamma=0.0, epochs=3)
+    sets = [training_set(small_demo.positions[:21], small_demo.dt, cfg)]
+    other = [replace(sets[0], rollout=sets[0].rollout + np.where(
+        np.arange(len(sets[0].z))[:, None, None] >= cfg.samples, 5.0, 0.0))]
+    runs = []
+    for data in (sets, other):
+        trainer = _Trainer(data, structure_for(cfg, 3), cfg)
+        trainer.run(1, 3)
+        runs.append((trainer.lr_, trainer.params.flat.copy()))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
 
 
 def test_ours_learns_a_certified_cascade_that_reaches_every_subgoal(small_demo):
