@@ -164,13 +164,16 @@ class GoalAccepted(_Message):
     version: _Seq
 
 
-class GoalStatus(_Message):
+class _AboutAGoal(_Message):
     timestamp: Time
     seq: _Seq
     robot: _Name
     goal_id: _Name
     skill: _Name
     version: _Seq
+
+
+class GoalStatus(_AboutAGoal):
     state: GoalState
     segment: _Seq = 0               # 0-based index of the segment being executed
     segments: _Seq = 0
@@ -224,15 +227,9 @@ class ExecutorTrace(_Message):
     gripper: float
 
 
-class GoalConfig(_Message):
+class GoalConfig(_AboutAGoal):
     """service -> log only: what a goal ran with, so `cascade replay --rerun` can run it again."""
 
-    timestamp: Time
-    seq: _Seq
-    robot: _Name
-    goal_id: _Name
-    skill: _Name
-    version: _Seq
     executor: dict                  # the ExecutorConfig, as msgspec.to_builtins wrote it
     start_segment: _Seq = 0
 
