@@ -28,6 +28,7 @@ from robots.protocol.session import ZenohSettings, open_session, put
 from service.client import Client
 from skills import TrainConfig, learn, read_demo
 from skills.demo_io import example_demo_path
+from tools.cli.lifecycle import tune_for_latency
 from tools.processes import free_endpoint, spawn, wait_for
 
 
@@ -57,6 +58,7 @@ def round_trips(robots: int, rate_hz: float, seconds: float, warmup_s: float = 2
 
 
 def _measure(session, client, ids, rate_hz, seconds, warmup_s) -> dict:
+    tune_for_latency()   # this process plays the drivers: tuned as `cascade sim` / `driver` are
     model = ArmModel()
     sent = {r: {} for r in ids}
     received = {r: {} for r in ids}

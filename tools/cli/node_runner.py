@@ -9,6 +9,7 @@ from robots.errors import ProtocolError
 from robots.node import LOCKSTEP_TIMEOUT, DriverNode
 from robots.protocol import keys
 from robots.protocol.session import CONNECTOR, add_arguments, open_session, settings_from_args
+from tools.cli.lifecycle import tune_for_latency
 
 
 def add_node_arguments(p, default_rate: float) -> None:
@@ -50,6 +51,7 @@ def serve(build_driver, args) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: node.stop())
         with node:
+            tune_for_latency()
             for transition in ("configure",) if args.inactive else ("configure", "activate"):
                 result = node.change_mode(transition)
                 if not result.ok:

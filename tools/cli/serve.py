@@ -9,7 +9,7 @@ import sys
 from robots.protocol.session import add_arguments as add_zenoh_arguments
 from service.config import from_mapping, load, merge
 from service.server import Service
-from tools.cli.lifecycle import stop_on_signals
+from tools.cli.lifecycle import stop_on_signals, tune_for_latency
 
 
 def add_arguments(p):
@@ -40,6 +40,7 @@ def run(args) -> int:
         return 0
     stop = stop_on_signals()
     with Service(config) as service:
+        tune_for_latency()
         print(f"serving {', '.join(config.robots)} from {config.store} on "
               f"{', '.join(config.zenoh.listen) or config.zenoh.config_file}; logs in {config.log.dir}", flush=True)
         service.run(stop)
