@@ -64,6 +64,14 @@ class Client:
                 subscriber.undeclare()
         self.session.close()
 
+    def query(self, key: str, cls: type, payload=None):
+        """The first reply to a query on `key` (any protocol key, e.g. a simulated driver's
+        sim/task), decoded as `cls`; ServiceError for an error reply or none at all."""
+        found = self._get(key, cls, payload)
+        if not found:
+            raise ServiceError("UNAVAILABLE", f"nothing answered on {key}")
+        return found[0]
+
     def _get(self, key: str, cls: type, payload=None, first_only: bool = True):
         """The replies to one query, decoded as `cls`; ServiceError for an error reply."""
         options = {"payload": m.encode(payload), "encoding": json_encoding(type(payload))} if payload else {}

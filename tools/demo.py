@@ -88,14 +88,11 @@ class RobotClock:
         self._subscriber.undeclare()
 
 
-def task_report(client: Client, clock: RobotClock) -> m.TaskReport | None:
+def task_report(client: Client, clock: RobotClock) -> m.TaskReport:
     """The sim's task predicate once the arm has held still for SETTLE_S of robot time."""
     settled_at = clock.t + SETTLE_S
     wait_for(lambda: clock.t >= settled_at, 60, 0.05, "the scene to settle")
-    for reply in client.session.get(keys.robot_key(ROBOT, keys.SIM_TASK), timeout=client.timeout):
-        if reply.ok is not None:
-            return m.decode(reply.ok.payload.to_bytes(), m.TaskReport)
-    return None
+    return client.query(keys.robot_key(ROBOT, keys.SIM_TASK), m.TaskReport)
 
 
 def executed_path(log: Path) -> np.ndarray:
@@ -147,6 +144,6 @@ def run_demo(settings: DemoSettings, say=print) -> DemoResult:
             subgoals = np.array([s.subgoal for s in Cascade.load(store / settings.task).segments])
             plot = plot_paths(demo.positions, [path], subgoals, f"{settings.task}: demo vs executed (measured)",
                               out / "executed.png")
-    return DemoResult(final.state, final.reason, reached, bool(report and report.success), log, plot,
+    return DemoResult(final.state, final.reason, reached, report.success, log, plot,
                       time.monotonic() - started)
 

@@ -22,7 +22,7 @@ import yaml
 
 from robots.protocol import keys
 from robots.protocol import messages as m
-from robots.protocol.session import ZenohSettings, json_encoding, put
+from robots.protocol.session import ZenohSettings, put
 from service.client import Client
 from tools.evaluate import MAX_STEPS, SETTLE_S, EvalConfig, Episode, evaluate_unit, units_of
 from tools.processes import free_endpoint, spawn, wait_for
@@ -46,12 +46,7 @@ class SimHandle:
         self.latest = m.decode(sample.payload.to_bytes(), m.RobotState)
 
     def _query(self, topic: str, cls, payload=None):
-        options = {"payload": m.encode(payload), "encoding": json_encoding(type(payload))} if payload else {}
-        for reply in self.session.get(keys.robot_key(ROBOT, topic), timeout=60, **options):
-            if reply.ok is None:
-                raise RuntimeError(m.decode(reply.err.payload.to_bytes(), m.ErrorReply).message)
-            return m.decode(reply.ok.payload.to_bytes(), cls)
-        raise RuntimeError(f"no answer on {topic}")
+        return self.client.query(keys.robot_key(ROBOT, topic), cls, payload)
 
     def reset(self, demo_state: int) -> None:
         self._query(keys.SIM_RESET, m.DriverStatus, m.SimReset(demo_state=demo_state))
