@@ -9,6 +9,7 @@ aborted when a segment overruns, the driver goes away or stops talking, canceled
 """
 
 import collections
+import itertools
 import math
 import threading
 import time
@@ -78,7 +79,7 @@ class RobotLoop:
         self.period = DEFAULT_PERIOD_S
         self.rejected = 0
         self.ticks: collections.deque = collections.deque(maxlen=TICKS_KEPT)   # s per goal step
-        self._seq = 0
+        self._seqs = itertools.count(1)   # next() is atomic: queryables and the worker share it
         self._lock = threading.RLock()
         key = lambda topic: keys.robot_key(robot, topic)  # noqa: E731
         self._publishers = {topic: session.declare_publisher(key(topic), express=True)
@@ -314,8 +315,7 @@ class RobotLoop:
         self.journal.record(self.robot, key, m.schema_name(type(message)), payload)
 
     def _next_seq(self) -> int:
-        self._seq += 1
-        return self._seq
+        return next(self._seqs)
 
 
 def resumed_state(cascade, k: int) -> ExecutorState:
