@@ -211,6 +211,12 @@ def _finite(qdot: np.ndarray) -> np.ndarray:
     return qdot
 
 
+def resumed_state(cascade: Cascade, k: int) -> ExecutorState:
+    """Where an executor resumes at segment k >= 1 (an evaluation reset): segment k-1 ended,
+    its gripper action done, no estimate yet."""
+    return ExecutorState(segment=k, gripper=cascade.segments[k - 1].gripper)
+
+
 class Executor:
     """`Executor(cascade, model, config).step(observation) -> command`, keeping the state."""
 

@@ -17,8 +17,8 @@ from robots.kinematics import ArmModel
 from robots.protocol import keys
 from robots.protocol import messages as m
 from service.catalog import Catalog
-from service.executor import Executor, ExecutorConfig
-from service.robot import observation, resumed_state
+from service.executor import Executor, ExecutorConfig, resumed_state
+from service.robot import observation
 from service.logfile import read_messages
 from skills.errors import InvalidArgument
 

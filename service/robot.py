@@ -26,7 +26,7 @@ from robots.protocol import messages as m
 from robots.protocol.session import json_encoding
 from service.config import ServiceConfig
 from service.estimator import EstimatorConfig
-from service.executor import DONE, Executor, ExecutorConfig, ExecutorState, Observation
+from service.executor import DONE, Executor, ExecutorConfig, Observation, resumed_state
 from skills.errors import ArtifactCorrupt, NotFound, SkillError
 
 TERMINAL = ("succeeded", "aborted", "canceled")
@@ -316,11 +316,6 @@ class RobotLoop:
 
     def _next_seq(self) -> int:
         return next(self._seqs)
-
-
-def resumed_state(cascade, k: int) -> ExecutorState:
-    """Where an executor resumes at segment k: segment k-1 ended, its gripper action done."""
-    return ExecutorState(segment=k, gripper=cascade.segments[k - 1].gripper)
 
 
 def _progress(executor: Executor) -> float:

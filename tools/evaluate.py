@@ -20,14 +20,14 @@ import numpy as np
 from robots.ik import solve
 from robots.kinematics import ArmModel
 from robots.pybullet_panda.config import SimConfig
-from service.executor import DONE, MOVING, Executor, ExecutorConfig, ExecutorState, Observation
+from service.estimator import EstimatorConfig
+from service.executor import DONE, MOVING, Executor, ExecutorConfig, Observation, resumed_state
 from skills import TrainConfig, learn
 from tools.conditions import CONDITIONS, Disturbance
 from tools.eval_report import plot_episodes, table
 
 MAX_STEPS = 1000
 SETTLE_S = 1.0
-MIN_SENSOR_SIGMA = 1e-3
 
 
 @dataclass(frozen=True)
@@ -79,8 +79,7 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
     """One episode from the demo's initial state; returns per-subgoal results and the path."""
     world.restore_state(expert.states[0])
     cond = CONDITIONS[condition]
-    sensor = max(cond.noise, MIN_SENSOR_SIGMA)
-    cfg = replace(executor_cfg, estimator=replace(executor_cfg.estimator, measurement_noise=sensor))
+    cfg = replace(executor_cfg, estimator=EstimatorConfig.for_sensor(cond.noise))
     executor = Executor(cascade, model, cfg)
     disturbance = Disturbance(cond, rng, world.config.control_rate)
     k_total = len(cascade.segments)
@@ -102,7 +101,7 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
             resets += 1
             if k + 1 < k_total:
                 world.restore_state(expert.states[k + 1])
-                executor.state = ExecutorState(segment=k + 1, gripper=cascade.segments[k].gripper)
+                executor.state = resumed_state(cascade, k + 1)
             k += 1
     world.settle(SETTLE_S)
     return success, steps, resets, bool(all(success) and resets == 0 and world.success()), path

@@ -5,7 +5,6 @@ import threading
 
 import msgspec
 import pytest
-import zenoh
 
 from robots.errors import ProtocolError
 from robots.protocol import keys, messages as m
