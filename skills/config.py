@@ -24,9 +24,10 @@ class TrainConfig:
     gamma: float = 0.5           # hybrid loss: weight of the velocity term, 1 - gamma on rollouts
     horizon: int = 4             # forward-Euler steps per rollout in the hybrid loss
     samples: int = 32            # training points per segment, resampled from its waypoint polyline
-    tube_samples: int = 32       # extra points beside the demo, pulled back onto it (train._tube)
-    tube_radius: float = 0.08    # m, how far beside the demo they lie at most
-    tube_gain: float = 4.0       # per segment duration: how fast the flow there returns to the demo
+    tube_samples: int = 48       # extra points beside the demo, pulled back onto it (train._tube)
+    tube_radius: float = 0.12    # m, how far beside the demo they lie at most (a shove is 10 cm)
+    tube_gain: float = 8.0       # per segment duration: how fast the flow there returns to the demo
+    tube_lookback: float = 1.0   # rejoin the demo this many times the deviation upstream (arc length)
     hidden: int = 32             # units in the Lyapunov network and in the nominal MLP
     alpha: float = 1.0           # dV/dt <= -alpha V, per segment duration (normalised time)
     lyapunov_eps: float = 0.05   # eps |z|^2 <= V <= (1/2 + eps) |z|^2
@@ -60,8 +61,8 @@ class TrainConfig:
 
 _POSITIVE_INT = ("epochs", "restarts", "select_snapshots", "horizon", "hidden", "min_hold",
                  "certificate_points", "certificate_starts")
-_POSITIVE = ("eta", "select_slack", "tube_radius", "tube_gain", "alpha", "lyapunov_eps", "lr", "lr_final",
-             "grad_clip", "switch_radius", "min_length")
+_POSITIVE = ("eta", "select_slack", "tube_radius", "tube_gain", "tube_lookback", "alpha", "lyapunov_eps", "lr",
+             "lr_final", "grad_clip", "switch_radius", "min_length")
 
 
 def _validate(c: TrainConfig) -> None:

@@ -86,20 +86,26 @@ def training_set(positions: np.ndarray, dt: float, cfg: TrainConfig) -> Training
 
 def _tube(z: np.ndarray, v: np.ndarray, radius: float, cfg: TrainConfig):
     """Points off the demo, uniform in balls of `radius` (normalised) around its samples, each
-    with the velocity of the nearest demo sample plus a pull back onto it: v_j - gain (p - z_j).
+    with the velocity of the nearest demo sample z_j plus a pull towards the demo *upstream* of
+    it: v_j + gain (z_u - p), z_u the sample `tube_lookback` x |p - z_j| of arc length before z_j.
 
     Why: the demo alone says nothing about the flow beside it, and after a shove (the perturbed
     condition, ~10 cm) the stable flow went for the subgoal in a straight line, so the carried
-    object met its fixture from the side. With the tube the flow near the demo rejoins it and
-    arrives the way the demo does. The velocity term of the loss sees these points; the rollout
-    term does not (their rollouts have no demo to follow)."""
+    object met its fixture from the side. Pulled towards the nearest sample instead, a bottle
+    shoved beside its rack slot went sideways at the slot's height and jammed its foot on the
+    rack's wall; pulled upstream, the flow backs up along the way the demo came (here: up) and
+    rejoins it there, then arrives as the demo does. The velocity term of the loss sees these
+    points; the rollout term does not (their rollouts have no demo to follow)."""
     rng = np.random.default_rng([cfg.seed, 0x7b])
     n, d = cfg.tube_samples, z.shape[1]
     direction = rng.normal(size=(n, d))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
     points = z[rng.integers(0, len(z), n)] + direction * radius * rng.uniform(0, 1, (n, 1)) ** (1 / d)
     nearest = np.argmin(np.linalg.norm(points[:, None] - z[None], axis=-1), axis=1)
-    return points, v[nearest] - cfg.tube_gain * (points - z[nearest])
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(z, axis=0), axis=1))])
+    behind = arc[nearest] - cfg.tube_lookback * np.linalg.norm(points - z[nearest], axis=1)
+    upstream = np.maximum(np.searchsorted(arc, behind, side="right") - 1, 0)
+    return points, v[nearest] + cfg.tube_gain * (z[upstream] - points)
 
 
 def _polyline(t_v, p_v, t):

@@ -65,6 +65,11 @@ class Disturbance:
             return velocity
         return None
 
+    def pending(self, segment: int) -> bool:
+        """Whether a shove of `segment` is under way or still to come."""
+        return (self.active is not None and self.active[0] == segment) or (segment in self.at
+                                                                           and segment not in self.done)
+
     def _direction(self, position: np.ndarray) -> np.ndarray:
         d = self.rng.normal(size=3)
         d /= np.linalg.norm(d)

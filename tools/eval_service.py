@@ -120,15 +120,18 @@ def evaluate_unit_through_service(cfg: EvalConfig, unit: tuple, out: Path) -> li
             episodes = []
             for e in range(1):   # deterministic: one episode stands for all (see episodes_of)
                 success, steps, resets, task_ok = run_episode(client, handle, skill, segments)
-                episodes.append(Episode(task, method, CONDITION, seed, e, success, steps, resets, task_ok, []))
+                episodes.append(Episode(task, method, CONDITION, seed, e, success, steps, [False] * segments, resets,
+                                        task_ok, []))
             return episodes
         finally:
             handle.close()
 
 
 def compare(cfg: EvalConfig, out: Path) -> dict:
-    """Every unit in-process and through the service (deterministic only); the differences."""
-    cfg = replace(cfg, conditions=(CONDITION,))
+    """Every unit in-process and through the service (deterministic only); the differences.
+    The service aborts a segment only after MAX_STEPS, so the in-process side runs every
+    timeout out too (no stall shortcut)."""
+    cfg = replace(cfg, conditions=(CONDITION,), stop_stalled=False)
     rows, differ = [], []
     for unit in units_of(cfg):
         _, local, _, _ = evaluate_unit(cfg, unit, out)

@@ -8,6 +8,11 @@ the gripper action) within MAX_STEPS control steps; on a timeout the world is re
 demo's state at that subgoal and the episode goes on with the next segment. The whole task
 counts only when every subgoal succeeded with no reset and the task predicate (physics state,
 after the arm has held still for a second) holds at the end.
+
+A subgoal whose arm has stalled (see Stall) is scored as the timeout it is bound to become,
+without running out the rest of its MAX_STEPS: this is what keeps the unsegmented baselines,
+which time out on nearly every subgoal, from costing most of the evaluation's wall time.
+`EvalConfig.stop_stalled = False` (`cascade eval --full-timeouts`) runs every timeout out.
 """
 
 import json
@@ -28,6 +33,35 @@ from tools.eval_report import plot_episodes, table
 
 MAX_STEPS = 1000
 SETTLE_S = 1.0
+STALL_STEPS = 100           # control steps (5 s at 20 Hz) ...
+STALL_RADIUS = 0.005        # ... within which the true end effector stayed, while moving ...
+STALL_MARGIN = 0.005        # ... farther than eps + 3 sigma (sensor) + this from its subgoal
+
+
+class Stall:
+    """Whether segment k's arm is stuck for good: in the moving phase, its true end effector has
+    stayed within STALL_RADIUS for STALL_STEPS control steps, far enough from the subgoal that
+    the estimate cannot come within eps of it (3 sigma of the sensor noise, which the filter
+    only shrinks), and no shove of this segment is still to come. The policy and the world are
+    time-invariant, so an arm pressed still against the table or a fixture stays there: the
+    subgoal would time out. This judge uses ground truth, like the task predicate; the
+    controller never sees it."""
+
+    def __init__(self, noise: float):
+        self.margin = 3 * noise + STALL_MARGIN
+        self.anchor, self.still = None, 0
+
+    def restart(self) -> None:
+        self.anchor, self.still = None, 0
+
+    def update(self, true_position: np.ndarray, segment, moving: bool, shove_pending: bool) -> bool:
+        if (not moving or shove_pending or self.anchor is None
+                or np.linalg.norm(true_position - self.anchor) > STALL_RADIUS):
+            self.anchor, self.still = true_position, 0
+            return False
+        self.still += 1
+        far = float(np.linalg.norm(true_position - segment.subgoal)) > segment.epsilon + self.margin
+        return self.still >= STALL_STEPS and far
 
 
 @dataclass(frozen=True)
@@ -40,6 +74,7 @@ class EvalConfig:
     epochs: int = 10_000
     eta: float = 0.01
     demo_seed: int = 0
+    stop_stalled: bool = True   # score a stalled subgoal as its timeout without running it out
 
 
 @dataclass
@@ -51,6 +86,7 @@ class Episode:
     episode: int
     subgoal_success: list
     subgoal_steps: list
+    subgoal_stalled: list       # timed out early: stalled (see Stall), steps = those actually run
     resets: int
     task_success: bool
     path: list
@@ -75,8 +111,9 @@ def observation(state: dict, measured: np.ndarray) -> Observation:
     return Observation(state["t"], state["q"], state["qd"], measured, state["ee_quat"], state["gripper_width"])
 
 
-def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg) -> tuple:
-    """One episode from the demo's initial state; returns per-subgoal results and the path."""
+def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg, stop_stalled=True) -> tuple:
+    """One episode from the demo's initial state: per-subgoal success, steps and stalls, the
+    resets, the task's success, the path."""
     world.restore_state(expert.states[0])
     cond = CONDITIONS[condition]
     cfg = replace(executor_cfg, estimator=EstimatorConfig.for_sensor(cond.noise))
@@ -84,6 +121,7 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
     disturbance = Disturbance(cond, rng, world.config.control_rate)
     k_total = len(cascade.segments)
     success, steps, path, resets = [False] * k_total, [0] * k_total, [], 0
+    stalled, stall = [False] * k_total, Stall(cond.noise)
     k = 0
     while k < k_total:
         state = world.observe()
@@ -94,17 +132,22 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
         qdot = command.qdot if push is None else solve(model, state["q"], push, np.zeros(3), cfg.ik).qdot
         world.apply(qdot, command.gripper)
         finished = executor.state.segment > k or (k == k_total - 1 and executor.state.phase == DONE)
+        stalled[k] = stop_stalled and not finished and stall.update(
+            state["ee_pos"], cascade.segments[k], command.phase == MOVING and push is None,
+            disturbance.pending(k))
         if finished:
             success[k] = True
             k += 1
-        elif steps[k] >= MAX_STEPS:
+            stall.restart()
+        elif steps[k] >= MAX_STEPS or stalled[k]:
             resets += 1
+            stall.restart()
             if k + 1 < k_total:
                 world.restore_state(expert.states[k + 1])
                 executor.state = resumed_state(cascade, k + 1)
             k += 1
     world.settle(SETTLE_S)
-    return success, steps, resets, bool(all(success) and resets == 0 and world.success()), path
+    return success, steps, stalled, resets, bool(all(success) and resets == 0 and world.success()), path
 
 
 def episodes_of(cfg: EvalConfig, condition: str) -> int:
@@ -151,9 +194,9 @@ def evaluate_unit(cfg: EvalConfig, unit: tuple[int, int, int], out: Path) -> tup
         for c_i, condition in enumerate(cfg.conditions):
             for e in range(episodes_of(cfg, condition)):
                 rng = np.random.default_rng([t_i, m_i, seed, c_i, e])
-                ok, steps, resets, task_ok, path = run_episode(world, model, cascade, expert, condition, rng,
-                                                               executor_cfg)
-                episodes.append(Episode(task, method, condition, seed, e, ok, steps, resets, task_ok, path))
+                ok, steps, stalled, resets, task_ok, path = run_episode(world, model, cascade, expert, condition,
+                                                                        rng, executor_cfg, cfg.stop_stalled)
+                episodes.append(Episode(task, method, condition, seed, e, ok, steps, stalled, resets, task_ok, path))
     subgoals = np.array([s.subgoal for s in cascade.segments])
     return unit, episodes, expert.demo.positions, subgoals
 

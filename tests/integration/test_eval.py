@@ -36,3 +36,30 @@ def test_eval_rejects_unknown_names(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "tools", "eval", "--tasks", "pizza", "--out", str(tmp_path)],
                           cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "pizza" in proc.stderr
+
+
+def test_a_stalled_subgoal_scores_as_the_timeout_it_would_become(tmp_path):
+    """The stall shortcut against running every timeout out: same outcome, fewer steps."""
+    import numpy as np
+
+    from robots.kinematics import ArmModel
+    from robots.pybullet_panda.config import SimConfig
+    from robots.pybullet_panda.world import PandaWorld
+    from service.executor import ExecutorConfig
+    from tools.evaluate import MAX_STEPS, EvalConfig, record, run_episode, train_cascade
+
+    model, executor_cfg = ArmModel(), ExecutorConfig()
+    with PandaWorld(SimConfig()) as world:
+        expert = record(world, "square", 0, None)
+        cascade = train_cascade("square", expert.demo, "bc", 0, EvalConfig(epochs=1500), tmp_path)
+        short = run_episode(world, model, cascade, expert, "noisy", np.random.default_rng(1), executor_cfg, True)
+        full = run_episode(world, model, cascade, expert, "noisy", np.random.default_rng(1), executor_cfg, False)
+    success, steps, stalled, resets, task_ok, _ = short
+    assert any(stalled), "the unsegmented BC arm stalls on square (pressed against the table)"
+    assert (success, resets, task_ok) == (full[0], full[3], full[4])
+    for k in range(len(steps)):
+        assert not full[2][k]
+        if stalled[k]:
+            assert not success[k] and steps[k] < MAX_STEPS and full[1][k] == MAX_STEPS
+        else:
+            assert steps[k] == full[1][k]

@@ -36,6 +36,9 @@ def add_arguments(p):
     p.add_argument("--through-service", action="store_true",
                    help="deterministic condition only: run every unit in-process and again through "
                         "`cascade serve` + `cascade sim --lockstep`, and compare them episode by episode")
+    p.add_argument("--full-timeouts", action="store_true",
+                   help="run every timed-out subgoal out to its 1000 steps instead of stopping a stalled "
+                        "one early (same scores, several times slower for the baselines)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -44,7 +47,7 @@ def run(args) -> int:
         raise InvalidArgument("--seeds, --episodes and --epochs must be positive")
     cfg = EvalConfig(_choices(args.tasks, TASKS, "tasks"), _choices(args.methods, tuple(METHODS), "methods"),
                      _choices(args.conditions, tuple(CONDITIONS), "conditions"), args.seeds, args.episodes,
-                     args.epochs, args.eta)
+                     args.epochs, args.eta, stop_stalled=not args.full_timeouts)
     if args.through_service:
         return _through_service(cfg, args.out)
     total = len(cfg.tasks) * len(cfg.methods) * cfg.seeds * sum(episodes_of(cfg, c) for c in cfg.conditions)
