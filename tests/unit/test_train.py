@@ -25,20 +25,35 @@ def test_training_set_is_normalised_and_ends_at_rest_on_the_subgoal(small_demo):
     assert t.duration == pytest.approx(20 * small_demo.dt)
 
 
-def test_tube_points_lie_beside_the_demo_and_point_back_onto_it(small_demo):
-    cfg = TrainConfig(tube_samples=40, tube_radius=0.03, tube_gain=4.0)
+def test_tube_points_lie_beside_the_demo_and_point_back_onto_it_upstream(small_demo):
+    cfg = TrainConfig(tube_samples=40, tube_radius=0.03, tube_gain=4.0, tube_lookback=1.5)
     t = training_set(small_demo.positions[:21], small_demo.dt, cfg)
     plain = training_set(small_demo.positions[:21], small_demo.dt, replace(cfg, tube_samples=0))
     assert t.z.shape == (cfg.samples + 40, 3) and t.on_demo == cfg.samples
     np.testing.assert_array_equal(t.demo, plain.z)
     np.testing.assert_array_equal(t.v[:cfg.samples], plain.v)
-    tube, tube_v = t.z[cfg.samples:], t.v[cfg.samples:]
-    gap = np.linalg.norm(tube[:, None] - plain.z[None], axis=-1)
+    tube, tube_v, demo = t.z[cfg.samples:], t.v[cfg.samples:], plain.z
+    gap = np.linalg.norm(tube[:, None] - demo[None], axis=-1)
     nearest = gap.argmin(1)
     assert gap.min(1).max() * t.length <= 0.03 + 1e-12 and gap.min(1).max() > 0
-    # the demo's velocity there plus a pull back onto the demo
-    np.testing.assert_allclose(tube_v, plain.v[nearest] - 4.0 * (tube - plain.z[nearest]))
-    assert np.all(np.einsum("nd,nd->n", tube_v - plain.v[nearest], tube - plain.z[nearest]) < 0)
+    # the demo's velocity there plus a pull towards the demo 1.5 deviations of arc length back
+    for p, v, j in zip(tube, tube_v, nearest):
+        back, u = 1.5 * np.linalg.norm(p - demo[j]), j
+        while u > 0 and np.linalg.norm(np.diff(demo[u:j + 1], axis=0), axis=1).sum() < back:
+            u -= 1
+        np.testing.assert_allclose(v, plain.v[j] + 4.0 * (demo[u] - p), atol=1e-12)
+        if 0 < u < j:   # backs up along the demo: against its direction of travel at z_j
+            assert np.dot(v - plain.v[j], demo[j] - demo[j - 1]) < 0
+    assert sum(1 for p, j in zip(tube, nearest) if j > 1) > 10
+
+
+def test_a_vanishing_lookback_pulls_onto_the_nearest_demo_sample(small_demo):
+    cfg = TrainConfig(tube_samples=40, tube_radius=0.03, tube_gain=4.0, tube_lookback=1e-9)
+    t = training_set(small_demo.positions[:21], small_demo.dt, cfg)
+    demo, tube = t.demo, t.z[cfg.samples:]
+    nearest = np.linalg.norm(tube[:, None] - demo[None], axis=-1).argmin(1)
+    np.testing.assert_allclose(t.v[cfg.samples:], t.v[nearest] - 4.0 * (tube - demo[nearest]), atol=1e-12)
+    assert np.all(np.einsum("nd,nd->n", t.v[cfg.samples:] - t.v[nearest], tube - demo[nearest]) < 0)
 
 
 def test_tube_points_do_not_enter_the_rollout_term(small_demo):
