@@ -106,11 +106,11 @@ class RobotLoop:
     # -- inputs -------------------------------------------------------------------------------
 
     def on_state(self, sample) -> None:
-        """Zenoh's thread: hand the state to the service's worker (service/inbox.py)."""
+        """Zenoh's thread: hand the state to the service's inbox (service/inbox.py)."""
         self.inbox.put(self.robot, sample.payload.to_bytes())
 
     def handle_state(self, payload: bytes) -> None:
-        """The worker's thread: one state, start to end."""
+        """From the inbox (Zenoh's thread or the inbox's worker): one state, start to end."""
         try:
             state = m.decode(payload, m.RobotState)
         except ProtocolError as e:
