@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 
 from robots.errors import KinematicsError, float_array
 from robots.kinematics import ArmModel
@@ -57,12 +57,17 @@ class IKConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise KinematicsError(f"IKConfig.{name} must be finite and >= 0, got {value}")
-        # Per-tick constants of _dls, made once (not fields: they follow from the fields).
+        # Per-tick constants of _solve and _dls, made once (not fields: they follow from the
+        # fields). The matrices are Fortran-ordered like dsyrk's result: numpy's loop over two
+        # arrays of different orders, and f2py's conversion to Fortran order, cost twice as much.
+        # A 0-d array multiplies faster than a Python float, which numpy converts on every call.
         eps2 = self.singular_threshold * self.singular_threshold
-        object.__setattr__(self, "_damped_eye", (self.damping * self.damping) * _EYE6)
-        object.__setattr__(self, "_shift_eye", (eps2 * (1.0 + _MARGIN)) * _EYE6)
+        lam2 = self.damping * self.damping
+        object.__setattr__(self, "_damped_eye", np.asfortranarray(lam2 * _EYE6))
+        object.__setattr__(self, "_shift_eye", np.asfortranarray((eps2 * (1.0 + _MARGIN) + lam2) * _EYE6))
         object.__setattr__(self, "_max_trace", eps2 * _MARGIN / _ROUNDING)
-        object.__setattr__(self, "_lambda0", math.sqrt(self.damping * self.damping))
+        object.__setattr__(self, "_lambda0", math.sqrt(lam2))
+        object.__setattr__(self, "_null_gain", np.array(self.null_gain))
 
 
 class IKResult(NamedTuple):
@@ -76,22 +81,32 @@ class IKResult(NamedTuple):
 
 def _dls(J: np.ndarray, r: np.ndarray, z: np.ndarray, config: IKConfig) -> tuple[np.ndarray, float]:
     """z + J^T (J J^T + lambda^2 I)^-1 (r - J z), lambda adapted to the smallest singular value."""
-    Jt = J.T
-    A = J.dot(Jt)
-    # A - s I has a Cholesky factor iff every eigenvalue of A exceeds s. With s = threshold^2
-    # (1 + _MARGIN), a factor proves that the eigenvalue test below takes the undamped branch,
-    # at a fifth of dsyev's cost. Rounding: forming A and A - s I and factoring are exact for a
-    # matrix within ~100 u trace(A) of A (u = 1.1e-16; Higham, Accuracy and Stability of
-    # Numerical Algorithms, thm 10.3), and dsyev's smallest eigenvalue is as close to A's; the
-    # margin threshold^2 _MARGIN covers both a hundred times over while trace(A) <= _max_trace
-    # (2.5e3 for the defaults, far above any arm's, whose Jacobian columns have norm ~1).
-    if (lapack.dpotrf(A - config._shift_eye)[1] == 0
-            and sum(A.diagonal().tolist()) <= config._max_trace):
-        return _undamped(A, Jt, J, r, z, config)
-    sigma2 = max(float(lapack.dsyev(A, compute_v=0)[0][0]), 0.0)
+    # C = J J^T + lambda_0^2 I in one BLAS call: dsyrk fills the upper triangle, all that dpotrf
+    # and dposv read; given J^T, which is Fortran-ordered, with trans = 1, J is not copied.
+    C = blas.dsyrk(1.0, J.T, 1.0, config._damped_eye, 1)
+    # A - s I has a Cholesky factor iff every eigenvalue of A = J J^T exceeds s. With s =
+    # threshold^2 (1 + _MARGIN), a factor proves that the eigenvalue test below takes the
+    # undamped branch, at a fifth of dsyev's cost. Rounding: forming C and C - (s + lambda_0^2) I
+    # and factoring are exact for a matrix within ~100 u trace(A) of A - s I (u = 1.1e-16;
+    # Higham, Accuracy and Stability of Numerical Algorithms, thm 10.3), and dsyev's smallest
+    # eigenvalue is as close to A's; the margin threshold^2 _MARGIN covers both a hundred times
+    # over while trace(C) <= _max_trace (2.5e3 for the defaults, far above any arm's, whose
+    # Jacobian columns have norm ~1).
+    if not (lapack.dpotrf(C - config._shift_eye)[1] == 0
+            and sum(C.diagonal().tolist()) <= config._max_trace):
+        A = J.dot(J.T)
+        sigma2 = max(float(lapack.dsyev(A, compute_v=0)[0][0]), 0.0)
+        if sigma2 < config.singular_threshold * config.singular_threshold:
+            return _damped(A, J, r, z, sigma2, config)
+    # Undamped. dposv may overwrite C and the right-hand side, both made here (positional
+    # flags: lower, overwrite_a, overwrite_b).
+    qdot = lapack.dposv(C, r - J.dot(z), 0, 1, 1)[1].dot(J)   # J^T x
+    qdot += z
+    return qdot, config._lambda0
+
+
+def _damped(A, J, r, z, sigma2, config) -> tuple[np.ndarray, float]:
     eps2 = config.singular_threshold * config.singular_threshold
-    if sigma2 >= eps2:
-        return _undamped(A, Jt, J, r, z, config)
     lam2 = config.damping * config.damping
     lam2 += (1.0 - sigma2 / eps2) * config.damping_max * config.damping_max
     # With a large lambda, I - J# J is no projector: up to lambda |z| / 2 of the null-space pull
@@ -101,13 +116,6 @@ def _dls(J: np.ndarray, r: np.ndarray, z: np.ndarray, config: IKConfig) -> tuple
     B = np.dot(J.T, U)
     z = z - np.dot(B, np.dot(z, B) / np.maximum(w, max(1e-10 * float(w[-1]), 1e-300)))
     return z + np.dot(B, np.dot(r, U) / (w + lam2)), math.sqrt(lam2)
-
-
-def _undamped(A, Jt, J, r, z, config) -> tuple[np.ndarray, float]:
-    x = lapack.dposv(A + config._damped_eye, r - J.dot(z))[1]
-    qdot = Jt.dot(x)
-    qdot += z
-    return qdot, config._lambda0
 
 
 def _vector3(values, name: str) -> np.ndarray:
@@ -155,7 +163,7 @@ def _velocity_scale(model: ArmModel, qdot: np.ndarray) -> float:
     # max() can step over a NaN, sum() cannot (and an overflowing sum only costs the exact test).
     if not (math.isfinite(sum(ratios)) or np.isfinite(qdot).all()):
         return 0.0
-    worst = max(max(ratios), -min(ratios))
+    worst = max(map(abs, ratios))
     return 1.0 if worst <= 1.0 else 1.0 / worst   # 1 / inf = 0 for an overflowing ratio
 
 
@@ -196,7 +204,7 @@ def joint_velocities(model: ArmModel, q: np.ndarray, twist: np.ndarray, jacobian
 def _solve(model, q, v, J, config) -> tuple[np.ndarray, bool, float, float, tuple]:
     """qdot, whether a limit changed it, the velocity scale, lambda and the locked joints."""
     z = model.q_rest - q
-    z *= config.null_gain
+    z *= config._null_gain
     qdot, damping = _dls(J, v, z, config)
 
     # Scaling first as well, so that the joint-limit look-ahead sees velocities the arm can reach.

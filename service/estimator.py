@@ -40,13 +40,27 @@ class Estimate:
     t: float               # time of the last update (s)
 
 
+_new, _set = object.__new__, object.__setattr__
+
+
+def frozen(cls, values: dict):
+    """cls(**values) for a frozen dataclass without __post_init__, at half the cost: its
+    generated __init__ sets every field through object.__setattr__ (~0.15 µs each). The
+    executor builds its state and commands this way too."""
+    instance = _new(cls)
+    _set(instance, "__dict__", values)
+    return instance
+
+
 def update(cfg: EstimatorConfig, prior: Estimate | None, measured: np.ndarray, velocity: np.ndarray,
            t: float) -> Estimate:
     """One predict + update step; `velocity` is the end-effector velocity J_lin(q) qd."""
     r = cfg.measurement_noise ** 2
     if prior is None:
         return Estimate(measured.copy(), r, t)
-    dt = max(t - prior.t, 0.0)
+    dt = t - prior.t
+    if dt < 0.0:   # max(dt, 0.0), without the builtin's call cost
+        dt = 0.0
     p = prior.variance + cfg.process_noise ** 2 * dt
     k = p / (p + r) if p + r > 0 else 1.0
     # In Python floats, axis by axis (the same operations as the vector form
@@ -55,4 +69,5 @@ def update(cfg: EstimatorConfig, prior: Estimate | None, measured: np.ndarray, v
     (x0, x1, x2), (v0, v1, v2) = prior.position.tolist(), velocity.tolist()
     m0, m1, m2 = measured.tolist()
     x0, x1, x2 = x0 + v0 * dt, x1 + v1 * dt, x2 + v2 * dt
-    return Estimate(np.array((x0 + k * (m0 - x0), x1 + k * (m1 - x1), x2 + k * (m2 - x2))), (1.0 - k) * p, t)
+    position = np.array((x0 + k * (m0 - x0), x1 + k * (m1 - x1), x2 + k * (m2 - x2)))
+    return frozen(Estimate, {"position": position, "variance": (1.0 - k) * p, "t": t})

@@ -21,8 +21,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from robots.ik import IKConfig, joint_velocities
-from robots.orientation import OrientationPlan, rotation_toward
-from service.estimator import Estimate, EstimatorConfig, update
+from robots.orientation import OrientationPlan
+from service.estimator import Estimate, EstimatorConfig, frozen as _frozen, update
 from skills.cascade import Cascade
 from skills.errors import InvalidArgument
 
@@ -79,17 +79,6 @@ class Plan:
     cascade: Cascade
     model: object
     config: ExecutorConfig = ExecutorConfig()
-
-
-_new, _set = object.__new__, object.__setattr__
-
-
-def _frozen(cls, values: dict):
-    """cls(**values) for a frozen dataclass without __post_init__, at half the cost: its
-    generated __init__ sets every field through object.__setattr__ (~0.15 µs each)."""
-    instance = _new(cls)
-    _set(instance, "__dict__", values)
-    return instance
 
 
 def check_observation(obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -188,10 +177,12 @@ def _follow(plan: Plan, state: ExecutorState, seg, x: np.ndarray, distance: floa
     if speed > cfg.max_speed:
         v = v * (cfg.max_speed / speed)
         vx, vy, vz = v.tolist()
-    progress = 1.0 - distance / max(state.start_distance, 1e-9)
-    target = state.orientation.quaternion_at(min(max(progress, 0.0), 1.0))
+    # rotation_at clips the progress to [0, 1]. A comparison in place of the builtin max() of
+    # two floats, which costs as much as a numpy call on a small array.
+    start = state.start_distance
+    progress = 1.0 - distance / (start if start > 1e-9 else 1e-9)
     # gain * rotation vector in floats, straight into the twist (the gain is checked by IKConfig).
-    wx, wy, wz = rotation_toward(quat, target).tolist()
+    wx, wy, wz = state.orientation.rotation_at(progress, quat)
     gain = cfg.ik.orientation_gain
     twist = np.array((vx, vy, vz, gain * wx, gain * wy, gain * wz))
     qdot = _finite(joint_velocities(plan.model, q, twist, J, cfg.ik))

@@ -27,7 +27,7 @@ class TrainConfig:
     tube_samples: int = 48       # extra points beside the demo, pulled back onto it (train._tube)
     tube_radius: float = 0.12    # m, how far beside the demo they lie at most (a shove is 10 cm)
     tube_gain: float = 8.0       # per segment duration: how fast the flow there returns to the demo
-    tube_lookback: float = 1.0   # rejoin the demo this many times the deviation upstream (arc length)
+    tube_lookback: float = 1.0   # rejoin the demo this many deviations upstream (arc length; 0: nearest)
     hidden: int = 32             # units in the Lyapunov network and in the nominal MLP
     alpha: float = 1.0           # dV/dt <= -alpha V, per segment duration (normalised time)
     lyapunov_eps: float = 0.05   # eps |z|^2 <= V <= (1/2 + eps) |z|^2
@@ -61,8 +61,9 @@ class TrainConfig:
 
 _POSITIVE_INT = ("epochs", "restarts", "select_snapshots", "horizon", "hidden", "min_hold",
                  "certificate_points", "certificate_starts")
-_POSITIVE = ("eta", "select_slack", "tube_radius", "tube_gain", "tube_lookback", "alpha", "lyapunov_eps", "lr",
-             "lr_final", "grad_clip", "switch_radius", "min_length")
+_POSITIVE = ("eta", "select_slack", "tube_radius", "tube_gain", "alpha", "lyapunov_eps", "lr", "lr_final",
+             "grad_clip", "switch_radius", "min_length")
+_NON_NEGATIVE = ("tube_lookback",)
 
 
 def _validate(c: TrainConfig) -> None:
@@ -78,10 +79,12 @@ def _validate(c: TrainConfig) -> None:
         v = getattr(c, name)
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
             raise ConfigError(f"{name}: must be a non-negative integer, got {v!r}")
-    for name in _POSITIVE:
-        v = getattr(c, name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and v < float("inf")):
-            raise ConfigError(f"{name}: must be a positive finite number, got {v!r}")
+    for name in _POSITIVE + _NON_NEGATIVE:
+        v, least = getattr(c, name), 0.0 if name in _NON_NEGATIVE else None
+        if (isinstance(v, bool) or not isinstance(v, (int, float)) or not v < float("inf")
+                or not (v > 0 or (least is not None and v >= least))):
+            kind = "non-negative" if least is not None else "positive"
+            raise ConfigError(f"{name}: must be a {kind} finite number, got {v!r}")
     if isinstance(c.gamma, bool) or not isinstance(c.gamma, (int, float)) or not 0.0 <= c.gamma <= 1.0:
         raise ConfigError(f"gamma: must be a number in [0, 1], got {c.gamma!r}")
     if c.certificate_starts < 100 or c.certificate_points < 10_000:

@@ -19,6 +19,7 @@ def test_yaml_settings_are_applied_and_flags_override(tmp_path):
     ("method: magic\n", "method"),
     ("eta: -1\n", "eta"),
     ("epochs: ten\n", "epochs"),
+    ("tube_lookback: -0.5\n", "tube_lookback"),
 ])
 def test_bad_settings_name_the_key(tmp_path, text, key):
     f = tmp_path / "train.yaml"

@@ -29,12 +29,12 @@ def test_the_lowest_loss_wins_among_snapshots_that_track_alike():
 
 
 def test_fit_keeps_a_snapshot_that_tracks_the_demo_and_records_it(tmp_path, small_demo):
-    cfg = TrainConfig(epochs=400, restarts=2, select_snapshots=4)
+    cfg = TrainConfig(epochs=1000, restarts=2, select_snapshots=4)   # 400 epochs: not every rollout arrives yet
     trained = learn.train(small_demo, cfg)
     fit = trained.fit
     assert fit.candidates.shape == (4, 2, 3)
     assert np.all(fit.tracking <= fit.candidates.reshape(8, 3).min(0) + cfg.select_slack + 1e-12)
-    assert set(fit.epoch.tolist()) <= {100, 200, 300, 400} and set(fit.restart.tolist()) <= {0, 1}
+    assert set(fit.epoch.tolist()) <= {250, 500, 750, 1000} and set(fit.restart.tolist()) <= {0, 1}
     # the kept parameters are the ones scored: re-scoring them gives the recorded error
     sets = [learn.training_set(p, small_demo.dt, cfg) for p in learn.pieces(small_demo, trained.segments, cfg)]
     structure = learn.structure_for(cfg, 3)

@@ -81,6 +81,19 @@ def test_numpy_policy_equals_torch_model_within_1e6():
     np.testing.assert_allclose(policy.velocity(X[:1]), v_torch[:1], atol=1e-6, rtol=0)
 
 
+def test_one_point_query_equals_the_batch_in_any_dimension():
+    """velocity_at and velocity on (1, d) (the fused one-point code for d <= 3, the batch beyond)."""
+    rng = np.random.default_rng(3)
+    for d in (2, 3, 4):
+        for stable in (True, False):
+            s, P = bank(d, stable, k=1, d=d, scale=2.0)
+            policy = Policy(s, P, goal=rng.normal(size=d), length=0.3, duration=2.0)
+            X = rng.normal(size=(100, d))
+            batched = policy.velocity(X)
+            np.testing.assert_allclose([policy.velocity_at(x) for x in X], batched, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose([policy.velocity(x[None])[0] for x in X], batched, rtol=1e-12, atol=1e-14)
+
+
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000), scale=st.floats(0.1, 5.0), d=st.sampled_from([2, 3]),
        spread=st.floats(1e-4, 100.0))

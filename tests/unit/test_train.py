@@ -47,8 +47,8 @@ def test_tube_points_lie_beside_the_demo_and_point_back_onto_it_upstream(small_d
     assert sum(1 for p, j in zip(tube, nearest) if j > 1) > 10
 
 
-def test_a_vanishing_lookback_pulls_onto_the_nearest_demo_sample(small_demo):
-    cfg = TrainConfig(tube_samples=40, tube_radius=0.03, tube_gain=4.0, tube_lookback=1e-9)
+def test_no_lookback_pulls_onto_the_nearest_demo_sample(small_demo):
+    cfg = TrainConfig(tube_samples=40, tube_radius=0.03, tube_gain=4.0, tube_lookback=0.0)
     t = training_set(small_demo.positions[:21], small_demo.dt, cfg)
     demo, tube = t.demo, t.z[cfg.samples:]
     nearest = np.linalg.norm(tube[:, None] - demo[None], axis=-1).argmin(1)
