@@ -21,7 +21,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from robots.ik import IKConfig, joint_velocities
-from robots.orientation import OrientationPlan
+from robots.orientation import OrientationPlan, rotation_toward
 from service.estimator import Estimate, EstimatorConfig, frozen as _frozen, update
 from skills.cascade import Cascade
 from skills.errors import InvalidArgument
@@ -177,12 +177,14 @@ def _follow(plan: Plan, state: ExecutorState, seg, x: np.ndarray, distance: floa
     if speed > cfg.max_speed:
         v = v * (cfg.max_speed / speed)
         vx, vy, vz = v.tolist()
-    # rotation_at clips the progress to [0, 1]. A comparison in place of the builtin max() of
-    # two floats, which costs as much as a numpy call on a small array.
+    # Comparisons in place of the builtins max()/min() of two floats, which cost as much as a
+    # numpy call on a small array.
     start = state.start_distance
     progress = 1.0 - distance / (start if start > 1e-9 else 1e-9)
+    progress = 0.0 if progress < 0.0 else 1.0 if progress > 1.0 else progress
+    target = state.orientation.quaternion_at(progress)
     # gain * rotation vector in floats, straight into the twist (the gain is checked by IKConfig).
-    wx, wy, wz = state.orientation.rotation_at(progress, quat)
+    wx, wy, wz = rotation_toward(quat, target).tolist()
     gain = cfg.ik.orientation_gain
     twist = np.array((vx, vy, vz, gain * wx, gain * wy, gain * wz))
     qdot = _finite(joint_velocities(plan.model, q, twist, J, cfg.ik))

@@ -160,7 +160,7 @@ def test_one_point_policy_query_equals_the_batched_equations(cascade):
 
 # --- The hot path against reference forms of its pieces --------------------------------------
 # Each fast piece (the fused one-point policy, the shifted-Cholesky screen and Python-float
-# bookkeeping of the IK, the scalar Kalman update, the Python-float SLERP and log3) is swapped for the plain vector form it
+# bookkeeping of the IK, the scalar Kalman update) is swapped for the plain vector form it
 # replaced, and the executor replays recorded closed-loop observations; commands must agree to
 # 1e-9 rad/s, with the same decisions.
 
@@ -201,12 +201,6 @@ def reference_velocity_at(policy, x):
     return snds.forward(policy.params, policy.constants, policy.structure, z)[0, 0] * policy.length / policy.duration
 
 
-def reference_rotation_at(plan, s, q_current):
-    from robots.orientation import rotation_toward
-
-    return tuple(rotation_toward(q_current, plan.quaternion_at(min(max(s, 0.0), 1.0))).tolist())
-
-
 def reference_joint_velocities(model, q, twist, J, config):
     from robots.ik import solve
 
@@ -218,7 +212,6 @@ def reference_joint_velocities(model, q, twist, J, config):
 def test_the_hot_path_equals_reference_forms_on_a_recorded_closed_loop(model, cascade, noise, monkeypatch):
     import robots.ik
     import service.executor as executor_module
-    from robots.orientation import OrientationPlan
     from skills.policy import Policy
 
     rng = np.random.default_rng(11)
@@ -240,7 +233,6 @@ def test_the_hot_path_equals_reference_forms_on_a_recorded_closed_loop(model, ca
     monkeypatch.setattr(executor_module, "update", reference_update)
     monkeypatch.setattr(executor_module, "joint_velocities", reference_joint_velocities)
     monkeypatch.setattr(Policy, "velocity_at", reference_velocity_at)
-    monkeypatch.setattr(OrientationPlan, "rotation_at", reference_rotation_at)
     for recorded in episodes:
         executor = Executor(cascade, model)
         for obs, fast in recorded:

@@ -216,32 +216,6 @@ def test_the_pinocchio_path_matches_scipy_rotations_on_random_orientations():
                                        atol=1e-11)
 
 
-def test_rotation_at_equals_the_pinocchio_slerp_and_log3():
-    """The executor's Python-float query against quaternion_at + rotation_toward (Pinocchio's
-    slerp and log3): tiny and large angles, nearly equal and sign-flipped ends, clipped s."""
-    from robots.orientation import rotation_toward
-
-    rng = np.random.default_rng(8)
-    for i in range(600):
-        start, goal, current = Rotation.random(3, random_state=rng.integers(1 << 30)).as_quat()
-        small = Rotation.from_rotvec(rng.normal(size=3) * 10.0 ** rng.uniform(-12, -1))
-        if i % 4 == 1:
-            goal = (Rotation.from_quat(start) * small).as_quat()      # ends nearly equal: Eigen's lerp
-        elif i % 4 == 2:
-            current = (Rotation.from_quat(goal) * small).as_quat()    # near the target: tiny log3
-        elif i % 4 == 3:
-            goal = -start
-        plan = OrientationPlan(rng.uniform(0.1, 3.0) * start, rng.choice([-1.0, 1.0]) * goal)
-        s = rng.uniform(-0.5, 1.5)
-        expected = rotation_toward(current, plan.quaternion_at(s))
-        if np.linalg.norm(expected) < 3.1:                             # away from the pi flip of log3
-            np.testing.assert_allclose(plan.rotation_at(s, current), expected, rtol=0, atol=1e-14)
-    with pytest.raises(KinematicsError):
-        plan.rotation_at(float("nan"), current)
-    with pytest.raises(KinematicsError):
-        plan.rotation_at(0.5, [0.0, 0.0, 0.0, 0.0])
-
-
 def test_a_jacobian_passed_in_gives_the_same_command():
     rng = np.random.default_rng(2)
     for _ in range(50):
