@@ -16,6 +16,7 @@ which time out on nearly every subgoal, from costing most of the evaluation's wa
 """
 
 import json
+import math
 import multiprocessing
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -55,13 +56,13 @@ class Stall:
         self.anchor, self.still = None, 0
 
     def update(self, true_position: np.ndarray, segment, moving: bool, shove_pending: bool) -> bool:
-        if (not moving or shove_pending or self.anchor is None
-                or np.linalg.norm(true_position - self.anchor) > STALL_RADIUS):
-            self.anchor, self.still = true_position, 0
+        x = true_position.tolist()      # float arithmetic: numpy's norm costs ~10 us a call here
+        if not moving or shove_pending or self.anchor is None or math.dist(x, self.anchor) > STALL_RADIUS:
+            self.anchor, self.still = x, 0
             return False
         self.still += 1
-        far = float(np.linalg.norm(true_position - segment.subgoal)) > segment.epsilon + self.margin
-        return self.still >= STALL_STEPS and far
+        return (self.still >= STALL_STEPS
+                and math.dist(x, segment.subgoal.tolist()) > segment.epsilon + self.margin)
 
 
 @dataclass(frozen=True)
@@ -146,8 +147,11 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
                 world.restore_state(expert.states[k + 1])
                 executor.state = resumed_state(cascade, k + 1)
             k += 1
-    world.settle(SETTLE_S)
-    return success, steps, stalled, resets, bool(all(success) and resets == 0 and world.success()), path
+    task_ok = all(success) and resets == 0
+    if task_ok:          # a reset fails the task whatever the scene: then there is nothing to judge
+        world.settle(SETTLE_S)
+        task_ok = world.success()
+    return success, steps, stalled, resets, bool(task_ok), path
 
 
 def episodes_of(cfg: EvalConfig, condition: str) -> int:

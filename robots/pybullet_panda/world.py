@@ -40,6 +40,7 @@ MAX_PARTS = 16                # createVisualShapeArray segfaults on 17 or more s
 class PandaWorld:
     def __init__(self, config: SimConfig | None = None):
         self.config = config or SimConfig()
+        self._substeps = self.config.substeps      # checked once: a property with a check per call
         self.client = p.connect(p.GUI if self.config.gui else p.DIRECT)
         self.task: Task | None = None
         self.bodies: dict[str, int] = {}
@@ -143,9 +144,9 @@ class PandaWorld:
                                     forces=list(cfg.arm_forces), physicsClientId=c)
         p.setJointMotorControlArray(self.robot, FINGERS, p.POSITION_CONTROL, targetPositions=[finger, finger],
                                     forces=[cfg.finger_force] * 2, physicsClientId=c)
-        for _ in range(cfg.substeps):
+        for _ in range(self._substeps):
             p.stepSimulation(physicsClientId=c)
-        self.steps += cfg.substeps
+        self.steps += self._substeps
         return {"qdot": qdot, "gripper": self._gripper, "finger_target": finger}
 
     def settle(self, seconds: float) -> None:
