@@ -80,10 +80,10 @@ def _validate(c: TrainConfig) -> None:
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
             raise ConfigError(f"{name}: must be a non-negative integer, got {v!r}")
     for name in _POSITIVE + _NON_NEGATIVE:
-        v, least = getattr(c, name), 0.0 if name in _NON_NEGATIVE else None
-        if (isinstance(v, bool) or not isinstance(v, (int, float)) or not v < float("inf")
-                or not (v > 0 or (least is not None and v >= least))):
-            kind = "non-negative" if least is not None else "positive"
+        v, zero_ok = getattr(c, name), name in _NON_NEGATIVE
+        number = not isinstance(v, bool) and isinstance(v, (int, float)) and 0 <= v < float("inf")
+        if not number or (v == 0 and not zero_ok):
+            kind = "non-negative" if zero_ok else "positive"
             raise ConfigError(f"{name}: must be a {kind} finite number, got {v!r}")
     if isinstance(c.gamma, bool) or not isinstance(c.gamma, (int, float)) or not 0.0 <= c.gamma <= 1.0:
         raise ConfigError(f"gamma: must be a number in [0, 1], got {c.gamma!r}")
