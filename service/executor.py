@@ -22,7 +22,7 @@ import numpy as np
 
 from robots.ik import IKConfig, joint_velocities
 from robots.orientation import OrientationPlan, rotation_toward
-from service.estimator import Estimate, EstimatorConfig, frozen as _frozen, update
+from service.estimator import Estimate, EstimatorConfig, frozen, update
 from skills.cascade import Cascade
 from skills.errors import InvalidArgument
 
@@ -148,7 +148,7 @@ def _with_estimate(state: ExecutorState, estimate: Estimate) -> ExecutorState:
     """replace(state, estimate=estimate) at a sixth of its cost: this runs every tick."""
     values = state.__dict__.copy()
     values["estimate"] = estimate
-    return _frozen(ExecutorState, values)
+    return frozen(ExecutorState, values)
 
 
 def _distance(a: np.ndarray, b: np.ndarray) -> float:
@@ -188,7 +188,7 @@ def _follow(plan: Plan, state: ExecutorState, seg, x: np.ndarray, distance: floa
     gain = cfg.ik.orientation_gain
     twist = np.array((vx, vy, vz, gain * wx, gain * wy, gain * wz))
     qdot = _finite(joint_velocities(plan.model, q, twist, J, cfg.ik))
-    return _frozen(Command, {"qdot": qdot, "gripper": state.gripper, "segment": state.segment,
+    return frozen(Command, {"qdot": qdot, "gripper": state.gripper, "segment": state.segment,
                              "phase": state.phase, "ee_velocity": v, "estimate": x})
 
 
