@@ -5,12 +5,14 @@
     log: {dir: logs, per: goal}          # per: goal | run
     limits: {max_speed: 0.25, command_ttl_s: 0.2, state_timeout_s: 1.0, max_segment_steps: 1000}
     zenoh: {mode: router, listen: [tcp/127.0.0.1:7447], connect: [], config_file: null}
+    control: {busy_poll: false, cpu: null}   # busy_poll: poll for states while a goal runs
 
 Every key is optional except `robots`; an unknown key or a bad value is a ConfigError that
 names the key (`limits.max_speed: Expected ...`). `cascade serve --print-config` shows the
 effective configuration after the flags.
 """
 
+import os
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -37,6 +39,23 @@ class Limits(msgspec.Struct, forbid_unknown_fields=True):
     max_segment_steps: Annotated[int, msgspec.Meta(ge=1)] = 1000   # control steps per segment (the paper's)
 
 
+class ControlThread(msgspec.Struct, forbid_unknown_fields=True):
+    """How the service waits for states (service/inbox.py): sleeping between them (default), or
+    busy-polling while a goal runs, which keeps one core at 100 % and its caches warm (the
+    1 kHz round trip's p99 below 1 ms on a 2-core machine needs it); `cpu` pins that thread,
+    e.g. to a core isolated with `isolcpus`."""
+
+    busy_poll: bool = False
+    cpu: Annotated[int, msgspec.Meta(ge=0)] | None = None
+
+    def __post_init__(self):
+        if self.cpu is not None and not self.busy_poll:
+            raise ConfigError("control.cpu: pinning the control thread needs control.busy_poll: true")
+        if self.cpu is not None and self.cpu not in os.sched_getaffinity(0):
+            raise ConfigError(f"control.cpu: {self.cpu} is not one of this machine's usable CPUs "
+                              f"{sorted(os.sched_getaffinity(0))}")
+
+
 class ZenohEndpoints(msgspec.Struct, forbid_unknown_fields=True):
     mode: Literal["peer", "client", "router"] = "router"   # the hub: routes drivers <-> clients
     listen: list[str] = msgspec.field(default_factory=lambda: [DEFAULT_ENDPOINT])
@@ -53,6 +72,7 @@ class ServiceConfig(msgspec.Struct, forbid_unknown_fields=True):
     log: LogPolicy = msgspec.field(default_factory=LogPolicy)
     limits: Limits = msgspec.field(default_factory=Limits)
     zenoh: ZenohEndpoints = msgspec.field(default_factory=ZenohEndpoints)
+    control: ControlThread = msgspec.field(default_factory=ControlThread)
 
     def __post_init__(self):
         if len(set(self.robots)) != len(self.robots):

@@ -2,8 +2,10 @@
 
 Everything on `cascade/v1/<robot>/**` is recorded: what others publish as it arrives (a
 subscriber, the schema named by the sample's encoding), what the service publishes as it goes
-out (`record`), plus the executor's decisions (ExecutorTrace), which are logged but never
-published. A per-goal file stays open for a short grace period after the goal ends, so
+out (`record`, `record_many`), plus the executor's decisions (ExecutorTrace), which are logged
+but never published. States are the exception to the subscriber: the robot loop, which sees
+every one, records them once it has answered them (service/robot.py), so that a state's
+~25 µs of logging is not spent on Zenoh's thread before the loop gets it. A per-goal file stays open for a short grace period after the goal ends, so
 that the final status and the last commands, which arrive through the subscriber, are in it.
 """
 
@@ -15,16 +17,11 @@ from pathlib import Path
 import zenoh
 
 from robots.protocol import keys
+from robots.protocol.session import schema_of
 from service.config import LogPolicy
 from service.recorder import Recorder, service_run_path, session_path
 
 GRACE_S = 0.3
-
-
-def schema_of(sample) -> str:
-    """`application/json;cascade.RobotState` -> `cascade.RobotState`."""
-    _, _, schema = str(sample.encoding).partition(";")
-    return schema or "unknown"
 
 
 class Journal:
@@ -40,6 +37,7 @@ class Journal:
             self._run = Recorder(service_run_path(self.dir, service_name, datetime.now()),
                                  metadata={"service": service_name, "robots": ",".join(robots)})
         # Remote traffic only: the service's own publications are recorded by `record`.
+        self._state_keys = frozenset(keys.robot_key(r, keys.STATE) for r in robots)
         self._subscribers = [session.declare_subscriber(keys.robot_tree(r), self._on_sample,
                                                         allowed_origin=zenoh.Locality.REMOTE) for r in robots]
 
@@ -48,14 +46,24 @@ class Journal:
 
     def _on_sample(self, sample) -> None:
         key = str(sample.key_expr)
+        if key in self._state_keys:
+            return                    # recorded by the robot's loop
         self.record(key.split("/", 3)[2], key, schema_of(sample), sample.payload.to_bytes())
 
-    def record(self, robot: str, key: str, schema_name: str, payload: bytes) -> None:
-        """One message on `key`, as it went out or came in."""
+    def record(self, robot: str, key: str, schema_name: str, payload: bytes, log_time_ns: int | None = None) -> None:
+        """One message on `key`, as it went out or came in (log time: now unless given)."""
         with self._lock:
             recorder = self._recorder(robot)
             if recorder is not None:
-                recorder.write(key, schema_name, payload, time.time_ns())
+                recorder.write(key, schema_name, payload, time.time_ns() if log_time_ns is None else log_time_ns)
+
+    def record_many(self, robot: str, records) -> None:
+        """(key, schema_name, payload, log_time_ns) tuples, in order."""
+        with self._lock:
+            recorder = self._recorder(robot)
+            if recorder is not None:
+                for key, schema_name, payload, log_time_ns in records:
+                    recorder.write(key, schema_name, payload, log_time_ns)
 
     def goal_started(self, robot: str, goal, config) -> None:
         """Open the goal's file (per-goal policy) and record what it runs with (`config`)."""
@@ -67,12 +75,6 @@ class Journal:
             recorder = self._recorder(robot)
             self.paths[goal.id] = recorder.path
             recorder.write_message(keys.robot_key(robot, keys.EXECUTOR_CONFIG), config, time.time_ns())
-
-    def trace(self, robot: str, message) -> None:
-        with self._lock:
-            recorder = self._recorder(robot)
-            if recorder is not None:
-                recorder.write_message(keys.robot_key(robot, keys.EXECUTOR_TRACE), message, time.time_ns())
 
     def goal_ended(self, robot: str, goal) -> None:
         with self._lock:

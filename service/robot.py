@@ -1,11 +1,15 @@
 """One robot in the service: its goal, the executor on every state message, commands out.
 
-Zenoh calls `on_state`, the invoke/cancel/list/status queryables and the liveliness callback
-from its own threads; one lock per robot serialises them, and none of them blocks. On each
+The inbox hands over states, Zenoh calls the invoke/cancel/list/status queryables and the
+liveliness callback from its own threads; one lock per robot serialises them, and none of them blocks. On each
 state during a goal the loop calls the same `Executor.step` as `cascade eval` and publishes
 the command (joint velocities with a time-to-live, answering that state's seq, and the gripper
 whenever it changes). The goal ends succeeded when the executor is done with the last subgoal,
 aborted when a segment overruns, the driver goes away or stops talking, canceled on request.
+
+The loop records every state itself (the journal's subscriber leaves states to it): once the
+command is out, the state and what the step published go to the log together, in that order,
+each with its own time. Recording a state before stepping on it cost its round trip ~25 µs.
 """
 
 import collections
@@ -27,6 +31,7 @@ from robots.protocol.session import json_encoding
 from service.config import ServiceConfig
 from service.estimator import EstimatorConfig
 from service.executor import DONE, Executor, ExecutorConfig, Observation, resumed_state
+from service.inbox import Received
 from skills.errors import ArtifactCorrupt, NotFound, SkillError
 
 TERMINAL = ("succeeded", "aborted", "canceled")
@@ -84,9 +89,10 @@ class RobotLoop:
         key = lambda topic: keys.robot_key(robot, topic)  # noqa: E731
         self._publishers = {topic: session.declare_publisher(key(topic), express=True)
                             for topic in (keys.CMD_JOINT_VELOCITY, keys.CMD_GRIPPER)}
+        self._state_key = key(keys.STATE)
         self._declared = [
             *self._publishers.values(),
-            session.declare_subscriber(key(keys.STATE), self.on_state),
+            inbox.subscribe(session, robot, key(keys.STATE)),
             session.liveliness().declare_subscriber(key(keys.DRIVER_ALIVE), self.on_driver_alive,
                                                     history=True),
             session.declare_queryable(keys.invoke_pattern(robot), self.on_invoke),
@@ -105,17 +111,25 @@ class RobotLoop:
 
     # -- inputs -------------------------------------------------------------------------------
 
-    def on_state(self, sample) -> None:
-        """Zenoh's thread: hand the state to the service's inbox (service/inbox.py)."""
-        self.inbox.put(self.robot, sample.payload.to_bytes())
+    def handle_state(self, received: Received) -> None:
+        """From the inbox (service/inbox.py, on whichever thread it hands states over): one
+        state, start to end; then the state and everything published on it are recorded."""
+        records = [(self._state_key, received.schema, received.payload, received.arrived_ns)]
+        try:
+            self._handle_state(received.payload, records)
+        finally:
+            self.journal.record_many(self.robot, records)
 
-    def handle_state(self, payload: bytes) -> None:
-        """From the inbox (Zenoh's thread or the inbox's worker): one state, start to end."""
+    def record_dropped(self, received: Received) -> None:
+        """A state the inbox dropped for a newer one: not acted on, but logged like the rest."""
+        self.journal.record(self.robot, self._state_key, received.schema, received.payload, received.arrived_ns)
+
+    def _handle_state(self, payload: bytes, records: list) -> None:
         try:
             state = m.decode(payload, m.RobotState)
         except ProtocolError as e:
             self.rejected += 1
-            self._log(3, f"rejected a state message: {e}")
+            self._log(3, f"rejected a state message: {e}", records)
             return
         with self._lock:
             self.driver_mode, self.last_state_wall = state.mode, time.monotonic()
@@ -124,7 +138,7 @@ class RobotLoop:
             self.last_t = state.t
             if self.goal is not None:
                 started = time.perf_counter()
-                self._step(self.goal, state)
+                self._step(self.goal, state, records)
                 self.ticks.append(time.perf_counter() - started)
 
     def on_driver_alive(self, sample) -> None:
@@ -245,11 +259,12 @@ class RobotLoop:
 
     # -- the goal -----------------------------------------------------------------------------
 
-    def _step(self, goal: Goal, state: m.RobotState) -> None:
+    def _step(self, goal: Goal, state: m.RobotState, records: list) -> None:
+        """`records` collects what to log once the step is over (see the module's docstring)."""
         try:
             command = goal.executor.step(observation(state))
         except (SkillError, KinematicsError) as e:
-            self._end("aborted", f"executor refused the observation: {e}", state.seq)
+            self._end("aborted", f"executor refused the observation: {e}", state.seq, records)
             return
         # Counted as `cascade eval` counts: the step belongs to the segment it started in.
         goal.steps[goal.segment] += 1
@@ -258,52 +273,55 @@ class RobotLoop:
             goal.segment, goal.last_status_t = command.segment, -math.inf
         if command.gripper != goal.gripper:
             goal.gripper = command.gripper
-            self._publish(keys.CMD_GRIPPER, m.GripperCommand(timestamp=m.now(), seq=self._next_seq(), command=command.gripper))
+            self._publish(keys.CMD_GRIPPER, m.GripperCommand(timestamp=m.now(), seq=self._next_seq(),
+                                                             command=command.gripper), records)
         self._publish(keys.CMD_JOINT_VELOCITY, m.JointVelocityCommand(
             timestamp=m.now(), seq=self._next_seq(), velocity=command.qdot.tolist(),
-            ttl_s=self.config.limits.command_ttl_s, state_seq=state.seq))
-        self.journal.trace(self.robot, m.ExecutorTrace(
+            ttl_s=self.config.limits.command_ttl_s, state_seq=state.seq), records)
+        trace = m.ExecutorTrace(
             timestamp=m.now(), seq=self._next_seq(), goal_id=goal.id, state_seq=state.seq, t=state.t,
             segment=command.segment, phase=command.phase, estimate=command.estimate.tolist(),
-            ee_velocity=command.ee_velocity.tolist(), qdot=command.qdot.tolist(), gripper=command.gripper))
+            ee_velocity=command.ee_velocity.tolist(), qdot=command.qdot.tolist(), gripper=command.gripper)
+        records.append((keys.robot_key(self.robot, keys.EXECUTOR_TRACE), m.schema_name(m.ExecutorTrace),
+                        m.encode(trace), time.time_ns()))     # logged, never published
         goal.state, goal.progress = "running", _progress(goal.executor)
         if command.phase != goal.phase or state.t - goal.last_status_t >= STATUS_EVERY_S:
             goal.phase, goal.last_status_t = command.phase, state.t
-            self._publish_status(goal)
+            self._publish_status(goal, records)
         if command.phase == DONE:
-            self._end("succeeded", "", state.seq)
+            self._end("succeeded", "", state.seq, records)
         elif not switched and spent >= self.config.limits.max_segment_steps:
             self._end("aborted", f"segment {goal.segment + 1} of {goal.segments} did not reach its subgoal "
-                                 f"within {self.config.limits.max_segment_steps} control steps", state.seq)
+                                 f"within {self.config.limits.max_segment_steps} control steps", state.seq, records)
 
-    def _end(self, outcome: str, reason: str, state_seq: int = -1) -> None:
+    def _end(self, outcome: str, reason: str, state_seq: int = -1, records: list | None = None) -> None:
         """Stop the arm (a zero command, answering the last state in lockstep) and finish the goal."""
         goal, self.goal = self.goal, None
         self._publish(keys.CMD_JOINT_VELOCITY, m.JointVelocityCommand(timestamp=m.now(), seq=self._next_seq(), velocity=[0.0] * 7,
-                                                   ttl_s=self.config.limits.command_ttl_s, state_seq=state_seq))
+                                                   ttl_s=self.config.limits.command_ttl_s, state_seq=state_seq), records)
         goal.state, goal.reason = outcome, reason
         if outcome == "succeeded":
             goal.progress = 1.0
-        self._publish_status(goal)
+        self._publish_status(goal, records)
         if reason:
-            self._log(4 if outcome == "aborted" else 2, f"goal {goal.id} {outcome}: {reason}")
+            self._log(4 if outcome == "aborted" else 2, f"goal {goal.id} {outcome}: {reason}", records)
         self.journal.goal_ended(self.robot, goal)
 
-    def _publish_status(self, goal: Goal) -> None:
+    def _publish_status(self, goal: Goal, records: list | None = None) -> None:
         self._publish(keys.goal_status(self.robot, goal.id), m.GoalStatus(
             timestamp=m.now(), seq=self._next_seq(), robot=self.robot, goal_id=goal.id, skill=goal.skill,
             version=goal.version, state=goal.state, segment=goal.segment, segments=goal.segments,
             phase=goal.phase, progress=goal.progress, reason=goal.reason, steps=list(goal.steps),
-            t=self.last_t or 0.0))
+            t=self.last_t or 0.0), records)
 
-    def _log(self, level: int, text: str) -> None:
+    def _log(self, level: int, text: str, records: list | None = None) -> None:
         self._publish(keys.robot_key(self.robot, keys.LOG),
-            m.Log(timestamp=m.now(), level=level, message=text[:4096], name=f"service/{self.robot}"))
+            m.Log(timestamp=m.now(), level=level, message=text[:4096], name=f"service/{self.robot}"), records)
 
-    def _publish(self, topic_or_key: str, message) -> None:
-        """Publish (on the robot's declared publishers where it has one) and record it: the
-        journal hears only remote traffic, since delivering the service's own samples back to
-        it cost as much as the executor step (~90 µs a tick)."""
+    def _publish(self, topic_or_key: str, message, records: list | None = None) -> None:
+        """Publish (on the robot's declared publishers where it has one) and record it, now or,
+        during a step, into `records`. The journal hears only remote traffic, since delivering
+        the service's own samples back to it cost as much as the executor step (~90 µs a tick)."""
         payload, encoding = m.encode(message), json_encoding(type(message))
         publisher = self._publishers.get(topic_or_key)
         if publisher is not None:
@@ -312,7 +330,11 @@ class RobotLoop:
         else:
             key = topic_or_key
             self.session.put(key, payload, encoding=encoding)
-        self.journal.record(self.robot, key, m.schema_name(type(message)), payload)
+        record = (key, m.schema_name(type(message)), payload, time.time_ns())
+        if records is None:
+            self.journal.record(self.robot, *record)
+        else:
+            records.append(record)
 
     def _next_seq(self) -> int:
         return next(self._seqs)

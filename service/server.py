@@ -14,7 +14,7 @@ from robots.kinematics import ArmModel
 from robots.protocol.session import open_session
 from service.catalog import Catalog
 from service.config import ServiceConfig
-from service.inbox import Inbox
+from service.inbox import Inbox, Poller
 from service.journal import Journal
 from service.robot import RobotLoop
 
@@ -29,7 +29,12 @@ class Service:
             self.catalog = Catalog(config.store)
             self.journal = Journal(self.session, config.robots, config.log, name)
             self.robots: dict[str, RobotLoop] = {}
-            self.inbox = Inbox(self._handle_state)
+            control = config.control
+            if control.busy_poll:
+                self.inbox = Poller(self._handle_state, on_drop=self._dropped_state, cpu=control.cpu,
+                                    poll_while=self._goal_running)
+            else:
+                self.inbox = Inbox(self._handle_state, on_drop=self._dropped_state)
             for robot in config.robots:   # one model each: its pin.Data is scratch space
                 self.robots[robot] = RobotLoop(robot, self.session, self.catalog, config, ArmModel(),
                                                self.journal, self.inbox)
@@ -37,10 +42,18 @@ class Service:
             self.session.close()
             raise
 
-    def _handle_state(self, robot: str, payload: bytes) -> None:
+    def _handle_state(self, robot: str, received) -> None:
         loop = self.robots.get(robot)   # None while the loops are still being set up
         if loop is not None:
-            loop.handle_state(payload)
+            loop.handle_state(received)
+
+    def _dropped_state(self, robot: str, received) -> None:
+        loop = self.robots.get(robot)
+        if loop is not None:
+            loop.record_dropped(received)
+
+    def _goal_running(self) -> bool:
+        return any(loop.goal is not None for loop in self.robots.values())
 
     def __enter__(self) -> "Service":
         return self

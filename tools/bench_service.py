@@ -2,7 +2,9 @@
 
 round trip  one robot, states at 1 kHz for 60 s: time from publishing state seq n to receiving
             the service's JointVelocityCommand answering n (executor step, publish, logging and
-            two Zenoh hops included). Goal: p99 <= 1 ms.
+            two Zenoh hops included). Goal: p99 <= 1 ms. Measured twice in one run: with the
+            service's default control thread (sleeps between states) and busy-polling, pinned
+            to the last CPU (`control: {busy_poll: true, cpu: N}`).
 robots      8 robots on one service, 100 Hz each, their ticks spread over the period as
             independent machines' are: the same round trip per robot, and the service's own tick
             (one state's handling, from service/status). Goal: p99 tick <= 2 ms.
@@ -13,6 +15,7 @@ measurement (segment timeout raised in the service's config); every state still 
 full executor step and per-goal MCAP logging.
 """
 
+import os
 import tempfile
 import threading
 import time
@@ -41,14 +44,16 @@ def _resting_state(model: ArmModel, seq: int, t: float) -> m.RobotState:
                         ee_pose=m.PoseInFrame(m.now(), "world", pose), gripper_width=0.08, mode="active")
 
 
-def round_trips(robots: int, rate_hz: float, seconds: float, warmup_s: float = 2.0) -> dict:
-    """Per-state round trip (µs) of `robots` emulated drivers at `rate_hz` each."""
+def round_trips(robots: int, rate_hz: float, seconds: float, warmup_s: float = 2.0,
+                control: dict | None = None) -> dict:
+    """Per-state round trip (µs) of `robots` emulated drivers at `rate_hz` each; `control`: the
+    service config's control section."""
     ids = [f"bench{i}" for i in range(robots)]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), tmp / "store", "bench")
         config = {"robots": ids, "store": str(tmp / "store"), "log": {"dir": str(tmp / "logs")},
-                  "limits": {"max_segment_steps": 10**9, "state_timeout_s": 5.0}}
+                  "limits": {"max_segment_steps": 10**9, "state_timeout_s": 5.0}, "control": control or {}}
         (tmp / "service.yaml").write_text(yaml.safe_dump(config))
         endpoint = free_endpoint()
         with spawn("serve", "--config", str(tmp / "service.yaml"), "--listen", endpoint, log=tmp / "serve.log"), \
@@ -124,7 +129,13 @@ def _measure(session, client, ids, rate_hz, seconds, warmup_s) -> dict:
 
 
 def bench_round_trip(seconds: float = 60.0) -> dict:
-    return round_trips(1, 1000.0, seconds)
+    sleeping = round_trips(1, 1000.0, seconds)
+    cpu = max(os.sched_getaffinity(0))
+    polling = round_trips(1, 1000.0, seconds, control={"busy_poll": True, "cpu": cpu})
+    result = {f"sleep_{k}": v for k, v in sleeping.items() if k not in ("robots", "rate_hz", "seconds")}
+    result.update({f"busy_poll_cpu{cpu}_{k}": v for k, v in polling.items()
+                   if k not in ("robots", "rate_hz", "seconds")})
+    return {"rate_hz": 1000.0, "seconds": seconds, **result}
 
 
 def bench_robots(seconds: float = 30.0) -> dict:

@@ -102,6 +102,12 @@ def json_encoding(cls: type) -> zenoh.Encoding:
     return zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(cls))
 
 
+def schema_of(sample) -> str:
+    """The schema a sample's encoding names: `application/json;cascade.RobotState` -> `cascade.RobotState`."""
+    _, _, schema = str(sample.encoding).partition(";")
+    return schema or "unknown"
+
+
 def put(session_or_publisher, key_or_message, message=None) -> None:
     """`put(publisher, msg)` or `put(session, key, msg)`: encoded, validated, schema named."""
     if message is None:

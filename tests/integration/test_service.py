@@ -70,9 +70,11 @@ def test_invoke_runs_the_cascade_to_success_and_logs_every_topic(system, capsys)
         assert entry.schema_name == m.schema_name(schema) and entry.messages > 0
     assert topics[keys.goal_status(LIVE, goal.goal_id)].schema_name == "cascade.GoalStatus"
     assert [g.state for g in summary.goals if g.goal_id == goal.goal_id] == ["succeeded"]
-    # Every recorded message decodes as its schema says.
+    # Every recorded message decodes as its schema says; no state the driver sent is missing.
     for record in read_messages(log):
         m.decode(record.data, m.BY_SCHEMA[record.schema_name])
+    seqs = [m.decode(r.data, m.RobotState).seq for r in read_messages(log) if r.topic == keys.robot_key(LIVE, keys.STATE)]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
 
     report = rerun(log, system["store"])
     assert report.goal_id == goal.goal_id and report.steps > 100
@@ -154,6 +156,39 @@ def test_a_bad_configuration_names_the_key(tmp_path):
     out = subprocess.run([sys.executable, "-m", "tools.cli", "serve", "--config", str(tmp_path / "service.yaml"),
                           "--print-config"], capture_output=True, text=True)
     assert out.returncode == 2 and "max_sped" in out.stderr
+
+
+def test_the_control_section_is_validated_and_flags_override_it(tmp_path):
+    (tmp_path / "service.yaml").write_text("robots: [a]\ncontrol: {busy_poll: false}\n")
+    serve = [sys.executable, "-m", "tools.cli", "serve", "--config", str(tmp_path / "service.yaml")]
+    cpu = max(os.sched_getaffinity(0))
+    out = subprocess.run([*serve, "--busy-poll", "--cpu", str(cpu), "--print-config"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert yaml.safe_load(out.stdout)["control"] == {"busy_poll": True, "cpu": cpu}
+    for flags, message in ((["--cpu", str(cpu)], "needs control.busy_poll"),
+                           (["--busy-poll", "--cpu", "4096"], "not one of this machine's usable CPUs")):
+        out = subprocess.run([*serve, *flags, "--print-config"], capture_output=True, text=True)
+        assert out.returncode == 2 and "control.cpu" in out.stderr and message in out.stderr
+
+
+def test_a_busy_polling_service_runs_goals_and_logs_every_state(store, tmp_path):
+    """`control.busy_poll`, pinned: states from ring channels, polled while the goal runs, handled
+    in order between goals; the log still holds every state the driver sent."""
+    endpoint = free_endpoint()
+    with spawn("serve", "--robot", LIVE, "--store", str(store), "--log-dir", str(tmp_path / "logs"), "--log-per",
+               "run", "--busy-poll", "--cpu", str(max(os.sched_getaffinity(0))), "--listen", endpoint,
+               log=tmp_path / "serve.log"), \
+            spawn("driver", "--kind", "mock", "--robot", LIVE, "--lockstep", "--rate", "20", "--connect", endpoint,
+                  log=tmp_path / "driver.log"), \
+            Client(client_settings(endpoint)) as client:
+        wait_for(lambda: any(s.driver_mode == "active" for s in client.status()), 60, 0.1, "the driver")
+        goal = client.invoke("pick", LIVE)
+        assert client.wait(goal, 120).state == "succeeded"
+    [log] = (tmp_path / "logs").glob("*.mcap")
+    seqs = [m.decode(r.data, m.RobotState).seq for r in read_messages(log) if r.topic == keys.robot_key(LIVE, keys.STATE)]
+    assert len(seqs) > 100 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    report = rerun(log, store, goal.goal_id)
+    assert report.steps > 100 and report.matches, report.divergence
 
 
 def test_one_log_per_run_holds_every_goal(store, tmp_path):

@@ -1,9 +1,15 @@
-"""The service's inbox: newest state per robot, one handled at a time (service/inbox.py)."""
+"""The service's inboxes: newest state per robot, one handled at a time (service/inbox.py).
+The Poller's tests use real Zenoh sessions on loopback."""
 
+import os
 import threading
 import time
 
-from service.inbox import Inbox
+import pytest
+
+from robots.protocol.session import ZenohSettings, open_session
+from service.inbox import Inbox, Poller
+from tests.processes import free_endpoint
 
 
 def wait_until(predicate, timeout=5.0):
@@ -35,7 +41,8 @@ def test_while_busy_the_newest_state_per_robot_waits_in_arrival_order_and_the_re
         seen.append((robot, payload))
         active[0] -= 1
 
-    inbox = Inbox(handle)
+    replaced = []
+    inbox = Inbox(handle, on_drop=lambda robot, item: replaced.append((robot, item)))
     try:
         first = threading.Thread(target=inbox.put, args=("a", b"a1"))
         first.start()
@@ -48,6 +55,7 @@ def test_while_busy_the_newest_state_per_robot_waits_in_arrival_order_and_the_re
         wait_until(lambda: len(seen) == 3)
         assert seen == [("a", b"a1"), ("b", b"b2"), ("a", b"a3")]
         assert inbox.dropped == {"a": 1, "b": 1} and max(overlap) == 1
+        assert replaced == [("b", b"b1"), ("a", b"a2")]    # handed over to be logged
     finally:
         inbox.close()
 
@@ -67,3 +75,68 @@ def test_a_failing_state_does_not_stop_the_next(capsys):
         assert seen == [b"good"] and "bad state" in capsys.readouterr().err
     finally:
         inbox.close()
+
+
+@pytest.fixture
+def sessions():
+    endpoint = free_endpoint()
+    with open_session(ZenohSettings("router", listen=(endpoint,))) as service, \
+            open_session(ZenohSettings(connect=(endpoint,))) as driver:
+        yield service, driver
+
+
+def _publish(driver, key, payloads):
+    publisher = driver.declare_publisher(key)
+    time.sleep(0.3)                      # the subscription reaches the driver's session
+    for payload in payloads:
+        publisher.put(payload, encoding="application/json;cascade.RobotState")
+    return publisher
+
+
+def test_a_polling_inbox_acts_on_the_newest_state_and_hands_the_rest_over(sessions):
+    service, driver = sessions
+    started, release, seen, replaced = threading.Event(), threading.Event(), [], []
+
+    def handle(robot, item):
+        if item.payload == b"1":
+            started.set()
+            release.wait(5)              # the others arrive while the first is handled
+        seen.append((robot, item.payload, item.schema))
+
+    poller = Poller(handle, poll_while=lambda: True, on_drop=lambda robot, item: replaced.append(item.payload))
+    try:
+        poller.subscribe(service, "panda0", "cascade/v1/panda0/state")
+        _publish(driver, "cascade/v1/panda0/state", [b"1"])
+        assert started.wait(5)
+        for payload in (b"2", b"3", b"4"):
+            driver.put("cascade/v1/panda0/state", payload, encoding="application/json;cascade.RobotState")
+        time.sleep(0.2)
+        release.set()
+        wait_until(lambda: len(seen) == 2)
+        assert seen == [("panda0", b"1", "cascade.RobotState"), ("panda0", b"4", "cascade.RobotState")]
+        assert replaced == [b"2", b"3"] and poller.dropped["panda0"] == 2
+    finally:
+        poller.close()
+
+
+def test_between_goals_a_polling_inbox_handles_every_state_in_order(sessions):
+    service, driver = sessions
+    seen = []
+    poller = Poller(lambda robot, item: seen.append(item.payload), poll_while=lambda: False)
+    try:
+        poller.subscribe(service, "panda0", "cascade/v1/panda0/state")
+        _publish(driver, "cascade/v1/panda0/state", [str(n).encode() for n in range(20)])
+        wait_until(lambda: len(seen) == 20)
+        assert seen == [str(n).encode() for n in range(20)] and not poller.dropped
+    finally:
+        poller.close()
+
+
+def test_a_pinned_poller_runs_on_its_cpu():
+    cpu = max(os.sched_getaffinity(0))
+    poller = Poller(lambda robot, item: None, poll_while=lambda: False, cpu=cpu)
+    try:
+        wait_until(lambda: os.sched_getaffinity(poller._worker.native_id) == {cpu})
+        assert os.sched_getaffinity(0) != {cpu} or os.cpu_count() == 1   # this thread is not pinned
+    finally:
+        poller.close()

@@ -13,12 +13,15 @@ from tools.cli.lifecycle import stop_on_signals, tune_for_latency
 
 
 def add_arguments(p):
-    p.add_argument("--config", help="service YAML file (robots, store, log, limits, zenoh)")
+    p.add_argument("--config", help="service YAML file (robots, store, log, limits, zenoh, control)")
     p.add_argument("--robot", action="append", dest="robots", metavar="ID", help="robot id (repeatable)")
     p.add_argument("--store", help="skill store directory (default store)")
     p.add_argument("--log-dir", help="directory of the MCAP session logs (default logs)")
     p.add_argument("--log-per", choices=("goal", "run"), help="one log file per goal (default) or per run")
     p.add_argument("--max-speed", type=float, help="Cartesian speed cap in m/s (default 0.25)")
+    p.add_argument("--busy-poll", action="store_true", default=None,
+                   help="while a goal runs, poll for states instead of sleeping (one core at 100 %%)")
+    p.add_argument("--cpu", type=int, help="pin the control thread to this CPU (with --busy-poll)")
     p.add_argument("--print-config", action="store_true", help="print the effective configuration and exit")
     add_zenoh_arguments(p)
 
@@ -26,7 +29,7 @@ def add_arguments(p):
 def effective_config(args):
     values = load(args.config) if args.config else {}
     overrides = {"robots": args.robots, "store": args.store, "log.dir": args.log_dir, "log.per": args.log_per,
-                 "limits.max_speed": args.max_speed, "zenoh.config_file": args.zenoh_config,
+                 "limits.max_speed": args.max_speed, "control.busy_poll": args.busy_poll, "control.cpu": args.cpu, "zenoh.config_file": args.zenoh_config,
                  "zenoh.listen": args.listen or None, "zenoh.connect": args.connect or None}
     if args.zenoh_config and not args.listen:
         overrides["zenoh.listen"] = []     # the file's endpoints, not the default one
