@@ -5,7 +5,12 @@ every state the driver sent and every decision the executor took on one (executo
 naming the state's seq). Feeding the same states to a fresh executor must give the same
 commands bit for bit — the executor is a pure function of its observations — so the first
 step that differs points at the bug (or at a skill version that changed under the log).
+A log from another release of the executor may differ in the last bits of its arithmetic:
+`tolerance` (rad/s) accepts joint velocities that differ by at most that much; segment, phase
+and gripper must still be equal.
 """
+
+import math
 
 from dataclasses import dataclass
 
@@ -39,6 +44,8 @@ class RerunReport:
     version: int
     steps: int            # decisions compared
     divergence: Divergence | None
+    tolerance: float = 0.0
+    largest_difference: float = 0.0   # rad/s, over the joint velocities of the matching decisions
 
     @property
     def matches(self) -> bool:
@@ -70,12 +77,30 @@ def _decision(segment, phase, gripper, qdot) -> dict:
     return {"segment": segment, "phase": phase, "gripper": gripper, "qdot": list(qdot)}
 
 
-def rerun(path, store, goal_id: str | None = None) -> RerunReport:
+def check_tolerance(tolerance) -> float:
+    tolerance = float(tolerance)
+    if not (math.isfinite(tolerance) and tolerance >= 0):
+        raise InvalidArgument(f"--tolerance must be a finite number >= 0 (rad/s), got {tolerance}")
+    return tolerance
+
+
+def _same(logged: dict, now: dict, tolerance: float) -> tuple[bool, float]:
+    """Equal decisions (joint velocities within `tolerance`), and their largest qdot difference."""
+    if len(logged["qdot"]) != len(now["qdot"]):
+        return False, math.inf
+    difference = max((abs(a - b) for a, b in zip(logged["qdot"], now["qdot"])), default=0.0)
+    same = all(logged[k] == now[k] for k in ("segment", "phase", "gripper"))
+    return same and difference <= tolerance, difference
+
+
+def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> RerunReport:
+    tolerance = check_tolerance(tolerance)
     config, states, traces = _decisions(path, goal_id)
     cascade = Catalog(store).load(config.skill, config.version)
     executor = Executor(cascade, ArmModel(), msgspec.convert(config.executor, ExecutorConfig))
     if config.start_segment:
         executor.state = resumed_state(cascade, config.start_segment)
+    largest = 0.0
     for n, trace in enumerate(traces):
         logged = _decision(trace.segment, trace.phase, trace.gripper, trace.qdot)
         state = states.get((config.robot, trace.state_seq))
@@ -84,16 +109,21 @@ def rerun(path, store, goal_id: str | None = None) -> RerunReport:
                                Divergence(n, trace.t, trace.state_seq, logged, {"missing": "state not in the log"}))
         command = executor.step(observation(state))
         now = _decision(command.segment, command.phase, command.gripper, command.qdot.tolist())
-        if now != logged:
+        same, difference = _same(logged, now, tolerance)
+        if not same:
             return RerunReport(config.goal_id, config.skill, config.version, n + 1,
-                               Divergence(n, state.t, state.seq, logged, now))
-    return RerunReport(config.goal_id, config.skill, config.version, len(traces), None)
+                               Divergence(n, state.t, state.seq, logged, now), tolerance, largest)
+        largest = max(largest, difference)
+    return RerunReport(config.goal_id, config.skill, config.version, len(traces), None, tolerance, largest)
 
 
 def describe(report: RerunReport) -> str:
     head = f"goal {report.goal_id}: {report.skill} v{report.version}, {report.steps} decisions compared"
-    if report.matches:
+    if report.matches and report.tolerance == 0:
         return f"{head}: every command matches the log"
+    if report.matches:
+        return (f"{head}: every command matches the log within {report.tolerance:g} rad/s "
+                f"(largest difference {report.largest_difference:.3g} rad/s)")
     d = report.divergence
     lines = [f"{head}: first divergence at decision {d.step} (t = {d.t:.3f} s, state seq {d.state_seq})"]
     for name, decision in (("logged", d.logged), ("rerun", d.rerun)):

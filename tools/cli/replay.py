@@ -1,10 +1,11 @@
-"""cascade replay FILE --republish [--speed X | --as-fast-as-possible] | --rerun [--store DIR].
+"""cascade replay FILE --republish [--speed X | --as-fast-as-possible] | --rerun [--store DIR] [--tolerance R].
 
 --republish publishes the log's messages again under cascade/v1/replay/... (never under a
 robot's live keys). By default it connects to the service's endpoint (tcp/127.0.0.1:7447);
 the Zenoh flags choose another.
 --rerun feeds a goal's recorded states through the stored skill's executor, offline, and
-prints the first decision that differs from the logged one (exit 1), if any.
+prints the first decision that differs from the logged one (exit 1), if any; `--tolerance`
+accepts joint velocities within R rad/s (for logs of another release; default: bit for bit).
 """
 
 import time
@@ -38,6 +39,8 @@ def add_arguments(p):
     p.add_argument("--store", type=Path, default=Path("store"),
                    help="--rerun: the skill store the service ran from (default store)")
     p.add_argument("--goal", help="--rerun: which goal of a per-run log (default: the first)")
+    p.add_argument("--tolerance", type=float, default=0.0, metavar="RAD_S",
+                   help="--rerun: accept joint velocities that differ by at most this (default 0: exactly)")
     add_zenoh_arguments(p)
 
 
@@ -70,7 +73,7 @@ def _wait_for_peer(session, settings) -> None:
 
 
 def _rerun(args) -> int:
-    report = rerun(args.file, args.store, args.goal)
+    report = rerun(args.file, args.store, args.goal, args.tolerance)
     print(describe(report))
     return 0 if report.matches else 1
 

@@ -1,0 +1,75 @@
+"""`cascade replay --rerun` on a log written here: exact by default, `tolerance` for the last bits."""
+
+import msgspec
+import pytest
+
+from robots.kinematics import ArmModel
+from robots.protocol import keys
+from robots.protocol import messages as m
+from service.executor import Executor, ExecutorConfig
+from service.catalog import Catalog
+from service.recorder import Recorder
+from service.rerun import describe, rerun
+from service.robot import observation
+from skills import TrainConfig, learn, read_demo
+from skills.demo_io import example_demo_path
+from skills.errors import InvalidArgument
+
+ROBOT, GOAL = "panda0", "g1"
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    store = tmp_path_factory.mktemp("store")
+    learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), store, "pick")
+    return store
+
+
+def _log(path, store, nudge: float = 0.0, at: int = 5):
+    """A goal's config, 10 states at the rest posture and the executor's decisions on them,
+    decision `at` with its first joint velocity nudged by `nudge` rad/s."""
+    model, config = ArmModel(), ExecutorConfig()
+    executor = Executor(Catalog(store).load("pick", 0), model, config)
+    pos, quat = model.fk(model.q_rest)
+    with Recorder(path) as rec:
+        rec.write_message(keys.robot_key(ROBOT, keys.EXECUTOR_CONFIG), m.GoalConfig(
+            timestamp=m.now(), seq=0, robot=ROBOT, goal_id=GOAL, skill="pick", version=1,
+            executor=msgspec.to_builtins(config)), 0)
+        for n in range(10):
+            state = m.RobotState(timestamp=m.now(), seq=n, t=0.05 * n,
+                                 joints=m.JointStates([f"panda_joint{i + 1}" for i in range(7)],
+                                                      model.q_rest.tolist(), [0.0] * 7),
+                                 ee_pose=m.PoseInFrame(m.now(), "world", m.Pose(m.Vector3(*pos.tolist()),
+                                                                                 m.Quaternion(*quat.tolist()))),
+                                 gripper_width=0.08, mode="active")
+            command = executor.step(observation(state))
+            qdot = command.qdot.tolist()
+            qdot[0] += nudge if n == at else 0.0
+            rec.write_message(keys.robot_key(ROBOT, keys.STATE), state, n + 1)
+            rec.write_message(keys.robot_key(ROBOT, keys.EXECUTOR_TRACE), m.ExecutorTrace(
+                timestamp=m.now(), seq=n + 1, goal_id=GOAL, state_seq=n, t=state.t, segment=command.segment,
+                phase=command.phase, estimate=command.estimate.tolist(), ee_velocity=command.ee_velocity.tolist(),
+                qdot=qdot, gripper=command.gripper), n + 1)
+    return path
+
+
+def test_the_same_decisions_match_exactly(store, tmp_path):
+    report = rerun(_log(tmp_path / "a.mcap", store), store)
+    assert report.matches and report.steps == 10 and report.largest_difference == 0.0
+
+
+def test_a_difference_in_the_last_bits_diverges_unless_a_tolerance_accepts_it(store, tmp_path):
+    log = _log(tmp_path / "b.mcap", store, nudge=1e-13)
+    exact = rerun(log, store)
+    assert not exact.matches and exact.divergence.step == 5 and exact.divergence.state_seq == 5
+    tolerant = rerun(log, store, tolerance=1e-12)
+    assert tolerant.matches and tolerant.steps == 10
+    assert 5e-14 < tolerant.largest_difference <= 1e-12
+    assert "within 1e-12 rad/s" in describe(tolerant)
+    assert not rerun(_log(tmp_path / "c.mcap", store, nudge=1e-9), store, tolerance=1e-12).matches
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+def test_a_bad_tolerance_is_refused(store, tmp_path, bad):
+    with pytest.raises(InvalidArgument, match="tolerance"):
+        rerun(tmp_path / "missing.mcap", store, tolerance=bad)
