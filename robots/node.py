@@ -3,7 +3,8 @@
 Topics (keys from robots.protocol.keys, relative to cascade/v1/<robot>/):
     state               published every period while configured (RobotState)
     cmd/joint_velocity  newest command wins; applied while its ttl_s holds, measured from its
-                        arrival; then zero velocity: silence stops the arm
+                        arrival; then zero velocity: silence stops the arm. Its `gripper`, when
+                        set, is latched with it
     cmd/gripper         latched: the last command holds until the next
     driver/info         queryable -> DriverInfo
     driver/mode         queryable, payload ModeRequest -> DriverStatus (ok False: refused, unchanged)
@@ -26,9 +27,10 @@ Stepping (the driver's `description.stepping`):
               state_seq == n, write it (or zero when none came) and advance exactly one period.
               Time moves only while active: an inactive driver is paused and republishes its
               state every `lockstep_timeout`; so does an active one after a sim/reset, until a
-              command answers (the restored scene is the episode's first observation). Send
-              cmd/gripper before the cmd/joint_velocity of the same state: one session's samples
-              arrive in order, so the gripper is then latched.
+              command answers (the restored scene is the episode's first observation). A
+              gripper action that belongs to state n goes in the `gripper` of the command
+              answering n: a separate cmd/gripper may arrive after it (different keys are
+              delivered on different Zenoh threads).
     hardware  like realtime, but the robot moves by itself: no advance.
 
 Threads: Zenoh callbacks only decode, store and wake the loop; every driver call (transitions
@@ -147,6 +149,8 @@ class DriverNode:
             if self.driver.mode != ACTIVE:
                 return
             self._command = (cmd, arrival)
+            if cmd.gripper is not None:
+                self._gripper = cmd.gripper
             if cmd.state_seq == self._awaiting:
                 self._answer = cmd
                 self._wake.notify()

@@ -277,7 +277,7 @@ class RobotLoop:
                                                              command=command.gripper), records)
         self._publish(keys.CMD_JOINT_VELOCITY, m.JointVelocityCommand(
             timestamp=m.now(), seq=self._next_seq(), velocity=command.qdot.tolist(),
-            ttl_s=self.config.limits.command_ttl_s, state_seq=state.seq), records)
+            ttl_s=self.config.limits.command_ttl_s, state_seq=state.seq, gripper=command.gripper), records)
         trace = m.ExecutorTrace(
             timestamp=m.now(), seq=self._next_seq(), goal_id=goal.id, state_seq=state.seq, t=state.t,
             segment=command.segment, phase=command.phase, estimate=command.estimate.tolist(),

@@ -90,6 +90,10 @@ class JointVelocityCommand(_Message):
     velocity: _Joints
     ttl_s: Annotated[float, msgspec.Meta(gt=0, le=1)]
     state_seq: Annotated[int, msgspec.Meta(ge=-1)] = -1   # the state this answers (lockstep)
+    # Latched on arrival, as cmd/gripper is; None leaves the gripper as it is. Zenoh delivers
+    # samples of different keys on different threads (measured: 1 in 3 pairs reordered), so
+    # a cmd/gripper sent just before this command can arrive after it.
+    gripper: Annotated[float, msgspec.Meta(ge=-1, le=1)] | None = None
 
 
 class GripperCommand(_Message):

@@ -56,11 +56,11 @@ class Peer:
         return wait_for(lambda: len(self.messages(keys.STATE)) > n and self.messages(keys.STATE)[-1],
                         5, what="a new state message")
 
-    def command(self, velocity, ttl_s=0.3, state_seq=-1) -> None:
+    def command(self, velocity, ttl_s=0.3, state_seq=-1, gripper=None) -> None:
         self.seq += 1
         put(self.session, keys.robot_key(ROBOT, keys.CMD_JOINT_VELOCITY),
             m.JointVelocityCommand(timestamp=m.now(), seq=self.seq, velocity=[float(v) for v in velocity], ttl_s=ttl_s,
-                                   state_seq=state_seq))
+                                   state_seq=state_seq, gripper=gripper))
 
     def gripper(self, command: float) -> None:
         self.seq += 1
@@ -130,6 +130,18 @@ def test_sim_command_moves_the_arm_and_silence_after_its_ttl_stops_it(tmp_path):
         assert status.commands >= 1 and status.ok
         report = peer.query(keys.SIM_TASK, m.TaskReport)       # ground truth, for scoring only
         assert report.task == "ketchup" and report.success is False and "fixture frame" in report.detail
+
+
+def test_the_gripper_latches_from_cmd_gripper_or_with_a_velocity_command(tmp_path):
+    with mock("--rate", "100", tmp_path=tmp_path) as (_, peer):
+        open_width = peer.last_state().gripper_width
+        peer.gripper(1.0)                                      # alone, no velocity command
+        wait_for(lambda: peer.last_state().gripper_width < open_width - 0.02, 3, what="the fingers closing")
+        peer.command([0.0] * 7, ttl_s=0.3, gripper=-1.0)       # latched with a velocity command
+        wait_for(lambda: peer.last_state().gripper_width > open_width - 0.005, 3, what="the fingers opening")
+        peer.command([0.0] * 7, ttl_s=0.3)                     # no gripper: it stays as it is
+        time.sleep(0.1)
+        assert peer.last_state().gripper_width > open_width - 0.005
 
 
 def test_malformed_commands_fault_and_leave_the_previous_command_in_charge(tmp_path):
@@ -206,11 +218,10 @@ def lockstep_run(tmp_path, steps: int = 80) -> list:
             if k == steps:
                 done.set()
                 return
-            if k == 40:
-                peer.gripper(1.0)                              # before the velocity of the same state
             phase = 2 * np.pi * k / steps
+            # The gripper closes with the answer to state 40, latched with it.
             peer.command([0.4 * np.sin(phase), 0.3 * np.cos(phase), 0.0, -0.2, 0.0, 0.3, 0.0],
-                         ttl_s=0.5, state_seq=state.seq)
+                         ttl_s=0.5, state_seq=state.seq, gripper=1.0 if k == 40 else None)
 
         peer.on_state = reply
         assert peer.mode("activate").ok
