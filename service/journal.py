@@ -5,8 +5,9 @@ subscriber, the schema named by the sample's encoding), what the service publish
 out (`record`, `record_many`), plus the executor's decisions (ExecutorTrace), which are logged
 but never published. States are the exception to the subscriber: the robot loop, which sees
 every one, records them once it has answered them (service/robot.py), so that a state's
-~25 µs of logging is not spent on Zenoh's thread before the loop gets it. A per-goal file stays open for a short grace period after the goal ends, so
-that the final status and the last commands, which arrive through the subscriber, are in it.
+~25 µs of logging is not spent on Zenoh's thread before the loop gets it. A per-goal file
+stays open for a short grace period after the goal ends, so that the last messages of others
+in flight are in it.
 """
 
 import threading

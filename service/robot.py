@@ -1,10 +1,11 @@
 """One robot in the service: its goal, the executor on every state message, commands out.
 
 The inbox hands over states, Zenoh calls the invoke/cancel/list/status queryables and the
-liveliness callback from its own threads; one lock per robot serialises them, and none of them blocks. On each
-state during a goal the loop calls the same `Executor.step` as `cascade eval` and publishes
-the command (joint velocities with a time-to-live, answering that state's seq, and the gripper
-whenever it changes). The goal ends succeeded when the executor is done with the last subgoal,
+liveliness callback from its own threads; one lock per robot serialises them, and none of
+them blocks. On each state during a goal the loop calls the same `Executor.step` as
+`cascade eval` and publishes the command (joint velocities with a time-to-live, answering that
+state's seq and carrying the gripper action; the gripper also on cmd/gripper whenever it
+changes). The goal ends succeeded when the executor is done with the last subgoal,
 aborted when a segment overruns, the driver goes away or stops talking, canceled on request.
 
 The loop records every state itself (the journal's subscriber leaves states to it): once the
