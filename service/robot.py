@@ -116,10 +116,13 @@ class RobotLoop:
         """From the inbox (service/inbox.py, on whichever thread it hands states over): one
         state, start to end; then the state and everything published on it are recorded."""
         records = [(self._state_key, received.schema, received.payload, received.arrived_ns)]
-        try:
-            self._handle_state(received.payload, records)
-        finally:
-            self.journal.record_many(self.robot, records)
+        # Recorded under the lock: a goal invoked right after this step ended it must not get
+        # this step's records in its file.
+        with self._lock:
+            try:
+                self._handle_state(received.payload, records)
+            finally:
+                self.journal.record_many(self.robot, records)
 
     def record_dropped(self, received: Received) -> None:
         """A state the inbox dropped for a newer one: not acted on, but logged like the rest."""
@@ -132,15 +135,14 @@ class RobotLoop:
             self.rejected += 1
             self._log(3, f"rejected a state message: {e}", records)
             return
-        with self._lock:
-            self.driver_mode, self.last_state_wall = state.mode, time.monotonic()
-            if self.last_t is not None and state.t > self.last_t:
-                self.period = state.t - self.last_t
-            self.last_t = state.t
-            if self.goal is not None:
-                started = time.perf_counter()
-                self._step(self.goal, state, records)
-                self.ticks.append(time.perf_counter() - started)
+        self.driver_mode, self.last_state_wall = state.mode, time.monotonic()
+        if self.last_t is not None and state.t > self.last_t:
+            self.period = state.t - self.last_t
+        self.last_t = state.t
+        if self.goal is not None:
+            started = time.perf_counter()
+            self._step(self.goal, state, records)
+            self.ticks.append(time.perf_counter() - started)
 
     def on_driver_alive(self, sample) -> None:
         alive = sample.kind != sample.kind.DELETE
