@@ -53,10 +53,7 @@ class Journal:
 
     def record(self, robot: str, key: str, schema_name: str, payload: bytes, log_time_ns: int | None = None) -> None:
         """One message on `key`, as it went out or came in (log time: now unless given)."""
-        with self._lock:
-            recorder = self._recorder(robot)
-            if recorder is not None:
-                recorder.write(key, schema_name, payload, time.time_ns() if log_time_ns is None else log_time_ns)
+        self.record_many(robot, [(key, schema_name, payload, time.time_ns() if log_time_ns is None else log_time_ns)])
 
     def record_many(self, robot: str, records) -> None:
         """(key, schema_name, payload, log_time_ns) tuples, in order."""

@@ -11,7 +11,6 @@ and gripper must still be equal.
 """
 
 import math
-
 from dataclasses import dataclass
 
 import msgspec

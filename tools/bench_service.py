@@ -129,13 +129,12 @@ def _measure(session, client, ids, rate_hz, seconds, warmup_s) -> dict:
 
 
 def bench_round_trip(seconds: float = 60.0) -> dict:
-    sleeping = round_trips(1, 1000.0, seconds)
     cpu = max(os.sched_getaffinity(0))
-    polling = round_trips(1, 1000.0, seconds, control={"busy_poll": True, "cpu": cpu})
-    result = {f"sleep_{k}": v for k, v in sleeping.items() if k not in ("robots", "rate_hz", "seconds")}
-    result.update({f"busy_poll_cpu{cpu}_{k}": v for k, v in polling.items()
-                   if k not in ("robots", "rate_hz", "seconds")})
-    return {"rate_hz": 1000.0, "seconds": seconds, **result}
+    result = {"rate_hz": 1000.0, "seconds": seconds}
+    for mode, control in (("sleep", None), (f"busy_poll_cpu{cpu}", {"busy_poll": True, "cpu": cpu})):
+        measured = round_trips(1, 1000.0, seconds, control=control)
+        result.update({f"{mode}_{k}": v for k, v in measured.items() if k not in ("robots", "rate_hz", "seconds")})
+    return result
 
 
 def bench_robots(seconds: float = 30.0) -> dict:

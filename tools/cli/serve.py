@@ -29,7 +29,8 @@ def add_arguments(p):
 def effective_config(args):
     values = load(args.config) if args.config else {}
     overrides = {"robots": args.robots, "store": args.store, "log.dir": args.log_dir, "log.per": args.log_per,
-                 "limits.max_speed": args.max_speed, "control.busy_poll": args.busy_poll, "control.cpu": args.cpu, "zenoh.config_file": args.zenoh_config,
+                 "limits.max_speed": args.max_speed, "control.busy_poll": args.busy_poll,
+                 "control.cpu": args.cpu, "zenoh.config_file": args.zenoh_config,
                  "zenoh.listen": args.listen or None, "zenoh.connect": args.connect or None}
     if args.zenoh_config and not args.listen:
         overrides["zenoh.listen"] = []     # the file's endpoints, not the default one
