@@ -61,6 +61,7 @@ class Goal:
     phase: str = ""
     steps: list = None              # control steps spent per segment (the paper's 1000-action limit)
     last_status_t: float = -math.inf
+    answered: tuple | None = None   # (state, JointVelocityCommand): the last state stepped on and its answer
     gripper: float | None = None
     progress: float = 0.0
     reason: str = ""
@@ -263,7 +264,16 @@ class RobotLoop:
     # -- the goal -----------------------------------------------------------------------------
 
     def _step(self, goal: Goal, state: m.RobotState, records: list) -> None:
-        """`records` collects what to log once the step is over (see the module's docstring)."""
+        """`records` collects what to log once the step is over (see the module's docstring).
+
+        A lockstep driver held after a reset republishes its unchanged state under a new seq
+        until one is answered; stepping the executor again on the same observation would make
+        the run differ from `cascade eval`'s, so it gets the previous answer again."""
+        if goal.answered is not None and _same_observation(goal.answered[0], state):
+            again = msgspec.structs.replace(goal.answered[1], timestamp=m.now(), seq=self._next_seq(),
+                                            state_seq=state.seq)
+            self._publish(keys.CMD_JOINT_VELOCITY, again, records)
+            return
         try:
             command = goal.executor.step(observation(state))
         except (SkillError, KinematicsError) as e:
@@ -278,9 +288,11 @@ class RobotLoop:
             goal.gripper = command.gripper
             self._publish(keys.CMD_GRIPPER, m.GripperCommand(timestamp=m.now(), seq=self._next_seq(),
                                                              command=command.gripper), records)
-        self._publish(keys.CMD_JOINT_VELOCITY, m.JointVelocityCommand(
+        answer = m.JointVelocityCommand(
             timestamp=m.now(), seq=self._next_seq(), velocity=command.qdot.tolist(),
-            ttl_s=self.config.limits.command_ttl_s, state_seq=state.seq, gripper=command.gripper), records)
+            ttl_s=self.config.limits.command_ttl_s, state_seq=state.seq, gripper=command.gripper)
+        self._publish(keys.CMD_JOINT_VELOCITY, answer, records)
+        goal.answered = (state, answer)
         trace = m.ExecutorTrace(
             timestamp=m.now(), seq=self._next_seq(), goal_id=goal.id, state_seq=state.seq, t=state.t,
             segment=command.segment, phase=command.phase, estimate=command.estimate.tolist(),
@@ -341,6 +353,12 @@ class RobotLoop:
 
     def _next_seq(self) -> int:
         return next(self._seqs)
+
+
+def _same_observation(a: m.RobotState, b: m.RobotState) -> bool:
+    """The same robot time and the same measurements: one observation, published twice."""
+    return (a.t == b.t and a.joints == b.joints and a.ee_pose.pose == b.ee_pose.pose
+            and a.gripper_width == b.gripper_width)
 
 
 def _progress(executor: Executor) -> float:

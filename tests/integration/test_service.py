@@ -222,3 +222,44 @@ def test_a_router_joins_service_driver_and_client_that_never_meet(store, tmp_pat
             Client(client_settings(router)) as client:
         wait_for(lambda: any(s.driver_mode == "active" for s in client.status()), 60, 0.1, "service and driver")
         assert client.wait(client.invoke("pick", LIVE), 120).state == "succeeded"
+
+
+def test_a_republished_observation_gets_the_same_answer_without_a_second_step(store, tmp_path):
+    """A lockstep driver held after a reset republishes its unchanged state under a new seq:
+    the executor must step once on it, as `cascade eval` does, and the driver get its answer."""
+    from robots.kinematics import ArmModel
+    from robots.protocol.session import open_session
+    from tools.bench_service import _resting_state
+
+    endpoint, answers = free_endpoint(), {}
+    with spawn("serve", "--robot", LIVE, "--store", str(store), "--log-dir", str(tmp_path / "logs"),
+               "--listen", endpoint, log=tmp_path / "serve.log"), \
+            open_session(client_settings(endpoint)) as driver, Client(client_settings(endpoint)) as client:
+        token = driver.liveliness().declare_token(keys.robot_key(LIVE, keys.DRIVER_ALIVE))
+        commands = driver.declare_subscriber(keys.robot_key(LIVE, keys.CMD_JOINT_VELOCITY), lambda s: answers.update(
+            {(c := m.decode(s.payload.to_bytes(), m.JointVelocityCommand)).state_seq: c}))
+        state, model = driver.declare_publisher(keys.robot_key(LIVE, keys.STATE)), ArmModel()
+
+        def publish(seq, t):
+            state.put(m.encode(_resting_state(model, seq, t)), encoding="application/json;cascade.RobotState")
+
+        def ready():
+            publish(0, 0.0)
+            return any(s.driver_mode == "active" for s in client.status())
+
+        wait_for(ready, 60, 0.1, "the service to see the driver")
+        goal = client.invoke("pick", LIVE)
+        for seq, t in ((10, 1.0), (11, 1.0), (12, 1.05)):     # 11 republishes 10's observation
+            publish(seq, t)
+            wait_for(lambda: seq in answers, 10, 0.01, f"the answer to state {seq}")
+        assert answers[11].velocity == answers[10].velocity and answers[11].seq != answers[10].seq
+        client.cancel(goal.goal_id)
+        assert client.wait(goal, 10).state == "canceled"
+        token.undeclare()
+        commands.undeclare()
+    log = wait_for(lambda: next(iter((tmp_path / "logs").glob(f"*{goal.goal_id}.mcap")), None), 10, 0.1, "the log")
+    wait_for(lambda: info(log).complete, 10, 0.1, "the log to be closed")
+    traced = [m.decode(r.data, m.ExecutorTrace).state_seq for r in read_messages(log)
+              if r.topic == keys.robot_key(LIVE, keys.EXECUTOR_TRACE)]
+    assert traced == [10, 12]                                  # stepped once per observation
+    assert rerun(log, store, goal.goal_id).matches
