@@ -6,18 +6,21 @@ baselines, cascades and their verified artifacts (numpy/torch only: no robot, no
     cascade.segments[0].subgoal                   # (d,)
     cascade.segments[0].policy.velocity(X)        # (N, d) -> (N, d), m/s
     cascade.segments[0].policy.lyapunov(X)        # (N, d) -> (N,)
+    cascade_fidelity(cascade)[0].max_deviation_m  # how far policy 0's rollout strays from its demo (m)
 """
 
 from skills.cascade import Cascade, CascadeSegment
 from skills.config import TrainConfig, load_config
 from skills.demo import Demo
 from skills.demo_io import example_demo_path, read_demo, write_demo_hdf5
-from skills.errors import ArtifactCorrupt, ConfigError, DemoError, InvalidArgument, NotFound, SkillError
+from skills.errors import (ArtifactCorrupt, ConfigError, DemoError, FidelityError, InvalidArgument, NotFound,
+                           SkillError)
+from skills.fidelity import Fidelity, cascade_fidelity
 from skills.segment import Segment, segment
 from skills.waypoints import waypoints
 
 __all__ = [
-    "ArtifactCorrupt", "Cascade", "CascadeSegment", "ConfigError", "Demo", "DemoError", "InvalidArgument",
-    "NotFound", "Segment", "SkillError", "TrainConfig", "example_demo_path", "load_config", "read_demo",
-    "segment", "waypoints", "write_demo_hdf5",
+    "ArtifactCorrupt", "Cascade", "CascadeSegment", "ConfigError", "Demo", "DemoError", "Fidelity",
+    "FidelityError", "InvalidArgument", "NotFound", "Segment", "SkillError", "TrainConfig", "cascade_fidelity",
+    "example_demo_path", "load_config", "read_demo", "segment", "waypoints", "write_demo_hdf5",
 ]

@@ -8,11 +8,15 @@ import yaml
 from skills.errors import ConfigError
 
 METHODS = {
-    # name: (segmented, stable)
-    "ours": (True, True),
-    "bc-seg": (True, False),
-    "snds": (False, True),
-    "bc": (False, False),
+    # name: (segmented, stable, tube). The paper trains on the demonstration only; the tube of
+    # off-demo points (train._tube) is this project's addition. "-paper" names train without it,
+    # so the table can say what the Lyapunov projection and the tube each buy.
+    "ours": (True, True, True),
+    "bc-seg": (True, False, True),
+    "ours-paper": (True, True, False),
+    "bc-seg-paper": (True, False, False),
+    "snds": (False, True, True),
+    "bc": (False, False, True),
 }
 
 
@@ -31,6 +35,8 @@ class TrainConfig:
     hidden: int = 32             # units in the Lyapunov network and in the nominal MLP
     alpha: float = 1.0           # dV/dt <= -alpha V, per segment duration (normalised time)
     lyapunov_eps: float = 0.05   # eps |z|^2 <= V <= (1/2 + eps) |z|^2
+    demo_decrease_weight: float = 0.0  # the demo-consistency term on V (train._DemoDecrease); 0: off
+    demo_decrease_rate: float = 2.0    # ... asks the demo to decrease V this many times alpha's rate
     lr: float = 0.01             # Adam, cosine-decayed to lr_final
     lr_final: float = 1e-4
     grad_clip: float = 10.0      # per-policy gradient norm
@@ -43,6 +49,7 @@ class TrainConfig:
     min_length: float = 0.01     # floor of the normalising length scale (m)
     certificate_points: int = 10_000
     certificate_starts: int = 100
+    fidelity_tolerance: float = 0.02  # m: a segment whose rollout strays farther from the demo is flagged
 
     def __post_init__(self):
         _validate(self)
@@ -55,6 +62,11 @@ class TrainConfig:
     def stable(self) -> bool:
         return METHODS[self.method][1]
 
+    @property
+    def tube(self) -> int:
+        """Tube points per policy: tube_samples for a method that uses the tube, else 0."""
+        return self.tube_samples if METHODS[self.method][2] else 0
+
     def to_dict(self) -> dict:
         return asdict(self)
 
@@ -62,8 +74,8 @@ class TrainConfig:
 _POSITIVE_INT = ("epochs", "restarts", "select_snapshots", "horizon", "hidden", "min_hold",
                  "certificate_points", "certificate_starts")
 _POSITIVE = ("eta", "select_slack", "tube_radius", "tube_gain", "alpha", "lyapunov_eps", "lr", "lr_final",
-             "grad_clip", "switch_radius", "min_length")
-_NON_NEGATIVE = ("tube_lookback",)
+             "grad_clip", "switch_radius", "min_length", "fidelity_tolerance")
+_NON_NEGATIVE = ("tube_lookback", "demo_decrease_weight", "demo_decrease_rate")
 
 
 def _validate(c: TrainConfig) -> None:

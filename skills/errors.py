@@ -39,3 +39,10 @@ class ArtifactCorrupt(SkillError):
     """A stored skill failed verification: hash mismatch, truncation, unknown schema."""
 
     code = "ArtifactCorrupt"
+
+
+class FidelityError(SkillError):
+    """A trained policy strays from its demonstration beyond the fidelity tolerance, or never
+    reaches its subgoal, and publishing was asked to be strict (skills/fidelity.py)."""
+
+    code = "FidelityExceeded"

@@ -12,6 +12,7 @@ from skills.cascade import Cascade
 from skills.certificate import certify
 from skills.config import TrainConfig
 from skills.demo import Demo
+from skills.fidelity import Fidelity, fidelity
 from skills.policy import Policy
 from skills.segment import Segment, segment, summary
 from skills.store import publish
@@ -31,6 +32,7 @@ class Trained:
     certificates: list[dict]
     seconds: float
     summary: str
+    fidelity: list[Fidelity]      # per policy, its rollout against its piece of demo (skills/fidelity.py)
 
 
 def structure_for(cfg: TrainConfig, dim: int) -> snds.Structure:
@@ -56,8 +58,11 @@ def train(demo: Demo, cfg: TrainConfig, progress=None) -> Trained:
                        t.goal, t.length, t.duration) for k, t in enumerate(sets)]
     certificates = [certify(p, part, cfg.certificate_points, cfg.certificate_starts, cfg.seed + k, demo.dt)
                     for k, (p, part) in enumerate(zip(policies, parts))]
+    starts = [s.start for s in segments] if cfg.segmented else [0]
+    fidelities = [fidelity(p, part, demo.dt, cfg.switch_radius, start * demo.dt)
+                  for p, part, start in zip(policies, parts, starts)]
     return Trained(cfg, demo, segments, policies, result, [t.waypoints for t in sets], certificates,
-                   trained_seconds, summary(demo, segments))
+                   trained_seconds, summary(demo, segments), fidelity=fidelities)
 
 
 def manifest_of(t: Trained, name: str, version: int, demo_file: Path | None, demo_index: int) -> dict:
@@ -82,7 +87,8 @@ def manifest_of(t: Trained, name: str, version: int, demo_file: Path | None, dem
                          "selection": {"restart": int(t.fit.restart[k]), "epoch": int(t.fit.epoch[k]),
                                        "tracking_error_m": float(t.fit.tracking[k]),
                                        "last_epoch_tracking_error_m": float(t.fit.candidates[-1, :, k].min())},
-                         "certificate": t.certificates[k]})
+                         "certificate": t.certificates[k],
+                         "fidelity": dict(t.fidelity[k].to_dict(), tolerance_m=cfg.fidelity_tolerance)})
     s = structure_for(cfg, t.demo.dim)
     return {
         "name": name, "version": version, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

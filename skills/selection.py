@@ -26,7 +26,7 @@ distance, so any policy that arrives beats every policy that does not.
 
 import numpy as np
 
-from skills import snds
+from skills import polyline, snds
 
 ROLLOUT_DURATIONS = 3.0
 NEAR = 0.03            # m: the overshoot counts within this distance of the subgoal
@@ -52,7 +52,7 @@ def tracking_errors(params: dict, structure: snds.Structure, sets: list, radius:
             break
     path = np.stack(path, axis=1)                                       # (K, S, d); frozen points repeat
     demo = np.stack([t.demo for t in sets])                             # (K, M, d)
-    away = _to_polyline(path, demo).max(-1)
+    away = polyline.distance(path, demo).max(-1)
     missed = np.linalg.norm(demo[:, :, None] - path[:, None], axis=-1).min(-1).max(-1)
     last = demo[:, -2]                                                  # on the demo's final span
     arrival = -last / np.maximum(np.linalg.norm(last, axis=-1, keepdims=True), 1e-30)
@@ -64,11 +64,3 @@ def tracking_errors(params: dict, structure: snds.Structure, sets: list, radius:
     final = np.linalg.norm(path[:, -1], axis=-1) * length
     return np.where(arrived, score, NOT_REACHED + final)
 
-
-def _to_polyline(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
-    """(K, S) distance of each point (K, S, d) to the polyline through vertices (K, M, d)."""
-    a, b = vertices[:, None, :-1], vertices[:, None, 1:]                # (K, 1, M-1, d)
-    ab = b - a
-    ap = points[:, :, None] - a                                         # (K, S, M-1, d)
-    t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-30), 0.0, 1.0)
-    return np.linalg.norm(ap - t[..., None] * ab, axis=-1).min(-1)

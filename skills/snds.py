@@ -110,9 +110,18 @@ def forward(P: dict, C: dict, s: Structure, z: np.ndarray, keep: bool = False):
     return pi, tape
 
 
-def lyapunov(P: dict, C: dict, s: Structure, z: np.ndarray):
-    """V(z) and grad V(z) for z of shape (K, N, d)."""
-    return _lyapunov(P, C, s, z, {})
+def lyapunov(P: dict, C: dict, s: Structure, z: np.ndarray, keep: bool = False):
+    """V(z) and grad V(z) for z of shape (K, N, d); with keep=True also the tape for
+    lyapunov_backward()."""
+    tape = dict(z=z)
+    V, gV = _lyapunov(P, C, s, z, tape)
+    return (V, gV, tape) if keep else (V, gV)
+
+
+def lyapunov_backward(P: dict, C: dict, s: Structure, tape: dict, g_V, g_gV, G: dict, GC: dict):
+    """Reverse pass of lyapunov(): gradients of a loss on V (K, N) and grad V (K, N, d) into G
+    and GC, as backward() does; returns dL/dz."""
+    return _lyapunov_backward(P, C, s, tape, g_V, g_gV, G, GC)
 
 
 def _lyapunov(P, C, s, z, tape):

@@ -77,7 +77,7 @@ def training_set(positions: np.ndarray, dt: float, cfg: TrainConfig) -> Training
     xr = _polyline(t_v, p_v, np.minimum(steps, 1.0) * duration)
     v = _slope(t_v, p_v, s * duration) * duration / length
     z, zr = (x - goal) / length, (xr - goal) / length
-    if cfg.tube_samples:
+    if cfg.tube:
         zt, vt = _tube(z, v, cfg.tube_radius / length, cfg)
         z, v = np.concatenate([z, zt]), np.concatenate([v, vt])
         zr = np.concatenate([zr, np.zeros((len(zt),) + zr.shape[1:])])
@@ -97,7 +97,7 @@ def _tube(z: np.ndarray, v: np.ndarray, radius: float, cfg: TrainConfig):
     rejoins it there, then arrives as the demo does. The velocity term of the loss sees these
     points; the rollout term does not (their rollouts have no demo to follow)."""
     rng = np.random.default_rng([cfg.seed, 0x7b])
-    n, d = cfg.tube_samples, z.shape[1]
+    n, d = cfg.tube, z.shape[1]
     direction = rng.normal(size=(n, d))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
     points = z[rng.integers(0, len(z), n)] + direction * radius * rng.uniform(0, 1, (n, 1)) ** (1 / d)
@@ -211,6 +211,8 @@ class _Trainer:
         self.curve: list[np.ndarray] = []
         self.k = len(sets)
         self.owner = np.concatenate([np.repeat(np.arange(self.k), int(np.prod(s[1:]))) for s in shapes.values()])
+        stable_demo = structure.stable and cfg.demo_decrease_weight > 0
+        self.decrease = _DemoDecrease(self.z0, self.v, self.on_demo, structure, cfg) if stable_demo else None
 
     def run(self, first: int, last: int, progress=None) -> None:
         cfg, structure = self.cfg, self.structure
@@ -242,6 +244,8 @@ class _Trainer:
                 g_z = g_z + snds.backward(P, C, structure, tapes[step], g_pi, G, GC)
                 if step > 0:
                     g_z = g_z + 2.0 * wr * weight_h[step - 1] * err[step - 1]
+            if self.decrease is not None:
+                self.decrease(P, C, G, GC)
             snds.backward_constants(P, C, structure, GC, G)
             logged = epoch % every == 0 or epoch == cfg.epochs
             if logged or epoch == last:
@@ -259,6 +263,29 @@ class _Trainer:
             scale = np.minimum(1.0, cfg.grad_clip / np.maximum(norms, 1e-12))
             _adam(self.params.flat, self.grads.flat * scale[self.owner], self.m.flat, self.s.flat, epoch,
                   _lr(cfg, epoch))
+
+
+class _DemoDecrease:
+    """The demo-consistency term: weight * mean_j relu(grad V(z_j) . v_j + rate alpha V(z_j))^2
+    / |grad V(z_j)|^2 over the demo's samples, the squared length of the correction the
+    projection would make to the demo's own velocity (|grad V|^2 held constant in the gradient).
+
+    Why: the velocity term reaches V only through the projection, so where the demo runs
+    against V's slope the cheapest fit bends the flow, not V. This term shapes V itself so that
+    the demo is a V-decreasing path (at `rate` times the guaranteed rate, so the projection stays
+    off along it), and the nominal flow is free to follow the demo there. It moves no guarantee:
+    V stays positive definite and the projection still enforces dV/dt <= -alpha V everywhere."""
+
+    def __init__(self, z, v, on_demo: int, structure: snds.Structure, cfg: TrainConfig):
+        self.z, self.v, self.structure = z[:, :on_demo], v[:, :on_demo], structure
+        self.scale = 2.0 * cfg.demo_decrease_weight / on_demo
+        self.rate = cfg.demo_decrease_rate * structure.alpha
+
+    def __call__(self, P, C, G, GC) -> None:
+        V, gV, tape = snds.lyapunov(P, C, self.structure, self.z, keep=True)
+        r = np.maximum((gV * self.v).sum(-1) + self.rate * V, 0.0)
+        g_q = self.scale * r / np.maximum((gV * gV).sum(-1), snds.TINY)
+        snds.lyapunov_backward(P, C, self.structure, tape, self.rate * g_q, g_q[..., None] * self.v, G, GC)
 
 
 def _lr(cfg: TrainConfig, epoch: int) -> float:

@@ -1,29 +1,35 @@
 """The evaluation's table, in the layout of the paper's Table 1, and its rollout plots.
 
 One block per condition; a row per method; per task the success rate of each subgoal and of
-the whole task, as mean ± std over training seeds (each seed's rate over its episodes), and
-the average of the task totals over the tasks.
+the whole task, as mean ± std over (training seed, demo seed) pairs (each pair's rate over its
+episodes), and the average of the task totals over the tasks. With more than one demo seed, a
+second table gives the task success of every scene (task, demo seed), so failing scenes show.
 """
 
 from pathlib import Path
 
 import numpy as np
 
+from tools.conditions import CONDITIONS
 from tools.plots import plot_paths
 
 
-def _rate(episodes, seed, pick) -> float:
-    mine = [pick(e) for e in episodes if e.seed == seed]
+def _rate(episodes, pair, pick) -> float:
+    mine = [pick(e) for e in episodes if (e.seed, e.demo_seed) == pair]
     return float(np.mean(mine)) if mine else float("nan")
 
 
-def _cell(episodes, seeds, pick) -> tuple[float, float]:
-    rates = [_rate(episodes, s, pick) for s in seeds]
+def _cell(episodes, pairs, pick) -> tuple[float, float]:
+    rates = [_rate(episodes, pair, pick) for pair in pairs]
     return 100 * float(np.mean(rates)), 100 * float(np.std(rates))
 
 
+def _task_success(e) -> bool:
+    return e.task_success
+
+
 def table(episodes: list, cfg) -> str:
-    seeds = sorted({e.seed for e in episodes})
+    pairs = sorted({(e.seed, e.demo_seed) for e in episodes})
     lines = []
     for condition in cfg.conditions:
         header = ["method"]
@@ -37,31 +43,80 @@ def table(episodes: list, cfg) -> str:
             for task in cfg.tasks:
                 mine = [e for e in episodes if (e.task, e.method, e.condition) == (task, method, condition)]
                 for i in range(_subgoals(episodes, task)):
-                    row.append("{:.0f} ± {:.0f}".format(*_cell(mine, seeds, lambda e, i=i: e.subgoal_success[i])))
-                mean, std = _cell(mine, seeds, lambda e: e.task_success)
+                    row.append("{:.0f} ± {:.0f}".format(*_cell(mine, pairs, lambda e, i=i: e.subgoal_success[i])))
+                mean, std = _cell(mine, pairs, _task_success)
                 totals.append(mean)
                 row.append(f"**{mean:.0f} ± {std:.0f}**")
             row.append(f"{np.mean(totals):.0f}")
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
-    lines.append(f"Success in %, mean ± std over {len(seeds)} training seeds of the rate over "
-                 f"{cfg.episodes} episodes (deterministic: 1 episode, since noise-free episodes are identical); "
-                 "max 1000 control steps per subgoal; a timed-out subgoal resets the scene to the demo's "
-                 "state there, and the task then counts as failed.")
+    lines.append(_footnote(cfg, pairs))
+    demo_seeds = sorted({e.demo_seed for e in episodes})
+    if len(demo_seeds) > 1:
+        lines += ["", *_by_scene(episodes, cfg, demo_seeds)]
     return "\n".join(lines)
+
+
+def _footnote(cfg, pairs) -> str:
+    seeds = sorted({s for s, _ in pairs})
+    demo_seeds = sorted({d for _, d in pairs})
+    single = [c for c in cfg.conditions if not CONDITIONS[c].random]
+    one_episode = f" ({', '.join(single)}: 1, since its episodes are identical)" if single else ""
+    return (f"Success in %, mean ± std (population) over {_count(len(pairs), '(training seed, demo seed) pair')} "
+            f"({_count(len(seeds), 'training seed')} x {_count(len(demo_seeds), 'demo seed')}: "
+            f"{_seed_list(demo_seeds)}) of each pair's success rate over its episodes, {cfg.episodes} per "
+            f"pair and condition{one_episode}; avg total: the mean of the task totals; max 1000 control "
+            "steps per subgoal; a timed-out subgoal resets the scene to the demo's state there, and the "
+            "task then counts as failed.")
+
+
+def _by_scene(episodes, cfg, demo_seeds) -> list[str]:
+    """Task success per scene: a row per (task, method, condition), a column per demo seed."""
+    lines = ["### task success by demo seed", "",
+             "| task | method | condition | " + " | ".join(f"d{d}" for d in demo_seeds) + " |",
+             "|" + "---|" * (3 + len(demo_seeds))]
+    for task in cfg.tasks:
+        for method in cfg.methods:
+            for condition in cfg.conditions:
+                row = [task, method, condition]
+                for d in demo_seeds:
+                    mine = [e for e in episodes if (e.task, e.method, e.condition, e.demo_seed)
+                            == (task, method, condition, d)]
+                    pairs = sorted({(e.seed, d) for e in mine})
+                    row.append(f"{_cell(mine, pairs, _task_success)[0]:.0f}" if mine else "-")
+                lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "Task success in % of each scene (task, demo seed dN), mean over its training seeds of "
+              "the rate over their episodes; the table above averages these scenes."]
+    return lines
+
+
+def _seed_list(seeds: list[int]) -> str:
+    """Sorted seeds with their runs collapsed: [0, 1, 2, 5] -> '0-2, 5'."""
+    runs = []
+    for s in seeds:
+        if runs and s == runs[-1][1] + 1:
+            runs[-1][1] = s
+        else:
+            runs.append([s, s])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+
+
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}" + ("" if n == 1 else "s")
 
 
 def _subgoals(episodes, task) -> int:
     return max(len(e.subgoal_success) for e in episodes if e.task == task)
 
 
-def plot_episodes(episodes: list, demos: dict, subgoals: dict, out: Path) -> list[Path]:
-    """Per task, method and condition: the demo vs the seed-0 episodes' end-effector paths."""
+def plot_episodes(episodes: list, demos: dict, subgoals: dict, out: Path, demo_seed: int = 0) -> list[Path]:
+    """Per task, method and condition: the demo of scene (task, `demo_seed`) vs the end-effector
+    paths of its training-seed-0 episodes; one plot each, however many scenes were evaluated."""
     files = []
     for (task, method, condition) in sorted({(e.task, e.method, e.condition) for e in episodes}):
         paths = [np.array(e.path) for e in episodes
-                 if (e.task, e.method, e.condition, e.seed) == (task, method, condition, 0)]
-        title = f"{task}: {method}, {condition} ({len(paths)} episodes, seed 0)"
-        files.append(plot_paths(demos[task], paths, subgoals[task], title,
+                 if (e.task, e.method, e.condition, e.seed, e.demo_seed) == (task, method, condition, 0, demo_seed)]
+        title = f"{task}: {method}, {condition} ({len(paths)} episodes, seed 0, demo seed {demo_seed})"
+        files.append(plot_paths(demos[task, demo_seed], paths, subgoals[task, demo_seed], title,
                                 out / "plots" / f"{task}_{method}_{condition}.png"))
     return files

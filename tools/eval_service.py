@@ -1,8 +1,9 @@
 """`cascade eval --through-service`: the deterministic condition again, through the real service.
 
-Per (task, method, seed) unit, exactly what `cascade eval` does in-process, but across
+Per (task, method, seed, demo seed) unit, exactly what `cascade eval` does in-process, but across
 processes: the same training (same demo, same seed: the same weights), a fresh `cascade sim
---lockstep` (a fresh world, as each in-process unit has), `cascade serve`, and the episode loop
+--lockstep --seed DEMO_SEED` (a fresh world in the same scene, recording the same demo, as each
+in-process unit does), `cascade serve`, and the episode loop
 driven over Zenoh:
   sim/reset to the demo's start, invoke; when the service aborts a segment after 1000 control
   steps, sim/reset to the demo's state after that subgoal and invoke again from the next
@@ -24,7 +25,7 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, put
 from service.client import Client
-from tools.evaluate import MAX_STEPS, SETTLE_S, EvalConfig, Episode, evaluate_unit, units_of
+from tools.evaluate import MAX_STEPS, SETTLE_S, EvalConfig, Episode, evaluate_unit, skill_name, units_of
 from tools.processes import free_endpoint, spawn, wait_for
 
 ROBOT = "eval0"
@@ -94,10 +95,10 @@ def run_episode(client: Client, sim: SimHandle, skill: str, segments: int) -> tu
 def evaluate_unit_through_service(cfg: EvalConfig, unit: tuple, out: Path) -> list[Episode]:
     """One unit's deterministic episode through serve + sim; the cascade is trained in-process
     by `evaluate_unit` itself, so both paths run the very same weights."""
-    t_i, m_i, seed = unit
+    t_i, m_i, seed, demo_seed = unit
     task, method = cfg.tasks[t_i], cfg.methods[m_i]
     store = out / "store"
-    skill = f"{task}-{method}-s{seed}"
+    skill = skill_name(task, method, seed, demo_seed)
     endpoint = free_endpoint()
     # A loaded machine may starve the sim for a moment; in lockstep that only costs time, so the
     # service's silence watchdog is relaxed to the driver's own lockstep timeout.
@@ -106,7 +107,7 @@ def evaluate_unit_through_service(cfg: EvalConfig, unit: tuple, out: Path) -> li
                                       "limits": {"state_timeout_s": LOCKSTEP_TIMEOUT_S,
                                                  "max_segment_steps": MAX_STEPS}}))
     serve = ("serve", "--config", str(config), "--listen", endpoint)
-    sim = ("sim", "--robot", ROBOT, "--task", task, "--seed", str(cfg.demo_seed), "--lockstep",
+    sim = ("sim", "--robot", ROBOT, "--task", task, "--seed", str(demo_seed), "--lockstep",
            "--rate", str(RATE_HZ), "--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S), "--connect", endpoint)
     logs = out / "processes"
     logs.mkdir(parents=True, exist_ok=True)
@@ -120,8 +121,8 @@ def evaluate_unit_through_service(cfg: EvalConfig, unit: tuple, out: Path) -> li
             episodes = []
             for e in range(1):   # deterministic: one episode stands for all (see episodes_of)
                 success, steps, resets, task_ok = run_episode(client, handle, skill, segments)
-                episodes.append(Episode(task, method, CONDITION, seed, e, success, steps, [False] * segments, resets,
-                                        task_ok, []))
+                episodes.append(Episode(task, method, CONDITION, seed, demo_seed, e, success, steps,
+                                        [False] * segments, resets, task_ok, []))
             return episodes
         finally:
             handle.close()
@@ -141,7 +142,8 @@ def compare(cfg: EvalConfig, out: Path) -> dict:
             same = all(getattr(a, f) == getattr(b, f) for f in fields)
             rows.append({"in_process": {f: getattr(a, f) for f in fields},
                          "through_service": {f: getattr(b, f) for f in fields},
-                         "task": a.task, "method": a.method, "seed": a.seed, "same": same})
+                         "task": a.task, "method": a.method, "seed": a.seed, "demo_seed": a.demo_seed,
+                         "same": same})
             if not same:
                 differ.append(rows[-1])
     report = {"config": asdict(cfg), "episodes": rows, "different": len(differ)}

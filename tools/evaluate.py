@@ -9,6 +9,11 @@ demo's state at that subgoal and the episode goes on with the next segment. The 
 counts only when every subgoal succeeded with no reset and the task predicate (physics state,
 after the arm has held still for a second) holds at the end.
 
+A demo seed picks the scene (the objects' placement) and the expert's demonstration in it;
+`EvalConfig.demo_seeds` evaluates several scenes, each trained on its own demo, and the table
+averages over (training seed, demo seed) pairs. Demo seed 0 alone (the default) is the paper's
+table, drawn exactly as before demo seeds existed.
+
 A subgoal whose arm has stalled (see Stall) is scored as the timeout it is bound to become,
 without running out the rest of its MAX_STEPS: this is what keeps the unsegmented baselines,
 which time out on nearly every subgoal, from costing most of the evaluation's wall time.
@@ -29,7 +34,7 @@ from robots.pybullet_panda.config import SimConfig
 from service.estimator import EstimatorConfig
 from service.executor import DONE, MOVING, Executor, ExecutorConfig, Observation, resumed_state
 from skills import TrainConfig, learn
-from tools.conditions import CONDITIONS, Disturbance
+from tools.conditions import CONDITIONS, Disturbance, place_start
 from tools.eval_report import plot_episodes, table
 
 MAX_STEPS = 1000
@@ -74,7 +79,7 @@ class EvalConfig:
     episodes: int = 10
     epochs: int = 10_000
     eta: float = 0.01
-    demo_seed: int = 0
+    demo_seeds: tuple = (0,)    # scenes: object placement and the expert's demo in it
     stop_stalled: bool = True   # score a stalled subgoal as its timeout without running it out
 
 
@@ -84,6 +89,7 @@ class Episode:
     method: str
     condition: str
     seed: int
+    demo_seed: int
     episode: int
     subgoal_success: list
     subgoal_steps: list
@@ -93,19 +99,38 @@ class Episode:
     path: list
 
 
-def record(world, task: str, seed: int, out: Path | None):
-    """The task's demo, recorded in `world` (and saved under `out`/demos unless out is None);
-    `.states` are its saved physics states at the start and after each gripper action, valid
-    until the world's next reset."""
+def record(world, task: str, seed: int, path: Path | None):
+    """The task's demo with demo seed `seed`, recorded in `world` (and saved to `path` unless it is
+    None); `.states` are its saved physics states at the start and after each gripper action,
+    valid until the world's next reset."""
     from robots.pybullet_panda.expert import record_demo   # pybullet prints a banner on import: not
                                                            # at every `cascade` start, only here
     result = record_demo(task, seed, world)
     if not result.success:
         raise RuntimeError(f"the scripted expert failed on {task} (seed {seed}); cannot evaluate it")
-    if out is not None:
-        (out / "demos").mkdir(parents=True, exist_ok=True)
-        result.save(out / "demos" / f"{task}.hdf5")
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        result.save(path)
     return result
+
+
+def demo_path(cfg: EvalConfig, out: Path, task: str, demo_seed: int) -> Path:
+    """`<task>.hdf5` when one demo seed is evaluated (the default), else one file per scene."""
+    name = f"{task}.hdf5" if len(cfg.demo_seeds) == 1 else f"{task}_demo-seed{demo_seed}.hdf5"
+    return out / "demos" / name
+
+
+def skill_name(task: str, method: str, seed: int, demo_seed: int = 0) -> str:
+    """The stored skill of a unit: one per scene, since each is trained on its own demo; demo
+    seed 0 keeps the name it had before demo seeds existed."""
+    return f"{task}-{method}-s{seed}" + (f"-d{demo_seed}" if demo_seed else "")
+
+
+def episode_seed(unit: tuple[int, int, int, int], c_i: int, e: int) -> list[int]:
+    """The seed of episode `e`'s generator under condition `c_i` of `unit`. The demo seed enters
+    only when it is not 0, so the default evaluation draws exactly what it drew before."""
+    t_i, m_i, seed, demo_seed = unit
+    return [t_i, m_i, seed, c_i, e] + ([demo_seed] if demo_seed else [])
 
 
 def observation(state: dict, measured: np.ndarray) -> Observation:
@@ -113,10 +138,12 @@ def observation(state: dict, measured: np.ndarray) -> Observation:
 
 
 def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg, stop_stalled=True) -> tuple:
-    """One episode from the demo's initial state: per-subgoal success, steps and stalls, the
-    resets, the task's success, the path."""
+    """One episode from the demo's initial state (or, for a condition with a start box, from a
+    start drawn around it): per-subgoal success, steps and stalls, the resets, the task's
+    success, the path."""
     world.restore_state(expert.states[0])
     cond = CONDITIONS[condition]
+    place_start(world, cond, rng)
     cfg = replace(executor_cfg, estimator=EstimatorConfig.for_sensor(cond.noise))
     executor = Executor(cascade, model, cfg)
     disturbance = Disturbance(cond, rng, world.config.control_rate)
@@ -155,15 +182,14 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
 
 
 def episodes_of(cfg: EvalConfig, condition: str) -> int:
-    """A condition without noise or shoves replays the same episode bit for bit (restored
-    physics state, fresh executor, no random draws), so one episode per seed stands for all."""
-    c = CONDITIONS[condition]
-    return cfg.episodes if c.noise > 0 or c.shoves else 1
+    """A condition that draws nothing (no noise, shoves or start box) replays the same episode
+    bit for bit (restored physics state, fresh executor), so one episode per unit stands for all."""
+    return cfg.episodes if CONDITIONS[condition].random else 1
 
 
-def train_cascade(task: str, demo, method: str, seed: int, cfg: EvalConfig, store: Path):
+def train_cascade(task: str, demo, method: str, seed: int, cfg: EvalConfig, store: Path, demo_seed: int = 0):
     trained = learn.train(demo, TrainConfig(method=method, epochs=cfg.epochs, eta=cfg.eta, seed=seed))
-    return learn.save(trained, store, f"{task}-{method}-s{seed}")
+    return learn.save(trained, store, skill_name(task, method, seed, demo_seed))
 
 
 # Slowest first, so that the pool's last units are short ones: unsegmented baselines time out on
@@ -171,42 +197,46 @@ def train_cascade(task: str, demo, method: str, seed: int, cfg: EvalConfig, stor
 _COST_ORDER = {"bc": 0, "snds": 0, "bc-seg": 1, "ours": 2}
 
 
-def units_of(cfg: EvalConfig) -> list[tuple[int, int, int]]:
-    """(task, method, seed) indices, the unit of work: 60 of them for the full table, so two
-    workers stay busy to the end (a task per unit left one worker idle for a third of the run).
-    Results do not depend on this order (see evaluate_unit)."""
-    units = [(t, m, s) for t in range(len(cfg.tasks)) for m in range(len(cfg.methods)) for s in range(cfg.seeds)]
+def units_of(cfg: EvalConfig) -> list[tuple[int, int, int, int]]:
+    """(task index, method index, training seed, demo seed), the unit of work: 60 of them for the
+    full table at one demo seed, so two workers stay busy to the end (a task per unit left one
+    worker idle for a third of the run). Results do not depend on this order (see evaluate_unit)."""
+    units = [(t, m, s, d) for t in range(len(cfg.tasks)) for m in range(len(cfg.methods))
+             for s in range(cfg.seeds) for d in cfg.demo_seeds]
     return sorted(units, key=lambda u: (_COST_ORDER.get(cfg.methods[u[1]], 1), u))
 
 
-def evaluate_unit(cfg: EvalConfig, unit: tuple[int, int, int], out: Path) -> tuple:
-    """Train one method with one seed on one task and run all its episodes, in a fresh world.
+def evaluate_unit(cfg: EvalConfig, unit: tuple[int, int, int, int], out: Path) -> tuple:
+    """Train one method with one seed on one task's demo in one scene and run all its episodes,
+    in a fresh world.
 
     A unit never shares its world: Bullet's restoreState does not bring back everything a world
     has been through (contact caches), so an episode's outcome could depend on which units ran
     before it in the same process, i.e. on the pool's scheduling. Recording the demo again
     (deterministic for a seed) costs about a second a unit."""
-    t_i, m_i, seed = unit
+    t_i, m_i, seed, demo_seed = unit
     task, method = cfg.tasks[t_i], cfg.methods[m_i]
     model, executor_cfg = ArmModel(), ExecutorConfig()
     episodes = []
     from robots.pybullet_panda.world import PandaWorld
 
-    with PandaWorld(SimConfig(seed=cfg.demo_seed)) as world:
-        expert = record(world, task, cfg.demo_seed, out if (m_i, seed) == (0, 0) else None)
-        cascade = train_cascade(task, expert.demo, method, seed, cfg, out / "store")
+    with PandaWorld(SimConfig(seed=demo_seed)) as world:
+        saved = demo_path(cfg, out, task, demo_seed) if (m_i, seed) == (0, 0) else None
+        expert = record(world, task, demo_seed, saved)
+        cascade = train_cascade(task, expert.demo, method, seed, cfg, out / "store", demo_seed)
         for c_i, condition in enumerate(cfg.conditions):
             for e in range(episodes_of(cfg, condition)):
-                rng = np.random.default_rng([t_i, m_i, seed, c_i, e])
+                rng = np.random.default_rng(episode_seed(unit, c_i, e))
                 ok, steps, stalled, resets, task_ok, path = run_episode(world, model, cascade, expert, condition,
                                                                         rng, executor_cfg, cfg.stop_stalled)
-                episodes.append(Episode(task, method, condition, seed, e, ok, steps, stalled, resets, task_ok, path))
+                episodes.append(Episode(task, method, condition, seed, demo_seed, e, ok, steps, stalled, resets,
+                                        task_ok, path))
     subgoals = np.array([s.subgoal for s in cascade.segments])
     return unit, episodes, expert.demo.positions, subgoals
 
 
 def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[Episode]:
-    """All (task, method, seed) units, `jobs` at a time in worker processes (a world per task each)."""
+    """All (task, method, seed, demo seed) units, `jobs` at a time in worker processes (a world each)."""
     out.mkdir(parents=True, exist_ok=True)
     by_unit, demos, subgoals = {}, {}, {}
     work = [(cfg, unit, out) for unit in units_of(cfg)]
@@ -217,8 +247,8 @@ def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[E
         pool, results = None, map(_evaluate_unit, work)
     try:
         for unit, episodes, demo, goals in results:
-            task = cfg.tasks[unit[0]]
-            by_unit[unit], demos[task], subgoals[task] = episodes, demo, goals
+            scene = (cfg.tasks[unit[0]], unit[3])
+            by_unit[unit], demos[scene], subgoals[scene] = episodes, demo, goals
             for episode in episodes if progress else ():
                 progress(episode)
     finally:
@@ -227,7 +257,7 @@ def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[E
             pool.join()
     episodes = [e for unit in sorted(by_unit) for e in by_unit[unit]]
     write_results(episodes, cfg, out)
-    plot_episodes(episodes, demos, subgoals, out)
+    plot_episodes(episodes, demos, subgoals, out, cfg.demo_seeds[0])
     return episodes
 
 

@@ -177,6 +177,16 @@ class PandaWorld:
         s = self.object_states()
         return bool(self.task.predicate(s["object"], s["fixture"]))
 
+    def reset_arm(self, q) -> None:
+        """Put the arm's joints at `q` (rad), at rest, leaving fingers, objects and time as they
+        are: an episode that starts away from a saved state's posture (the evaluation's
+        far-start). A teleport, not motion: only before the episode's first step."""
+        q = np.asarray(q, dtype=float).reshape(7)
+        if not (np.all(np.isfinite(q)) and np.all(q >= LOWER) and np.all(q <= UPPER)):
+            raise ValueError(f"arm joints {q.tolist()} are not finite and within the Panda's limits")
+        for j, angle in zip(ARM, q.tolist()):
+            p.resetJointState(self.robot, j, angle, 0.0, physicsClientId=self.client)
+
     def save_state(self) -> int:
         sid = p.saveState(physicsClientId=self.client)
         self._states[sid] = (self.steps, self._gripper)

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from skills.demo_io import example_demo_path
@@ -76,3 +77,71 @@ def test_bad_input_gets_a_typed_error_and_stores_nothing(tmp_path):
     proc = cascade("skills", "show", "nothing", "--store", tmp_path / "s", check=False)
     assert proc.returncode == 3 and "NotFound" in proc.stderr
     assert not (tmp_path / "s" / "x").exists()
+
+
+def tree(directory: Path) -> dict:
+    """Every path under `directory` with its size and mtime: what "untouched" means."""
+    return {str(p.relative_to(directory)): (p.stat().st_size, p.stat().st_mtime_ns) for p in directory.rglob("*")}
+
+
+def test_the_manifest_keeps_each_policys_fidelity_and_show_prints_it(store):
+    manifest = json.loads((store / "pick" / "1" / "manifest.json").read_text())
+    for p in manifest["policies"]:
+        f = p["fidelity"]
+        assert f["tolerance_m"] == 0.02 and len(f["at"]) == 3 and 0.0 <= f["at_fraction"] <= 1.0
+        assert 0.0 < f["mean_deviation_m"] <= f["max_deviation_m"] and isinstance(f["reached"], bool)
+        assert "tracking_error_m" in p["selection"]
+    shown = cascade("skills", "show", "pick", "--store", store).stdout
+    rows = [line for line in shown.splitlines() if line.strip()[:1].isdigit()]
+    first = manifest["policies"][0]["fidelity"]
+    assert len(rows) == 3 and f"dev {100 * first['max_deviation_m']:.1f} cm @ " in rows[0]
+
+
+def test_a_segment_beyond_the_tolerance_is_warned_about_and_still_stored(tmp_path):
+    proc = cascade("train", example_demo_path(), "--name", "pick", "--store", tmp_path, "--epochs", 200,
+                   "--fidelity-tolerance", 0.0001, "--quiet")
+    for k in range(3):
+        assert f"WARNING segment {k}: its rollout strays" in proc.stderr
+    assert "tolerance 0.01 cm" in proc.stderr and "near (" in proc.stderr
+    manifest = json.loads((tmp_path / "pick" / "1" / "manifest.json").read_text())
+    assert {p["fidelity"]["tolerance_m"] for p in manifest["policies"]} == {0.0001}
+
+
+def test_strict_refuses_to_publish_beyond_the_tolerance_and_leaves_the_store_untouched(tmp_path, store):
+    import shutil
+
+    copy = tmp_path / "store"
+    shutil.copytree(store, copy)
+    before = tree(copy)
+    for where in (copy, tmp_path / "fresh"):
+        proc = cascade("train", example_demo_path(), "--name", "pick", "--store", where, "--epochs", 200,
+                       "--fidelity-tolerance", 0.0001, "--strict", "--quiet", check=False)
+        assert proc.returncode == 8 and "error [FidelityExceeded]" in proc.stderr
+        assert "segment 0, segment 1, segment 2" in proc.stderr and "WARNING segment 0" in proc.stderr
+        assert "dev " in proc.stdout and "artifact:" not in proc.stdout
+    assert tree(copy) == before and not (tmp_path / "fresh").exists()
+
+
+def test_strict_publishes_a_cascade_within_the_tolerance(tmp_path):
+    from tests.conftest import pick_place_positions
+
+    positions, gripper = pick_place_positions()
+    demo = tmp_path / "demo.npz"
+    np.savez(demo, positions=positions, gripper=gripper, dt=0.05)
+    proc = cascade("train", demo, "--name", "pick", "--store", tmp_path / "s", "--epochs", 800,
+                   "--fidelity-tolerance", 0.05, "--strict", "--quiet")
+    assert "WARNING" not in proc.stderr and (tmp_path / "s" / "pick" / "1" / "manifest.json").is_file()
+
+
+@pytest.mark.parametrize("source", ["config", "flag"])
+@pytest.mark.parametrize("value", [0, -0.01])
+def test_a_tolerance_that_is_not_positive_is_refused(tmp_path, source, value):
+    args = ["train", example_demo_path(), "--name", "x", "--store", tmp_path / "s", "--quiet"]
+    if source == "config":
+        (tmp_path / "train.yaml").write_text(f"fidelity_tolerance: {value}\n")
+        args += ["--config", tmp_path / "train.yaml"]
+    else:
+        args += [f"--fidelity-tolerance={value}"]
+    proc = cascade(*args, check=False)
+    assert proc.returncode == 2 and "fidelity_tolerance" in proc.stderr and "positive" in proc.stderr
+    assert not (tmp_path / "s").exists()

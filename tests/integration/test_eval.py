@@ -63,3 +63,87 @@ def test_a_stalled_subgoal_scores_as_the_timeout_it_would_become(tmp_path):
             assert not success[k] and steps[k] < MAX_STEPS and full[1][k] == MAX_STEPS
         else:
             assert steps[k] == full[1][k]
+
+
+def test_two_demo_seeds_give_an_episode_each_and_a_table_averaging_them(tmp_path):
+    out = tmp_path / "eval"
+    proc = subprocess.run([sys.executable, "-m", "tools", "eval", "--tasks", "ketchup", "--methods", "ours",
+                           "--conditions", "deterministic", "--seeds", "1", "--episodes", "1", "--epochs", "300",
+                           "--demo-seeds", "0-1", "--jobs", "1", "--out", str(out), "--quiet"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads((out / "results.json").read_text())
+    assert results["config"]["demo_seeds"] == [0, 1]
+    episodes = results["episodes"]
+    assert sorted(e["demo_seed"] for e in episodes) == [0, 1]
+    total = 100 * sum(e["task_success"] for e in episodes) / 2
+    spread = abs(episodes[0]["task_success"] - episodes[1]["task_success"]) * 50
+    table = (out / "table.md").read_text()
+    assert f"**{total:.0f} ± {spread:.0f}**" in table
+    assert "over 2 (training seed, demo seed) pairs (1 training seed x 2 demo seeds: 0-1)" in table
+    by_seed = {e["demo_seed"]: 100 * e["task_success"] for e in episodes}
+    assert f"| ketchup | ours | deterministic | {by_seed[0]} | {by_seed[1]} |" in table
+    assert sorted(p.name for p in (out / "demos").iterdir()) == ["ketchup_demo-seed0.hdf5", "ketchup_demo-seed1.hdf5"]
+    assert len(list((out / "plots").glob("*.png"))) == 1
+    assert {p.name for p in (out / "store").iterdir()} == {"ketchup-ours-s0", "ketchup-ours-s0-d1"}
+
+
+def test_a_far_start_episode_begins_off_the_demo_start_inside_the_box(tmp_path):
+    import numpy as np
+
+    from robots.kinematics import ArmModel
+    from robots.pybullet_panda.config import SimConfig
+    from robots.pybullet_panda.world import PandaWorld
+    from service.executor import ExecutorConfig
+    from tools.conditions import CONDITIONS, START_BOX, START_TOLERANCE, WORKSPACE_HIGH, WORKSPACE_LOW, place_start
+    from tools.evaluate import EvalConfig, record, run_episode, train_cascade
+
+    far = CONDITIONS["far-start"]
+    with PandaWorld(SimConfig()) as world:
+        expert = record(world, "ketchup", 0, None)
+        cascade = train_cascade("ketchup", expert.demo, "ours", 0, EvalConfig(epochs=300), tmp_path)
+        *_, path = run_episode(world, ArmModel(), cascade, expert, "far-start", np.random.default_rng(0),
+                               ExecutorConfig())
+        world.restore_state(expert.states[0])
+        again = place_start(world, far, np.random.default_rng(0))     # the same episode's draw
+        world.restore_state(expert.states[0])
+        other = place_start(world, far, np.random.default_rng(1))
+        reached = world.observe()["ee_pos"]
+    start, demo_start = np.array(path[0]), expert.demo.positions[0]
+    offset = start - demo_start
+    assert np.all(np.abs(offset) <= START_BOX + START_TOLERANCE), offset
+    assert np.linalg.norm(offset) > 0.01, "the episode started at the demo's start"
+    assert np.all(start >= WORKSPACE_LOW) and np.all(start <= WORKSPACE_HIGH)
+    assert np.linalg.norm(start - again) < START_TOLERANCE, "the start is not the episode generator's draw"
+    assert np.linalg.norm(reached - other) < START_TOLERANCE and np.linalg.norm(other - again) > 0.01
+
+
+def test_a_strong_push_drives_the_end_effector_twenty_centimetres_in_the_world(tmp_path):
+    import numpy as np
+
+    from robots.ik import solve
+    from robots.kinematics import ArmModel
+    from robots.pybullet_panda.config import SimConfig
+    from robots.pybullet_panda.world import PandaWorld
+    from service.executor import ExecutorConfig
+    from tools.conditions import CONDITIONS, Disturbance
+    from tools.evaluate import record
+
+    model, ik = ArmModel(), ExecutorConfig().ik
+    with PandaWorld(SimConfig()) as world:
+        expert = record(world, "ketchup", 0, None)
+        for seed in (0, 1):
+            world.restore_state(expert.states[0])
+            disturbance = Disturbance(CONDITIONS["strong-push"], np.random.default_rng(seed), 20.0)
+            before, pushed = None, 0
+            for step in range(1, 80):
+                state = world.observe()
+                push = disturbance.shove(0, step, True, state["ee_pos"])
+                if push is None and pushed:
+                    break
+                if push is not None:
+                    before = state["ee_pos"] if before is None else before
+                    pushed += 1
+                world.apply(np.zeros(7) if push is None else solve(model, state["q"], push, np.zeros(3), ik).qdot, -1)
+            travel = np.linalg.norm(world.observe()["ee_pos"] - before)
+            assert pushed == 10 and 0.19 < travel < 0.21, travel

@@ -1,12 +1,47 @@
-"""tools.evaluate's units of work: every (task, method, seed) exactly once, slow methods first."""
+"""tools.evaluate's units of work: every (task, method, training seed, demo seed) exactly once,
+slow methods first; the episodes' generator seeds; where demos and skills are stored."""
 
-from tools.evaluate import EvalConfig, units_of
+from pathlib import Path
+
+import numpy as np
+
+from tools.evaluate import EvalConfig, demo_path, episode_seed, skill_name, units_of
 
 
 def test_units_cover_every_task_method_and_seed_once_with_the_baselines_first():
     cfg = EvalConfig()
     units = units_of(cfg)
-    assert sorted(units) == [(t, m, s) for t in range(5) for m in range(4) for s in range(3)]
-    methods = [cfg.methods[m] for _, m, _ in units]
+    assert sorted(units) == [(t, m, s, 0) for t in range(5) for m in range(4) for s in range(3)]
+    methods = [cfg.methods[m] for _, m, _, _ in units]
     first_segmented = min(i for i, name in enumerate(methods) if name in ("ours", "bc-seg"))
     assert set(methods[:first_segmented]) == {"bc", "snds"} and first_segmented == 30
+
+
+def test_every_demo_seed_is_a_unit_of_its_own():
+    cfg = EvalConfig(tasks=("ketchup", "wine"), methods=("ours", "bc"), seeds=2, demo_seeds=(3, 5, 6))
+    units = units_of(cfg)
+    assert len(units) == len(set(units)) == 2 * 2 * 2 * 3
+    assert {u[3] for u in units} == {3, 5, 6}
+    assert [cfg.methods[u[1]] for u in units[:12]] == ["bc"] * 12     # still slowest first
+
+
+def test_demo_seed_0_draws_the_episodes_it_drew_before_demo_seeds_existed():
+    # Before: np.random.default_rng([t_i, m_i, seed, c_i, e]) for every episode.
+    for t_i, m_i, seed, c_i, e in [(0, 0, 0, 0, 0), (4, 3, 2, 2, 9), (1, 2, 0, 1, 3)]:
+        assert episode_seed((t_i, m_i, seed, 0), c_i, e) == [t_i, m_i, seed, c_i, e]
+        before = np.random.default_rng([t_i, m_i, seed, c_i, e]).random(4)
+        assert np.array_equal(np.random.default_rng(episode_seed((t_i, m_i, seed, 0), c_i, e)).random(4), before)
+
+
+def test_other_demo_seeds_draw_differently():
+    draws = {d: tuple(np.random.default_rng(episode_seed((0, 0, 0, d), 2, 1)).random(3)) for d in range(4)}
+    assert len(set(draws.values())) == 4
+
+
+def test_demo_files_and_skill_names_are_per_scene_only_beyond_the_default():
+    out = Path("out")
+    assert demo_path(EvalConfig(), out, "ketchup", 0) == out / "demos" / "ketchup.hdf5"
+    two = EvalConfig(demo_seeds=(0, 1))
+    assert demo_path(two, out, "ketchup", 0) != demo_path(two, out, "ketchup", 1)
+    assert skill_name("ketchup", "ours", 2) == skill_name("ketchup", "ours", 2, 0) == "ketchup-ours-s2"
+    assert skill_name("ketchup", "ours", 2, 7) != skill_name("ketchup", "ours", 2, 0)

@@ -7,14 +7,15 @@ import pytest
 
 from skills import TrainConfig, learn
 from skills.errors import ConfigError
-from skills.selection import NOT_REACHED, _to_polyline, tracking_errors
+from skills.polyline import distance
+from skills.selection import NOT_REACHED, tracking_errors
 from skills.train import select_snapshot
 
 
 def test_distance_to_a_polyline_is_to_its_nearest_span():
     vertices = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]])
     points = np.array([[[0.5, 0.2], [1.3, 0.5], [2.0, 2.0], [-1.0, 0.0]]])
-    np.testing.assert_allclose(_to_polyline(points, vertices), [[0.2, 0.3, np.sqrt(2.0), 1.0]])
+    np.testing.assert_allclose(distance(points, vertices), [[0.2, 0.3, np.sqrt(2.0), 1.0]])
 
 
 def test_the_lowest_loss_wins_among_snapshots_that_track_alike():

@@ -127,3 +127,30 @@ def test_equilibrium_is_exactly_the_goal():
     C = snds.constants(P, s)
     np.testing.assert_allclose(snds.forward(P, C, s, np.zeros((2, 1, 3))), 0.0, atol=1e-15)
     np.testing.assert_allclose(snds.forward(P, C, s, np.zeros((2, 5, 3))), 0.0, atol=1e-15)
+
+
+def test_lyapunov_reverse_pass_equals_torch_autograd():
+    """The demo-consistency term's path (skills/train.py _DemoDecrease): a loss on V and grad V
+    pushed back through lyapunov_backward and backward_constants, against autograd."""
+    rng = np.random.default_rng(5)
+    s, P = bank(2)
+    z = rng.normal(size=(2, 11, 3))
+    v = -z + 0.8 * rng.normal(size=(2, 11, 3))      # mostly downhill: the hinge active on some points
+    C = snds.constants(P, s)
+    V, gV, tape = snds.lyapunov(P, C, s, z, keep=True)
+    G, GC = snds.zero_grads(P), snds.new_constant_grads(C, s)
+    # loss = sum relu(gV . v + 2 V)^2 ; its gradient in (V, gV)
+    r = np.maximum((gV * v).sum(-1) + 2.0 * V, 0.0)
+    assert 0 < (r > 0).sum() < r.size, "the hinge should be active on some points, not all"
+    snds.lyapunov_backward(P, C, s, tape, 4.0 * r, 2.0 * r[..., None] * v, G, GC)
+    snds.backward_constants(P, C, s, GC, G)
+
+    T = ref.as_torch(P)
+    zt = torch.tensor(z, requires_grad=True)
+    Vt = ref.lyapunov(T, s, zt)
+    gVt = torch.autograd.grad(Vt.sum(), zt, create_graph=True)[0]
+    loss = torch.relu((gVt * torch.tensor(v)).sum(-1) + 2.0 * Vt).pow(2).sum()
+    loss.backward()
+    assert abs(loss.item() - (r * r).sum()) <= 1e-9 * loss.item()
+    for name in snds.LYAPUNOV_PARAMS:
+        np.testing.assert_allclose(G[name], T[name].grad.numpy(), rtol=1e-8, atol=1e-10, err_msg=name)

@@ -35,7 +35,7 @@ VERBS = {
 }
 
 EXIT_CODES = {"InvalidArgument": 2, "InvalidDemo": 2, "InvalidConfig": 2, "NotFound": 3,
-              "ArtifactCorrupt": 4, "LogCorrupt": 4, "TrainingDiverged": 5}
+              "ArtifactCorrupt": 4, "LogCorrupt": 4, "TrainingDiverged": 5, "FidelityExceeded": 8}
 
 
 def parser() -> argparse.ArgumentParser:

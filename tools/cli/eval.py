@@ -1,8 +1,11 @@
 """cascade eval --tasks all --methods ours,bc-seg,bc,snds --conditions deterministic,noisy,perturbed
---seeds 3 --episodes 10 --out DIR: the paper's experiments in PyBullet (logic in tools/evaluate.py)."""
+--seeds 3 --episodes 10 [--demo-seeds 0] --out DIR: the paper's experiments in PyBullet (logic in
+tools/evaluate.py)."""
 
 import os
+import re
 import time
+from collections import Counter
 from pathlib import Path
 
 from tqdm import tqdm
@@ -10,7 +13,7 @@ from tqdm import tqdm
 from skills.config import METHODS
 from skills.errors import InvalidArgument
 from tools.conditions import CONDITIONS
-from tools.evaluate import EvalConfig, episodes_of, evaluate
+from tools.evaluate import EvalConfig, episodes_of, evaluate, units_of
 
 TASKS = EvalConfig().tasks
 
@@ -23,16 +26,42 @@ def _choices(text: str, known, what: str) -> tuple:
     return chosen
 
 
+def parse_seeds(text: str, flag: str) -> tuple[int, ...]:
+    """'3', '0-4' or a comma list of both ('3,5,10-12') -> the seeds in the order given.
+    InvalidArgument naming `flag` for anything else: a reversed range, a negative or non-integer
+    seed, a seed given twice (its units would collide)."""
+    seeds = []
+    for part in text.split(","):
+        match = re.fullmatch(r"(\d+)(?:-(\d+))?", part.strip(), re.ASCII)
+        if match is None:
+            where = "" if part.strip() == text.strip() else f" in {text!r}"
+            raise InvalidArgument(f"{flag}: {part.strip()!r}{where} is neither a seed (an integer >= 0) "
+                                  "nor a range A-B; write e.g. 0-4 or 3,5,10-12")
+        low, high = int(match[1]), int(match[2] or match[1])
+        if low > high:
+            raise InvalidArgument(f"{flag}: the range {part.strip()!r} runs backwards; write {high}-{low}")
+        seeds += range(low, high + 1)
+    twice = sorted(s for s, n in Counter(seeds).items() if n > 1)
+    if twice:
+        raise InvalidArgument(f"{flag}: seed {', '.join(map(str, twice))} given more than once in {text!r}")
+    return tuple(seeds)
+
+
 def add_arguments(p):
     p.add_argument("--tasks", default="all", help=f"comma-separated: {','.join(TASKS)} (default all)")
     p.add_argument("--methods", default="ours,bc-seg,bc,snds")
     p.add_argument("--conditions", default="deterministic,noisy,perturbed")
     p.add_argument("--seeds", type=int, default=3, help="training seeds per method")
-    p.add_argument("--episodes", type=int, default=10, help="episodes per seed and condition")
+    p.add_argument("--episodes", type=int, default=10,
+                   help="episodes per (training seed, demo seed) and condition")
+    p.add_argument("--demo-seeds", default="0",
+                   help="scenes: each picks the objects' placement and the expert's demo, trained and "
+                        "evaluated on its own; e.g. 0-4 or 3,5,10-12 (default 0, the paper's table)")
     p.add_argument("--epochs", type=int, default=10_000)
     p.add_argument("--eta", type=float, default=0.01)
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="tasks evaluated in parallel processes")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help="units (task, method, training seed, demo seed) evaluated in parallel processes")
     p.add_argument("--through-service", action="store_true",
                    help="deterministic condition only: run every unit in-process and again through "
                         "`cascade serve` + `cascade sim --lockstep`, and compare them episode by episode")
@@ -47,10 +76,11 @@ def run(args) -> int:
         raise InvalidArgument("--seeds, --episodes and --epochs must be positive")
     cfg = EvalConfig(_choices(args.tasks, TASKS, "tasks"), _choices(args.methods, tuple(METHODS), "methods"),
                      _choices(args.conditions, tuple(CONDITIONS), "conditions"), args.seeds, args.episodes,
-                     args.epochs, args.eta, stop_stalled=not args.full_timeouts)
+                     args.epochs, args.eta, demo_seeds=parse_seeds(args.demo_seeds, "--demo-seeds"),
+                     stop_stalled=not args.full_timeouts)
     if args.through_service:
         return _through_service(cfg, args.out)
-    total = len(cfg.tasks) * len(cfg.methods) * cfg.seeds * sum(episodes_of(cfg, c) for c in cfg.conditions)
+    total = len(units_of(cfg)) * sum(episodes_of(cfg, c) for c in cfg.conditions)
     start = time.perf_counter()
     with tqdm(total=total, desc="eval", unit="episode", disable=args.quiet) as bar:
         def progress(episode):
@@ -71,8 +101,9 @@ def _through_service(cfg, out: Path) -> int:
     report = compare(cfg, out)
     for row in report["episodes"]:
         mark = "same" if row["same"] else "DIFFERENT"
-        print(f"{row['task']:8s} {row['method']:7s} seed {row['seed']}  {mark:9s} in-process {row['in_process']}"
-              + ("" if row["same"] else f"\n{'':35s}through service {row['through_service']}"))
+        print(f"{row['task']:8s} {row['method']:7s} seed {row['seed']} demo seed {row['demo_seed']}  {mark:9s} "
+              f"in-process {row['in_process']}"
+              + ("" if row["same"] else f"\n{'':47s}through service {row['through_service']}"))
     print(f"{len(report['episodes'])} deterministic episodes, {report['different']} different, "
           f"{time.perf_counter() - start:.0f} s; written: {out / 'service_comparison.json'}")
     return 0 if report["different"] == 0 else 1

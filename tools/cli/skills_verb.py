@@ -8,7 +8,7 @@ import numpy as np
 from skills import Cascade
 from skills.certificate import passed
 from skills.store import list_skills
-from tools.cli.train import render_summary
+from tools.cli.train import print_fidelity_warnings, render_summary
 
 RECHECK_POINTS = 2000
 
@@ -28,7 +28,11 @@ def run(args) -> int:
         return 2
     cascade = Cascade.load(args.store / args.name)
     if args.action == "show":
-        print(json.dumps(cascade.manifest, indent=2) if args.json else _header(cascade) + render_summary(cascade.manifest))
+        if args.json:
+            print(json.dumps(cascade.manifest, indent=2))
+        else:
+            print(_header(cascade) + render_summary(cascade.manifest))
+            print_fidelity_warnings(cascade.manifest)
         return 0
     return _verify(cascade)
 

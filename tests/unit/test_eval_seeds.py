@@ -1,0 +1,28 @@
+"""`cascade eval --demo-seeds`: seeds, ranges and comma lists; everything else is refused by name."""
+
+import pytest
+
+from skills.errors import InvalidArgument
+from tools.cli import main
+from tools.cli.eval import parse_seeds
+
+
+@pytest.mark.parametrize("text, seeds", [("0", (0,)), ("7", (7,)), ("0-4", (0, 1, 2, 3, 4)), ("2-2", (2,)),
+                                         ("3,5,10-12", (3, 5, 10, 11, 12)), (" 1 , 4-5 ", (1, 4, 5))])
+def test_seeds_ranges_and_lists(text, seeds):
+    assert parse_seeds(text, "--demo-seeds") == seeds
+
+
+@pytest.mark.parametrize("text, says", [("5-3", "backwards"), ("x", "'x'"), ("-1", "'-1'"), ("1,-2", "'-2'"),
+                                        ("", "''"), ("1,,2", "''"), ("1.5", "'1.5'"), ("0-2,2", "2 given more"),
+                                        ("3-", "'3-'")])
+def test_bad_seeds_raise_invalid_argument_naming_the_flag(text, says):
+    with pytest.raises(InvalidArgument) as err:
+        parse_seeds(text, "--demo-seeds")
+    assert "--demo-seeds" in str(err.value) and says in str(err.value)
+
+
+def test_the_command_exits_2_on_a_reversed_range(tmp_path, capsys):
+    assert main(["eval", "--demo-seeds", "5-3", "--out", str(tmp_path)]) == 2
+    assert "--demo-seeds" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())      # refused before anything ran
