@@ -45,6 +45,7 @@ class TrainConfig:
     select_snapshots: int = 20   # evenly spaced snapshots per restart compared by demo tracking
     select_slack: float = 0.003  # m: the lowest-loss snapshot within this of the best tracking
     min_hold: int = 3            # a gripper toggle must hold this many frames to be a subgoal
+    loop_margin: float = 0.003   # m: a segment that loops deeper than this is split (skills/loops.py); 0: never
     switch_radius: float = 0.008  # epsilon_k: distance at which the executor switches (m)
     min_length: float = 0.01     # floor of the normalising length scale (m)
     certificate_points: int = 10_000
@@ -75,7 +76,7 @@ _POSITIVE_INT = ("epochs", "restarts", "select_snapshots", "horizon", "hidden", 
                  "certificate_points", "certificate_starts")
 _POSITIVE = ("eta", "select_slack", "tube_radius", "tube_gain", "alpha", "lyapunov_eps", "lr", "lr_final",
              "grad_clip", "switch_radius", "min_length", "fidelity_tolerance")
-_NON_NEGATIVE = ("tube_lookback", "demo_decrease_weight", "demo_decrease_rate")
+_NON_NEGATIVE = ("tube_lookback", "loop_margin", "demo_decrease_weight", "demo_decrease_rate")
 
 
 def _validate(c: TrainConfig) -> None:

@@ -13,6 +13,7 @@ from skills.certificate import certify
 from skills.config import TrainConfig
 from skills.demo import Demo
 from skills.fidelity import Fidelity, fidelity
+from skills.loops import split_loops
 from skills.policy import Policy
 from skills.segment import Segment, segment, summary
 from skills.store import publish
@@ -48,7 +49,9 @@ def pieces(demo: Demo, segments: list[Segment], cfg: TrainConfig) -> list[np.nda
 
 def train(demo: Demo, cfg: TrainConfig, progress=None) -> Trained:
     start = time.perf_counter()
-    segments = segment(demo, cfg.min_hold)
+    found = segment(demo, cfg.min_hold)
+    segments = split_loops(demo.positions, demo.orientations, found, cfg.loop_margin) \
+        if cfg.segmented and cfg.loop_margin > 0 else found
     parts = pieces(demo, segments, cfg)
     sets = [training_set(p, demo.dt, cfg) for p in parts]
     structure = structure_for(cfg, demo.dim)
@@ -62,7 +65,17 @@ def train(demo: Demo, cfg: TrainConfig, progress=None) -> Trained:
     fidelities = [fidelity(p, part, demo.dt, cfg.switch_radius, start * demo.dt)
                   for p, part, start in zip(policies, parts, starts)]
     return Trained(cfg, demo, segments, policies, result, [t.waypoints for t in sets], certificates,
-                   trained_seconds, summary(demo, segments), fidelity=fidelities)
+                   trained_seconds, summary(demo, segments) + _splits(found, segments), fidelity=fidelities)
+
+
+def _splits(found: list[Segment], segments: list[Segment]) -> str:
+    """What split_loops added, said in the segmentation summary."""
+    gripper_ends = {s.end for s in found}
+    extra = [s.end for s in segments if s.end not in gripper_ends]
+    if not extra:
+        return ""
+    return (f"; extra subgoals at frames {extra}: the demo loops there, which no convex Lyapunov "
+            "function can follow as a decreasing path (skills/loops.py)")
 
 
 def manifest_of(t: Trained, name: str, version: int, demo_file: Path | None, demo_index: int) -> dict:
