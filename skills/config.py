@@ -126,8 +126,8 @@ def _coerce(key: str, value):
     return value
 
 
-def load_config(path) -> TrainConfig:
-    """Read a YAML file of settings (a mapping at top level)."""
+def load_settings(path) -> dict:
+    """The settings of a YAML file (a mapping at top level), validated as a TrainConfig."""
     path = Path(path)
     try:
         values = yaml.safe_load(path.read_text())
@@ -135,4 +135,10 @@ def load_config(path) -> TrainConfig:
         raise ConfigError(f"{path}: config file does not exist") from None
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML: {e}") from None
-    return config_from_mapping(values or {}, where=str(path))
+    config_from_mapping(values or {}, where=str(path))
+    return dict(values or {})
+
+
+def load_config(path) -> TrainConfig:
+    """Read a YAML file of settings (a mapping at top level)."""
+    return config_from_mapping(load_settings(path), where=str(path))

@@ -23,7 +23,7 @@ which time out on nearly every subgoal, from costing most of the evaluation's wa
 import json
 import math
 import multiprocessing
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +33,8 @@ from robots.kinematics import ArmModel
 from robots.pybullet_panda.config import SimConfig
 from service.estimator import EstimatorConfig
 from service.executor import DONE, MOVING, Executor, ExecutorConfig, Observation, resumed_state
-from skills import TrainConfig, learn
+from skills import learn
+from skills.config import config_from_mapping
 from tools.conditions import CONDITIONS, Disturbance, place_start
 from tools.eval_report import plot_episodes, table
 
@@ -81,6 +82,7 @@ class EvalConfig:
     eta: float = 0.01
     demo_seeds: tuple = (0,)    # scenes: object placement and the expert's demo in it
     stop_stalled: bool = True   # score a stalled subgoal as its timeout without running it out
+    train: dict = field(default_factory=dict)   # other training settings (TrainConfig fields)
 
 
 @dataclass
@@ -188,7 +190,8 @@ def episodes_of(cfg: EvalConfig, condition: str) -> int:
 
 
 def train_cascade(task: str, demo, method: str, seed: int, cfg: EvalConfig, store: Path, demo_seed: int = 0):
-    trained = learn.train(demo, TrainConfig(method=method, epochs=cfg.epochs, eta=cfg.eta, seed=seed))
+    settings = dict(cfg.train, method=method, epochs=cfg.epochs, eta=cfg.eta, seed=seed)
+    trained = learn.train(demo, config_from_mapping(settings, where="eval training settings"))
     return learn.save(trained, store, skill_name(task, method, seed, demo_seed))
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from skills.config import METHODS
+from skills.config import METHODS, load_settings
 from skills.errors import InvalidArgument
 from tools.conditions import CONDITIONS
 from tools.evaluate import EvalConfig, episodes_of, evaluate, units_of
@@ -59,6 +59,8 @@ def add_arguments(p):
                         "evaluated on its own; e.g. 0-4 or 3,5,10-12 (default 0, the paper's table)")
     p.add_argument("--epochs", type=int, default=10_000)
     p.add_argument("--eta", type=float, default=0.01)
+    p.add_argument("--config", type=Path, help="YAML file of training settings (as for `cascade train`); "
+                                                "method, epochs, eta and seed come from this command's flags")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="units (task, method, training seed, demo seed) evaluated in parallel processes")
@@ -77,7 +79,7 @@ def run(args) -> int:
     cfg = EvalConfig(_choices(args.tasks, TASKS, "tasks"), _choices(args.methods, tuple(METHODS), "methods"),
                      _choices(args.conditions, tuple(CONDITIONS), "conditions"), args.seeds, args.episodes,
                      args.epochs, args.eta, demo_seeds=parse_seeds(args.demo_seeds, "--demo-seeds"),
-                     stop_stalled=not args.full_timeouts)
+                     stop_stalled=not args.full_timeouts, train=load_settings(args.config) if args.config else {})
     if args.through_service:
         return _through_service(cfg, args.out)
     total = len(units_of(cfg)) * sum(episodes_of(cfg, c) for c in cfg.conditions)
