@@ -35,7 +35,7 @@ class TrainConfig:
     hidden: int = 32             # units in the Lyapunov network and in the nominal MLP
     alpha: float = 1.0           # dV/dt <= -alpha V, per segment duration (normalised time)
     lyapunov_eps: float = 0.05   # eps |z|^2 <= V <= (1/2 + eps) |z|^2
-    demo_decrease_weight: float = 0.0  # the demo-consistency term on V (train._DemoDecrease); 0: off
+    demo_decrease_weight: float = 3.0  # the demo-consistency term on V (train._DemoDecrease); 0: off
     demo_decrease_rate: float = 2.0    # ... asks the demo to decrease V this many times alpha's rate
     lr: float = 0.01             # Adam, cosine-decayed to lr_final
     lr_final: float = 1e-4
