@@ -108,6 +108,13 @@ def bench_robots() -> dict:
     return run()
 
 
+def bench_fidelity(demo_seeds=range(10), settings=None) -> dict:
+    from tools.bench_fidelity import bench_fidelity as run
+
+    return run(demo_seeds, settings)
+
+
 BENCHES = {"training": bench_training, "inference": bench_inference, "waypoints": bench_waypoints,
            "ik": bench_ik, "executor": bench_executor, "sim": bench_sim, "round-trip": bench_round_trip,
-           "robots": bench_robots}
+           "robots": bench_robots, "fidelity": bench_fidelity}
+SCENE_BENCHES = ("fidelity",)     # these take --demo-seeds and --config
