@@ -45,3 +45,14 @@ def test_demo_files_and_skill_names_are_per_scene_only_beyond_the_default():
     assert demo_path(two, out, "ketchup", 0) != demo_path(two, out, "ketchup", 1)
     assert skill_name("ketchup", "ours", 2) == skill_name("ketchup", "ours", 2, 0) == "ketchup-ours-s2"
     assert skill_name("ketchup", "ours", 2, 7) != skill_name("ketchup", "ours", 2, 0)
+
+
+def test_training_settings_of_the_evaluation_reach_every_unit_but_its_own_flags_win(tmp_path):
+    from skills.demo_io import example_demo_path, read_demo
+    from tools.evaluate import train_cascade
+
+    cfg = EvalConfig(epochs=20, train={"hidden": 8, "select_snapshots": 2, "epochs": 99, "method": "bc"})
+    cascade = train_cascade("ketchup", read_demo(example_demo_path()), "ours", 0, cfg, tmp_path)
+    m = cascade.manifest
+    assert m["structure"]["hidden"] == 8 and m["config"]["select_snapshots"] == 2
+    assert (m["method"], m["config"]["epochs"]) == ("ours", 20)
