@@ -71,8 +71,10 @@ def test_cascade_reaches_every_subgoal_in_order_with_gripper_actions(model, casc
     changes = [g for a, g in zip(grips, grips[1:]) if g != a]
     assert changes == [1.0, -1.0]
     for k, seg in enumerate(cascade.segments[:2]):
-        first_grip = next(pos for c, pos in log if c.segment == k and c.phase == GRIPPING)
-        assert np.linalg.norm(first_grip - seg.subgoal) < seg.epsilon + 3 * noise / 2 + 1e-3
+        i = next(i for i, (c, _) in enumerate(log) if c.segment == k and c.phase == GRIPPING)
+        # the filtered estimate that switched trails the true position by about the last tick's motion
+        lag = max(1e-3, float(np.linalg.norm(log[i][1] - log[i - 1][1])))
+        assert np.linalg.norm(log[i][1] - seg.subgoal) < seg.epsilon + 3 * noise / 2 + lag
     assert log[-1][0].phase == DONE
 
 
