@@ -227,6 +227,10 @@ def evaluate_unit(cfg: EvalConfig, unit: tuple[int, int, int, int], out: Path) -
         saved = demo_path(cfg, out, task, demo_seed) if (m_i, seed) == (0, 0) else None
         expert = record(world, task, demo_seed, saved)
         cascade = train_cascade(task, expert.demo, method, seed, cfg, out / "store", demo_seed)
+        if len(cascade.segments) != len(expert.states):
+            # a loop split (skills/loops.py) adds subgoals where the expert saved no physics state
+            raise RuntimeError(f"{task} (demo seed {demo_seed}): {len(cascade.segments)} subgoals but "
+                               f"{len(expert.states)} saved states; the evaluator resets only at gripper events")
         for c_i, condition in enumerate(cfg.conditions):
             for e in range(episodes_of(cfg, condition)):
                 rng = np.random.default_rng(episode_seed(unit, c_i, e))
