@@ -103,11 +103,14 @@ def _unfaithful(m: dict):
     subgoal; a manifest from before fidelity has none."""
     for k, p in enumerate(m["policies"]):
         record = p.get("fidelity")
-        if record is None or Fidelity.from_dict(record).within(record["tolerance_m"]):
+        if record is None:
+            continue
+        f = Fidelity.from_dict(record)
+        if f.within(record["tolerance_m"]):
             continue
         driven = [i for i, s in enumerate(m["segments"]) if s["policy"] == k]
         who = f"segment {driven[0]}" if len(driven) == 1 else f"policy {k} (the whole demo)"
-        yield who, Fidelity.from_dict(record), record["tolerance_m"]
+        yield who, f, record["tolerance_m"]
 
 
 def fidelity_warnings(m: dict) -> list[str]:
