@@ -32,6 +32,15 @@ MLP_PARAMS = ("A0", "c0", "A2")
 TINY = 1e-30
 
 
+def floor(z: np.ndarray) -> float:
+    """The least |grad V|^2 the projection divides by. In float64 (every policy that runs) only a
+    guard against 0/0 at the subgoal. In float32 (training, skills/train.py) V and grad V carry
+    rounding noise of ~1e-7 where both vanish, and r / |grad V|^2 would turn that noise into
+    velocities of order 1 at the subgoal; float32's epsilon bounds the projection's correction
+    there by the noise itself."""
+    return TINY if z.dtype == np.float64 else float(np.finfo(z.dtype).eps)
+
+
 @dataclass(frozen=True)
 class Structure:
     """What a policy bank is, independent of its weights."""
@@ -99,29 +108,20 @@ def forward(P: dict, C: dict, s: Structure, z: np.ndarray, keep: bool = False):
     f = f - C["f0"][:, None]
     tape = dict(z=z, m=m, f=f)
     V, gV = _lyapunov(P, C, s, z, tape)
-    q = (gV * f).sum(-1) + s.alpha * V
+    q = np.vecdot(gV, f) + s.alpha * V
     r = np.maximum(q, 0.0)
-    n = np.maximum((gV * gV).sum(-1), TINY)
+    n = np.maximum(np.vecdot(gV, gV), floor(gV))
     c = r / n
     pi = f - c[..., None] * gV
     if not keep:
         return pi
-    tape.update(gV=gV, q=q, r=r, n=n, c=c)
+    tape.update(V=V, gV=gV, q=q, r=r, n=n, c=c)
     return pi, tape
 
 
-def lyapunov(P: dict, C: dict, s: Structure, z: np.ndarray, keep: bool = False):
-    """V(z) and grad V(z) for z of shape (K, N, d); with keep=True also the tape for
-    lyapunov_backward()."""
-    tape = dict(z=z)
-    V, gV = _lyapunov(P, C, s, z, tape)
-    return (V, gV, tape) if keep else (V, gV)
-
-
-def lyapunov_backward(P: dict, C: dict, s: Structure, tape: dict, g_V, g_gV, G: dict, GC: dict):
-    """Reverse pass of lyapunov(): gradients of a loss on V (K, N) and grad V (K, N, d) into G
-    and GC, as backward() does; returns dL/dz."""
-    return _lyapunov_backward(P, C, s, tape, g_V, g_gV, G, GC)
+def lyapunov(P: dict, C: dict, s: Structure, z: np.ndarray):
+    """V(z) and grad V(z) for z of shape (K, N, d)."""
+    return _lyapunov(P, C, s, z, {})
 
 
 def _lyapunov(P, C, s, z, tape):
@@ -132,7 +132,7 @@ def _lyapunov(P, C, s, z, tape):
     beta = u * sa
     gI = beta @ _t(P["W"])
     J0 = C["J0"][:, None]
-    V = I - C["I0"][:, None] + (z * (s.eps * z - J0)).sum(-1)
+    V = I - C["I0"][:, None] + np.vecdot(z, s.eps * z - J0)
     gV = gI - J0 + 2.0 * s.eps * z
     tape.update(sa=sa, sp=sp, ir=ir)
     return V, gV
@@ -142,18 +142,24 @@ def zero_grads(P: dict) -> dict:
     return {name: np.zeros_like(v) for name, v in P.items()}
 
 
-def backward(P: dict, C: dict, s: Structure, tape: dict, g_pi: np.ndarray, G: dict, GC: dict):
+def backward(P: dict, C: dict, s: Structure, tape: dict, g_pi: np.ndarray, G: dict, GC: dict,
+             g_V=None, g_gV=None):
     """Reverse pass of forward(): adds parameter gradients into G, gradients of the constants
-    (I0, J0, f0) into GC (apply them once with backward_constants), returns dL/dz."""
+    (I0, J0, f0) into GC (apply them once with backward_constants), returns dL/dz. g_V (K, N)
+    and g_gV (K, N, d), if given, are gradients of a loss on V and grad V at the same points
+    (the demo-consistency term of skills/train.py), pushed back in the same pass."""
     z, m = tape["z"], tape["m"]
     if s.stable:
         gV, f, c, n, q = tape["gV"], tape["f"], tape["c"], tape["n"], tape["q"]
-        g_c = -(g_pi * gV).sum(-1)
+        g_c = -np.vecdot(g_pi, gV)
         g_q = np.where(q > 0.0, g_c / n, 0.0)
         g_n = -g_c * c / n
-        g_gV = -c[..., None] * g_pi + g_q[..., None] * f + 2.0 * g_n[..., None] * gV
+        through_gV = -c[..., None] * g_pi + g_q[..., None] * f + 2.0 * g_n[..., None] * gV
         g_f = g_pi + g_q[..., None] * gV
-        g_z = _lyapunov_backward(P, C, s, tape, s.alpha * g_q, g_gV, G, GC)
+        through_V = s.alpha * g_q
+        if g_V is not None:
+            through_V, through_gV = through_V + g_V, through_gV + g_gV
+        g_z = _lyapunov_backward(P, C, s, tape, through_V, through_gV, G, GC)
         GC["f0"] -= g_f.sum(1)
     else:
         g_f = g_pi
@@ -175,7 +181,7 @@ def _lyapunov_backward(P, C, s, tape, g_V, g_gV, G, GC):
     g_z -= g_e * C["J0"][:, None]
     G["W"] += _t(g_gV) @ (u * sa)
     g_beta = g_gV @ P["W"]
-    GC["u"] += (_t(sp) @ g_e)[..., 0] + (g_beta * sa).sum(1)
+    GC["u"] += (_t(sp) @ g_e)[..., 0] + np.vecdot(g_beta, sa, axis=1)
     g_a = u * (g_e * sa + g_beta * (ir * ir * ir))
     G["W"] += _t(z) @ g_a
     G["b"] += g_a.sum(1)

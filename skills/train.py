@@ -124,9 +124,9 @@ def _slope(t_v, p_v, t):
 class _Flat:
     """Named parameter arrays that are views into one flat vector (for one-shot Adam)."""
 
-    def __init__(self, shapes: dict):
+    def __init__(self, shapes: dict, dtype=np.float64):
         total = sum(int(np.prod(s)) for s in shapes.values())
-        self.flat = np.zeros(total)
+        self.flat = np.zeros(total, dtype)
         self.views, offset = {}, 0
         for name, shape in shapes.items():
             size = int(np.prod(shape))
@@ -136,7 +136,7 @@ class _Flat:
 
 @dataclass
 class FitResult:
-    params: dict               # name -> (K, ...) arrays
+    params: dict               # name -> (K, ...) float64 arrays
     final_loss: np.ndarray     # (K,) hybrid loss of the kept snapshot
     final_velocity_loss: np.ndarray
     final_rollout_loss: np.ndarray
@@ -164,7 +164,8 @@ def fit(sets: list[TrainingSet], structure: snds.Structure, cfg: TrainConfig, pr
         trainer.run(first, end, progress)
         first = end + 1
         snaps.append(({n: a.copy() for n, a in trainer.params.views.items()}, trainer.lv, trainer.lr_))
-        tracking.append(tracking_errors(trainer.params.views, structure, rows, cfg.switch_radius))
+        in_float64 = {n: a.astype(np.float64) for n, a in trainer.params.views.items()}
+        tracking.append(tracking_errors(in_float64, structure, rows, cfg.switch_radius))
         losses.append(cfg.gamma * trainer.lv + (1.0 - cfg.gamma) * trainer.lr_)
     tracking = np.array(tracking).reshape(len(ends), r, k)
     snap, restart = select_snapshot(tracking, np.array(losses).reshape(len(ends), r, k), cfg.select_slack)
@@ -173,7 +174,7 @@ def fit(sets: list[TrainingSet], structure: snds.Structure, cfg: TrainConfig, pr
     def pick(per_snapshot):         # row `row[i]` of snapshot `snap[i]`, for every set i
         return np.stack([per_snapshot[s][j] for j, s in zip(row, snap)])
 
-    params = {n: pick([p[n] for p, _, _ in snaps]) for n in snaps[0][0]}
+    params = {n: pick([p[n] for p, _, _ in snaps]).astype(np.float64) for n in snaps[0][0]}
     lv, lr_ = pick([v for _, v, _ in snaps]), pick([x for _, _, x in snaps])
     return FitResult(params, cfg.gamma * lv + (1.0 - cfg.gamma) * lr_, lv, lr_,
                      np.array(trainer.curve)[:, row], tracking[snap, restart, np.arange(k)], restart,
@@ -195,57 +196,62 @@ def select_snapshot(tracking: np.ndarray, losses: np.ndarray, slack: float) -> t
 class _Trainer:
     """Adam on the hybrid loss of a bank of policies, one row per training set, run in pieces
     (run(first, last)) so that fit() can snapshot the rows in between; the losses of the last
-    epoch of a piece are in lv (velocity term) and lr_ (rollout term)."""
+    epoch of a piece are in lv (velocity term) and lr_ (rollout term).
+
+    Training runs in float32 (DTYPE), as torch trains by default: the epoch is bound by tanh and
+    the elementwise ops of 80-point batches, which float32 makes about 1.5x faster on an x86
+    core without AVX-512; the kept policies are stored and run in float64."""
+
+    DTYPE = np.float32
 
     def __init__(self, sets: list[TrainingSet], structure: snds.Structure, cfg: TrainConfig):
         self.structure, self.cfg = structure, cfg
-        self.z0 = np.stack([t.z for t in sets])
-        self.v = np.stack([t.v for t in sets])
-        self.target = np.stack([t.rollout for t in sets])
+        self.z0 = np.stack([t.z for t in sets]).astype(self.DTYPE)
+        self.v = np.stack([t.v for t in sets]).astype(self.DTYPE)
+        self.target = np.stack([t.rollout for t in sets]).astype(self.DTYPE)
         self.on_demo = sets[0].on_demo          # the rollout term covers the demo's samples only
         shapes = structure.param_shapes(len(sets))
-        self.params, self.grads = _Flat(shapes), _Flat(shapes)
+        self.params, self.grads = _Flat(shapes, self.DTYPE), _Flat(shapes, self.DTYPE)
         for name, value in snds.init_params(structure, len(sets), np.random.default_rng(cfg.seed)).items():
             self.params.views[name][...] = value
-        self.m, self.s = _Flat(shapes), _Flat(shapes)      # Adam's first and second moments
+        self.m, self.s = _Flat(shapes, self.DTYPE), _Flat(shapes, self.DTYPE)  # Adam's moments
         self.curve: list[np.ndarray] = []
         self.k = len(sets)
         self.owner = np.concatenate([np.repeat(np.arange(self.k), int(np.prod(s[1:]))) for s in shapes.values()])
         stable_demo = structure.stable and cfg.demo_decrease_weight > 0
-        self.decrease = _DemoDecrease(self.z0, self.v, self.on_demo, structure, cfg) if stable_demo else None
+        self.decrease = _DemoDecrease(self.v, self.on_demo, structure, cfg) if stable_demo else None
 
     def run(self, first: int, last: int, progress=None) -> None:
         cfg, structure = self.cfg, self.structure
         m, h = cfg.samples, cfg.horizon
         ds = 1.0 / (m - 1)
-        weight_h = 1.0 / (ds * np.arange(1, h + 1)) ** 2
+        weight_h = (1.0 / (ds * np.arange(1, h + 1)) ** 2).astype(self.DTYPE)
         wv, wr = cfg.gamma / self.v.shape[1], (1.0 - cfg.gamma) / (m * h)
-        mask = (np.arange(self.v.shape[1]) < self.on_demo)[None, :, None].astype(float)
         P, G = self.params.views, self.grads.views
-        v, target = self.v, self.target
+        v, on_demo = self.v, self.on_demo
+        target = self.target[:, :on_demo]       # rollouts start from the demo's samples only
         every = max(cfg.epochs // 100, 1)
         for epoch in range(first, last + 1):
             self.grads.flat.fill(0.0)
             C = snds.constants(P, structure)
             GC = snds.new_constant_grads(C, structure)
-            z, tapes, err = self.z0, [], []
+            pi, tape = snds.forward(P, C, structure, self.z0, keep=True)
+            dv = pi - v
+            z, tapes, err = self.z0[:, :on_demo], [tape], []
             for step in range(h):
-                pi, tape = snds.forward(P, C, structure, z, keep=True)
-                if step == 0:
-                    dv = pi - v
-                z = z + ds * pi
-                tapes.append(tape)
-                err.append((z - target[:, :, step]) * mask)
-            g_z = 2.0 * wr * weight_h[-1] * err[-1]
-            for step in range(h - 1, -1, -1):
-                g_pi = ds * g_z
-                if step == 0:
-                    g_pi = g_pi + 2.0 * wv * dv
-                g_z = g_z + snds.backward(P, C, structure, tapes[step], g_pi, G, GC)
                 if step > 0:
-                    g_z = g_z + 2.0 * wr * weight_h[step - 1] * err[step - 1]
-            if self.decrease is not None:
-                self.decrease(P, C, G, GC)
+                    pi, tape = snds.forward(P, C, structure, z, keep=True)
+                    tapes.append(tape)
+                z = z + ds * pi[:, :on_demo]
+                err.append(z - target[:, :, step])
+            g_z = 2.0 * wr * weight_h[-1] * err[-1]
+            for step in range(h - 1, 0, -1):
+                g_z = g_z + snds.backward(P, C, structure, tapes[step], ds * g_z, G, GC)
+                g_z = g_z + 2.0 * wr * weight_h[step - 1] * err[step - 1]
+            g_pi = 2.0 * wv * dv
+            g_pi[:, :on_demo] += ds * g_z
+            extra = self.decrease(tapes[0]) if self.decrease is not None else (None, None)
+            snds.backward(P, C, structure, tapes[0], g_pi, G, GC, *extra)
             snds.backward_constants(P, C, structure, GC, G)
             logged = epoch % every == 0 or epoch == cfg.epochs
             if logged or epoch == last:
@@ -276,16 +282,20 @@ class _DemoDecrease:
     off along it), and the nominal flow is free to follow the demo there. It moves no guarantee:
     V stays positive definite and the projection still enforces dV/dt <= -alpha V everywhere."""
 
-    def __init__(self, z, v, on_demo: int, structure: snds.Structure, cfg: TrainConfig):
-        self.z, self.v, self.structure = z[:, :on_demo], v[:, :on_demo], structure
+    def __init__(self, v, on_demo: int, structure: snds.Structure, cfg: TrainConfig):
+        self.v, self.on_demo = v[:, :on_demo], on_demo
         self.scale = 2.0 * cfg.demo_decrease_weight / on_demo
         self.rate = cfg.demo_decrease_rate * structure.alpha
 
-    def __call__(self, P, C, G, GC) -> None:
-        V, gV, tape = snds.lyapunov(P, C, self.structure, self.z, keep=True)
-        r = np.maximum((gV * self.v).sum(-1) + self.rate * V, 0.0)
-        g_q = self.scale * r / np.maximum((gV * gV).sum(-1), snds.TINY)
-        snds.lyapunov_backward(P, C, self.structure, tape, self.rate * g_q, g_q[..., None] * self.v, G, GC)
+    def __call__(self, tape: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Gradients in V and grad V at the points of `tape` (forward() at the training samples,
+        the demo's first): the tube rows get none."""
+        V, gV = tape["V"][:, :self.on_demo], tape["gV"][:, :self.on_demo]
+        r = np.maximum(np.vecdot(gV, self.v) + self.rate * V, 0.0)
+        g_q = self.scale * r / np.maximum(np.vecdot(gV, gV), snds.floor(gV))
+        g_V, g_gV = np.zeros_like(tape["V"]), np.zeros_like(tape["gV"])
+        g_V[:, :self.on_demo], g_gV[:, :self.on_demo] = self.rate * g_q, g_q[..., None] * self.v
+        return g_V, g_gV
 
 
 def _lr(cfg: TrainConfig, epoch: int) -> float:

@@ -131,18 +131,19 @@ def test_equilibrium_is_exactly_the_goal():
 
 def test_lyapunov_reverse_pass_equals_torch_autograd():
     """The demo-consistency term's path (skills/train.py _DemoDecrease): a loss on V and grad V
-    pushed back through lyapunov_backward and backward_constants, against autograd."""
+    pushed back through backward's g_V / g_gV and backward_constants, against autograd."""
     rng = np.random.default_rng(5)
     s, P = bank(2)
     z = rng.normal(size=(2, 11, 3))
     v = -z + 0.8 * rng.normal(size=(2, 11, 3))      # mostly downhill: the hinge active on some points
     C = snds.constants(P, s)
-    V, gV, tape = snds.lyapunov(P, C, s, z, keep=True)
+    _, tape = snds.forward(P, C, s, z, keep=True)
+    V, gV = tape["V"], tape["gV"]
     G, GC = snds.zero_grads(P), snds.new_constant_grads(C, s)
-    # loss = sum relu(gV . v + 2 V)^2 ; its gradient in (V, gV)
+    # loss = sum relu(gV . v + 2 V)^2 ; its gradient in (V, gV), no loss on the velocity
     r = np.maximum((gV * v).sum(-1) + 2.0 * V, 0.0)
     assert 0 < (r > 0).sum() < r.size, "the hinge should be active on some points, not all"
-    snds.lyapunov_backward(P, C, s, tape, 4.0 * r, 2.0 * r[..., None] * v, G, GC)
+    snds.backward(P, C, s, tape, np.zeros_like(z), G, GC, 4.0 * r, 2.0 * r[..., None] * v)
     snds.backward_constants(P, C, s, GC, G)
 
     T = ref.as_torch(P)
@@ -154,3 +155,20 @@ def test_lyapunov_reverse_pass_equals_torch_autograd():
     assert abs(loss.item() - (r * r).sum()) <= 1e-9 * loss.item()
     for name in snds.LYAPUNOV_PARAMS:
         np.testing.assert_allclose(G[name], T[name].grad.numpy(), rtol=1e-8, atol=1e-10, err_msg=name)
+    for name in snds.MLP_PARAMS:
+        assert not G[name].any(), f"{name}: the loss does not depend on the nominal flow"
+
+
+def test_float32_flow_stays_at_rest_at_the_subgoal():
+    """Training runs in float32, where V and grad V carry rounding noise of ~1e-7 at the
+    subgoal; divided by |grad V|^2 it would become a velocity of order 1 there (10.7 on these
+    banks without snds.floor). The flow at and within 1e-3 of the subgoal stays that small."""
+    s = snds.Structure(dim=3, hidden=32, stable=True)
+    scales = np.array([0.0, 1e-6, 1e-5, 1e-4, 1e-3], np.float32)[None, :, None]
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        P = {n: v.astype(np.float32) for n, v in snds.init_params(s, 3, rng).items()}
+        z = (rng.normal(size=(3, 5, 3)) * scales).astype(np.float32)
+        pi = snds.forward(P, snds.constants(P, s), s, z)
+        assert pi.dtype == np.float32
+        assert np.abs(pi).max() <= 0.01, seed
