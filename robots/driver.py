@@ -64,11 +64,18 @@ class Description:
     urdf: str
     urdf_sha256: str
     position_sigma: float = 0.0     # m, the end-effector position sensor's noise (the estimator uses it)
+    a_max: tuple[float, ...] = ()   # rad/s^2 per joint; () = none known (the command path then limits none)
+    j_max: tuple[float, ...] = ()   # rad/s^3 per joint; () = none known
 
     def __post_init__(self):
         n = len(self.joint_names)
         if not n or any(len(getattr(self, f)) != n for f in ("q_min", "q_max", "v_max")):
             raise DriverConfigError(f"{self.driver}: q_min, q_max and v_max need one value per joint ({n})")
+        for name in ("a_max", "j_max"):
+            values = getattr(self, name)
+            if values and (len(values) != n or not all(math.isfinite(v) and v > 0 for v in values)):
+                raise DriverConfigError(f"{self.driver}: {name} needs one finite value > 0 per joint ({n}), "
+                                        f"or none")
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise DriverConfigError(f"{self.driver}: rate_hz must be finite and > 0, got {self.rate_hz}")
         if self.stepping not in STEPPINGS:

@@ -179,7 +179,8 @@ class DriverNode:
         info = m.DriverInfo(timestamp=m.now(), seq=next(self._seq["info"]), robot=self.robot, driver=d.driver,
                             joint_names=list(d.joint_names), q_min=list(d.q_min), q_max=list(d.q_max),
                             v_max=list(d.v_max), rate_hz=d.rate_hz, stepping=d.stepping, urdf=d.urdf,
-                            urdf_sha256=d.urdf_sha256, mode=self.driver.mode, position_sigma=d.position_sigma)
+                            urdf_sha256=d.urdf_sha256, mode=self.driver.mode, position_sigma=d.position_sigma,
+                            a_max=list(d.a_max), j_max=list(d.j_max))
         query.reply(self._key(keys.DRIVER_INFO), m.encode(info), encoding=json_encoding(m.DriverInfo))
 
     def _on_mode(self, query) -> None:

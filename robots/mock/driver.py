@@ -13,7 +13,7 @@ class MockDriver(Driver):
         arm = config.arm
         super().__init__(Description("mock", tuple(arm.joint_names), tuple(arm.q_min), tuple(arm.q_max),
                                      tuple(arm.v_max), config.rate_hz, config.stepping, arm.urdf_path,
-                                     file_sha256(arm.urdf_path)))
+                                     file_sha256(arm.urdf_path), a_max=tuple(arm.a_max), j_max=tuple(arm.j_max)))
         self.model: ArmModel | None = None
         self.t = 0.0
         self.q = np.array(arm.q_rest if config.q0 is None else config.q0, dtype=float)

@@ -15,7 +15,8 @@ class PandaConfig:
     """The arm's model file and its limits; joint order is PyBullet's movable joints 0-6.
 
     Position limits are the URDF's `<limit>` (not the tighter `soft_lower/upper_limit` of its
-    safety controller); velocity limits are Franka's datasheet values, equal to the URDF's.
+    safety controller); velocity limits are Franka's datasheet values, equal to the URDF's;
+    acceleration and jerk limits are the datasheet's (libfranka aborts a motion beyond them).
     """
 
     urdf_path: str = field(default_factory=default_urdf_path)
@@ -25,20 +26,22 @@ class PandaConfig:
     q_min: tuple[float, ...] = (-2.9671, -1.8326, -2.9671, -3.1416, -2.9671, -0.0873, -2.9671)
     q_max: tuple[float, ...] = (2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671)
     v_max: tuple[float, ...] = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
+    a_max: tuple[float, ...] = (15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0)             # rad/s^2
+    j_max: tuple[float, ...] = (7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0)  # rad/s^3
     q_rest: tuple[float, ...] = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
     finger_min: float = 0.0
     finger_max: float = 0.04
 
     def __post_init__(self):
         n = len(self.joint_names)
-        for name in ("q_min", "q_max", "v_max", "q_rest"):
+        for name in ("q_min", "q_max", "v_max", "a_max", "j_max", "q_rest"):
             if len(getattr(self, name)) != n:
                 raise ValueError(f"PandaConfig.{name} needs {n} values, got {len(getattr(self, name))}")
         for i, (lo, hi, v, r) in enumerate(zip(self.q_min, self.q_max, self.v_max, self.q_rest)):
             if not lo < hi:
                 raise ValueError(f"PandaConfig: joint {i} has q_min {lo} >= q_max {hi}")
-            if not v > 0:
-                raise ValueError(f"PandaConfig.v_max[{i}] must be > 0, got {v}")
+            if not (v > 0 and self.a_max[i] > 0 and self.j_max[i] > 0):
+                raise ValueError(f"PandaConfig: joint {i} needs v_max, a_max and j_max > 0")
             if not lo <= r <= hi:
                 raise ValueError(f"PandaConfig.q_rest[{i}] = {r} is outside [{lo}, {hi}]")
         if not 0 <= self.finger_min < self.finger_max:

@@ -117,6 +117,8 @@ class DriverInfo(_Message):
     urdf_sha256: _Name
     mode: Mode
     position_sigma: Annotated[float, msgspec.Meta(ge=0)] = 0.0   # m: the ee position sensor's noise
+    a_max: list[Annotated[float, msgspec.Meta(gt=0)]] = msgspec.field(default_factory=list)   # rad/s^2; [] unknown
+    j_max: list[Annotated[float, msgspec.Meta(gt=0)]] = msgspec.field(default_factory=list)   # rad/s^3; [] unknown
 
 
 class ModeRequest(_Message):
@@ -213,6 +215,11 @@ class ServiceStatus(_Message):
     tick_us_p50: Annotated[float, msgspec.Meta(ge=0)] = 0.0   # one state's handling, over the last ticks
     tick_us_p99: Annotated[float, msgspec.Meta(ge=0)] = 0.0
     dropped: _Seq = 0               # states superseded by a newer one before they were handled
+    rejected: _Seq = 0              # states refused (malformed, implausible, stale); see rejected_reasons
+    rejected_reasons: dict[_Name, _Seq] = msgspec.field(default_factory=dict)   # reason code -> count
+    clipped: dict[_Name, _Seq] = msgspec.field(default_factory=dict)   # command-path limit -> times it clipped
+    log_alarm: _Text = ""           # why the session log is not being written, "" while it is
+    log_dropped: _Seq = 0           # records the log writer could not take (its queue was full)
 
 
 class ExecutorTrace(_Message):

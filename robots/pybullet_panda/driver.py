@@ -23,7 +23,7 @@ class PandaSimDriver(Driver):
         super().__init__(Description("pybullet-panda", tuple(arm.joint_names), tuple(arm.q_min),
                                      tuple(arm.q_max), tuple(arm.v_max), config.sim.control_rate,
                                      config.stepping, arm.urdf_path, file_sha256(arm.urdf_path),
-                                     config.disturbance.noise))
+                                     config.disturbance.noise, tuple(arm.a_max), tuple(arm.j_max)))
         noise_seed, shove_seed = np.random.SeedSequence(config.seed).spawn(2)
         self.disturbance = Disturbance(config.disturbance, np.random.default_rng(noise_seed),
                                        np.random.default_rng(shove_seed))
