@@ -3,7 +3,7 @@
     robots: [panda0, panda1]
     store: store
     log: {dir: logs, per: goal}          # per: goal | run
-    limits: {max_speed: 0.25, command_ttl_s: 0.2, state_timeout_s: 1.0, max_segment_steps: 1000}
+    limits: {max_speed: 0.25, command_ttl_s: 0.2, state_timeout_s: null, max_segment_steps: 1000}
     zenoh: {mode: router, listen: [tcp/127.0.0.1:7447], connect: [], config_file: null}
     control: {busy_poll: false, cpu: null}   # busy_poll: poll for states while a goal runs
 
@@ -35,7 +35,7 @@ class LogPolicy(msgspec.Struct, forbid_unknown_fields=True):
 class Limits(msgspec.Struct, forbid_unknown_fields=True):
     max_speed: Annotated[float, msgspec.Meta(gt=0, le=1.0)] = 0.25   # Cartesian cap (m/s)
     command_ttl_s: Annotated[float, msgspec.Meta(gt=0, le=1.0)] = 0.2
-    state_timeout_s: _Positive = 1.0     # no state for this long aborts the goal
+    state_timeout_s: _Positive | None = None   # no state for this long aborts the goal; None: 2 driver periods
     max_segment_steps: Annotated[int, msgspec.Meta(ge=1)] = 1000   # control steps per segment (the paper's)
 
 

@@ -33,12 +33,17 @@ from service.config import ServiceConfig
 from service.estimator import EstimatorConfig
 from service.executor import DONE, Executor, ExecutorConfig, Observation, resumed_state
 from service.inbox import Received
+from service.plausibility import Throttle, check as check_state
 from skills.errors import ArtifactCorrupt, NotFound, SkillError
 
 TERMINAL = ("succeeded", "aborted", "canceled")
 STATUS_EVERY_S = 0.5          # robot time between "running" updates within a segment
 TICKS_KEPT = 10_000           # goal steps whose duration service/status summarises
 DEFAULT_PERIOD_S = 0.05
+STALE_PERIODS = 2             # driver periods without a state that abort a goal (realtime, hardware)
+MIN_STATE_TIMEOUT_S = 0.02    # ... but never less: the OS's scheduling jitter
+LOCKSTEP_STATE_TIMEOUT_S = 0.5   # lockstep states come when the simulator has stepped, not by the clock
+UNKNOWN_DRIVER_STATE_TIMEOUT_S = 1.0
 
 
 class Refused(Exception):
@@ -85,6 +90,8 @@ class RobotLoop:
         self.last_t: float | None = None
         self.period = DEFAULT_PERIOD_S
         self.rejected = 0
+        self.rejected_reasons: collections.Counter = collections.Counter()
+        self._rejections = Throttle()
         self.ticks: collections.deque = collections.deque(maxlen=TICKS_KEPT)   # s per goal step
         self._seqs = itertools.count(1)   # next() is atomic: queryables and the worker share it
         self._lock = threading.RLock()
@@ -133,8 +140,15 @@ class RobotLoop:
         try:
             state = m.decode(payload, m.RobotState)
         except ProtocolError as e:
-            self.rejected += 1
-            self._log(3, f"rejected a state message: {e}", records)
+            return self._reject(f"STATE_MALFORMED: {e}", records)
+        goal = self.goal
+        goal_t = None if goal is None else goal.answered[0].t if goal.answered else -math.inf
+        reason = check_state(state, self.model, self.driver_info, goal_t)
+        if reason:
+            self._reject(reason, records)
+            if goal is not None:
+                self.driver_mode = state.mode
+                self._end("aborted", f"{reason}; the robot's state cannot be trusted", state.seq, records)
             return
         self.driver_mode, self.last_state_wall = state.mode, time.monotonic()
         if self.last_t is not None and state.t > self.last_t:
@@ -144,6 +158,16 @@ class RobotLoop:
             started = time.perf_counter()
             self._step(self.goal, state, records)
             self.ticks.append(time.perf_counter() - started)
+
+    def _reject(self, reason: str, records: list) -> None:
+        """Count a refused state under its code; log it, a few times a second at most."""
+        code = reason.partition(":")[0]
+        self.rejected += 1
+        self.rejected_reasons[code] += 1
+        held = self._rejections.admit(code, time.monotonic())
+        if held is not None:
+            more = f" ({held} more like it since the last report)" if held else ""
+            self._log(3, f"rejected a state: {reason}{more}", records)
 
     def on_driver_alive(self, sample) -> None:
         alive = sample.kind != sample.kind.DELETE
@@ -173,8 +197,8 @@ class RobotLoop:
             if self.goal is None or self.last_state_wall is None:
                 return
             silent = now - self.last_state_wall
-            if silent > self.config.limits.state_timeout_s:
-                self._end("aborted", f"DRIVER_UNAVAILABLE: no state from the driver for {silent:.2f} s")
+            if silent > state_timeout(self.config.limits.state_timeout_s, self.driver_info):
+                self._end("aborted", f"DRIVER_UNAVAILABLE: no state from the driver for {silent:.3f} s")
 
     # -- queryables ---------------------------------------------------------------------------
 
@@ -258,7 +282,8 @@ class RobotLoop:
                                      state=goal.state if goal else "idle",
                                      tick_us_p50=float(np.percentile(ticks, 50)),
                                      tick_us_p99=float(np.percentile(ticks, 99)),
-                                     dropped=self.inbox.dropped[self.robot])
+                                     dropped=self.inbox.dropped[self.robot], rejected=self.rejected,
+                                     rejected_reasons=dict(self.rejected_reasons))
         _reply(query, status, keys.robot_key(self.robot, keys.SERVICE_STATUS))
 
     # -- the goal -----------------------------------------------------------------------------
@@ -353,6 +378,19 @@ class RobotLoop:
 
     def _next_seq(self) -> int:
         return next(self._seqs)
+
+
+def state_timeout(configured: float | None, info: m.DriverInfo | None) -> float:
+    """How long a goal survives without a state: the configured time, else a few periods of
+    the driver's rate (a hung driver is caught within ~0.1 s at 20 Hz, long before the
+    liveliness lease notices); lockstep states are paced by the simulator's work, not a clock."""
+    if configured is not None:
+        return configured
+    if info is None:
+        return UNKNOWN_DRIVER_STATE_TIMEOUT_S
+    if info.stepping == "lockstep":
+        return LOCKSTEP_STATE_TIMEOUT_S
+    return max(STALE_PERIODS / info.rate_hz, MIN_STATE_TIMEOUT_S)
 
 
 def _same_observation(a: m.RobotState, b: m.RobotState) -> bool:

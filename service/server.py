@@ -3,7 +3,7 @@
     with Service(config) as service:
         service.run(stop)          # until the threading.Event `stop` is set
 
-A small housekeeping thread (every 0.1 s) runs each robot's watchdog (silence from a driver
+A small housekeeping thread (every 20 ms) runs each robot's watchdog (silence from a driver
 aborts its goal) and closes finished per-goal log files.
 """
 
@@ -18,7 +18,7 @@ from service.inbox import Inbox, Poller
 from service.journal import Journal
 from service.robot import RobotLoop
 
-HOUSEKEEPING_S = 0.1
+HOUSEKEEPING_S = 0.02   # the watchdog's resolution: a few ms beside the 0.1 s state timeout at 20 Hz
 
 
 class Service:

@@ -19,6 +19,8 @@ def add_arguments(p):
     p.add_argument("--log-dir", help="directory of the MCAP session logs (default logs)")
     p.add_argument("--log-per", choices=("goal", "run"), help="one log file per goal (default) or per run")
     p.add_argument("--max-speed", type=float, help="Cartesian speed cap in m/s (default 0.25)")
+    p.add_argument("--state-timeout", type=float, metavar="S",
+                   help="abort a goal after this long without a state (default: 2 driver periods)")
     p.add_argument("--busy-poll", action="store_true", default=None,
                    help="while a goal runs, poll for states instead of sleeping (one core at 100 %%)")
     p.add_argument("--cpu", type=int, help="pin the control thread to this CPU (with --busy-poll)")
@@ -29,8 +31,8 @@ def add_arguments(p):
 def effective_config(args):
     values = load(args.config) if args.config else {}
     overrides = {"robots": args.robots, "store": args.store, "log.dir": args.log_dir, "log.per": args.log_per,
-                 "limits.max_speed": args.max_speed, "control.busy_poll": args.busy_poll,
-                 "control.cpu": args.cpu, "zenoh.config_file": args.zenoh_config,
+                 "limits.max_speed": args.max_speed, "limits.state_timeout_s": args.state_timeout,
+                 "control.busy_poll": args.busy_poll, "control.cpu": args.cpu, "zenoh.config_file": args.zenoh_config,
                  "zenoh.listen": args.listen or None, "zenoh.connect": args.connect or None}
     if args.zenoh_config and not args.listen:
         overrides["zenoh.listen"] = []     # the file's endpoints, not the default one

@@ -18,4 +18,21 @@ def run(args) -> int:
         driver = f"driver {s.driver_mode}" if s.driver_alive else "no driver"
         goal = f"goal {s.goal_id} ({s.skill}) {s.state}" if s.goal_id else "idle"
         print(f"{s.robot:12s} {driver:18s} {goal}")
+        for line in _health(s):
+            print(f"{'':12s} {line}")
     return 0
+
+
+def _health(s) -> list[str]:
+    """What the service refused, clipped or failed to log, only where there is something."""
+    lines = []
+    if s.rejected:
+        reasons = ", ".join(f"{code} {n}" for code, n in sorted(s.rejected_reasons.items()))
+        lines.append(f"rejected states: {s.rejected} ({reasons})")
+    if s.dropped:
+        lines.append(f"states superseded before handling: {s.dropped}")
+    if s.clipped:
+        lines.append("commands clipped: " + ", ".join(f"{name} {n}" for name, n in sorted(s.clipped.items())))
+    if s.log_alarm or s.log_dropped:
+        lines.append(f"LOG ALARM: {s.log_alarm or 'records dropped'} ({s.log_dropped} records dropped)")
+    return lines

@@ -1,0 +1,86 @@
+"""Is a robot state fit to act on? The checks a state passes before the executor sees it.
+
+A decodable state can still be nonsense: the probe of issue 11 got commands out of a non-unit
+quaternion ((1, 1, 1, 1), silently normalised into a 2.61 rad/s command), an end effector
+100 m away, x = 1e308, time running backwards and a state whose driver said `inactive`. Every
+such state is refused with a reason code; during a goal a refused state aborts it (the robot's
+state cannot be trusted), and nothing is commanded on it.
+
+The strongest check is the model's own: the measured end-effector position must lie within a
+noise-derived distance of the forward kinematics of the measured joints (~10 µs). The limits
+come from the driver's description (DriverInfo) where it has arrived, else from the model.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from robots.protocol import messages as m
+
+UNKNOWN_SENSOR_SIGMA = 0.01   # m, until the driver's description says (the estimator assumes the same)
+CODES = ("STATE_QUATERNION", "STATE_JOINTS", "STATE_JOINT_LIMITS", "STATE_JOINT_SPEED", "STATE_POSE",
+         "STATE_TIME_BACKWARDS", "STATE_NOT_ACTIVE", "STATE_MALFORMED", "STATE_STALE")
+
+
+@dataclass(frozen=True)
+class Plausibility:
+    quaternion_tolerance: float = 1e-3   # | |q| - 1 | beyond this is not an orientation
+    joint_margin: float = 0.05           # rad a joint may read beyond its limit (encoder, calibration)
+    speed_factor: float = 2.0            # |qd| up to this times v_max (a shove can outrun the controller)
+    pose_tolerance: float = 0.02         # m between measured and FK position, plus 6 sensor sigmas
+
+
+def check(state: m.RobotState, model, info: m.DriverInfo | None, goal_t: float | None,
+          cfg: Plausibility = Plausibility()) -> str:
+    """"" if the state may be acted on, else "CODE: why" (CODE one of CODES). `goal_t`: the
+    robot time of the previous state the running goal acted on, None when none runs (then
+    any mode is fine, and time may start over: a simulator reset between episodes)."""
+    if goal_t is not None and state.t < goal_t:
+        return f"STATE_TIME_BACKWARDS: robot time {state.t:.6f} s after {goal_t:.6f} s"
+    if goal_t is not None and state.mode != "active":
+        return f"STATE_NOT_ACTIVE: the driver reports mode {state.mode!r} during a goal"
+    o = state.ee_pose.pose.orientation
+    norm = math.sqrt(o.x * o.x + o.y * o.y + o.z * o.z + o.w * o.w)
+    if not abs(norm - 1.0) <= cfg.quaternion_tolerance:
+        return f"STATE_QUATERNION: orientation norm {norm:.6g}, not a unit quaternion"
+    q, qd = state.joints.position, state.joints.velocity
+    if not len(q) == len(qd) == model.nq:
+        return f"STATE_JOINTS: {len(q)} positions and {len(qd)} velocities for {model.nq} joints"
+    q_min, q_max, v_max = (info.q_min, info.q_max, info.v_max) if info else (model.q_min, model.q_max, model.v_max)
+    q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
+    outside = (q < np.asarray(q_min) - cfg.joint_margin) | (q > np.asarray(q_max) + cfg.joint_margin)
+    if outside.any():
+        j = int(np.argmax(outside))
+        return f"STATE_JOINT_LIMITS: joint {j + 1} at {q[j]:.4g} rad, limits [{q_min[j]}, {q_max[j]}]"
+    fast = np.abs(qd) > cfg.speed_factor * np.asarray(v_max)
+    if fast.any():
+        j = int(np.argmax(fast))
+        return f"STATE_JOINT_SPEED: joint {j + 1} at {qd[j]:.4g} rad/s, limit {v_max[j]}"
+    p = state.ee_pose.pose.position
+    fk, _ = model.fk(q)
+    off = math.hypot(p.x - fk[0], p.y - fk[1], p.z - fk[2])
+    sigma = info.position_sigma if info else UNKNOWN_SENSOR_SIGMA
+    if not off <= cfg.pose_tolerance + 6.0 * sigma:
+        return (f"STATE_POSE: end effector measured {off:.3g} m from where the joints put it "
+                f"(tolerance {cfg.pose_tolerance + 6.0 * sigma:.3g} m)")
+    return ""
+
+
+class Throttle:
+    """At most one message per reason code per `period_s`; the ones held back are counted and
+    the next message that passes says how many (a 2 kHz flood of bad states once produced
+    12,000 log messages in 6 s)."""
+
+    def __init__(self, period_s: float = 1.0):
+        self.period_s = period_s
+        self._next: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+
+    def admit(self, code: str, now: float) -> int | None:
+        """None: hold this one back; else the number held back since the last one admitted."""
+        if now < self._next.get(code, -math.inf):
+            self._held[code] = self._held.get(code, 0) + 1
+            return None
+        self._next[code] = now + self.period_s
+        return self._held.pop(code, 0)

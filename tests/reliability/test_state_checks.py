@@ -1,0 +1,108 @@
+"""States the service must not act on, and silence it must notice: real `cascade serve` and
+driver processes on loopback, real signals (issue 11, items 6-8)."""
+
+import os
+import signal
+import time
+
+import msgspec
+import pytest
+
+from robots.kinematics import ArmModel
+from robots.protocol import keys
+from robots.protocol import messages as m
+from robots.protocol.session import open_session
+from service.client import Client
+from skills import TrainConfig, learn, read_demo
+from skills.demo_io import example_demo_path
+from tests.processes import client_settings, free_endpoint, spawn, wait_for
+from tools.bench_service import _resting_state
+
+ROBOT = "panda0"
+STATE_SCHEMA = "application/json;cascade.RobotState"
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    store = tmp_path_factory.mktemp("store")
+    learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), store, "pick")
+    return store
+
+
+def status(client) -> m.ServiceStatus | None:
+    return next((s for s in client.status() if s.robot == ROBOT), None)
+
+
+def driver_active(client) -> bool:
+    return getattr(status(client), "driver_mode", "") == "active"
+
+
+def test_a_forged_state_aborts_the_goal_and_a_flood_of_them_is_counted_not_logged(store, tmp_path):
+    endpoint, answers, logs = free_endpoint(), {}, []
+    with spawn("serve", "--robot", ROBOT, "--store", str(store), "--log-dir", str(tmp_path / "logs"),
+               "--listen", endpoint, log=tmp_path / "serve.log"), \
+            open_session(client_settings(endpoint)) as driver, Client(client_settings(endpoint)) as client:
+        token = driver.liveliness().declare_token(keys.robot_key(ROBOT, keys.DRIVER_ALIVE))
+        subs = [driver.declare_subscriber(keys.robot_key(ROBOT, keys.CMD_JOINT_VELOCITY), lambda s: answers.update(
+                    {(c := m.decode(s.payload.to_bytes(), m.JointVelocityCommand)).state_seq: c})),
+                driver.declare_subscriber(keys.robot_key(ROBOT, keys.LOG), lambda s: logs.append(
+                    m.decode(s.payload.to_bytes(), m.Log)))]
+        publisher, model = driver.declare_publisher(keys.robot_key(ROBOT, keys.STATE)), ArmModel()
+
+        def publish(state):
+            publisher.put(m.encode(state), encoding=STATE_SCHEMA)
+
+        def ready():
+            publish(_resting_state(model, 0, 0.0))
+            return driver_active(client)
+
+        wait_for(ready, 60, 0.1, "the service to see the driver")
+        goal = client.invoke("pick", ROBOT)
+        publish(_resting_state(model, 10, 1.0))
+        wait_for(lambda: 10 in answers, 10, 0.01, "the answer to a true state")
+        true = _resting_state(model, 11, 1.05)
+        forged = msgspec.structs.replace(true, ee_pose=msgspec.structs.replace(
+            true.ee_pose, pose=msgspec.structs.replace(true.ee_pose.pose, orientation=m.Quaternion(1.0, 1.0, 1.0, 1.0))))
+        publish(forged)
+        final = client.wait(goal, 10)
+        assert final.state == "aborted" and final.reason.startswith("STATE_QUATERNION"), final.reason
+        assert not any(answers[11].velocity), "the forged state must get only the stopping command"
+
+        before = len(logs)
+        far = _resting_state(model, 0, 2.0)
+        far = msgspec.structs.replace(far, ee_pose=msgspec.structs.replace(
+            far.ee_pose, pose=msgspec.structs.replace(far.ee_pose.pose, position=m.Vector3(100.0, 0.0, 0.5))))
+        sent, started = 2000, time.monotonic()
+        for seq in range(sent):                       # ~2 kHz, as the probe's flood
+            publish(msgspec.structs.replace(far, seq=100 + seq))
+            time.sleep(0.0005)
+        flood_s = time.monotonic() - started
+        wait_for(lambda: status(client).rejected + status(client).dropped >= sent, 20, 0.1, "the flood counted")
+        time.sleep(0.5)
+        final_status = status(client)
+        token.undeclare()
+        for s in subs:
+            s.undeclare()
+    assert final_status.rejected_reasons.get("STATE_POSE", 0) >= 1
+    assert final_status.rejected_reasons.get("STATE_QUATERNION") == 1
+    flood_logs = [entry for entry in logs[before:] if "STATE_POSE" in entry.message]
+    assert 1 <= len(flood_logs) <= flood_s + 2, f"{len(flood_logs)} log messages for a {flood_s:.1f} s flood"
+
+
+def test_a_hung_driver_is_caught_by_the_state_timeout_not_the_liveliness_lease(store, tmp_path):
+    endpoint = free_endpoint()
+    with spawn("serve", "--robot", ROBOT, "--store", str(store), "--log-dir", str(tmp_path / "logs"),
+               "--listen", endpoint, log=tmp_path / "serve.log"), \
+            spawn("driver", "--kind", "mock", "--robot", ROBOT, "--connect", endpoint, "--rate", "20",
+                  log=tmp_path / "driver.log") as driver, \
+            Client(client_settings(endpoint)) as client:
+        wait_for(lambda: driver_active(client), 60, 0.1, "the driver")
+        goal = client.invoke("pick", ROBOT)
+        wait_for(lambda: status(client).state == "running", 10, 0.02, "the goal to run")
+        os.kill(driver.pid, signal.SIGSTOP)
+        try:
+            final = client.wait(goal, 20)
+        finally:
+            os.kill(driver.pid, signal.SIGCONT)
+    assert final.state == "aborted", final
+    assert final.reason.startswith("DRIVER_UNAVAILABLE: no state from the driver"), final.reason

@@ -1,0 +1,99 @@
+"""The checks a robot state passes before the executor acts on it (service/plausibility.py)."""
+
+import math
+
+import msgspec
+import numpy as np
+import pytest
+
+from robots.kinematics import ArmModel
+from robots.protocol import messages as m
+from service.plausibility import CODES, Throttle, check
+
+
+@pytest.fixture(scope="module")
+def model():
+    return ArmModel()
+
+
+def state(model, q=None, qd=None, position=None, quaternion=None, t=1.0, mode="active"):
+    q = np.array(model.q_rest if q is None else q, dtype=float)
+    p, o = model.fk(q)
+    p = p if position is None else position
+    o = o if quaternion is None else quaternion
+    return m.RobotState(timestamp=m.now(), seq=1, t=t,
+                        joints=m.JointStates(list(model.joint_names), q.tolist(),
+                                             [0.0] * 7 if qd is None else list(qd)),
+                        ee_pose=m.PoseInFrame(m.now(), "world", m.Pose(m.Vector3(*map(float, p)),
+                                                                      m.Quaternion(*map(float, o)))),
+                        gripper_width=0.08, mode=mode)
+
+
+def code(reason: str) -> str:
+    assert reason.partition(":")[0] in CODES, reason
+    return reason.partition(":")[0]
+
+
+def test_a_true_state_passes(model):
+    assert check(state(model), model, None, None) == ""
+    assert check(state(model, t=2.0), model, None, 1.0) == ""
+
+
+def test_the_probes_states_are_refused_with_their_reason(model):
+    far = np.array([100.0, 0.0, 0.5])
+    cases = {
+        "STATE_QUATERNION": state(model, quaternion=(1.0, 1.0, 1.0, 1.0)),
+        "STATE_POSE": state(model, position=far),
+        "STATE_JOINT_LIMITS": state(model, q=np.array(model.q_rest) + np.array([0, 0, 0, 0, 0, 0, 1e3])),
+        "STATE_JOINT_SPEED": state(model, qd=[0, 0, 0, 0, 0, 0, 50.0]),
+    }
+    for expected, s in cases.items():
+        assert code(check(s, model, None, None)) == expected
+    huge = state(model, position=np.array([1e308, 0.0, 0.0]))
+    assert code(check(huge, model, None, None)) == "STATE_POSE"
+
+
+def test_during_a_goal_time_must_not_run_back_and_the_driver_must_be_active(model):
+    assert code(check(state(model, t=0.5), model, None, 1.0)) == "STATE_TIME_BACKWARDS"
+    assert check(state(model, t=1.0), model, None, 1.0) == ""          # a republished state
+    assert code(check(state(model, mode="inactive"), model, None, -math.inf)) == "STATE_NOT_ACTIVE"
+    assert check(state(model, mode="inactive"), model, None, None) == ""   # idle: any mode
+
+
+def test_the_pose_tolerance_follows_the_drivers_sensor(model):
+    q = np.array(model.q_rest)
+    p, _ = model.fk(q)
+    off = state(model, position=p + np.array([0.05, 0.0, 0.0]))
+    assert code(check(off, model, _info(0.0), None)) == "STATE_POSE"
+    assert check(off, model, _info(0.01), None) == ""      # 5 cm is within 2 cm + 6 sigma of a 1 cm sensor
+
+
+def test_throttle_admits_one_per_period_and_counts_the_rest():
+    t = Throttle(period_s=1.0)
+    assert t.admit("A", 0.0) == 0
+    assert [t.admit("A", 0.1 * i) for i in range(1, 10)] == [None] * 9
+    assert t.admit("B", 0.5) == 0                       # another reason has its own budget
+    assert t.admit("A", 1.0) == 9
+    assert t.admit("A", 1.5) is None
+
+
+def test_the_state_timeout_is_a_few_driver_periods_unless_configured():
+    from service.robot import state_timeout
+
+    def info(rate, stepping):
+        return msgspec.structs.replace(_info(), rate_hz=rate, stepping=stepping)
+
+    assert state_timeout(None, info(20.0, "realtime")) == pytest.approx(0.1)
+    assert state_timeout(None, info(1000.0, "hardware")) == pytest.approx(0.02)     # the jitter floor
+    assert state_timeout(None, info(20.0, "lockstep")) == pytest.approx(0.5)
+    assert state_timeout(None, None) == pytest.approx(1.0)                          # no description yet
+    assert state_timeout(0.3, info(20.0, "realtime")) == pytest.approx(0.3)
+
+
+def _info(sigma: float = 0.0) -> m.DriverInfo:
+    model = ArmModel()
+    return msgspec.convert({
+        "timestamp": {"sec": 0, "nsec": 0}, "seq": 0, "robot": "r", "driver": "mock",
+        "joint_names": list(model.joint_names), "q_min": model.q_min.tolist(), "q_max": model.q_max.tolist(),
+        "v_max": model.v_max.tolist(), "rate_hz": 20.0, "stepping": "realtime", "urdf": "", "urdf_sha256": "",
+        "mode": "active", "position_sigma": sigma}, m.DriverInfo)
