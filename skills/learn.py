@@ -17,7 +17,7 @@ from skills.loops import split_loops
 from skills.policy import Policy
 from skills.segment import Segment, segment, summary
 from skills.store import publish
-from skills.train import FitResult, fit, training_set
+from skills.train import FitResult, fit_many, training_set
 
 
 @dataclass
@@ -48,24 +48,39 @@ def pieces(demo: Demo, segments: list[Segment], cfg: TrainConfig) -> list[np.nda
 
 
 def train(demo: Demo, cfg: TrainConfig, progress=None) -> Trained:
+    return train_many(demo, [cfg], progress)[0]
+
+
+def train_many(demo: Demo, configs: list[TrainConfig], progress=None) -> list[Trained]:
+    """One cascade per configuration (settings that differ in the seed alone, e.g. an
+    evaluation's training seeds), trained in one batch (train.fit_many); each is what
+    train() gives it alone. `seconds` is the whole batch's training time."""
     start = time.perf_counter()
+    cfg = configs[0]
     found = segment(demo, cfg.min_hold)
     segments = split_loops(demo.positions, demo.orientations, found, cfg.loop_margin) \
         if cfg.segmented and cfg.loop_margin > 0 else found
     parts = pieces(demo, segments, cfg)
-    sets = [training_set(p, demo.dt, cfg) for p in parts]
+    groups = [([training_set(p, demo.dt, c) for p in parts], c) for c in configs]
     structure = structure_for(cfg, demo.dim)
-    result = fit(sets, structure, cfg, progress)
+    results = fit_many(groups, structure, progress)
     trained_seconds = time.perf_counter() - start
+    starts = [s.start for s in segments] if cfg.segmented else [0]
+    return [_trained(demo, segments, parts, starts, sets, c, result, structure, trained_seconds,
+                     summary(demo, segments) + _splits(found, segments))
+            for (sets, c), result in zip(groups, results)]
+
+
+def _trained(demo, segments, parts, starts, sets, cfg, result, structure, seconds, text) -> Trained:
+    """Policies, certificates and demo fidelity of one fitted cascade."""
     policies = [Policy(structure, {n: a[k:k + 1] for n, a in result.params.items()},
                        t.goal, t.length, t.duration) for k, t in enumerate(sets)]
     certificates = [certify(p, part, cfg.certificate_points, cfg.certificate_starts, cfg.seed + k, demo.dt)
                     for k, (p, part) in enumerate(zip(policies, parts))]
-    starts = [s.start for s in segments] if cfg.segmented else [0]
     fidelities = [fidelity(p, part, demo.dt, cfg.switch_radius, start * demo.dt)
                   for p, part, start in zip(policies, parts, starts)]
     return Trained(cfg, demo, segments, policies, result, [t.waypoints for t in sets], certificates,
-                   trained_seconds, summary(demo, segments) + _splits(found, segments), fidelity=fidelities)
+                   seconds, text, fidelity=fidelities)
 
 
 def _splits(found: list[Segment], segments: list[Segment]) -> str:
@@ -117,12 +132,13 @@ def manifest_of(t: Trained, name: str, version: int, demo_file: Path | None, dem
     }
 
 
-def save(t: Trained, store, name: str, demo_file=None, demo_index: int = 0) -> Cascade:
-    """Write a new version of `name` into `store` and load it back (verified)."""
+def save(t: Trained, store, name: str, demo_file=None, demo_index: int = 0, signing_key=None) -> Cascade:
+    """Write a new version of `name` into `store` (signed with `signing_key`, an
+    Ed25519PrivateKey, if given) and load it back (verified)."""
     demo_file = None if demo_file is None else Path(demo_file)
 
     def write(directory: Path, version: int):
         write_artifact(directory, manifest_of(t, name, version, demo_file, demo_index), t.policies,
-                       t.demo.positions, t.demo.gripper)
+                       t.demo.positions, t.demo.gripper, signing_key)
 
     return load_cascade(publish(Path(store), name, write))

@@ -26,7 +26,7 @@ restarts with snapshot selection (fit, select_snapshot, skills/selection.py: the
 the one whose rollout tracks the demo, which the loss alone does not see).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -154,9 +154,24 @@ def fit(sets: list[TrainingSet], structure: snds.Structure, cfg: TrainConfig, pr
     Every set is trained from cfg.restarts initialisations in the same batch (restarts x K rows);
     at `select_snapshots` evenly spaced epochs (the last included) each row is snapshotted with
     its loss and its tracking error; per set the kept policy is select_snapshot()'s choice."""
-    k, r = len(sets), cfg.restarts
-    rows = sets * r                                     # restart-major: row = restart * k + set
-    trainer = _Trainer(rows, structure, cfg)
+    return fit_many([(sets, cfg)], structure, progress)[0]
+
+
+def fit_many(groups: list[tuple[list[TrainingSet], TrainConfig]], structure: snds.Structure,
+             progress=None) -> list[FitResult]:
+    """fit() for several cascades at once: groups of (training sets, settings) whose settings
+    differ in the seed alone (an evaluation's training seeds). Each group gets what fit() would
+    give it alone — its own initialisation from its seed, rows that never mix (per-row clipping,
+    elementwise Adam) — in one batch, which costs ~1.8x one cascade for three (an epoch is
+    bound by per-op overhead and tanh, not by the rows)."""
+    cfg = groups[0][1]
+    if any(replace(c, seed=cfg.seed) != cfg for _, c in groups):
+        raise ValueError("fit_many: the groups' settings may differ in the seed only")
+    rows, inits = [], []
+    for sets, c in groups:
+        inits.append((c.seed, len(sets) * c.restarts))
+        rows += sets * c.restarts                       # restart-major: row = restart * k + set
+    trainer = _Trainer(rows, structure, cfg, inits)
     ends = np.unique(np.linspace(0, cfg.epochs, cfg.select_snapshots + 1).round().astype(int)[1:])
     ends = ends[ends >= 1]                              # more snapshots than epochs: one per epoch
     snaps, tracking, losses, first = [], [], [], 1
@@ -167,8 +182,22 @@ def fit(sets: list[TrainingSet], structure: snds.Structure, cfg: TrainConfig, pr
         in_float64 = {n: a.astype(np.float64) for n, a in trainer.params.views.items()}
         tracking.append(tracking_errors(in_float64, structure, rows, cfg.switch_radius))
         losses.append(cfg.gamma * trainer.lv + (1.0 - cfg.gamma) * trainer.lr_)
-    tracking = np.array(tracking).reshape(len(ends), r, k)
-    snap, restart = select_snapshot(tracking, np.array(losses).reshape(len(ends), r, k), cfg.select_slack)
+    tracking, losses, curve = np.array(tracking), np.array(losses), np.array(trainer.curve)
+    results, start = [], 0
+    for sets, _ in groups:
+        rows_g = slice(start, start + len(sets) * cfg.restarts)
+        start = rows_g.stop
+        results.append(_kept(len(sets), cfg, ends, [({n: a[rows_g] for n, a in p.items()}, v[rows_g], x[rows_g])
+                                                    for p, v, x in snaps],
+                             tracking[:, rows_g], losses[:, rows_g], curve[:, rows_g]))
+    return results
+
+
+def _kept(k: int, cfg: TrainConfig, ends, snaps, tracking, losses, curve) -> FitResult:
+    """One group's result from its rows of every snapshot."""
+    r = cfg.restarts
+    tracking = tracking.reshape(len(ends), r, k)
+    snap, restart = select_snapshot(tracking, losses.reshape(len(ends), r, k), cfg.select_slack)
     row = restart * k + np.arange(k)
 
     def pick(per_snapshot):         # row `row[i]` of snapshot `snap[i]`, for every set i
@@ -176,9 +205,8 @@ def fit(sets: list[TrainingSet], structure: snds.Structure, cfg: TrainConfig, pr
 
     params = {n: pick([p[n] for p, _, _ in snaps]).astype(np.float64) for n in snaps[0][0]}
     lv, lr_ = pick([v for _, v, _ in snaps]), pick([x for _, _, x in snaps])
-    return FitResult(params, cfg.gamma * lv + (1.0 - cfg.gamma) * lr_, lv, lr_,
-                     np.array(trainer.curve)[:, row], tracking[snap, restart, np.arange(k)], restart,
-                     ends[snap], tracking)
+    return FitResult(params, cfg.gamma * lv + (1.0 - cfg.gamma) * lr_, lv, lr_, curve[:, row],
+                     tracking[snap, restart, np.arange(k)], restart, ends[snap], tracking)
 
 
 def select_snapshot(tracking: np.ndarray, losses: np.ndarray, slack: float) -> tuple[np.ndarray, np.ndarray]:
@@ -204,7 +232,10 @@ class _Trainer:
 
     DTYPE = np.float32
 
-    def __init__(self, sets: list[TrainingSet], structure: snds.Structure, cfg: TrainConfig):
+    def __init__(self, sets: list[TrainingSet], structure: snds.Structure, cfg: TrainConfig,
+                 inits: list[tuple[int, int]] | None = None):
+        """`inits`: (seed, rows) per block of consecutive rows, each initialised as its seed
+        alone would be; default: every row from cfg.seed."""
         self.structure, self.cfg = structure, cfg
         self.z0 = np.stack([t.z for t in sets]).astype(self.DTYPE)
         self.v = np.stack([t.v for t in sets]).astype(self.DTYPE)
@@ -212,8 +243,10 @@ class _Trainer:
         self.on_demo = sets[0].on_demo          # the rollout term covers the demo's samples only
         shapes = structure.param_shapes(len(sets))
         self.params, self.grads = _Flat(shapes, self.DTYPE), _Flat(shapes, self.DTYPE)
-        for name, value in snds.init_params(structure, len(sets), np.random.default_rng(cfg.seed)).items():
-            self.params.views[name][...] = value
+        blocks = [snds.init_params(structure, n, np.random.default_rng(seed))
+                  for seed, n in (inits or [(cfg.seed, len(sets))])]
+        for name, view in self.params.views.items():
+            view[...] = np.concatenate([block[name] for block in blocks])
         self.m, self.s = _Flat(shapes, self.DTYPE), _Flat(shapes, self.DTYPE)  # Adam's moments
         self.curve: list[np.ndarray] = []
         self.k = len(sets)

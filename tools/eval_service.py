@@ -133,19 +133,20 @@ def compare(cfg: EvalConfig, out: Path) -> dict:
     The service aborts a segment only after MAX_STEPS, so the in-process side runs every
     timeout out too (no stall shortcut)."""
     cfg = replace(cfg, conditions=(CONDITION,), stop_stalled=False)
-    rows, differ = [], []
-    for unit in units_of(cfg):
-        _, local, _, _ = evaluate_unit(cfg, unit, out)
-        remote = evaluate_unit_through_service(cfg, unit, out)
-        for a, b in zip(local, remote):
-            fields = ("subgoal_success", "subgoal_steps", "resets", "task_success")
-            same = all(getattr(a, f) == getattr(b, f) for f in fields)
-            rows.append({"in_process": {f: getattr(a, f) for f in fields},
-                         "through_service": {f: getattr(b, f) for f in fields},
-                         "task": a.task, "method": a.method, "seed": a.seed, "demo_seed": a.demo_seed,
-                         "same": same})
-            if not same:
-                differ.append(rows[-1])
+    rows = []
+    for per_seed in (evaluate_unit(cfg, unit, out) for unit in units_of(cfg)):
+        for unit, local, _, _ in per_seed:
+            remote = evaluate_unit_through_service(cfg, unit, out)
+            rows += _compared(local, remote)
+    differ = [row for row in rows if not row["same"]]
     report = {"config": asdict(cfg), "episodes": rows, "different": len(differ)}
     (out / "service_comparison.json").write_text(json.dumps(report, indent=1) + "\n")
     return report
+
+
+def _compared(local: list[Episode], remote: list[Episode]) -> list[dict]:
+    """One row per episode pair: both sides' scores, and whether they agree."""
+    fields = ("subgoal_success", "subgoal_steps", "resets", "task_success")
+    return [{"in_process": {f: getattr(a, f) for f in fields}, "through_service": {f: getattr(b, f) for f in fields},
+             "task": a.task, "method": a.method, "seed": a.seed, "demo_seed": a.demo_seed,
+             "same": all(getattr(a, f) == getattr(b, f) for f in fields)} for a, b in zip(local, remote)]

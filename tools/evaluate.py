@@ -189,10 +189,13 @@ def episodes_of(cfg: EvalConfig, condition: str) -> int:
     return cfg.episodes if CONDITIONS[condition].random else 1
 
 
-def train_cascade(task: str, demo, method: str, seed: int, cfg: EvalConfig, store: Path, demo_seed: int = 0):
-    settings = dict(cfg.train, method=method, epochs=cfg.epochs, eta=cfg.eta, seed=seed)
-    trained = learn.train(demo, config_from_mapping(settings, where="eval training settings"))
-    return learn.save(trained, store, skill_name(task, method, seed, demo_seed))
+def train_cascades(task: str, demo, method: str, seeds: list[int], cfg: EvalConfig, store: Path, demo_seed: int = 0):
+    """One cascade per training seed, trained in one batch (learn.train_many: each the same as
+    alone, in ~0.6x the time), stored under skill_name()."""
+    configs = [config_from_mapping(dict(cfg.train, method=method, epochs=cfg.epochs, eta=cfg.eta, seed=seed),
+                                   where="eval training settings") for seed in seeds]
+    return [learn.save(trained, store, skill_name(task, method, seed, demo_seed))
+            for seed, trained in zip(seeds, learn.train_many(demo, configs))]
 
 
 # Slowest first, so that the pool's last units are short ones: unsegmented baselines time out on
@@ -200,50 +203,66 @@ def train_cascade(task: str, demo, method: str, seed: int, cfg: EvalConfig, stor
 _COST_ORDER = {"bc": 0, "snds": 0, "bc-seg": 1, "ours": 2}
 
 
-def units_of(cfg: EvalConfig) -> list[tuple[int, int, int, int]]:
-    """(task index, method index, training seed, demo seed), the unit of work: 60 of them for the
-    full table at one demo seed, so two workers stay busy to the end (a task per unit left one
-    worker idle for a third of the run). Results do not depend on this order (see evaluate_unit)."""
-    units = [(t, m, s, d) for t in range(len(cfg.tasks)) for m in range(len(cfg.methods))
-             for s in range(cfg.seeds) for d in cfg.demo_seeds]
+def units_of(cfg: EvalConfig) -> list[tuple[int, int, int]]:
+    """(task index, method index, demo seed), the unit of work: all training seeds of a scene and
+    method train together (train_cascades), then run their episodes. 20 units for the full table
+    at one demo seed. Results do not depend on this order (see evaluate_unit)."""
+    units = [(t, m, d) for t in range(len(cfg.tasks)) for m in range(len(cfg.methods)) for d in cfg.demo_seeds]
     return sorted(units, key=lambda u: (_COST_ORDER.get(cfg.methods[u[1]], 1), u))
 
 
-def evaluate_unit(cfg: EvalConfig, unit: tuple[int, int, int, int], out: Path) -> tuple:
-    """Train one method with one seed on one task's demo in one scene and run all its episodes,
-    in a fresh world.
+def evaluate_unit(cfg: EvalConfig, unit: tuple[int, int, int], out: Path) -> list[tuple]:
+    """Train one method with every training seed on one task's demo in one scene and run all
+    their episodes; per seed (task, method, seed, demo seed), its episodes, the demo, the subgoals.
 
-    A unit never shares its world: Bullet's restoreState does not bring back everything a world
-    has been through (contact caches), so an episode's outcome could depend on which units ran
-    before it in the same process, i.e. on the pool's scheduling. Recording the demo again
-    (deterministic for a seed) costs about a second a unit."""
-    t_i, m_i, seed, demo_seed = unit
-    task, method = cfg.tasks[t_i], cfg.methods[m_i]
-    model, executor_cfg = ArmModel(), ExecutorConfig()
-    episodes = []
+    A training seed never shares its world: Bullet's restoreState does not bring back everything
+    a world has been through (contact caches), so an episode's outcome could depend on what ran
+    before it in the same process. Each seed's episodes run in a fresh world that has recorded
+    the demo (deterministic for a demo seed, about a second), as if it were alone."""
     from robots.pybullet_panda.world import PandaWorld
 
-    with PandaWorld(SimConfig(seed=demo_seed)) as world:
-        saved = demo_path(cfg, out, task, demo_seed) if (m_i, seed) == (0, 0) else None
-        expert = record(world, task, demo_seed, saved)
-        cascade = train_cascade(task, expert.demo, method, seed, cfg, out / "store", demo_seed)
-        if len(cascade.segments) != len(expert.states):
-            # a loop split (skills/loops.py) adds subgoals where the expert saved no physics state
-            raise RuntimeError(f"{task} (demo seed {demo_seed}): {len(cascade.segments)} subgoals but "
-                               f"{len(expert.states)} saved states; the evaluator resets only at gripper events")
-        for c_i, condition in enumerate(cfg.conditions):
-            for e in range(episodes_of(cfg, condition)):
-                rng = np.random.default_rng(episode_seed(unit, c_i, e))
-                ok, steps, stalled, resets, task_ok, path = run_episode(world, model, cascade, expert, condition,
-                                                                        rng, executor_cfg, cfg.stop_stalled)
-                episodes.append(Episode(task, method, condition, seed, demo_seed, e, ok, steps, stalled, resets,
-                                        task_ok, path))
-    subgoals = np.array([s.subgoal for s in cascade.segments])
-    return unit, episodes, expert.demo.positions, subgoals
+    t_i, m_i, demo_seed = unit
+    task, method = cfg.tasks[t_i], cfg.methods[m_i]
+    seeds = list(range(cfg.seeds))
+    world = PandaWorld(SimConfig(seed=demo_seed))
+    try:
+        expert = record(world, task, demo_seed, demo_path(cfg, out, task, demo_seed) if m_i == 0 else None)
+        cascades = train_cascades(task, expert.demo, method, seeds, cfg, out / "store", demo_seed)
+        results = []
+        for seed, cascade in zip(seeds, cascades):
+            if seed > 0:
+                world.close()
+                world = PandaWorld(SimConfig(seed=demo_seed))
+                expert = record(world, task, demo_seed, None)
+            episodes = _episodes(cfg, (t_i, m_i, seed, demo_seed), world, cascade, expert)
+            results.append(((t_i, m_i, seed, demo_seed), episodes, expert.demo.positions,
+                            np.array([s.subgoal for s in cascade.segments])))
+        return results
+    finally:
+        world.close()
+
+
+def _episodes(cfg: EvalConfig, unit: tuple[int, int, int, int], world, cascade, expert) -> list:
+    """Every condition's episodes of one trained cascade (unit: task, method, seed, demo seed)."""
+    t_i, m_i, seed, demo_seed = unit
+    task, method = cfg.tasks[t_i], cfg.methods[m_i]
+    if len(cascade.segments) != len(expert.states):
+        # a loop split (skills/loops.py) adds subgoals where the expert saved no physics state
+        raise RuntimeError(f"{task} (demo seed {demo_seed}): {len(cascade.segments)} subgoals but "
+                           f"{len(expert.states)} saved states; the evaluator resets only at gripper events")
+    model, executor_cfg, episodes = ArmModel(), ExecutorConfig(), []
+    for c_i, condition in enumerate(cfg.conditions):
+        for e in range(episodes_of(cfg, condition)):
+            rng = np.random.default_rng(episode_seed(unit, c_i, e))
+            ok, steps, stalled, resets, task_ok, path = run_episode(world, model, cascade, expert, condition,
+                                                                    rng, executor_cfg, cfg.stop_stalled)
+            episodes.append(Episode(task, method, condition, seed, demo_seed, e, ok, steps, stalled, resets,
+                                    task_ok, path))
+    return episodes
 
 
 def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[Episode]:
-    """All (task, method, seed, demo seed) units, `jobs` at a time in worker processes (a world each)."""
+    """All (task, method, demo seed) units, `jobs` at a time in worker processes (a world each)."""
     out.mkdir(parents=True, exist_ok=True)
     by_unit, demos, subgoals = {}, {}, {}
     work = [(cfg, unit, out) for unit in units_of(cfg)]
@@ -253,11 +272,12 @@ def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[E
     else:
         pool, results = None, map(_evaluate_unit, work)
     try:
-        for unit, episodes, demo, goals in results:
-            scene = (cfg.tasks[unit[0]], unit[3])
-            by_unit[unit], demos[scene], subgoals[scene] = episodes, demo, goals
-            for episode in episodes if progress else ():
-                progress(episode)
+        for per_seed in results:
+            for unit, episodes, demo, goals in per_seed:
+                scene = (cfg.tasks[unit[0]], unit[3])
+                by_unit[unit], demos[scene], subgoals[scene] = episodes, demo, goals
+                for episode in episodes if progress else ():
+                    progress(episode)
     finally:
         if pool is not None:
             pool.close()

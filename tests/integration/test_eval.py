@@ -46,12 +46,12 @@ def test_a_stalled_subgoal_scores_as_the_timeout_it_would_become(tmp_path):
     from robots.pybullet_panda.config import SimConfig
     from robots.pybullet_panda.world import PandaWorld
     from service.executor import ExecutorConfig
-    from tools.evaluate import MAX_STEPS, EvalConfig, record, run_episode, train_cascade
+    from tools.evaluate import MAX_STEPS, EvalConfig, record, run_episode, train_cascades
 
     model, executor_cfg = ArmModel(), ExecutorConfig()
     with PandaWorld(SimConfig()) as world:
         expert = record(world, "square", 0, None)
-        cascade = train_cascade("square", expert.demo, "bc", 0, EvalConfig(epochs=1500), tmp_path)
+        cascade, = train_cascades("square", expert.demo, "bc", [0], EvalConfig(epochs=1500), tmp_path)
         short = run_episode(world, model, cascade, expert, "noisy", np.random.default_rng(1), executor_cfg, True)
         full = run_episode(world, model, cascade, expert, "noisy", np.random.default_rng(1), executor_cfg, False)
     success, steps, stalled, resets, task_ok, _ = short
@@ -96,12 +96,12 @@ def test_a_far_start_episode_begins_off_the_demo_start_inside_the_box(tmp_path):
     from robots.pybullet_panda.world import PandaWorld
     from service.executor import ExecutorConfig
     from tools.conditions import CONDITIONS, START_BOX, START_TOLERANCE, WORKSPACE_HIGH, WORKSPACE_LOW, place_start
-    from tools.evaluate import EvalConfig, record, run_episode, train_cascade
+    from tools.evaluate import EvalConfig, record, run_episode, train_cascades
 
     far = CONDITIONS["far-start"]
     with PandaWorld(SimConfig()) as world:
         expert = record(world, "ketchup", 0, None)
-        cascade = train_cascade("ketchup", expert.demo, "ours", 0, EvalConfig(epochs=300), tmp_path)
+        cascade, = train_cascades("ketchup", expert.demo, "ours", [0], EvalConfig(epochs=300), tmp_path)
         *_, path = run_episode(world, ArmModel(), cascade, expert, "far-start", np.random.default_rng(0),
                                ExecutorConfig())
         world.restore_state(expert.states[0])

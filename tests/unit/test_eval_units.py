@@ -1,5 +1,5 @@
-"""tools.evaluate's units of work: every (task, method, training seed, demo seed) exactly once,
-slow methods first; the episodes' generator seeds; where demos and skills are stored."""
+"""tools.evaluate's units of work: every (task, method, demo seed) exactly once (its training
+seeds train together), slow methods first; the episodes' generator seeds; where demos and skills are stored."""
 
 from pathlib import Path
 
@@ -11,18 +11,18 @@ from tools.evaluate import EvalConfig, demo_path, episode_seed, skill_name, unit
 def test_units_cover_every_task_method_and_seed_once_with_the_baselines_first():
     cfg = EvalConfig()
     units = units_of(cfg)
-    assert sorted(units) == [(t, m, s, 0) for t in range(5) for m in range(4) for s in range(3)]
-    methods = [cfg.methods[m] for _, m, _, _ in units]
+    assert sorted(units) == [(t, m, 0) for t in range(5) for m in range(4)]
+    methods = [cfg.methods[m] for _, m, _ in units]
     first_segmented = min(i for i, name in enumerate(methods) if name in ("ours", "bc-seg"))
-    assert set(methods[:first_segmented]) == {"bc", "snds"} and first_segmented == 30
+    assert set(methods[:first_segmented]) == {"bc", "snds"} and first_segmented == 10
 
 
 def test_every_demo_seed_is_a_unit_of_its_own():
     cfg = EvalConfig(tasks=("ketchup", "wine"), methods=("ours", "bc"), seeds=2, demo_seeds=(3, 5, 6))
     units = units_of(cfg)
-    assert len(units) == len(set(units)) == 2 * 2 * 2 * 3
-    assert {u[3] for u in units} == {3, 5, 6}
-    assert [cfg.methods[u[1]] for u in units[:12]] == ["bc"] * 12     # still slowest first
+    assert len(units) == len(set(units)) == 2 * 2 * 3
+    assert {u[2] for u in units} == {3, 5, 6}
+    assert [cfg.methods[u[1]] for u in units[:6]] == ["bc"] * 6     # still slowest first
 
 
 def test_demo_seed_0_draws_the_episodes_it_drew_before_demo_seeds_existed():
@@ -49,10 +49,10 @@ def test_demo_files_and_skill_names_are_per_scene_only_beyond_the_default():
 
 def test_training_settings_of_the_evaluation_reach_every_unit_but_its_own_flags_win(tmp_path):
     from skills.demo_io import example_demo_path, read_demo
-    from tools.evaluate import train_cascade
+    from tools.evaluate import train_cascades
 
     cfg = EvalConfig(epochs=20, train={"hidden": 8, "select_snapshots": 2, "epochs": 99, "method": "bc"})
-    cascade = train_cascade("ketchup", read_demo(example_demo_path()), "ours", 0, cfg, tmp_path)
+    cascade, = train_cascades("ketchup", read_demo(example_demo_path()), "ours", [0], cfg, tmp_path)
     m = cascade.manifest
     assert m["structure"]["hidden"] == 8 and m["config"]["select_snapshots"] == 2
     assert (m["method"], m["config"]["epochs"]) == ("ours", 20)

@@ -82,7 +82,7 @@ def run(args) -> int:
                      stop_stalled=not args.full_timeouts, train=load_settings(args.config) if args.config else {})
     if args.through_service:
         return _through_service(cfg, args.out)
-    total = len(units_of(cfg)) * sum(episodes_of(cfg, c) for c in cfg.conditions)
+    total = len(units_of(cfg)) * cfg.seeds * sum(episodes_of(cfg, c) for c in cfg.conditions)
     start = time.perf_counter()
     with tqdm(total=total, desc="eval", unit="episode", disable=args.quiet) as bar:
         def progress(episode):
