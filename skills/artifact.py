@@ -1,26 +1,30 @@
 """Cascade artifacts on disk: `manifest.json` + `weights.safetensors`, verified on load.
 
 The manifest lists the sha256 of every other file and carries `manifest_sha256`, the hash
-of its own canonical JSON without that field, so an edit anywhere is detected. Weights are
-safetensors (float64); nothing is ever unpickled.
+of its own canonical JSON without that field, so an edit anywhere is detected; a signature
+of that hash (skills/signature.py) says who published it. Weights are safetensors (float64);
+nothing is ever unpickled.
 """
 
 import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 from safetensors import SafetensorError
-from safetensors.numpy import load_file, save_file
+from safetensors.numpy import load, save_file
 
 from skills import snds
 from skills.cascade import Cascade, CascadeSegment
 from skills.errors import ArtifactCorrupt
 from skills.policy import Policy
+from skills.signature import sign
 from skills.store import resolve_version
 
 SCHEMA = "skill-cascade/cascade/1"
 MANIFEST, WEIGHTS = "manifest.json", "weights.safetensors"
+REQUIRED = {"method": str, "dim": int, "structure": dict, "segments": list, "policies": list, "files": dict}
 
 
 def sha256_file(path) -> str:
@@ -37,8 +41,9 @@ def _canonical(manifest: dict) -> bytes:
 
 
 def write_artifact(directory: Path, manifest: dict, policies: list[Policy],
-                   demo_positions: np.ndarray, demo_gripper: np.ndarray) -> None:
-    """Write both files into an existing, empty directory."""
+                   demo_positions: np.ndarray, demo_gripper: np.ndarray, signing_key=None) -> None:
+    """Write both files into an existing, empty directory, and `signature.json` too when a
+    signing key (an Ed25519PrivateKey) is given."""
     tensors = {"demo.positions": demo_positions, "demo.gripper": demo_gripper.astype(np.float64)}
     for i, p in enumerate(policies):
         for name, value in p.params.items():
@@ -50,6 +55,8 @@ def write_artifact(directory: Path, manifest: dict, policies: list[Policy],
     manifest = dict(manifest, schema=SCHEMA, files={WEIGHTS: sha256_file(directory / WEIGHTS)})
     manifest["manifest_sha256"] = hashlib.sha256(_canonical(manifest)).hexdigest()
     (directory / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    if signing_key is not None:
+        sign(directory, manifest, signing_key)
 
 
 def read_manifest(directory: Path) -> dict:
@@ -66,30 +73,54 @@ def read_manifest(directory: Path) -> dict:
         raise ArtifactCorrupt(f"{path}: unknown schema {found!r}; this version reads {SCHEMA!r}")
     if manifest.get("manifest_sha256") != hashlib.sha256(_canonical(manifest)).hexdigest():
         raise ArtifactCorrupt(f"{path}: manifest_sha256 does not match its content; the manifest was edited")
+    for key, kind in REQUIRED.items():
+        if not isinstance(manifest.get(key), kind):
+            raise ArtifactCorrupt(f"{path}: {key!r} is missing or not a {kind.__name__}; the manifest is incomplete")
     return manifest
 
 
 def verify(directory: Path) -> dict:
     """Check the schema and every hash; returns the manifest."""
+    return _verified(directory)[0]
+
+
+def _verified(directory: Path) -> tuple[dict, bytes]:
+    """The manifest and the weights' bytes, each file hashed from the bytes read, so what is
+    loaded is what was checked even if a file changes meanwhile."""
     manifest = read_manifest(directory)
-    files = manifest.get("files")
-    if not isinstance(files, dict) or WEIGHTS not in files:
+    if WEIGHTS not in manifest["files"]:
         raise ArtifactCorrupt(f"{directory / MANIFEST}: lists no hash for {WEIGHTS}")
-    for name, digest in files.items():
+    contents = {}
+    for name, digest in manifest["files"].items():
         path = directory / name
-        if not path.is_file():
-            raise ArtifactCorrupt(f"{path}: missing")
-        if sha256_file(path) != digest:
+        try:
+            contents[name] = path.read_bytes()
+        except (FileNotFoundError, IsADirectoryError):
+            raise ArtifactCorrupt(f"{path}: missing") from None
+        if hashlib.sha256(contents[name]).hexdigest() != digest:
             raise ArtifactCorrupt(f"{path}: sha256 mismatch; the file was modified or truncated")
-    return manifest
+    return manifest, contents[WEIGHTS]
+
+
+def fingerprint(directory: Path) -> tuple:
+    """Name, size, mtime, ctime and inode of every file of a version directory: a cheap check
+    that nothing changed since it was verified. Writing or replacing a file changes its ctime,
+    which cannot be set back; only a change within the filesystem's clock tick of the
+    previous one could go unseen."""
+    found = []
+    with os.scandir(directory) as entries:
+        for entry in entries:
+            s = entry.stat()
+            found.append((entry.name, s.st_size, s.st_mtime_ns, s.st_ctime_ns, s.st_ino, s.st_dev))
+    return tuple(sorted(found))
 
 
 def load_cascade(path) -> Cascade:
     directory = resolve_version(Path(path))
-    manifest = verify(directory)
+    manifest, weights = _verified(directory)
     try:
-        tensors = load_file(str(directory / WEIGHTS))
-    except (SafetensorError, OSError, ValueError) as e:
+        tensors = load(weights)
+    except (SafetensorError, ValueError) as e:
         raise ArtifactCorrupt(f"{directory / WEIGHTS}: cannot be read as safetensors ({e})") from None
     try:
         return _build(manifest, tensors, directory)

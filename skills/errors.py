@@ -46,3 +46,9 @@ class FidelityError(SkillError):
     reaches its subgoal, and publishing was asked to be strict (skills/fidelity.py)."""
 
     code = "FidelityExceeded"
+
+
+class SignatureRefused(ArtifactCorrupt):
+    """A stored skill is unsigned, signed by a key that is not trusted, or its signature does
+    not verify (skills/signature.py). It keeps ArtifactCorrupt's code: the service refuses it
+    as it refuses a tampered artifact (ARTIFACT_CORRUPT) and the command line exits 4."""

@@ -17,7 +17,7 @@ from tools.cli import eval as eval_verb
 VERBS = {
     "demo": (demo, "the whole job on embedded defaults: sim driver, service, train, execute, log"),
     "train": (train, "train a skill cascade from one demonstration"),
-    "skills": (skills_verb, "list, show or verify stored skills"),
+    "skills": (skills_verb, "list, show, verify or sign stored skills; make a signing key"),
     "plot": (plot, "plot a stored cascade: demo vs rollouts, policy streamlines and V"),
     "lasa": (lasa, "the LASA handwriting benchmark, single-shot"),
     "bench": (bench, "benchmarks: training, inference, waypoints, ik, executor, sim, round-trip, robots"),

@@ -11,6 +11,7 @@ from skills.config import METHODS, TrainConfig, config_from_mapping, load_config
 from skills.demo_io import read_demo
 from skills.errors import FidelityError
 from skills.fidelity import Fidelity
+from skills.signature import key_id, load_private_key
 
 FLAGS = ("method", "eta", "epochs", "gamma", "seed", "fidelity_tolerance")
 
@@ -31,6 +32,8 @@ def add_arguments(p):
     p.add_argument("--strict", action="store_true",
                    help="store nothing, and exit 8, if a segment is beyond the fidelity tolerance")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--sign", type=Path, metavar="KEY",
+                   help="sign the stored version with this private key (from `cascade skills keygen`)")
 
 
 def effective_config(args) -> TrainConfig:
@@ -41,6 +44,7 @@ def effective_config(args) -> TrainConfig:
 
 def run(args) -> int:
     cfg = effective_config(args)
+    signing_key = load_private_key(args.sign) if args.sign else None   # a bad key fails before training
     demo = read_demo(args.demo, args.demo_index)
     with tqdm(total=cfg.epochs, desc=f"train {cfg.method}", unit="epoch", disable=args.quiet) as bar:
         def progress(epoch, losses):
@@ -50,9 +54,11 @@ def run(args) -> int:
         trained = learn.train(demo, cfg, progress)
     if args.strict:
         _refuse_unfaithful(learn.manifest_of(trained, args.name, None, args.demo, args.demo_index))
-    cascade = learn.save(trained, args.store, args.name, args.demo, args.demo_index)
+    cascade = learn.save(trained, args.store, args.name, args.demo, args.demo_index, signing_key)
     print(render_summary(cascade.manifest))
     print_fidelity_warnings(cascade.manifest)
+    if signing_key is not None:
+        print(f"signed: ed25519 key {key_id(signing_key.public_key())}")
     print(f"artifact: {cascade.path}")
     return 0
 
