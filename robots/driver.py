@@ -6,9 +6,14 @@ any driver over the wire protocol. Lifecycle as in ros2_control:
     unconfigured --configure--> inactive --activate--> active --deactivate--> inactive
 
 A transition from the wrong mode returns `Result(ok=False, ...)` and changes nothing. `write`
-is honest about what it sent: velocities scaled into `v_max`, and zero when the driver is not
-active or the command is malformed. Simulated drivers move only in `advance(seconds)`;
-hardware drivers (`stepping == "hardware"`) advance by themselves and ignore it.
+is honest about what it sent: every velocity goes through `robots.motion_limits.limit` (within
+`v_max`, and slewed from the last one sent within `a_max` and `j_max` over the period), whoever
+commanded it, and a malformed command brakes toward zero the same way. A transition out of
+active sends zero at once: after a deactivation nothing may drive the arm, and the sim and the
+mock stop dead. A hardware driver must not take that step: its `_on_deactivate` brings the arm
+to rest within its limits first (a Franka's own stop motion), so the zero that follows is none.
+Simulated drivers move only in `advance(seconds)`; hardware drivers (`stepping == "hardware"`)
+advance by themselves and ignore it.
 
 `Driver` implements the lifecycle and the checks of `write` once; a concrete driver fills in
 the `_on_*` hooks, `_read`, `_send` and `_advance`.
@@ -22,6 +27,8 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+
+from robots.motion_limits import V_MAX, Limited, Motion, MotionLimits, limit
 
 Stepping = Literal["realtime", "lockstep", "hardware"]
 STEPPINGS = ("realtime", "lockstep", "hardware")
@@ -119,6 +126,7 @@ class Written:
     qdot_sent: np.ndarray
     gripper_sent: float
     message: str = ""
+    limited: tuple[str, ...] = ()   # the limits that changed the command ("v_max", "a_max", "j_max")
 
 
 @dataclass(frozen=True)
@@ -138,8 +146,9 @@ class Driver(abc.ABC):
     def __init__(self, description: Description):
         self.description = description
         self.mode = UNCONFIGURED
-        self._v_max = np.array(description.v_max, dtype=float)
+        self._limits = MotionLimits.of(description.v_max, description.a_max, description.j_max, description.period)
         self._zero = np.zeros(description.n_joints)
+        self._motion = Motion.rest(description.n_joints)   # what the limiter slews from
         self._gripper = OPEN         # the latched gripper command
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -167,9 +176,15 @@ class Driver(abc.ABC):
         except Exception as e:   # a failed hook leaves the mode as it was, as in ros2_control
             return Result(False, self.mode, f"{name} failed: {type(e).__name__}: {e}")
         self.mode = end
+        self.at_rest()
         if end != ACTIVE:
             self._send(self._zero, self._gripper)
         return Result(True, self.mode)
+
+    def at_rest(self) -> None:
+        """The arm stands still without a write having stopped it (a transition, a restored
+        scene): the next write slews from zero, not from what was sent before."""
+        self._motion = Motion.rest(self.description.n_joints)
 
     # --- I/O ---------------------------------------------------------------------------------
     def read(self) -> Reading:
@@ -179,25 +194,33 @@ class Driver(abc.ABC):
 
     def write(self, qdot, gripper: float) -> Written:
         """Command joint velocities (rad/s) and the gripper (<= 0 open, > 0 close) until the next
-        write. Velocities over `v_max` are scaled down together, so the end effector keeps its
-        direction of motion; anything malformed sends zero velocity and keeps the gripper."""
+        write, one write per period. What is sent is the command within the motion limits (over
+        `v_max` it is scaled down as a whole, so the end effector keeps its direction); anything
+        malformed brakes toward zero and keeps the gripper."""
         if self.mode != ACTIVE:   # the transition out of active already sent zero
             return Written(False, self._zero.copy(), self._gripper, f"driver is {self.mode}: command not applied")
         try:
             qdot = np.asarray(qdot, dtype=float).reshape(self.description.n_joints)
             gripper = float(gripper)
         except (TypeError, ValueError) as e:
-            self._send(self._zero, self._gripper)
-            return Written(False, self._zero.copy(), self._gripper, f"malformed command: {e}")
+            return self._brake(f"malformed command: {e}")
         if not (np.isfinite(qdot).all() and math.isfinite(gripper)):
-            self._send(self._zero, self._gripper)
-            return Written(False, self._zero.copy(), self._gripper, "non-finite command: zero velocity sent")
-        worst = float(np.max(np.abs(qdot) / self._v_max))
-        if worst > 1.0:
-            qdot = qdot / worst
+            return self._brake("non-finite command")
         self._gripper = CLOSE if gripper > 0 else OPEN
-        self._send(qdot, self._gripper)
-        return Written(True, qdot, self._gripper, "scaled into v_max" if worst > 1.0 else "")
+        sent = self._send_limited(qdot)
+        return Written(True, sent.motion.velocity.copy(), self._gripper,
+                       "scaled into v_max" if V_MAX in sent.bound else "", sent.bound)
+
+    def _brake(self, why: str) -> Written:
+        sent = self._send_limited(self._zero)
+        return Written(False, sent.motion.velocity.copy(), self._gripper, f"{why}: braking to zero velocity",
+                       sent.bound)
+
+    def _send_limited(self, target: np.ndarray) -> Limited:
+        sent = limit(target, self._motion, self._limits)
+        self._motion = sent.motion
+        self._send(sent.motion.velocity, self._gripper)
+        return sent
 
     def advance(self, seconds: float) -> None:
         """Simulated drivers: move the world `seconds` ahead with the last command written."""
@@ -238,4 +261,4 @@ class Driver(abc.ABC):
 
     @abc.abstractmethod
     def _send(self, qdot: np.ndarray, gripper: float) -> None:
-        """Hold `qdot` (already checked and within v_max) and `gripper` (OPEN or CLOSE)."""
+        """Hold `qdot` (already checked and within the motion limits) and `gripper` (OPEN or CLOSE)."""

@@ -3,9 +3,10 @@
 Topics (keys from robots.protocol.keys, relative to cascade/v1/<robot>/):
     state               published every period while configured (RobotState)
     cmd/joint_velocity  newest command wins; applied while its ttl_s holds, measured from its
-                        arrival; then zero velocity: silence stops the arm. Its `gripper`, when
-                        set, is latched with it
+                        arrival; then zero velocity: silence stops the arm (within the driver's
+                        motion limits, so it ramps down). Its `gripper`, when set, is latched with it
     cmd/gripper         latched: the last command holds until the next
+    service/alive/*     liveliness of the command senders (the holder's going frees the robot)
     driver/info         queryable -> DriverInfo
     driver/mode         queryable, payload ModeRequest -> DriverStatus (ok False: refused, unchanged)
     driver/status       published at 1 Hz and on every transition
@@ -18,7 +19,11 @@ Topics (keys from robots.protocol.keys, relative to cascade/v1/<robot>/):
 
 Commands that fail to decode (malformed, oversized, null for NaN, wrong joint count) are
 rejected whole and reported on driver/fault; the previous command keeps its own ttl. Commands
-that arrive while the driver is not active are dropped, never stored for later.
+that arrive while the driver is not active are dropped, never stored for later. A decoded
+command is taken only if robots.admission lets it (stamped within `command_window_s` of the
+driver's clock, seq rising, from the sender holding the robot). Every refused command changes
+nothing the arm does, is counted in DriverStatus.refused and is reported on driver/fault, a few
+a second per code (robots.admission.CommandGate).
 
 Stepping (the driver's `description.stepping`):
     realtime  tick at wall-clock rate: publish state, wait for the next deadline, then write the
@@ -43,7 +48,9 @@ import threading
 import time
 
 import numpy as np
+import zenoh
 
+from robots.admission import COMMAND_WINDOW_S, CommandGate
 from robots.driver import ACTIVE, UNCONFIGURED, Driver, DriverError, Result
 from robots.errors import ProtocolError
 from robots.protocol import keys
@@ -58,7 +65,7 @@ _MAX_WAIT = 0.1           # s; the loop looks at the stop flag at least this oft
 
 class DriverNode:
     def __init__(self, driver: Driver, robot_id: str, session, *, lockstep_timeout: float = LOCKSTEP_TIMEOUT,
-                 status_period: float = STATUS_PERIOD):
+                 status_period: float = STATUS_PERIOD, command_window_s: float = COMMAND_WINDOW_S):
         if not lockstep_timeout > 0:
             raise ValueError(f"lockstep_timeout must be > 0 s, got {lockstep_timeout}")
         self.driver, self.robot, self.session = driver, keys.check_robot(robot_id), session
@@ -72,7 +79,8 @@ class DriverNode:
         self._awaiting = -1                      # lockstep: the seq of the state awaiting its answer
         self._gripper = -1.0                     # latched gripper command, starts open
         self._requests: collections.deque = collections.deque()   # (query, answer(query)) for the loop
-        self._faults: collections.deque = collections.deque()     # (code, message)
+        self._gate = CommandGate(d.n_joints, command_window_s, on_fault=self._notify)
+        self.limited: collections.Counter = collections.Counter()   # limit -> writes it changed
         self._seq = {name: itertools.count() for name in ("status", "fault", "info", "task")}
         self._state_seq = 0                      # of the next state; lockstep answers refer to it
         self.commands = self.expired = 0
@@ -102,6 +110,8 @@ class DriverNode:
                           s.declare_subscriber(self._key(keys.CMD_GRIPPER), self._on_gripper),
                           s.declare_queryable(self._key(keys.DRIVER_INFO), self._on_info),
                           s.declare_queryable(self._key(keys.DRIVER_MODE), self._on_mode),
+                          s.liveliness().declare_subscriber(keys.sender_alive_pattern(self.robot),
+                                                            self._on_sender_alive, history=True),
                           s.liveliness().declare_token(self._key(keys.DRIVER_ALIVE))]
         if self.driver.scores_task:
             self._entities.insert(-1, s.declare_queryable(self._key(keys.SIM_TASK), self._on_task))
@@ -139,15 +149,12 @@ class DriverNode:
     # --- callbacks (Zenoh threads): decode, store, wake ----------------------------------------
     def _on_velocity(self, sample) -> None:
         arrival = time.monotonic()
-        cmd = self._decode(sample, m.JointVelocityCommand)
-        if cmd is None:
-            return
-        if len(cmd.velocity) != self.description.n_joints:
-            return self._fault("INVALID_COMMAND", f"{sample.key_expr}: {len(cmd.velocity)} velocities for "
-                               f"{self.description.n_joints} joints; command rejected")
+        cmd = self._gate.decode(sample, m.JointVelocityCommand)
         with self._wake:
-            if self.driver.mode != ACTIVE:
+            if cmd is None or self.driver.mode != ACTIVE or not self._gate.admit(cmd, keys.CMD_JOINT_VELOCITY):
                 return
+            if cmd.release:
+                self._gate.release()
             self._command = (cmd, arrival)
             if cmd.gripper is not None:
                 self._gripper = cmd.gripper
@@ -156,22 +163,19 @@ class DriverNode:
                 self._wake.notify()
 
     def _on_gripper(self, sample) -> None:
-        cmd = self._decode(sample, m.GripperCommand)
-        if cmd is not None and self.driver.mode == ACTIVE:
-            with self._wake:
+        cmd = self._gate.decode(sample, m.GripperCommand)
+        with self._wake:
+            if cmd is not None and self.driver.mode == ACTIVE and self._gate.admit(cmd, keys.CMD_GRIPPER):
                 self._gripper = cmd.command
 
-    def _decode(self, sample, cls):
+    def _on_sender_alive(self, sample) -> None:
         try:
-            return m.decode(sample.payload.to_bytes(), cls)
-        except ProtocolError as e:
-            self._fault("INVALID_COMMAND", f"{sample.key_expr}: {e}; command rejected, "
-                        "the previous command holds until its ttl")
-            return None
+            self._gate.sender_alive(keys.alive_sender(sample.key_expr), sample.kind != zenoh.SampleKind.DELETE)
+        except ProtocolError:
+            pass    # not a sender's token: nothing of ours
 
-    def _fault(self, code: str, message: str) -> None:
+    def _notify(self) -> None:
         with self._wake:
-            self._faults.append((code, message))
             self._wake.notify()
 
     def _on_info(self, query) -> None:
@@ -221,6 +225,7 @@ class DriverNode:
             with self._wake:
                 # The gripper stays latched: deactivating must not drop what the hand holds.
                 self._command, self._answer = None, None
+            self._gate.release()
         self._message = result.message or f"{transition}: now {result.mode}"
         self._publish_status()
         return result
@@ -279,7 +284,7 @@ class DriverNode:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0 or self._stop.is_set():
                     return None
-                if not (self._requests or self._faults):
+                if not (self._requests or self._gate.pending()):
                     self._wake.wait(min(remaining, _MAX_WAIT))
             self._service()
             if until_transition and self.driver.mode != mode:
@@ -293,11 +298,7 @@ class DriverNode:
                 query, answer = self._requests.popleft()
             answer(query)
             query.drop()
-        while True:
-            with self._wake:
-                if not self._faults:
-                    break
-                code, message = self._faults.popleft()
+        for code, message in self._gate.faults():
             self._publish_fault(code, message)
         if time.monotonic() >= self._next_status:
             self._publish_status()
@@ -312,6 +313,7 @@ class DriverNode:
             self.driver.restore_demo_state(request.demo_state)
         except DriverError as e:
             return self._reply_error(query, "INVALID_STATE", str(e), drop=False)
+        self.driver.at_rest()
         with self._wake:
             self._command, self._answer = None, None
         # Lockstep: time stands still after a reset until a controller answers a state, so the
@@ -350,8 +352,9 @@ class DriverNode:
     def _step(self, qdot) -> None:
         if self.driver.mode == ACTIVE:
             written = self.driver.write(qdot, self._gripper)
+            self.limited.update(written.limited)
             if not written.ok:
-                self._publish_fault("WRITE_REFUSED", written.message)
+                self._gate.fault("WRITE_REFUSED", written.message)
         if self.description.stepping != "hardware":
             self.driver.advance(self.description.period)
         self._reading = None
@@ -373,7 +376,8 @@ class DriverNode:
     def _status(self, ok: bool = True, message: str | None = None) -> m.DriverStatus:
         return m.DriverStatus(timestamp=m.now(), seq=next(self._seq["status"]), robot=self.robot,
                               mode=self.driver.mode, ok=ok, message=self._message if message is None else message,
-                              commands=self.commands, expired=self.expired)
+                              commands=self.commands, expired=self.expired, refused=self._gate.counts(),
+                              limited=dict(self.limited), holder=self._gate.admission.holder)
 
     def _publish_status(self) -> None:
         put(self._status_pub, self._status())

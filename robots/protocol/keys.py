@@ -9,6 +9,9 @@
     cascade/v1/<robot>/driver/fault             driver -> faults (DriverFault)
     cascade/v1/<robot>/driver/alive             liveliness token of the driver
     cascade/v1/<robot>/service/alive            liveliness token of the service for this robot
+    cascade/v1/<robot>/service/alive/<sender>   liveliness token of one command sender (the `sender`
+                                                of its commands): the driver frees the robot when
+                                                the token of the sender holding it goes
     cascade/v1/<robot>/service/status           queryable: what the robot's loop is doing
     cascade/v1/<robot>/skills/list              queryable
     cascade/v1/<robot>/skills/<name>/invoke     queryable -> goal id or an error reply
@@ -77,6 +80,23 @@ def robot_key(robot: str, topic: str) -> str:
     if topic not in _FIXED:
         raise ProtocolError(f"unknown topic {topic!r}")
     return f"{PREFIX}/{check_robot(robot)}/{topic}"
+
+
+def sender_alive(robot: str, sender: str) -> str:
+    return f"{PREFIX}/{check_robot(robot)}/{SERVICE_ALIVE}/{check_id(sender, 'sender id')}"
+
+
+def sender_alive_pattern(robot: str) -> str:
+    """What a driver watches to see its command senders come and go."""
+    return f"{PREFIX}/{check_robot(robot)}/{SERVICE_ALIVE}/*"
+
+
+def alive_sender(key) -> str:
+    """The sender id of a `sender_alive` key."""
+    parts = str(key).split("/")
+    if len(parts) != 6 or "/".join(parts[:2]) != PREFIX or "/".join(parts[3:5]) != SERVICE_ALIVE:
+        raise ProtocolError(f"{key!r} is not a {PREFIX}/<robot>/{SERVICE_ALIVE}/<sender> key")
+    return check_id(parts[5], "sender id")
 
 
 def invoke(robot: str, skill: str) -> str:

@@ -83,7 +83,11 @@ class RobotState(_Message):
 
 
 class JointVelocityCommand(_Message):
-    """service -> `cmd/joint_velocity`; applied until `ttl_s` after arrival, then zero."""
+    """service -> `cmd/joint_velocity`; applied until `ttl_s` after arrival, then zero.
+
+    The driver takes a command only if its `timestamp` is within its window of the driver's
+    clock, its `seq` is above the last one taken from its `sender`, and that sender holds the
+    robot (robots/admission.py)."""
 
     timestamp: Time
     seq: _Seq
@@ -94,12 +98,19 @@ class JointVelocityCommand(_Message):
     # samples of different keys on different threads (measured: 1 in 3 pairs reordered), so
     # a cmd/gripper sent just before this command can arrive after it.
     gripper: Annotated[float, msgspec.Meta(ge=-1, le=1)] | None = None
+    # Who sends it: the service's Zenoh session id, with a liveliness token at
+    # keys.sender_alive(robot, sender). "" is one unnamed sender, as old senders are.
+    sender: _Name = ""
+    release: bool = False           # the sender is done: after this command another sender may take the robot
 
 
 class GripperCommand(_Message):
+    """Taken on the same conditions as a JointVelocityCommand."""
+
     timestamp: Time
     seq: _Seq
     command: Annotated[float, msgspec.Meta(ge=-1, le=1)]   # -1 open, +1 close
+    sender: _Name = ""
 
 
 class DriverInfo(_Message):
@@ -136,6 +147,9 @@ class DriverStatus(_Message):
     message: _Text = ""
     commands: _Seq = 0              # joint-velocity commands applied so far
     expired: _Seq = 0               # times a command's time-to-live ran out
+    refused: dict[_Name, _Seq] = msgspec.field(default_factory=dict)   # fault code -> commands refused
+    limited: dict[_Name, _Seq] = msgspec.field(default_factory=dict)   # v_max/a_max/j_max -> writes it changed
+    holder: _Name | None = None     # the sender holding the robot; None: free for the next one
 
 
 class DriverFault(_Message):
@@ -160,7 +174,7 @@ class SimReset(_Message):
 
 class ErrorReply(_Message):
     code: Literal["NOT_FOUND", "INVALID_STATE", "DRIVER_UNAVAILABLE", "INVALID_ARGUMENT",
-                  "ARTIFACT_CORRUPT"]
+                  "ARTIFACT_CORRUPT", "LOG_UNAVAILABLE"]
     message: _Text
 
 

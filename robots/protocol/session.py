@@ -8,7 +8,9 @@ through a third do not hear each other, while a router forwards between its clie
 user's program connected to the service sees the driver's state, and `sim/task` reaches the
 sim). A client started before its router waits for it, and reconnects after a restart. `--zenoh-config FILE` is
 taken as the user wrote it (they may want scouting); `--listen` / `--connect` override its
-endpoints. Every command that opens a session adds these flags with `add_arguments`.
+endpoints. Given `--connect` alone, a process listens nowhere (`cascade serve --connect` too:
+a service joining a router opens no port of its own). Every command that opens a session adds
+these flags with `add_arguments`.
 """
 
 import argparse
@@ -78,7 +80,8 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
         if "Timeout" in str(e):
             raise ProtocolError(f"nothing answered at {', '.join(settings.connect) or settings.config_file} within "
                                 f"{settings.wait_s:g} s: is `cascade serve` (or `cascade router`) running "
-                                "there? (--connect chooses another endpoint)") from None
+                                "there? (--connect chooses another endpoint; a router refusing this "
+                                "session's password or certificate looks the same, docs/security.md)") from None
         raise ProtocolError(f"cannot open a Zenoh session ({settings}): {e}") from None
 
 

@@ -104,7 +104,7 @@ def test_log_export_writes_csv_to_a_file(tmp_path, capsys):
     topic = keys.robot_key(ROBOT, keys.CMD_GRIPPER)
     assert main(["log", "export", str(path), "--topic", topic, "--csv", "--out", str(out)]) == 0
     lines = out.read_text().splitlines()
-    assert lines[0] == "log_time,publish_time,timestamp.sec,timestamp.nsec,seq,command"
+    assert lines[0] == "log_time,publish_time,timestamp.sec,timestamp.nsec,seq,command,sender"
     assert len(lines) == 5
 
 

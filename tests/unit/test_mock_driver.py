@@ -7,6 +7,7 @@ from robots.driver import ACTIVE, INACTIVE, UNCONFIGURED, DriverConfigError, Dri
 from robots.kinematics import ArmModel
 from robots.mock.config import MockConfig
 from robots.mock.driver import MockDriver
+from robots.panda.config import PandaConfig
 
 
 @pytest.fixture(scope="module")
@@ -16,7 +17,9 @@ def model() -> ArmModel:
 
 @pytest.fixture
 def driver() -> MockDriver:
-    d = MockDriver(MockConfig(rate_hz=100.0))
+    """An arm whose acceleration and jerk limits never bind, so these tests see the integration
+    and v_max alone (tests/unit/test_motion_limits.py covers the slew)."""
+    d = MockDriver(MockConfig(rate_hz=100.0, arm=PandaConfig(a_max=(1e9,) * 7, j_max=(1e12,) * 7)))
     assert d.configure().ok and d.activate().ok
     return d
 

@@ -4,6 +4,7 @@ DriverNode over Zenoh until SIGINT or SIGTERM. Not a verb itself."""
 import signal
 import sys
 
+from robots.admission import COMMAND_WINDOW_S
 from robots.driver import DriverConfigError
 from robots.errors import ProtocolError
 from robots.node import LOCKSTEP_TIMEOUT, DriverNode
@@ -25,6 +26,9 @@ def add_node_arguments(p, default_rate: float) -> None:
     p.add_argument("--lockstep-timeout", type=float, default=LOCKSTEP_TIMEOUT, metavar="S",
                    help=f"lockstep: wall-clock wait for a command before a zero-velocity step "
                         f"(default {LOCKSTEP_TIMEOUT} s)")
+    p.add_argument("--command-window", type=float, default=COMMAND_WINDOW_S, metavar="S",
+                   help=f"refuse commands stamped more than S s behind or ahead of this host's clock "
+                        f"(default {COMMAND_WINDOW_S} s; across hosts it must cover their clocks' offset)")
     p.add_argument("--inactive", action="store_true",
                    help="configure but do not activate (commands are then ignored until a "
                         "driver/mode activate request)")
@@ -37,6 +41,8 @@ def serve(build_driver, args) -> int:
         driver = build_driver()
         settings = settings_from_args(args, CONNECTOR)
         keys.check_robot(args.robot)
+        if not args.command_window > 0:
+            raise DriverConfigError(f"--command-window must be > 0 s, got {args.command_window}")
     except (DriverConfigError, ProtocolError) as e:
         print(f"error [{e.code}]: {e}", file=sys.stderr)
         return 2
@@ -47,7 +53,8 @@ def serve(build_driver, args) -> int:
         print(f"error [{e.code}]: {e}", file=sys.stderr)
         return 2
     with session:
-        node = DriverNode(driver, args.robot, session, lockstep_timeout=args.lockstep_timeout)
+        node = DriverNode(driver, args.robot, session, lockstep_timeout=args.lockstep_timeout,
+                          command_window_s=args.command_window)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: node.stop())
         with node:

@@ -34,8 +34,9 @@ def effective_config(args):
                  "limits.max_speed": args.max_speed, "limits.state_timeout_s": args.state_timeout,
                  "control.busy_poll": args.busy_poll, "control.cpu": args.cpu, "zenoh.config_file": args.zenoh_config,
                  "zenoh.listen": args.listen or None, "zenoh.connect": args.connect or None}
-    if args.zenoh_config and not args.listen:
-        overrides["zenoh.listen"] = []     # the file's endpoints, not the default one
+    if (args.zenoh_config or args.connect) and not args.listen:
+        # Listen only where asked: the file's endpoints, or (connecting to a router) nowhere.
+        overrides["zenoh.listen"] = []
     return from_mapping(merge(values, overrides), where=args.config or "command line")
 
 
@@ -47,7 +48,9 @@ def run(args) -> int:
     stop = stop_on_signals()
     with Service(config) as service:
         tune_for_latency()
-        print(f"serving {', '.join(config.robots)} from {config.store} on "
-              f"{', '.join(config.zenoh.listen) or config.zenoh.config_file}; logs in {config.log.dir}", flush=True)
+        where = ', '.join(config.zenoh.listen) or config.zenoh.config_file or \
+            f"no listener, connected to {', '.join(config.zenoh.connect)}"
+        print(f"serving {', '.join(config.robots)} from {config.store} on {where}; logs in {config.log.dir}",
+              flush=True)
         service.run(stop)
     return 0
