@@ -10,8 +10,8 @@ import sys
 
 from robots.errors import ProtocolError
 from skills.errors import SkillError
-from tools.cli import (bench, cancel, demo, driver, invoke, lasa, log, plot, record, replay, router, serve,
-                       sim, skills_verb, status, train)
+from tools.cli import (bench, cancel, demo, driver, invoke, lasa, log, plot, record, replay, router, security,
+                       serve, sim, skills_verb, status, train)
 from tools.cli import eval as eval_verb
 
 VERBS = {
@@ -28,6 +28,7 @@ VERBS = {
     "cancel": (cancel, "cancel a running goal"),
     "status": (status, "what the service's robots are doing"),
     "router": (router, "a Zenoh router, for deployments across hosts"),
+    "security": (security, "Zenoh security profiles: passwords, access control per role, TLS certificates"),
     "sim": (sim, "the PyBullet Panda as a driver process over Zenoh (realtime or lockstep)"),
     "driver": (driver, "run a driver (kind: mock) as a node process over Zenoh"),
     "log": (log, "session logs (MCAP): info, export a topic as CSV, recover a killed recording"),

@@ -1,0 +1,147 @@
+"""Security profiles as data: the shipped role table, the access control made from it, the
+files `make-profile` writes and the certificates of `make-certs` (the routers that enforce
+them are in tests/reliability/test_security_*.py)."""
+
+import json
+import stat
+
+import pytest
+import zenoh
+from cryptography import x509
+from cryptography.x509.oid import NameOID
+
+from robots.protocol import keys
+from robots.protocol.security import HUB, PASSWORDS, Profile, ProfileError, access_control, load_roles, write_profile
+from tools.certs import make_certs
+
+ROBOT = "panda0"
+
+
+def allowed(acl: dict, role: str, flow: str, message: str, key: str) -> bool:
+    """What the router decides for `role` (deny by default; there are no deny rules)."""
+    rules = {r["id"]: r for r in acl["rules"]}
+    policy = next(p for p in acl["policies"] if p["subjects"] == [role])
+    return any(flow in rules[i]["flows"] and message in rules[i]["messages"]
+               and any(zenoh.KeyExpr(k).includes(zenoh.KeyExpr(key)) for k in rules[i]["key_exprs"])
+               for i in policy["rules"])
+
+
+@pytest.fixture(scope="module")
+def acl():
+    return access_control(load_roles(), tls=False)
+
+
+@pytest.mark.parametrize("role, flow, message, key, expected", [
+    ("service", "ingress", "put", keys.robot_key(ROBOT, keys.CMD_JOINT_VELOCITY), True),
+    ("service", "ingress", "put", keys.robot_key(ROBOT, keys.STATE), False),
+    ("driver", "ingress", "put", keys.robot_key(ROBOT, keys.STATE), True),
+    ("driver", "ingress", "put", keys.robot_key(ROBOT, keys.CMD_GRIPPER), False),
+    ("driver", "egress", "put", keys.robot_key(ROBOT, keys.CMD_JOINT_VELOCITY), True),
+    ("driver", "ingress", "query", keys.invoke(ROBOT, "pick"), False),
+    ("driver", "ingress", "liveliness_token", keys.robot_key(ROBOT, keys.DRIVER_ALIVE), True),
+    ("operator", "ingress", "query", keys.invoke(ROBOT, "pick"), True),
+    ("operator", "ingress", "query", keys.cancel_any_robot("g1"), True),
+    ("operator", "ingress", "query", keys.all_robots(keys.SERVICE_STATUS), True),
+    ("operator", "ingress", "query", keys.robot_key(ROBOT, keys.DRIVER_MODE), True),
+    ("operator", "ingress", "put", keys.robot_key(ROBOT, keys.CMD_JOINT_VELOCITY), False),
+    ("operator", "ingress", "put", keys.robot_key(ROBOT, keys.STATE), False),
+    ("operator", "ingress", "put", keys.replayed(keys.robot_key(ROBOT, keys.STATE)), True),
+    ("operator", "ingress", "liveliness_token", keys.robot_key(ROBOT, keys.DRIVER_ALIVE), False),
+    ("viewer", "egress", "put", keys.robot_key(ROBOT, keys.STATE), True),
+    ("viewer", "ingress", "query", keys.robot_key(ROBOT, keys.DRIVER_MODE), False),
+    ("viewer", "ingress", "query", keys.invoke(ROBOT, "pick"), False),
+])
+def test_the_shipped_roles_allow_what_each_role_does_and_nothing_it_must_not(acl, role, flow, message, key, expected):
+    assert allowed(acl, role, flow, message, key) is expected
+
+
+def test_access_control_denies_by_default_and_a_tls_subject_needs_the_certificate_too():
+    roles = load_roles()
+    plain, tls = access_control(roles, tls=False), access_control(roles, tls=True)
+    assert plain["enabled"] and plain["default_permission"] == "deny"
+    assert {s["id"] for s in plain["subjects"]} == set(roles)
+    assert all("cert_common_names" not in s for s in plain["subjects"])
+    assert all(s["usernames"] == s["cert_common_names"] == [s["id"]] for s in tls["subjects"])
+
+
+def test_a_malformed_role_table_is_refused_naming_the_role(tmp_path):
+    table = tmp_path / "roles.yaml"
+    table.write_text("driver:\n  publsh: ['*/state']\n")
+    with pytest.raises(ProfileError, match="role 'driver'.*publsh"):
+        load_roles(table)
+    table.write_text("driver:\n  publish: ['/cascade/v1/*/state']\n")
+    with pytest.raises(ProfileError, match="relative to cascade/v1/"):
+        load_roles(table)
+    with pytest.raises(ProfileError, match="pass --roles"):
+        load_roles(tmp_path / "missing.yaml")
+
+
+def _config(path) -> dict:
+    zenoh.Config.from_file(str(path))     # Zenoh itself takes the file
+    return json.loads("".join(line for line in path.read_text().splitlines(True) if not line.startswith("//")))
+
+
+def test_a_profile_is_one_secret_zenoh_file_per_role_with_scouting_off(tmp_path):
+    written = write_profile(Profile(load_roles(), listen="tcp/127.0.0.1:7500"), tmp_path / "p")
+    names = {p.name for p in written}
+    assert names == {"service.json5", "driver.json5", "operator.json5", "viewer.json5", PASSWORDS}
+    for path in written:
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    configs = {p.stem: _config(p) for p in written if p.suffix == ".json5"}
+    for config in configs.values():
+        assert config["scouting"] == {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
+    service = configs.pop("service")
+    assert (service["mode"], service["listen"]["endpoints"], service["connect"]["endpoints"]) == \
+        ("router", ["tcp/127.0.0.1:7500"], [])
+    assert service["access_control"]["default_permission"] == "deny"
+    dictionary = dict(line.split(":", 1) for line in (tmp_path / "p" / PASSWORDS).read_text().split())
+    for name, config in configs.items():
+        assert (config["mode"], config["listen"]["endpoints"], config["connect"]["endpoints"]) == \
+            ("client", [], ["tcp/127.0.0.1:7500"])
+        assert config["transport"]["auth"]["usrpwd"] == {"user": name, "password": dictionary[name]}
+        assert "access_control" not in config
+    with pytest.raises(ProfileError, match="not empty"):
+        write_profile(Profile(load_roles()), tmp_path / "p")
+
+
+def test_a_hub_profile_listens_in_a_separate_router_and_the_service_connects_to_it(tmp_path):
+    written = write_profile(Profile(load_roles(), listen="tcp/0.0.0.0:7447", connect="tcp/hub.local:7447", hub=True),
+                            tmp_path / "p")
+    assert written[0].name == f"{HUB}.json5"
+    service = _config(tmp_path / "p" / "service.json5")
+    assert (service["mode"], service["listen"]["endpoints"], service["connect"]["endpoints"]) == \
+        ("router", [], ["tcp/hub.local:7447"])
+    with pytest.raises(ProfileError, match="give --connect"):
+        Profile(load_roles(), listen="tcp/0.0.0.0:7447")
+
+
+def test_a_tls_profile_inlines_the_certificates_and_names_a_missing_one(tmp_path):
+    make_certs(tmp_path / "pki", ["service", "driver"])
+    roles = {name: role for name, role in load_roles().items() if name in ("service", "driver")}
+    write_profile(Profile(roles, listen="tls/127.0.0.1:7500", certs=tmp_path / "pki"), tmp_path / "p")
+    driver = _config(tmp_path / "p" / "driver.json5")
+    assert driver["transport"]["link"]["protocols"] == ["tls"]
+    assert driver["transport"]["link"]["tls"]["enable_mtls"] is True
+    assert {"root_ca_certificate_base64", "connect_certificate_base64", "connect_private_key_base64"} \
+        <= set(driver["transport"]["link"]["tls"])
+    with pytest.raises(ProfileError, match="listens on tls/"):
+        Profile(roles, listen="tcp/127.0.0.1:7500", certs=tmp_path / "pki")
+    with pytest.raises(ProfileError, match="operator.pem.*make-certs"):
+        write_profile(Profile(load_roles(), listen="tls/127.0.0.1:7500", certs=tmp_path / "pki"), tmp_path / "q")
+
+
+def test_make_certs_names_each_role_in_its_certificate_and_reuses_its_ca(tmp_path):
+    make_certs(tmp_path, ["service"], hosts=["robot-pc.local", "10.0.0.5"])
+    make_certs(tmp_path, ["driver"])
+    ca = x509.load_pem_x509_certificate((tmp_path / "ca.pem").read_bytes())
+    for name in ("service", "driver"):
+        cert = x509.load_pem_x509_certificate((tmp_path / f"{name}.pem").read_bytes())
+        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == name
+        cert.verify_directly_issued_by(ca)
+        assert stat.S_IMODE((tmp_path / f"{name}.key").stat().st_mode) == 0o600
+    service = x509.load_pem_x509_certificate((tmp_path / "service.pem").read_bytes())
+    names = service.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert names.get_values_for_type(x509.DNSName) == ["robot-pc.local"]
+    assert [str(ip) for ip in names.get_values_for_type(x509.IPAddress)] == ["10.0.0.5"]
+    with pytest.raises(ProfileError, match="exists"):
+        make_certs(tmp_path, ["driver"])
