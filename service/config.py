@@ -3,15 +3,19 @@
     robots: [panda0, panda1]
     store: store
     log: {dir: logs, per: goal}          # per: goal | run
-    limits: {max_speed: 0.25, command_ttl_s: 0.2, state_timeout_s: null, max_segment_steps: 1000}
+    limits: {max_speed: 0.25, command_ttl_s: 0.2, state_timeout_s: null, max_angular_speed: 1.0,
+             workspace: {low: [-0.3, -0.8, 0.0], high: [1.0, 0.8, 1.2]},
+             segment_timeout_factor: 10, segment_timeout_min_s: 50}
     zenoh: {mode: router, listen: [tcp/127.0.0.1:7447], connect: [], config_file: null}
     control: {busy_poll: false, cpu: null}   # busy_poll: poll for states while a goal runs
+    skills: {require_signature: false, trusted_keys: []}   # keys: base64 or KEY.pub paths
 
 Every key is optional except `robots`; an unknown key or a bad value is a ConfigError that
 names the key (`limits.max_speed: Expected ...`). `cascade serve --print-config` shows the
 effective configuration after the flags.
 """
 
+import math
 import os
 from pathlib import Path
 from typing import Annotated, Literal
@@ -22,21 +26,49 @@ import yaml
 from robots.protocol.keys import check_robot
 from robots.errors import ProtocolError
 from robots.protocol.session import DEFAULT_ENDPOINT, ZenohSettings
-from skills.errors import ConfigError
+from service.limits import Box
+from skills.errors import ConfigError, InvalidArgument
+from skills.signature import public_key
 
 _Positive = Annotated[float, msgspec.Meta(gt=0)]
 
 
 class LogPolicy(msgspec.Struct, forbid_unknown_fields=True):
+    """Session logs (service/journal.py). A log that cannot be written (read-only directory, disk
+    full) leaves goals running unlogged, with an alarm; `required` refuses an invoke instead
+    (LOG_UNAVAILABLE) while it cannot. `queue`: records waiting for the log writer; when it is
+    full (a stalled disk) newer ones are dropped and counted, never waited for."""
+
     dir: str = "logs"
     per: Literal["goal", "run"] = "goal"
+    required: bool = False
+    queue: Annotated[int, msgspec.Meta(ge=1)] = 10_000
+
+
+class Workspace(msgspec.Struct, forbid_unknown_fields=True):
+    """The box (world frame, m) commands never carry the end effector out of; the default is
+    generous around the Panda's reach (the tasks stay within x 0.29..0.54, |y| < 0.22, z < 0.5)."""
+
+    low: Annotated[list[float], msgspec.Meta(min_length=3, max_length=3)] = msgspec.field(
+        default_factory=lambda: list(Box().low))
+    high: Annotated[list[float], msgspec.Meta(min_length=3, max_length=3)] = msgspec.field(
+        default_factory=lambda: list(Box().high))
+
+    def __post_init__(self):
+        if not all(math.isfinite(a) and math.isfinite(b) and a < b for a, b in zip(self.low, self.high)):
+            raise ConfigError(f"limits.workspace: low {self.low} must be below high {self.high} on every axis")
 
 
 class Limits(msgspec.Struct, forbid_unknown_fields=True):
     max_speed: Annotated[float, msgspec.Meta(gt=0, le=1.0)] = 0.25   # Cartesian cap (m/s)
     command_ttl_s: Annotated[float, msgspec.Meta(gt=0, le=1.0)] = 0.2
     state_timeout_s: _Positive | None = None   # no state for this long aborts the goal; None: 2 driver periods
-    max_segment_steps: Annotated[int, msgspec.Meta(ge=1)] = 1000   # control steps per segment (the paper's)
+    max_angular_speed: Annotated[float, msgspec.Meta(gt=0, le=10.0)] = 1.0   # rad/s
+    workspace: Workspace = msgspec.field(default_factory=lambda: Workspace())
+    # A segment aborts after max(factor x its demo's duration, min_s) seconds of robot time;
+    # 50 s is the paper's 1000 control steps at 20 Hz.
+    segment_timeout_factor: _Positive = 10.0
+    segment_timeout_min_s: _Positive = 50.0
 
 
 class ControlThread(msgspec.Struct, forbid_unknown_fields=True):
@@ -66,6 +98,25 @@ class ZenohEndpoints(msgspec.Struct, forbid_unknown_fields=True):
         return ZenohSettings(self.mode, tuple(self.listen), tuple(self.connect), self.config_file)
 
 
+class SkillPolicy(msgspec.Struct, forbid_unknown_fields=True):
+    """Which stored skills the service serves. A manifest's hash can be forged by anyone who
+    can write the store; with `require_signature` only versions signed (`cascade train --sign`,
+    `cascade skills sign`) by one of `trusted_keys` load: each the base64 of an ed25519 public
+    key or the path of a KEY.pub file (`cascade skills keygen`)."""
+
+    require_signature: bool = False
+    trusted_keys: list[str] = msgspec.field(default_factory=list)
+
+    def __post_init__(self):
+        if self.require_signature and not self.trusted_keys:
+            raise ConfigError("skills.trusted_keys: require_signature: true needs at least one trusted key")
+        for i, entry in enumerate(self.trusted_keys):
+            try:
+                public_key(entry)
+            except InvalidArgument as e:
+                raise ConfigError(f"skills.trusted_keys[{i}]: {e}") from None
+
+
 class ServiceConfig(msgspec.Struct, forbid_unknown_fields=True):
     robots: Annotated[list[str], msgspec.Meta(min_length=1)]
     store: str = "store"
@@ -73,6 +124,7 @@ class ServiceConfig(msgspec.Struct, forbid_unknown_fields=True):
     limits: Limits = msgspec.field(default_factory=Limits)
     zenoh: ZenohEndpoints = msgspec.field(default_factory=ZenohEndpoints)
     control: ControlThread = msgspec.field(default_factory=ControlThread)
+    skills: SkillPolicy = msgspec.field(default_factory=SkillPolicy)
 
     def __post_init__(self):
         if len(set(self.robots)) != len(self.robots):

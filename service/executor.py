@@ -12,7 +12,17 @@ sees ground truth, only the measured, possibly noisy, end-effector position); th
            the segment's start orientation to the subgoal's by progress along the way;
   gripping hold still, command the segment's gripper action, wait until the fingers settle;
   done     after the last subgoal, keep following the last policy (it holds its equilibrium).
-Every command is finite and within the Cartesian speed cap and the joint velocity limits.
+Every command is finite and within the Cartesian speed caps (linear and angular), the workspace
+box, and the joint velocity, acceleration and jerk limits (service/limits.py); a goal's
+commands start from zero, so the first ones ramp up. Command.clipped names the limits that
+changed this tick's command, for the service to count.
+
+The step also decides when a goal must stop, and says why in Command.abort (a stable code, a
+colon, the details; the executor then only ramps its command down):
+  SEGMENT_TIMEOUT   the segment has run max(factor x its demo duration, a floor) seconds;
+  POLICY_NONFINITE  the policy returned NaN or Inf;
+  POLICY_DIVERGED   V of the estimate kept rising beyond the noise (service/divergence.py);
+  SINGULARITY       sigma_min(J) fell below the halt threshold.
 """
 
 import math
@@ -22,22 +32,45 @@ import numpy as np
 
 from robots.ik import IKConfig, joint_velocities
 from robots.orientation import OrientationPlan, rotation_toward
+from service.divergence import Divergence, Watch, watch
 from service.estimator import Estimate, EstimatorConfig, frozen, update
+from service.limits import (ANGULAR_SPEED, LINEAR_SPEED, SINGULARITY, WORKSPACE, Box, JointLimits, Singularity,
+                            cap, keep_inside, ramp_down, slew)
 from skills.cascade import Cascade
 from skills.errors import InvalidArgument
 
 MOVING, GRIPPING, DONE = "moving", "gripping", "done"
+# The codes an abort verdict starts with (Command.abort = "CODE: details").
+SEGMENT_TIMEOUT, POLICY_NONFINITE, POLICY_DIVERGED, SINGULAR = (
+    "SEGMENT_TIMEOUT", "POLICY_NONFINITE", "POLICY_DIVERGED", "SINGULARITY")
+VERDICTS = (SEGMENT_TIMEOUT, POLICY_NONFINITE, POLICY_DIVERGED, SINGULAR)
 _SHAPES = {"q": (7,), "qd": (7,), "ee_position": (3,), "ee_orientation": (4,)}
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False
+_TIME_ROUNDING = 1e-6    # s: robot times are sums of periods; far below any period
 
 
 @dataclass(frozen=True)
 class ExecutorConfig:
     max_speed: float = 0.25             # Cartesian speed cap (m/s)
+    max_angular_speed: float = 1.0      # angular speed cap (rad/s)
+    workspace: Box = field(default_factory=Box)                  # commands never carry the ee out of it
+    joints: JointLimits = field(default_factory=JointLimits)     # a_max, j_max: the driver's; () = none
+    singularity: Singularity = field(default_factory=Singularity)
+    divergence: Divergence = field(default_factory=Divergence)
+    segment_timeout_factor: float = 10.0   # a segment aborts after max(factor x its demo duration,
+    segment_timeout_min_s: float = 50.0    # this): 50 s = the paper's 1000 control steps at 20 Hz
     grip_min_s: float = 0.3             # hold still at least this long after a gripper command
     grip_settle_width: float = 5e-4     # fingers count as settled when the width changes less (m/step)
     grip_timeout_s: float = 2.0         # ... or after this long, whatever the fingers do
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     ik: IKConfig = field(default_factory=lambda: IKConfig(dt=0.05))   # dt: the control period
+
+    def __post_init__(self):
+        for name in ("max_speed", "max_angular_speed", "segment_timeout_factor", "segment_timeout_min_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InvalidArgument(f"ExecutorConfig.{name} must be finite and > 0, got {value}")
 
 
 @dataclass(frozen=True)
@@ -58,6 +91,8 @@ class Command:
     phase: str
     ee_velocity: np.ndarray      # (3,) the Cartesian velocity asked of the IK (m/s)
     estimate: np.ndarray         # (3,) the position the decision was taken on
+    clipped: tuple = ()          # the limits that changed this command (service/limits.py names)
+    abort: str = ""              # why the goal must stop ("CODE: details"), "" while it may go on
 
 
 @dataclass(frozen=True)
@@ -70,6 +105,11 @@ class ExecutorState:
     start_distance: float = 0.0
     grip_since: float = 0.0
     last_width: float = 0.0
+    qdot: tuple = ()                   # the last command (rad/s); () = none yet, the arm at rest
+    acceleration: tuple = ()           # its change over its period (rad/s^2)
+    segment_since: float | None = None  # robot time the segment's first control period began
+    watch: Watch | None = None
+    abort: str = ""                    # once set, every later command ramps down with it
 
 
 @dataclass(frozen=True)
@@ -79,6 +119,19 @@ class Plan:
     cascade: Cascade
     model: object
     config: ExecutorConfig = ExecutorConfig()
+
+    def __post_init__(self):
+        # Per-tick constants, made once (not fields: they follow from the fields).
+        cfg, nq = self.config, self.model.nq
+        dt = self.cascade.manifest.get("demo", {}).get("dt")
+        # The segment's demo duration; an unsegmented policy's own duration is the whole demo's.
+        seconds = [(s.end_frame - s.start_frame) * dt if dt else s.policy.duration for s in self.cascade.segments]
+        timeouts = [max(cfg.segment_timeout_factor * d, cfg.segment_timeout_min_s) for d in seconds]
+        object.__setattr__(self, "_demo_seconds", seconds)
+        object.__setattr__(self, "_timeouts", timeouts)
+        object.__setattr__(self, "_v_max", self.model.v_max.tolist())
+        object.__setattr__(self, "_rest", (0.0,) * nq)
+        object.__setattr__(self, "_watched", cfg.divergence.windows > 0)
 
 
 def check_observation(obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -119,35 +172,50 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
     cfg, segments = plan.config, plan.cascade.segments
     # One Jacobian per tick: the estimator's motion model and the IK both use it.
     J = plan.model.jacobian_unchecked(q)
-    estimate = update(cfg.estimator, state.estimate, measured, J[:3].dot(qd), obs.t)
-    state = _with_estimate(state, estimate)
+    prior = state.estimate
+    # The period this command will be held for: the control period, less if states came
+    # faster; none for a repeated observation (the command then stands).
+    dt = cfg.ik.dt if prior is None else _clip(obs.t - prior.t, 0.0, cfg.ik.dt)
+    estimate = update(cfg.estimator, prior, measured, J[:3].dot(qd), obs.t)
+    state = _with(state, estimate=estimate)
     x = estimate.position
+    if state.abort:
+        return _send(plan, state, x, None, _ZERO3, (), dt)
     if state.phase == GRIPPING:
         settled = abs(obs.gripper_width - state.last_width) < cfg.grip_settle_width
         waited = obs.t - state.grip_since
         if not ((waited >= cfg.grip_min_s and settled) or waited >= cfg.grip_timeout_s):
-            state = replace(state, last_width=obs.gripper_width)
-            return state, _hold(state, x)
-        state = _begin(plan, replace(state, segment=state.segment + 1, phase=MOVING), x, quat)
+            return _hold(plan, replace(state, last_width=obs.gripper_width), x, obs.t, dt)
+        # The tick that ends the gripping counts to the segment that gripped: the next one's
+        # clock starts with the next period, as the service and the evaluator count steps.
+        state = _begin(plan, replace(state, segment=state.segment + 1, phase=MOVING), x, quat, obs.t + cfg.ik.dt)
     if state.orientation is None:
-        state = _begin(plan, state, x, quat)
+        state = _begin(plan, state, x, quat, obs.t)
     seg = segments[state.segment]
     distance = _distance(x, seg.subgoal)
     if state.phase == MOVING and distance <= seg.epsilon:
         if seg.gripper != 0.0:
             state = replace(state, phase=GRIPPING, gripper=seg.gripper, grip_since=obs.t,
                             last_width=obs.gripper_width)
-            return state, _hold(state, x)
+            return _hold(plan, state, x, obs.t, dt)
         state = replace(state, phase=DONE)
-    if state.phase == GRIPPING:
-        return state, _hold(state, x)
-    return state, _follow(plan, state, seg, x, distance, q, quat, J)
+    if state.phase != DONE:
+        reason = _timeout(plan, state, obs.t)
+        if reason:
+            return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (), dt)
+    return _follow(plan, state, seg, x, distance, q, quat, J, obs.t, dt)
 
 
-def _with_estimate(state: ExecutorState, estimate: Estimate) -> ExecutorState:
-    """replace(state, estimate=estimate) at a sixth of its cost: this runs every tick."""
+def _clip(value: float, low: float, high: float) -> float:
+    """Comparisons in place of the builtins max()/min() of two floats, which cost as much as a
+    numpy call on a small array."""
+    return low if value < low else high if value > high else value
+
+
+def _with(state: ExecutorState, **changes) -> ExecutorState:
+    """replace(state, **changes) at a sixth of its cost: this runs every tick."""
     values = state.__dict__.copy()
-    values["estimate"] = estimate
+    values.update(changes)
     return frozen(ExecutorState, values)
 
 
@@ -157,43 +225,95 @@ def _distance(a: np.ndarray, b: np.ndarray) -> float:
     return math.hypot(a0 - b0, a1 - b1, a2 - b2)
 
 
-def _begin(plan: Plan, state: ExecutorState, x: np.ndarray, quat: np.ndarray) -> ExecutorState:
+def _begin(plan: Plan, state: ExecutorState, x: np.ndarray, quat: np.ndarray, since: float) -> ExecutorState:
     segments = plan.cascade.segments
     if state.segment >= len(segments):
-        return replace(state, segment=len(segments) - 1, phase=DONE)
+        return replace(state, segment=len(segments) - 1, phase=DONE, watch=None)
     seg = segments[state.segment]
     goal_q = quat if seg.orientation is None else seg.orientation
-    return replace(state, orientation=OrientationPlan(quat, goal_q), start_distance=_distance(x, seg.subgoal))
+    return replace(state, orientation=OrientationPlan(quat, goal_q), start_distance=_distance(x, seg.subgoal),
+                   segment_since=since, watch=None)
+
+
+def _timeout(plan: Plan, state: ExecutorState, t: float) -> str:
+    """SEGMENT_TIMEOUT once the segment's control periods, this one included, add up to its limit."""
+    k, limit = state.segment, plan._timeouts[state.segment]
+    if state.segment_since is None or t - state.segment_since + plan.config.ik.dt < limit - _TIME_ROUNDING:
+        return ""
+    cfg, n = plan.config, len(plan.cascade.segments)
+    return (f"{SEGMENT_TIMEOUT}: segment {k + 1} of {n} did not reach its subgoal within {limit:g} s "
+            f"(max of {cfg.segment_timeout_factor:g} x its demo's {plan._demo_seconds[k]:g} s and "
+            f"{cfg.segment_timeout_min_s:g} s)")
 
 
 def _follow(plan: Plan, state: ExecutorState, seg, x: np.ndarray, distance: float, q: np.ndarray,
-            quat: np.ndarray, J: np.ndarray) -> Command:
+            quat: np.ndarray, J: np.ndarray, t: float, dt: float) -> tuple[ExecutorState, Command]:
     cfg = plan.config
     v = seg.policy.velocity_at(x)         # x: the estimate, finite (checked inputs, finite filter)
     vx, vy, vz = v.tolist()
-    speed = math.hypot(vx, vy, vz)
-    if not math.isfinite(speed):
-        v, vx, vy, vz, speed = np.zeros(3), 0.0, 0.0, 0.0, 0.0
-    if speed > cfg.max_speed:
-        v = v * (cfg.max_speed / speed)
-        vx, vy, vz = v.tolist()
-    # Comparisons in place of the builtins max()/min() of two floats, which cost as much as a
-    # numpy call on a small array.
+    if not math.isfinite(vx + vy + vz):
+        reason = f"{POLICY_NONFINITE}: segment {state.segment + 1}'s policy returned {v.tolist()} at {x.tolist()}"
+        return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (), dt)
+    if state.phase == MOVING and plan._watched and seg.policy.stable:
+        window, reason = watch(cfg.divergence, state.watch, seg.policy, x, state.estimate.variance, t)
+        if reason:
+            reason = f"{POLICY_DIVERGED}: segment {state.segment + 1}: {reason}"
+            return _send(plan, _with(state, watch=window, abort=reason), x, None, _ZERO3, (), dt)
+        if window is not state.watch:
+            state = _with(state, watch=window)
+    clipped = ()
+    vx, vy, vz, capped = cap(vx, vy, vz, cfg.max_speed)
+    if capped:
+        clipped += (LINEAR_SPEED,)
+    (vx, vy, vz), outside = keep_inside(x.tolist(), (vx, vy, vz), cfg.workspace, cfg.ik.dt)
+    if outside:
+        clipped += (WORKSPACE,)
     start = state.start_distance
-    progress = 1.0 - distance / (start if start > 1e-9 else 1e-9)
-    progress = 0.0 if progress < 0.0 else 1.0 if progress > 1.0 else progress
+    progress = _clip(1.0 - distance / (start if start > 1e-9 else 1e-9), 0.0, 1.0)
     target = state.orientation.quaternion_at(progress)
     # gain * rotation vector in floats, straight into the twist (the gain is checked by IKConfig).
     wx, wy, wz = rotation_toward(quat, target).tolist()
     gain = cfg.ik.orientation_gain
-    twist = np.array((vx, vy, vz, gain * wx, gain * wy, gain * wz))
-    qdot = _finite(joint_velocities(plan.model, q, twist, J, cfg.ik))
-    return frozen(Command, {"qdot": qdot, "gripper": state.gripper, "segment": state.segment,
-                             "phase": state.phase, "ee_velocity": v, "estimate": x})
+    wx, wy, wz, capped = cap(gain * wx, gain * wy, gain * wz, cfg.max_angular_speed)
+    if capped:
+        clipped += (ANGULAR_SPEED,)
+    factor, sigma = cfg.singularity.scale(J)
+    if sigma < cfg.singularity.halt_below:
+        reason = (f"{SINGULAR}: sigma_min of the Jacobian is {sigma:.4f}, below {cfg.singularity.halt_below:g}: "
+                  f"the arm is (nearly) stretched out or folded; move it away before invoking again")
+        return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (SINGULARITY,), dt)
+    if factor < 1.0:
+        vx, vy, vz, wx, wy, wz = vx * factor, vy * factor, vz * factor, wx * factor, wy * factor, wz * factor
+        clipped += (SINGULARITY,)
+    qdot = _finite(joint_velocities(plan.model, q, np.array((vx, vy, vz, wx, wy, wz)), J, cfg.ik))
+    return _send(plan, state, x, qdot, np.array((vx, vy, vz)), clipped, dt)
 
 
-def _hold(state: ExecutorState, x: np.ndarray) -> Command:
-    return Command(np.zeros(7), state.gripper, state.segment, state.phase, np.zeros(3), x)
+def _hold(plan: Plan, state: ExecutorState, x: np.ndarray, t: float, dt: float) -> tuple[ExecutorState, Command]:
+    """Holding still while the fingers act; the segment's clock runs on."""
+    reason = _timeout(plan, state, t)
+    return _send(plan, replace(state, abort=reason) if reason else state, x, None, _ZERO3, (), dt)
+
+
+def _send(plan: Plan, state: ExecutorState, x: np.ndarray, qdot: np.ndarray | None, v: np.ndarray,
+          clipped: tuple, dt: float) -> tuple[ExecutorState, Command]:
+    """The command toward `qdot` (None: rest) within the joint limits, and the state that remembers it."""
+    limits = plan.config.joints
+    if limits.none:
+        qdot = np.zeros(plan.model.nq) if qdot is None else qdot
+    else:
+        previous, acceleration = state.qdot or plan._rest, state.acceleration or plan._rest
+        if dt > 0.0:
+            desired = plan._rest if qdot is None else qdot.tolist()
+            values, acceleration, held = slew(desired, previous, acceleration, dt, plan._v_max, limits)
+            clipped += held
+        else:
+            values = previous
+        qdot = np.array(values)
+        state = _with(state, qdot=tuple(values), acceleration=tuple(acceleration))
+    return state, frozen(Command, {"qdot": qdot, "gripper": state.gripper, "segment": state.segment,
+                                   "phase": state.phase, "ee_velocity": v, "estimate": x, "clipped": clipped,
+                                   "abort": state.abort})
 
 
 def _finite(qdot: np.ndarray) -> np.ndarray:
@@ -202,6 +322,15 @@ def _finite(qdot: np.ndarray) -> np.ndarray:
     if not (math.isfinite(sum(qdot.tolist())) or np.isfinite(qdot).all()):
         return np.zeros(7)
     return qdot
+
+
+def stopping(plan: Plan, state: ExecutorState) -> list[np.ndarray]:
+    """The commands, one per control period, that bring the state's last command to rest within
+    the joint limits (the last all zeros): for a goal that ends while the arm moves. Empty when
+    the arm was commanded to rest, or no joint limits are known (nothing is then remembered)."""
+    cfg = plan.config
+    return [np.array(v) for v in ramp_down(state.qdot or plan._rest, state.acceleration or plan._rest, cfg.ik.dt,
+                                           plan._v_max, cfg.joints)]
 
 
 def resumed_state(cascade: Cascade, k: int) -> ExecutorState:
@@ -216,6 +345,7 @@ class Executor:
     def __init__(self, cascade: Cascade, model, config: ExecutorConfig = ExecutorConfig()):
         if cascade.dim != 3:
             raise InvalidArgument(f"the executor drives a 3-D end effector; this cascade is {cascade.dim}-D")
+        config.joints.check(model.nq)
         self.plan = Plan(cascade, model, config)
         self.state = ExecutorState()
 

@@ -4,12 +4,28 @@ Everything on `cascade/v1/<robot>/**` is recorded: what others publish as it arr
 subscriber, the schema named by the sample's encoding), what the service publishes as it goes
 out (`record`, `record_many`), plus the executor's decisions (ExecutorTrace), which are logged
 but never published. States are the exception to the subscriber: the robot loop, which sees
-every one, records them once it has answered them (service/robot.py), so that a state's
-~25 µs of logging is not spent on Zenoh's thread before the loop gets it. A per-goal file
-stays open for a short grace period after the goal ends, so that the last messages of others
-in flight are in it.
+every one, records them once it has answered them (service/robot.py). A per-goal file stays
+open for a short grace period after the goal ends, so that the last messages of others in
+flight are in it.
+
+The control path never waits on a disk. Recording only appends to a bounded queue (one short
+lock, no I/O); a writer thread owns the files and does every open, write, flush and close. A
+flush that stalled for 0.5 s used to stall the robot's loop for as long, since it waited for
+the recorder's lock. When the queue is full (the writer is stalled or behind) new records are
+dropped and counted rather than waited for. The writer hands the files' buffers to the OS
+every FLUSH_S, so a kill -9 loses about that much (service/recorder.py); `close` waits for it
+at most CLOSE_TIMEOUT_S, so that a hung disk cannot keep the service from ending.
+
+A log that cannot be written (read-only directory, disk full) degrades instead of failing:
+goals go on unlogged, the robot's status says why (`health`), and `tick` publishes one alarm on
+the robot's log topic when that begins and one notice when it ends. The writer tries again
+when the next goal starts. An invoke that must be logged (`log.required`) asks `probe` first.
 """
 
+import collections
+import math
+import os
+import sys
 import threading
 import time
 from datetime import datetime
@@ -18,32 +34,43 @@ from pathlib import Path
 import zenoh
 
 from robots.protocol import keys
-from robots.protocol.session import schema_of
+from robots.protocol import messages as m
+from robots.protocol.session import json_encoding, schema_of
 from service.config import LogPolicy
-from service.recorder import Recorder, service_run_path, session_path
+from service.recorder import LogUnwritable, Recorder, create_new, make_dir, service_run_path, session_path
 
 GRACE_S = 0.3
+FLUSH_S = 0.05            # how often the writer hands the files' buffers to the OS: what a kill -9 loses
+PROBE_TIMEOUT_S = 1.0     # `probe` waits this long for the writer to answer
+CLOSE_TIMEOUT_S = 3.0     # `close` waits this long for the writer to finish the files
+OVERFLOW_QUIET_S = 1.0    # an overflow alarm ends this long after the last dropped record
+PROBE_BYTES = 4096        # what `probe` writes: a disk too full for it is too full for a log
+RUN = ""                  # the writer's slot of the per-run file (per-goal slots are robot ids)
+LOG_NAME = "service/log"  # the `name` of its messages on a robot's log topic (the key names the robot)
 
 
 class Journal:
-    def __init__(self, session, robots: list[str], policy: LogPolicy, service_name: str = "service"):
-        self.policy, self.dir = policy, Path(policy.dir)
-        self.dir.mkdir(parents=True, exist_ok=True)
-        self._lock = threading.Lock()
-        self._current: dict[str, Recorder] = {}
-        self._closing: list[tuple[float, Recorder]] = []
-        self._run = None
-        self.paths: dict[str, Path] = {}          # goal id -> its log file
-        if policy.per == "run":
-            self._run = Recorder(service_run_path(self.dir, service_name, datetime.now()),
-                                 metadata={"service": service_name, "robots": ",".join(robots)})
+    def __init__(self, session, robots: list[str], policy: LogPolicy, service_name: str = "service",
+                 opener=create_new):
+        """`opener(path)` creates each log file (service/recorder.py); tests pass one that stalls."""
+        self.policy, self.dir, self.robots = policy, Path(policy.dir), tuple(robots)
+        self.paths: dict[str, Path] = {}          # goal id -> its log file, once it is open
+        self._session = session
+        self._cond = threading.Condition()
+        self._ops: collections.deque = collections.deque()   # for the writer, in call order
+        self._queued = 0                          # records in _ops
+        self._closing = False
+        self._until: dict[str, float] = {}        # per goal: robot -> monotonic time its logging stops
+        self._dropped: collections.Counter = collections.Counter()
+        self._last_drop: dict[str, float] = {}
+        self._errors: dict[str, str] = {}         # robot -> why its log is not written (the writer's)
+        self._announced = dict.fromkeys(self.robots, "")   # the alarm `tick` last published
+        self._writer = _Writer(self, opener, service_name)
+        self._writer.start()
         # Remote traffic only: the service's own publications are recorded by `record`.
         self._state_keys = frozenset(keys.robot_key(r, keys.STATE) for r in robots)
         self._subscribers = [session.declare_subscriber(keys.robot_tree(r), self._on_sample,
                                                         allowed_origin=zenoh.Locality.REMOTE) for r in robots]
-
-    def _recorder(self, robot: str) -> Recorder | None:
-        return self._run if self._run is not None else self._current.get(robot)
 
     def _on_sample(self, sample) -> None:
         key = str(sample.key_expr)
@@ -51,53 +78,283 @@ class Journal:
             return                    # recorded by the robot's loop
         self.record(key.split("/", 3)[2], key, schema_of(sample), sample.payload.to_bytes())
 
+    # -- the control path: nothing here waits on the writer --------------------------------
+
     def record(self, robot: str, key: str, schema_name: str, payload: bytes, log_time_ns: int | None = None) -> None:
         """One message on `key`, as it went out or came in (log time: now unless given)."""
         self.record_many(robot, [(key, schema_name, payload, time.time_ns() if log_time_ns is None else log_time_ns)])
 
-    def record_many(self, robot: str, records) -> None:
-        """(key, schema_name, payload, log_time_ns) tuples, in order."""
-        with self._lock:
-            recorder = self._recorder(robot)
-            if recorder is not None:
-                for key, schema_name, payload, log_time_ns in records:
-                    recorder.write(key, schema_name, payload, log_time_ns)
+    def record_many(self, robot: str, records: list) -> None:
+        """(key, schema_name, payload, log_time_ns) tuples, in order; all of them are queued
+        for the writer, or, when its queue has no room for them, all are dropped and counted."""
+        with self._cond:
+            if self._closing or not records or not self._logging(robot):
+                return
+            if self._queued + len(records) > self.policy.queue:
+                self._dropped[robot] += len(records)
+                self._last_drop[robot] = time.monotonic()
+                return
+            self._ops.append(("records", robot, records))
+            self._queued += len(records)
+            self._cond.notify()
 
-    def goal_started(self, robot: str, goal, config) -> None:
-        """Open the goal's file (per-goal policy) and record what it runs with (`config`)."""
-        with self._lock:
-            if self._run is None:
-                path = session_path(self.dir, robot, goal.skill, goal.id, datetime.now())
-                self._current[robot] = Recorder(path, metadata={"robot": robot, "skill": goal.skill,
-                                                                "version": str(goal.version), "goal_id": goal.id})
-            recorder = self._recorder(robot)
-            self.paths[goal.id] = recorder.path
-            recorder.write_message(keys.robot_key(robot, keys.EXECUTOR_CONFIG), config, time.time_ns())
+    def _logging(self, robot: str) -> bool:
+        return self._writer.per_run or time.monotonic() < self._until.get(robot, -math.inf)
+
+    def goal_started(self, robot: str, goal, config: m.GoalConfig) -> None:
+        """Start the goal's file (per-goal policy) and record what it runs with (`config`)."""
+        with self._cond:
+            self._until[robot] = math.inf
+            self._push(("start", robot, goal, config, datetime.now(), time.time_ns()))
 
     def goal_ended(self, robot: str, goal) -> None:
-        with self._lock:
-            recorder = self._current.get(robot)
-            if self._run is None and recorder is not None:
-                self._closing.append((time.monotonic() + GRACE_S, recorder))
+        with self._cond:
+            if not self._writer.per_run:
+                deadline = time.monotonic() + GRACE_S
+                self._until[robot] = deadline
+                self._push(("end", robot, deadline))
+
+    def _push(self, op: tuple) -> None:
+        """A command for the writer (not a record: never dropped); the caller holds _cond."""
+        if not self._closing:
+            self._ops.append(op)
+            self._cond.notify()
+
+    # -- health --------------------------------------------------------------------------
+
+    def health(self, robot: str) -> tuple[str, int]:
+        """(why the robot's log is not being written, "" while it is; records dropped so far)."""
+        return self._alarm(robot, time.monotonic()), self._dropped[robot]
+
+    def _alarm(self, robot: str, now: float) -> str:
+        with self._cond:
+            error = self._errors.get(robot, "")
+            last_drop = self._last_drop.get(robot, -math.inf)
+        if error:
+            return error[:4096]
+        if now - last_drop < OVERFLOW_QUIET_S:
+            return (f"the session log writer is behind: records are being dropped (its queue of "
+                    f"{self.policy.queue} records is full; is the disk under {self.dir} slow?)")
+        return ""
+
+    def probe(self, robot: str, timeout_s: float = PROBE_TIMEOUT_S) -> str:
+        """Why a log for `robot` cannot be written now ("" when it can): the writer writes a small
+        file next to the logs (and reopens a failed per-run file). A failure raises the alarm."""
+        answer = _Answer()
+        with self._cond:
+            self._push(("probe", robot, answer))
+        if not answer.done.wait(timeout_s):
+            return f"the session log writer has not answered for {timeout_s} s (is the disk under {self.dir} stalled?)"
+        return answer.text
 
     def tick(self, now: float) -> None:
-        """Close the per-goal files whose grace period is over."""
-        with self._lock:
-            due = [r for at, r in self._closing if at <= now]
-            self._closing = [(at, r) for at, r in self._closing if at > now]
-            for robot, recorder in list(self._current.items()):
-                if recorder in due:
-                    del self._current[robot]
-        for recorder in due:
-            recorder.close()
+        """From the service's housekeeping: publish each change of a robot's alarm on its log
+        topic (an error when one begins, a notice when it ends) and say it on stderr, once."""
+        for robot in self.robots:
+            alarm = self._alarm(robot, now)
+            if alarm == self._announced[robot]:
+                continue
+            self._announced[robot] = alarm
+            text = alarm or "the session log is being written again"
+            message = m.Log(timestamp=m.now(), level=4 if alarm else 2, message=text, name=LOG_NAME)
+            key, payload = keys.robot_key(robot, keys.LOG), m.encode(message)
+            self._session.put(key, payload, encoding=json_encoding(m.Log))
+            self.record(robot, key, m.schema_name(m.Log), payload)
+            print(f"{robot}: {text}", file=sys.stderr, flush=True)
 
     def close(self) -> None:
+        """Let the writer write what is queued and close every file; a writer stuck on a stalled
+        disk is left behind after CLOSE_TIMEOUT_S so that the service still ends."""
         for subscriber in self._subscribers:
             subscriber.undeclare()
-        with self._lock:
-            open_now = {id(r): r for r in [*self._current.values(), *(r for _, r in self._closing)]}
-            if self._run is not None:
-                open_now[id(self._run)] = self._run
-            self._current, self._closing = {}, []
-        for recorder in open_now.values():
+        with self._cond:
+            self._push(("stop",))
+            self._closing = True
+        self._writer.join(CLOSE_TIMEOUT_S)
+        if self._writer.is_alive():
+            print(f"the session log writer is still blocked after {CLOSE_TIMEOUT_S} s (is the disk under "
+                  f"{self.dir} stalled?); `cascade log recover` rebuilds logs left unfinished",
+                  file=sys.stderr, flush=True)
+
+    # -- for the writer ------------------------------------------------------------------
+
+    def _take(self, timeout: float) -> list:
+        """Every op queued so far, waiting up to `timeout` for one."""
+        with self._cond:
+            if not self._ops:
+                self._cond.wait(timeout)
+            ops, self._ops, self._queued = list(self._ops), collections.deque(), 0
+        return ops
+
+    def _set_error(self, robots, text: str) -> None:
+        with self._cond:
+            for robot in robots:
+                if text:
+                    self._errors[robot] = text
+                else:
+                    self._errors.pop(robot, None)
+
+
+class _Answer:
+    def __init__(self):
+        self.done, self.text = threading.Event(), ""
+
+
+class _Writer(threading.Thread):
+    """The only thread that touches the log files: opens, writes, flushes, closes them."""
+
+    def __init__(self, journal: Journal, opener, service_name: str):
+        super().__init__(name="log writer", daemon=True)
+        self.journal, self.opener, self.service_name = journal, opener, service_name
+        self.per_run = journal.policy.per == "run"
+        self.files: dict[str, Recorder] = {}            # slot -> its open file
+        self.grace: list[tuple[float, str, Recorder]] = []   # per-goal files that close at a time
+        self.handlers = {"records": self._records, "start": self._start, "end": self._end, "probe": self._probe}
+
+    def run(self) -> None:
+        # At once, so that a log directory that cannot be written shows before the first goal.
+        if self.per_run:
+            self._open_run()
+        else:
+            self._probe_dir(RUN)
+        next_flush = time.monotonic() + FLUSH_S
+        while True:
+            for op in self.journal._take(max(0.0, next_flush - time.monotonic())):
+                if op[0] == "stop":
+                    self._close_all()
+                    return
+                self.handlers[op[0]](*op[1:])
+            now = time.monotonic()
+            for due in [g for g in self.grace if g[0] <= now]:
+                self.grace.remove(due)
+                failed = self._close(due[2])
+                if failed:
+                    self._alarm_on(due[1], failed)
+            if now >= next_flush:
+                for slot, recorder in list(self.files.items()):
+                    self._guarded(slot, recorder.flush)
+                next_flush = now + FLUSH_S
+
+    def _robots(self, slot: str) -> tuple:
+        return self.journal.robots if slot == RUN else (slot,)
+
+    def _slot(self, robot: str) -> str:
+        return RUN if self.per_run else robot
+
+    def _alarm_on(self, slot: str, reason: str) -> str:
+        then = "invokes are refused" if self.journal.policy.required else "goals run unlogged"
+        text = f"cannot write session logs in {self.journal.dir}: {reason}; {then} until it can"
+        self.journal._set_error(self._robots(slot), text)
+        return text
+
+    def _guarded(self, slot: str, action, *args) -> bool:
+        """Run a file action; a failure ends that file and raises its robots' alarm."""
+        try:
+            action(*args)
+            return True
+        except LogUnwritable as e:
+            recorder = self.files.pop(slot, None)
+            if recorder is not None:
+                self.grace = [g for g in self.grace if g[2] is not recorder]
+                self._close(recorder)
+            self._alarm_on(slot, e.reason)
+            return False
+
+    def _open(self, slot: str, path_of, metadata: dict) -> Recorder | None:
+        try:
+            recorder = Recorder(path_of(), flush_interval_s=None, metadata=metadata, opener=self.opener)
+        except OSError as e:       # choosing a free name looks into the directory
+            self._alarm_on(slot, e.strerror or str(e))
+            return None
+        except LogUnwritable as e:
+            self._alarm_on(slot, e.reason)
+            return None
+        self.files[slot] = recorder
+        self.journal._set_error(self._robots(slot), "")
+        return recorder
+
+    def _open_run(self) -> Recorder | None:
+        metadata = {"service": self.service_name, "robots": ",".join(self.journal.robots)}
+        return self._open(RUN, lambda: service_run_path(self.journal.dir, self.service_name, datetime.now()),
+                          metadata)
+
+    def _records(self, robot: str, records: list) -> None:
+        slot = self._slot(robot)
+        recorder = self.files.get(slot)
+        if recorder is not None:
+            for key, schema_name, payload, log_time_ns in records:
+                if not self._guarded(slot, recorder.write, key, schema_name, payload, log_time_ns):
+                    return
+
+    def _start(self, robot: str, goal, config: m.GoalConfig, started_at: datetime, log_time_ns: int) -> None:
+        """A per-goal file for the goal (the previous one keeps its grace period); per run, the
+        run's file, reopened if it had failed."""
+        slot = self._slot(robot)
+        if self.per_run:
+            recorder = self.files.get(RUN) or self._open_run()
+        else:
+            previous = self.files.pop(robot, None)
+            if previous is not None and all(g[2] is not previous for g in self.grace):
+                self.grace.append((time.monotonic() + GRACE_S, robot, previous))
+            metadata = {"robot": robot, "skill": goal.skill, "version": str(goal.version), "goal_id": goal.id}
+            recorder = self._open(slot, lambda: session_path(self.journal.dir, robot, goal.skill, goal.id,
+                                                             started_at), metadata)
+        if recorder is not None:
+            self.journal.paths[goal.id] = recorder.path
+            self._guarded(slot, recorder.write_message, keys.robot_key(robot, keys.EXECUTOR_CONFIG), config,
+                          log_time_ns)
+
+    def _end(self, robot: str, deadline: float) -> None:
+        recorder = self.files.get(robot)
+        if recorder is not None:
+            self.grace.append((deadline, robot, recorder))
+
+    def _probe(self, robot: str, answer: _Answer) -> None:
+        slot = self._slot(robot)
+        try:
+            if slot == RUN and RUN not in self.files and self._open_run() is None:
+                answer.text = self.journal._alarm(robot, time.monotonic())
+            else:
+                answer.text = self._probe_dir(slot)
+        finally:
+            answer.done.set()
+
+    def _probe_dir(self, slot: str) -> str:
+        """Write a small file next to the logs: "" if that works, else the alarm it raised.
+        Success clears no alarm: only a log file that opens does."""
+        path = self.journal.dir / f".probe-{os.getpid()}"
+        try:
+            make_dir(self.journal.dir)
+            with open(path, "wb") as f:
+                f.write(bytes(PROBE_BYTES))
+                f.flush()
+            return ""
+        except LogUnwritable as e:
+            return self._alarm_on(slot, e.reason)
+        except OSError as e:
+            return self._alarm_on(slot, e.strerror or str(e))
+        finally:
+            try:
+                path.unlink(missing_ok=True)
+            except OSError:
+                pass
+
+    def _close(self, recorder: Recorder) -> str:
+        """Close a file; why it could not be finished, "" when it was. Such a file still reads
+        up to the failure, and `cascade log recover` indexes it."""
+        for slot, open_recorder in list(self.files.items()):
+            if open_recorder is recorder:
+                del self.files[slot]
+        try:
             recorder.close()
+            return ""
+        except LogUnwritable as e:
+            return e.reason
+
+    def _close_all(self) -> None:
+        for recorder in {id(r): r for r in [*self.files.values(), *(g[2] for g in self.grace)]}.values():
+            failed = self._close(recorder)
+            if failed:
+                print(f"{recorder.path}: the session log could not be finished ({failed}); "
+                      f"`cascade log recover {recorder.path}` rebuilds its index", file=sys.stderr, flush=True)
+        self.files, self.grace = {}, []

@@ -6,23 +6,62 @@ shared/facts.md). Here messages are written unchunked, straight into the file's 
 background thread pushes that buffer to the operating system every `flush_interval_s` (also
 when no message arrives), so a killed process loses at most the last interval. The page cache
 outlives the process, so no fsync is needed for that guarantee (it would be for power loss).
-`service.logfile` reads such a file back up to the damage and `recover` rebuilds its index.
+An owner that already has a thread of its own for the file (service/journal.py) passes
+`flush_interval_s=None` and calls `flush()` itself. `service.logfile` reads such a file back up
+to the damage and `recover` rebuilds its index.
 
 Messages are JSON (message encoding "json") with their JSON Schema registered (schema encoding
-"jsonschema"), so Foxglove opens a log as is. Zenoh callbacks arrive on Zenoh's threads, so
-every write holds one lock.
+"jsonschema"), so Foxglove opens a log as is. Writes may come from several threads, so every
+write holds one lock.
+
+A file that cannot be created or written (read-only directory, disk full) raises LogUnwritable,
+a fresh one each time: re-raising one stored exception grows its traceback with every raise.
+After the first failure the recorder writes nothing more, since what follows a torn record
+could not be read anyway.
 """
 
 import importlib.metadata
 import threading
 from datetime import datetime
 from pathlib import Path
+from typing import BinaryIO, Callable, NoReturn
 
 from mcap.writer import Writer
 
 from robots.protocol import keys, messages
+from skills.errors import SkillError
 
 PERMISSIVE_SCHEMA = b'{"type": "object"}'
+
+
+class LogUnwritable(SkillError):
+    """A log file cannot be created or written; `reason` is the operating system's word for why
+    (e.g. "No space left on device"), the same for every file that fails for that cause."""
+
+    code = "LogUnwritable"
+
+    def __init__(self, path, reason: str):
+        super().__init__(f"{path}: cannot write the log: {reason}")
+        self.path, self.reason = Path(path), reason
+
+
+def create_new(path: Path) -> BinaryIO:
+    """Exclusive creation: a log is never overwritten (session_path picks a name that is free)."""
+    return open(path, "xb")
+
+
+def make_dir(path: Path) -> None:
+    """The log directory and its parents; LogUnwritable if one cannot be made."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:      # mkdir's word for "a file of that name is in the way"
+        raise LogUnwritable(path, f"{path} is not a directory") from None
+    except OSError as e:
+        raise LogUnwritable(path, _reason(e)) from None
+
+
+def _reason(error: OSError) -> str:
+    return error.strerror or str(error)
 
 
 def _library() -> str:
@@ -38,33 +77,47 @@ class Recorder:
 
     `metadata` (str -> str, e.g. robot, skill, goal id, service version) is stored as one MCAP
     metadata record named "session". Closing writes the summary; a file whose writer died
-    without closing is still readable with `service.logfile`."""
+    without closing is still readable with `service.logfile`. `opener(path)` creates the file
+    (a buffered binary file object; tests pass one that stalls or fails)."""
 
-    def __init__(self, path, *, flush_interval_s: float = 0.05, metadata: dict | None = None):
-        if not flush_interval_s > 0:
-            raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s}")
+    def __init__(self, path, *, flush_interval_s: float | None = 0.05, metadata: dict | None = None,
+                 opener: Callable[[Path], BinaryIO] = create_new):
+        if flush_interval_s is not None and not flush_interval_s > 0:
+            raise ValueError(f"flush_interval_s must be > 0 or None, got {flush_interval_s}")
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        # "xb": a log is never overwritten; session_path picks a name that is free.
-        self._file = open(self.path, "xb")
-        self._writer = Writer(self._file, use_chunking=False)
         self._lock = threading.Lock()
         self._schemas: dict[str, int] = {}
         self._channels: dict[tuple[str, str], int] = {}
         self._sequence: dict[int, int] = {}
         self._dirty = False
         self._closed = False
-        self._flush_error: BaseException | None = None
-        self._writer.start(profile="", library=_library())
-        if metadata:
-            self._writer.add_metadata("session", {str(k): str(v) for k, v in metadata.items()})
-        # The header is on disk at once: even a recorder killed before its first message leaves
-        # a file that reads as an empty log rather than as "not an MCAP file".
-        self._file.flush()
+        self._failed = ""             # why writing stopped; "" while it works
+        self._file = self._create(opener)
+        try:
+            self._writer = Writer(self._file, use_chunking=False)
+            self._writer.start(profile="", library=_library())
+            if metadata:
+                self._writer.add_metadata("session", {str(k): str(v) for k, v in metadata.items()})
+            # The header is on disk at once: even a recorder killed before its first message
+            # leaves a file that reads as an empty log rather than as "not an MCAP file".
+            self._file.flush()
+        except OSError as e:
+            self._closed = True
+            self._close_file()
+            raise LogUnwritable(self.path, _reason(e)) from None
         self._stop = threading.Event()
-        self._flusher = threading.Thread(target=self._flush_loop, args=(flush_interval_s,),
-                                         name=f"mcap-flush {self.path.name}", daemon=True)
-        self._flusher.start()
+        self._flusher = None
+        if flush_interval_s is not None:
+            self._flusher = threading.Thread(target=self._flush_loop, args=(flush_interval_s,),
+                                             name=f"mcap-flush {self.path.name}", daemon=True)
+            self._flusher.start()
+
+    def _create(self, opener) -> BinaryIO:
+        make_dir(self.path.parent)
+        try:
+            return opener(self.path)
+        except OSError as e:
+            raise LogUnwritable(self.path, _reason(e)) from None
 
     def write(self, topic: str, schema_name: str, payload: bytes, log_time_ns: int,
               publish_time_ns: int | None = None) -> None:
@@ -74,14 +127,17 @@ class Recorder:
         protocol does not know gets a permissive object schema, and "" no schema at all."""
         with self._lock:
             self._check_open()
-            channel_id = self._channels.get((topic, schema_name))
-            if channel_id is None:
-                channel_id = self._register_channel(topic, schema_name)
-            sequence = self._sequence[channel_id]
-            self._sequence[channel_id] = sequence + 1
-            self._writer.add_message(channel_id, log_time=log_time_ns, data=bytes(payload),
-                                     publish_time=log_time_ns if publish_time_ns is None
-                                     else publish_time_ns, sequence=sequence)
+            try:
+                channel_id = self._channels.get((topic, schema_name))
+                if channel_id is None:
+                    channel_id = self._register_channel(topic, schema_name)
+                sequence = self._sequence[channel_id]
+                self._sequence[channel_id] = sequence + 1
+                self._writer.add_message(channel_id, log_time=log_time_ns, data=bytes(payload),
+                                         publish_time=log_time_ns if publish_time_ns is None
+                                         else publish_time_ns, sequence=sequence)
+            except OSError as e:
+                self._fail(e)
             self._dirty = True
 
     def write_message(self, topic: str, msg, log_time_ns: int) -> None:
@@ -91,20 +147,37 @@ class Recorder:
         publish = stamp.sec * 1_000_000_000 + stamp.nsec if isinstance(stamp, messages.Time) else None
         self.write(topic, messages.schema_name(type(msg)), messages.encode(msg), log_time_ns, publish)
 
+    def flush(self) -> None:
+        """Hand what was written to the operating system (what a kill -9 then cannot lose)."""
+        with self._lock:
+            self._check_open()
+            if not self._dirty:
+                return
+            try:
+                self._file.flush()
+            except OSError as e:
+                self._fail(e)
+            self._dirty = False
+
     def close(self) -> None:
-        """Write the summary and close the file; idempotent."""
+        """Write the summary and close the file; idempotent. A file that failed is closed as it
+        is (readable up to the failure) and LogUnwritable says why."""
         if self._closed:
             return
         self._stop.set()
-        self._flusher.join()
+        if self._flusher is not None:
+            self._flusher.join()
         with self._lock:
             self._closed = True
             try:
-                self._writer.finish()
+                if not self._failed:
+                    self._writer.finish()
+            except OSError as e:
+                self._failed = _reason(e)
             finally:
-                self._file.close()
-        if self._flush_error is not None:
-            raise self._flush_error
+                self._close_file()
+        if self._failed:
+            raise LogUnwritable(self.path, self._failed)
 
     def __enter__(self) -> "Recorder":
         return self
@@ -129,21 +202,28 @@ class Recorder:
     def _check_open(self) -> None:
         if self._closed:
             raise ValueError(f"{self.path}: write to a closed Recorder")
-        if self._flush_error is not None:
-            raise self._flush_error
+        if self._failed:
+            raise LogUnwritable(self.path, self._failed)
+
+    def _fail(self, error: OSError) -> NoReturn:
+        self._failed = _reason(error)
+        raise LogUnwritable(self.path, self._failed) from None
+
+    def _close_file(self) -> None:
+        """Close the file even when its buffer cannot be flushed (the descriptor is released
+        either way); the flush's error is the failure already noted, or a new one."""
+        try:
+            self._file.close()
+        except OSError as e:
+            self._failed = self._failed or _reason(e)
 
     def _flush_loop(self, interval: float) -> None:
         # Event.wait returns early on close, so closing never waits a whole interval.
         while not self._stop.wait(interval):
-            with self._lock:
-                if not self._dirty:
-                    continue
-                try:
-                    self._file.flush()
-                    self._dirty = False
-                except OSError as e:     # e.g. disk full: reported by the next write or close
-                    self._flush_error = e
-                    return
+            try:
+                self.flush()
+            except LogUnwritable:     # e.g. disk full: reported by the next write or close
+                return
 
 
 def session_path(log_dir, robot: str, skill: str, goal_id: str, started_at) -> Path:

@@ -6,7 +6,8 @@ them blocks. On each state during a goal the loop calls the same `Executor.step`
 `cascade eval` and publishes the command (joint velocities with a time-to-live, answering that
 state's seq and carrying the gripper action; the gripper also on cmd/gripper whenever it
 changes). The goal ends succeeded when the executor is done with the last subgoal,
-aborted when a segment overruns, the driver goes away or stops talking, canceled on request.
+aborted on the executor's verdict (Command.abort: a segment overran its time, the policy
+diverged, ...), when the driver goes away or stops talking, canceled on request.
 
 The loop records every state itself (the journal's subscriber leaves states to it): once the
 command is out, the state and what the step published go to the log together, in that order,
@@ -33,6 +34,7 @@ from service.config import ServiceConfig
 from service.estimator import EstimatorConfig
 from service.executor import DONE, Executor, ExecutorConfig, Observation, resumed_state
 from service.inbox import Received
+from service.limits import Box, JointLimits
 from service.plausibility import Throttle, check as check_state
 from skills.errors import ArtifactCorrupt, NotFound, SkillError
 
@@ -64,7 +66,7 @@ class Goal:
     state: str = "accepted"
     segment: int = 0
     phase: str = ""
-    steps: list = None              # control steps spent per segment (the paper's 1000-action limit)
+    steps: list = None              # control steps spent per segment
     last_status_t: float = -math.inf
     answered: tuple | None = None   # (state, JointVelocityCommand): the last state stepped on and its answer
     gripper: float | None = None
@@ -91,9 +93,13 @@ class RobotLoop:
         self.period = DEFAULT_PERIOD_S
         self.rejected = 0
         self.rejected_reasons: collections.Counter = collections.Counter()
+        self.clipped: collections.Counter = collections.Counter()   # limit name -> commands it changed
         self._rejections = Throttle()
         self.ticks: collections.deque = collections.deque(maxlen=TICKS_KEPT)   # s per goal step
         self._seqs = itertools.count(1)   # next() is atomic: queryables and the worker share it
+        # The commands' sender: a driver takes commands from the one sender holding it, until that
+        # sender releases it (a goal's end) or its liveliness token below goes (robots/admission.py).
+        self.sender = str(session.info.zid())
         self._lock = threading.RLock()
         key = lambda topic: keys.robot_key(robot, topic)  # noqa: E731
         self._publishers = {topic: session.declare_publisher(key(topic), express=True)
@@ -109,6 +115,7 @@ class RobotLoop:
             session.declare_queryable(key(keys.SKILLS_LIST), self.on_list),
             session.declare_queryable(key(keys.SERVICE_STATUS), self.on_status),
             session.liveliness().declare_token(key(keys.SERVICE_ALIVE)),
+            session.liveliness().declare_token(keys.sender_alive(robot, self.sender)),
         ]
 
     def close(self) -> None:
@@ -222,6 +229,10 @@ class RobotLoop:
             raise Refused("ARTIFACT_CORRUPT", str(e)) from None
         except SkillError as e:
             raise Refused("INVALID_ARGUMENT", str(e)) from None
+        if self.config.log.required:    # asked before taking the lock: the probe touches the disk
+            unwritable = self.journal.probe(self.robot)
+            if unwritable:
+                raise Refused("LOG_UNAVAILABLE", f"log.required is set: {unwritable}")
         with self._lock:
             if self.goal is not None:
                 raise Refused("INVALID_STATE", f"{self.robot} is busy with goal {self.goal.id} ({self.goal.skill})")
@@ -249,12 +260,19 @@ class RobotLoop:
             return m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version)
 
     def _executor_config(self) -> ExecutorConfig:
-        """The limits of the service's config; the IK period and the estimator's sensor noise
-        from the driver's description (before it arrives: the observed period, a 1 cm sensor)."""
-        info = self.driver_info
+        """The limits of the service's config; the IK period, the estimator's sensor noise and the
+        joint acceleration and jerk limits from the driver's description (before it arrives: the
+        observed period, a 1 cm sensor, the arm model's limits)."""
+        info, limits = self.driver_info, self.config.limits
         estimator = EstimatorConfig.for_sensor(info.position_sigma) if info else EstimatorConfig()
         period = 1.0 / info.rate_hz if info else self.period
-        return ExecutorConfig(max_speed=self.config.limits.max_speed, estimator=estimator, ik=IKConfig(dt=period))
+        arm = info if info else self.model.config
+        return ExecutorConfig(max_speed=limits.max_speed, max_angular_speed=limits.max_angular_speed,
+                              workspace=Box(tuple(limits.workspace.low), tuple(limits.workspace.high)),
+                              joints=JointLimits(tuple(arm.a_max), tuple(arm.j_max)),
+                              segment_timeout_factor=limits.segment_timeout_factor,
+                              segment_timeout_min_s=limits.segment_timeout_min_s,
+                              estimator=estimator, ik=IKConfig(dt=period))
 
     def on_cancel(self, query) -> None:
         try:
@@ -283,7 +301,8 @@ class RobotLoop:
                                      tick_us_p50=float(np.percentile(ticks, 50)),
                                      tick_us_p99=float(np.percentile(ticks, 99)),
                                      dropped=self.inbox.dropped[self.robot], rejected=self.rejected,
-                                     rejected_reasons=dict(self.rejected_reasons))
+                                     rejected_reasons=dict(self.rejected_reasons), clipped=dict(self.clipped))
+        status.log_alarm, status.log_dropped = self.journal.health(self.robot)
         _reply(query, status, keys.robot_key(self.robot, keys.SERVICE_STATUS))
 
     # -- the goal -----------------------------------------------------------------------------
@@ -306,16 +325,18 @@ class RobotLoop:
             return
         # Counted as `cascade eval` counts: the step belongs to the segment it started in.
         goal.steps[goal.segment] += 1
-        spent, switched = goal.steps[goal.segment], command.segment != goal.segment
+        self.clipped.update(command.clipped)
+        switched = command.segment != goal.segment
         if switched:
             goal.segment, goal.last_status_t = command.segment, -math.inf
         if command.gripper != goal.gripper:
             goal.gripper = command.gripper
             self._publish(keys.CMD_GRIPPER, m.GripperCommand(timestamp=m.now(), seq=self._next_seq(),
-                                                             command=command.gripper), records)
+                                                             command=command.gripper, sender=self.sender), records)
         answer = m.JointVelocityCommand(
             timestamp=m.now(), seq=self._next_seq(), velocity=command.qdot.tolist(),
-            ttl_s=self.config.limits.command_ttl_s, state_seq=state.seq, gripper=command.gripper)
+            ttl_s=self.config.limits.command_ttl_s, state_seq=state.seq, gripper=command.gripper,
+            sender=self.sender)
         self._publish(keys.CMD_JOINT_VELOCITY, answer, records)
         goal.answered = (state, answer)
         trace = m.ExecutorTrace(
@@ -330,15 +351,15 @@ class RobotLoop:
             self._publish_status(goal, records)
         if command.phase == DONE:
             self._end("succeeded", "", state.seq, records)
-        elif not switched and spent >= self.config.limits.max_segment_steps:
-            self._end("aborted", f"segment {goal.segment + 1} of {goal.segments} did not reach its subgoal "
-                                 f"within {self.config.limits.max_segment_steps} control steps", state.seq, records)
+        elif command.abort:       # the executor's verdict: a segment timeout, divergence, ...
+            self._end("aborted", command.abort, state.seq, records)
 
     def _end(self, outcome: str, reason: str, state_seq: int = -1, records: list | None = None) -> None:
         """Stop the arm (a zero command, answering the last state in lockstep) and finish the goal."""
         goal, self.goal = self.goal, None
         self._publish(keys.CMD_JOINT_VELOCITY, m.JointVelocityCommand(timestamp=m.now(), seq=self._next_seq(), velocity=[0.0] * 7,
-                                                   ttl_s=self.config.limits.command_ttl_s, state_seq=state_seq), records)
+                                                   ttl_s=self.config.limits.command_ttl_s, state_seq=state_seq,
+                                                   sender=self.sender, release=True), records)
         goal.state, goal.reason = outcome, reason
         if outcome == "succeeded":
             goal.progress = 1.0

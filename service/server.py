@@ -26,7 +26,7 @@ class Service:
         self.config = config
         self.session = open_session(config.zenoh.settings())
         try:
-            self.catalog = Catalog(config.store)
+            self.catalog = Catalog(config.store, config.skills)
             self.journal = Journal(self.session, config.robots, config.log, name)
             self.robots: dict[str, RobotLoop] = {}
             control = config.control

@@ -108,6 +108,12 @@ def bench_robots() -> dict:
     return run()
 
 
+def bench_log_stall() -> dict:
+    from tools.bench_service import bench_log_stall as run
+
+    return run()
+
+
 def bench_fidelity(demo_seeds=range(10), settings=None) -> dict:
     from tools.bench_fidelity import bench_fidelity as run
 
@@ -116,5 +122,5 @@ def bench_fidelity(demo_seeds=range(10), settings=None) -> dict:
 
 BENCHES = {"training": bench_training, "inference": bench_inference, "waypoints": bench_waypoints,
            "ik": bench_ik, "executor": bench_executor, "sim": bench_sim, "round-trip": bench_round_trip,
-           "robots": bench_robots, "fidelity": bench_fidelity}
+           "robots": bench_robots, "log-stall": bench_log_stall, "fidelity": bench_fidelity}
 SCENE_BENCHES = ("fidelity",)     # these take --demo-seeds and --config

@@ -9,12 +9,18 @@ robots      8 robots on one service, 100 Hz each, their ticks spread over the pe
             independent machines' are: the same round trip per robot, and the service's own tick
             (one state's handling, from service/status). Goal: p99 tick <= 2 ms.
 Both also report how many states the service dropped because a newer one had arrived.
+log stall   in-process: the control path's logging call (Journal.record_many of one step's
+            state, command and trace) at 1 kHz, with a healthy disk and with every flush of the
+            log file stalling 0.5 s; and, for comparison, the same records written straight into
+            a Recorder whose flusher stalls, which is what the control path did before the
+            journal's writer thread (issue 11, item 12: a 499 ms stall).
 
 The emulated drivers hold the arm still at the rest posture, so the goal runs for the whole
 measurement (segment timeout raised in the service's config); every state still goes through the
 full executor step and per-goal MCAP logging.
 """
 
+import io
 import os
 import tempfile
 import threading
@@ -29,6 +35,9 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, open_session, put
 from service.client import Client
+from service.config import LogPolicy
+from service.journal import Journal
+from service.recorder import Recorder, create_new
 from skills import TrainConfig, learn, read_demo
 from skills.demo_io import example_demo_path
 from tools.cli.lifecycle import tune_for_latency
@@ -53,7 +62,7 @@ def round_trips(robots: int, rate_hz: float, seconds: float, warmup_s: float = 2
         tmp = Path(tmp)
         learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), tmp / "store", "bench")
         config = {"robots": ids, "store": str(tmp / "store"), "log": {"dir": str(tmp / "logs")},
-                  "limits": {"max_segment_steps": 10**9, "state_timeout_s": 5.0}, "control": control or {}}
+                  "limits": {"segment_timeout_min_s": 1e9, "state_timeout_s": 5.0}, "control": control or {}}
         (tmp / "service.yaml").write_text(yaml.safe_dump(config))
         endpoint = free_endpoint()
         with spawn("serve", "--config", str(tmp / "service.yaml"), "--listen", endpoint, log=tmp / "serve.log"), \
@@ -139,3 +148,78 @@ def bench_round_trip(seconds: float = 60.0) -> dict:
 
 def bench_robots(seconds: float = 30.0) -> dict:
     return round_trips(8, 100.0, seconds)
+
+
+class _StallingFile(io.BufferedWriter):
+    """A log file on a disk that hangs for `stall_s` on every flush."""
+
+    def __init__(self, path, stall_s: float):
+        super().__init__(io.FileIO(path, "xb"))
+        self.stall_s = stall_s
+
+    def flush(self):
+        time.sleep(self.stall_s)
+        super().flush()
+
+
+def _step_records(model: ArmModel, n: int) -> list:
+    """One control step's records, with the service's payloads: the state, the command, the trace."""
+    robot = "bench0"
+    command = m.JointVelocityCommand(timestamp=m.now(), seq=n, velocity=[0.01] * 7, ttl_s=0.2, state_seq=n)
+    trace = m.ExecutorTrace(timestamp=m.now(), seq=n, goal_id="bench", state_seq=n, t=n * 1e-3, segment=0,
+                            phase="approach", estimate=[0.4, 0.0, 0.3], ee_velocity=[0.0] * 3, qdot=[0.01] * 7,
+                            gripper=-1.0)
+    now = time.time_ns()
+    return [(keys.robot_key(robot, topic), m.schema_name(type(msg)), m.encode(msg), now)
+            for topic, msg in ((keys.STATE, _resting_state(model, n, n * 1e-3)), (keys.CMD_JOINT_VELOCITY, command),
+                               (keys.EXECUTOR_TRACE, trace))]
+
+
+def _paced(call, steps: int, rate_hz: float) -> np.ndarray:
+    """µs that `call(n)` took, for n in range(steps), started every 1/rate_hz s (late ones at once)."""
+    took = np.empty(steps)
+    start = time.perf_counter()
+    for n in range(steps):
+        delay = start + n / rate_hz - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        began = time.perf_counter_ns()
+        call(n)
+        took[n] = (time.perf_counter_ns() - began) / 1e3
+    return took
+
+
+def _summary(name: str, took: np.ndarray) -> dict:
+    """Median, p99, max, and the calls over 1 ms (a stall hits few calls, each for long)."""
+    return {f"{name}_p50_us": float(np.percentile(took, 50)), f"{name}_p99_us": float(np.percentile(took, 99)),
+            f"{name}_max_us": float(took.max()), f"{name}_over_1ms": int((took > 1000).sum())}
+
+
+def bench_log_stall(steps: int = 3000, rate_hz: float = 1000.0, stall_s: float = 0.5) -> dict:
+    model = ArmModel()
+    records = [_step_records(model, n) for n in range(steps)]
+    result = {"steps": steps, "rate_hz": rate_hz, "stall_s": stall_s, "records_per_step": len(records[0])}
+    with tempfile.TemporaryDirectory() as tmp, open_session(ZenohSettings("peer")) as session:
+        for name, stall, queue in (("healthy", 0.0, None), ("stalled", stall_s, None),
+                                   ("stalled_queue_1000", stall_s, 1000)):
+            policy = LogPolicy(dir=str(Path(tmp) / name), per="run", **({"queue": queue} if queue else {}))
+            opener = (lambda path, s=stall: _StallingFile(path, s)) if stall else create_new
+            journal = Journal(session, ["bench0"], policy, opener=opener)
+            try:
+                took = _paced(lambda n: journal.record_many("bench0", records[n]), steps, rate_hz)
+                result |= _summary(f"journal_{name}", took)
+                result[f"journal_{name}_dropped_records"] = journal.health("bench0")[1]
+            finally:
+                journal.close()
+        for name, stall in (("healthy", 0.0), ("stalled", stall_s)):
+            opener = (lambda path, s=stall: _StallingFile(path, s)) if stall else create_new
+            recorder = Recorder(Path(tmp) / f"direct_{name}.mcap", opener=opener)
+
+            def write_step(n, recorder=recorder):
+                for key, schema_name, payload, log_time_ns in records[n]:
+                    recorder.write(key, schema_name, payload, log_time_ns)
+            try:
+                result |= _summary(f"direct_recorder_{name}", _paced(write_step, steps, rate_hz))
+            finally:
+                recorder.close()
+    return result

@@ -5,10 +5,10 @@ processes: the same training (same demo, same seed: the same weights), a fresh `
 --lockstep --seed DEMO_SEED` (a fresh world in the same scene, recording the same demo, as each
 in-process unit does), `cascade serve`, and the episode loop
 driven over Zenoh:
-  sim/reset to the demo's start, invoke; when the service aborts a segment after 1000 control
-  steps, sim/reset to the demo's state after that subgoal and invoke again from the next
-  segment; after the last, this process answers 20 states with zero velocity (the in-process
-  evaluator's 1 s of holding still) and asks sim/task.
+  sim/reset to the demo's start, invoke; when the service aborts a segment on the executor's
+  verdict (its timeout, as in-process), sim/reset to the demo's state after that subgoal and
+  invoke again from the next segment; after the last, this process answers 20 states with zero
+  velocity (the in-process evaluator's 1 s of holding still) and asks sim/task.
 The lockstep driver waits for each state's answer (its timeout is raised so that a slow moment
 never turns into an unanswered, zero-velocity step), so the whole run is a deterministic function
 of the same inputs as in-process. `compare` lists every episode whose per-subgoal outcome, step
@@ -25,7 +25,8 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, put
 from service.client import Client
-from tools.evaluate import MAX_STEPS, SETTLE_S, EvalConfig, Episode, evaluate_unit, skill_name, units_of
+from service.executor import VERDICTS
+from tools.evaluate import SETTLE_S, EvalConfig, Episode, evaluate_unit, skill_name, units_of
 from tools.processes import free_endpoint, spawn, wait_for
 
 ROBOT = "eval0"
@@ -81,9 +82,9 @@ def run_episode(client: Client, sim: SimHandle, skill: str, segments: int) -> tu
         if final.state == "succeeded":
             success[k:] = [True] * (segments - k)
             break
-        timed_out = final.segment   # the service aborted it after MAX_STEPS there
-        if final.state != "aborted" or final.steps[timed_out] < MAX_STEPS:
-            raise RuntimeError(f"{skill}: goal ended {final.state} ({final.reason}), not by a segment timeout")
+        timed_out = final.segment   # the executor's verdict ended it there (a timeout, mostly)
+        if final.state != "aborted" or not final.reason.startswith(VERDICTS):
+            raise RuntimeError(f"{skill}: goal ended {final.state} ({final.reason}), not by the executor's verdict")
         success[k:timed_out] = [True] * (timed_out - k)
         resets += 1
         k = timed_out + 1
@@ -104,8 +105,7 @@ def evaluate_unit_through_service(cfg: EvalConfig, unit: tuple, out: Path) -> li
     # service's silence watchdog is relaxed to the driver's own lockstep timeout.
     config = out / "eval-service.yaml"
     config.write_text(yaml.safe_dump({"robots": [ROBOT], "store": str(store), "log": {"dir": str(out / "logs")},
-                                      "limits": {"state_timeout_s": LOCKSTEP_TIMEOUT_S,
-                                                 "max_segment_steps": MAX_STEPS}}))
+                                      "limits": {"state_timeout_s": LOCKSTEP_TIMEOUT_S}}))
     serve = ("serve", "--config", str(config), "--listen", endpoint)
     sim = ("sim", "--robot", ROBOT, "--task", task, "--seed", str(demo_seed), "--lockstep",
            "--rate", str(RATE_HZ), "--lockstep-timeout", str(LOCKSTEP_TIMEOUT_S), "--connect", endpoint)
@@ -130,8 +130,8 @@ def evaluate_unit_through_service(cfg: EvalConfig, unit: tuple, out: Path) -> li
 
 def compare(cfg: EvalConfig, out: Path) -> dict:
     """Every unit in-process and through the service (deterministic only); the differences.
-    The service aborts a segment only after MAX_STEPS, so the in-process side runs every
-    timeout out too (no stall shortcut)."""
+    The service aborts a segment only on the executor's verdict (no stall judge), so the
+    in-process side runs every timeout out too (no stall shortcut)."""
     cfg = replace(cfg, conditions=(CONDITION,), stop_stalled=False)
     rows = []
     for per_seed in (evaluate_unit(cfg, unit, out) for unit in units_of(cfg)):

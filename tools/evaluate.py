@@ -4,7 +4,9 @@ For each task: one scripted demo (recorded in the evaluation's own world, so the
 state at every subgoal is known), every method trained on it with every seed, then episodes
 under each condition. Scoring as in the paper: each subgoal is judged on its own — it succeeds
 when the executor completes its segment (arrives within eps_k on its own estimate and finishes
-the gripper action) within MAX_STEPS control steps; on a timeout the world is reset to the
+the gripper action) before the executor aborts it (Command.abort: the segment's timeout of
+max(10 x its demo duration, 50 s), i.e. at 20 Hz at least the paper's MAX_STEPS control steps,
+or a diverging or non-finite policy, a singularity); on an abort the world is reset to the
 demo's state at that subgoal and the episode goes on with the next segment. The whole task
 counts only when every subgoal succeeded with no reset and the task predicate (physics state,
 after the arm has held still for a second) holds at the end.
@@ -33,12 +35,13 @@ from robots.kinematics import ArmModel
 from robots.pybullet_panda.config import SimConfig
 from service.estimator import EstimatorConfig
 from service.executor import DONE, MOVING, Executor, ExecutorConfig, Observation, resumed_state
+from service.limits import JointLimits
 from skills import learn
 from skills.config import config_from_mapping
 from tools.conditions import CONDITIONS, Disturbance, place_start
 from tools.eval_report import plot_episodes, table
 
-MAX_STEPS = 1000
+MAX_STEPS = 1000            # the paper's limit; the executor's default timeout floor at 20 Hz
 SETTLE_S = 1.0
 STALL_STEPS = 100           # control steps (5 s at 20 Hz) ...
 STALL_RADIUS = 0.005        # ... within which the true end effector stayed, while moving ...
@@ -169,7 +172,7 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
             success[k] = True
             k += 1
             stall.restart()
-        elif steps[k] >= MAX_STEPS or stalled[k]:
+        elif command.abort or stalled[k]:
             resets += 1
             stall.restart()
             if k + 1 < k_total:
@@ -250,7 +253,9 @@ def _episodes(cfg: EvalConfig, unit: tuple[int, int, int, int], world, cascade, 
         # a loop split (skills/loops.py) adds subgoals where the expert saved no physics state
         raise RuntimeError(f"{task} (demo seed {demo_seed}): {len(cascade.segments)} subgoals but "
                            f"{len(expert.states)} saved states; the evaluator resets only at gripper events")
-    model, executor_cfg, episodes = ArmModel(), ExecutorConfig(), []
+    model, episodes = ArmModel(), []
+    # The world's Panda is model.config's: the limits the sim driver describes.
+    executor_cfg = ExecutorConfig(joints=JointLimits(model.config.a_max, model.config.j_max))
     for c_i, condition in enumerate(cfg.conditions):
         for e in range(episodes_of(cfg, condition)):
             rng = np.random.default_rng(episode_seed(unit, c_i, e))

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from robots.kinematics import ArmModel
 from robots.ik import IKConfig
 from service.executor import DONE, GRIPPING, Executor, ExecutorConfig, Observation, step
+from service.limits import JointLimits
 from skills import InvalidArgument, TrainConfig, learn
 
 DT = 0.05
@@ -137,18 +138,19 @@ def test_two_dimensional_cascades_are_refused(model, tmp_path):
 
 
 def test_the_hot_path_state_copy_is_a_replace(model, cascade):
-    """_with_estimate spells out ExecutorState's fields in order; a new field must be added there."""
+    """_with builds the state without the dataclass's __init__; it must equal what replace builds."""
     from dataclasses import fields
 
-    from service.executor import ExecutorState, _with_estimate
+    from service.executor import ExecutorState, _with
 
-    executor = Executor(cascade, model)
+    executor = Executor(cascade, model, ExecutorConfig(joints=JointLimits(model.config.a_max, model.config.j_max)))
     run(executor, KinematicArm(model, model.q_rest), 90)          # a state with every field set
-    state = replace(executor.state, grip_since=1.5, last_width=0.03)
+    state = replace(executor.state, grip_since=1.5, last_width=0.03, abort="SEGMENT_TIMEOUT: test")
+    assert state.qdot and state.acceleration and state.watch is not None and state.segment_since is not None
     estimate = replace(state.estimate, t=state.estimate.t + 1.0)
-    copied = _with_estimate(state, estimate)
-    assert copied == replace(state, estimate=estimate)
-    assert len(fields(ExecutorState)) == 8
+    assert _with(state, estimate=estimate) == replace(state, estimate=estimate)
+    assert _with(state, estimate=estimate, qdot=(0.0,) * 7) == replace(state, estimate=estimate, qdot=(0.0,) * 7)
+    assert len(fields(ExecutorState)) == 13
 
 
 def test_one_point_policy_query_equals_the_batched_equations(cascade):
