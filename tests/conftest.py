@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from skills import Demo, TrainConfig, read_demo
+from skills import Demo, TrainConfig, learn, read_demo
 from skills.demo_io import example_demo_path
 
 
@@ -32,3 +32,12 @@ def example_demo() -> Demo:
 @pytest.fixture
 def fast_config() -> TrainConfig:
     return TrainConfig(epochs=300)
+
+
+@pytest.fixture(scope="session")
+def pick_store(tmp_path_factory):
+    """A store with one skill, `pick` (`ours`, 300 epochs, on the shipped example demo), for the
+    tests that only read it: trained once per test session."""
+    store = tmp_path_factory.mktemp("pick-store")
+    learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), store, "pick")
+    return store

@@ -21,8 +21,6 @@ from robots.protocol.session import ZenohSettings, open_session
 from service import logfile
 from service.client import Client, ServiceError
 from service.journal import LOG_NAME
-from skills import TrainConfig, learn, read_demo
-from skills.demo_io import example_demo_path
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
 from tools.cli import main
 
@@ -30,10 +28,8 @@ ROBOT = "panda0"
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    store = tmp_path_factory.mktemp("store")
-    learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=50)), store, "pick")
-    return store
+def store(pick_store):
+    return pick_store
 
 
 @pytest.fixture

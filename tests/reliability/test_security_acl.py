@@ -16,8 +16,6 @@ from robots.protocol import messages as m
 from robots.protocol.session import open_session, put
 from service.client import Client, ServiceError
 from service.logfile import info
-from skills import TrainConfig, learn, read_demo
-from skills.demo_io import example_demo_path
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
 from tests.reliability.profiles import edited, role
 from tests.reliability.wire import ROBOT, Peer
@@ -43,10 +41,8 @@ def forged_state(model, seq: int) -> m.RobotState:
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    store = tmp_path_factory.mktemp("store")
-    learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), store, "pick")
-    return store
+def store(pick_store):
+    return pick_store
 
 
 @pytest.fixture(scope="module")

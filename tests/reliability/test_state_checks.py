@@ -13,8 +13,6 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import open_session
 from service.client import Client
-from skills import TrainConfig, learn, read_demo
-from skills.demo_io import example_demo_path
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
 from tools.bench_service import _resting_state
 
@@ -23,10 +21,8 @@ STATE_SCHEMA = "application/json;cascade.RobotState"
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    store = tmp_path_factory.mktemp("store")
-    learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), store, "pick")
-    return store
+def store(pick_store):
+    return pick_store
 
 
 def status(client) -> m.ServiceStatus | None:
