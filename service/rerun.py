@@ -72,8 +72,8 @@ def _decisions(path, goal_id: str | None):
     return config, states, [t for t in traces if t.goal_id == config.goal_id]
 
 
-def _decision(segment, phase, gripper, qdot) -> dict:
-    return {"segment": segment, "phase": phase, "gripper": gripper, "qdot": list(qdot)}
+def _decision(segment, phase, gripper, qdot, abort="") -> dict:
+    return {"segment": segment, "phase": phase, "gripper": gripper, "qdot": list(qdot), "abort": abort}
 
 
 def check_tolerance(tolerance) -> float:
@@ -88,7 +88,7 @@ def _same(logged: dict, now: dict, tolerance: float) -> tuple[bool, float]:
     if len(logged["qdot"]) != len(now["qdot"]):
         return False, math.inf
     difference = max((abs(a - b) for a, b in zip(logged["qdot"], now["qdot"])), default=0.0)
-    same = all(logged[k] == now[k] for k in ("segment", "phase", "gripper"))
+    same = all(logged[k] == now[k] for k in ("segment", "phase", "gripper", "abort"))
     return same and difference <= tolerance, difference
 
 
@@ -101,13 +101,13 @@ def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> Re
         executor.state = resumed_state(cascade, config.start_segment)
     largest = 0.0
     for n, trace in enumerate(traces):
-        logged = _decision(trace.segment, trace.phase, trace.gripper, trace.qdot)
+        logged = _decision(trace.segment, trace.phase, trace.gripper, trace.qdot, trace.abort)
         state = states.get((config.robot, trace.state_seq))
         if state is None:
             return RerunReport(config.goal_id, config.skill, config.version, n,
                                Divergence(n, trace.t, trace.state_seq, logged, {"missing": "state not in the log"}))
         command = executor.step(observation(state))
-        now = _decision(command.segment, command.phase, command.gripper, command.qdot.tolist())
+        now = _decision(command.segment, command.phase, command.gripper, command.qdot.tolist(), command.abort)
         same, difference = _same(logged, now, tolerance)
         if not same:
             return RerunReport(config.goal_id, config.skill, config.version, n + 1,

@@ -342,7 +342,8 @@ class RobotLoop:
         trace = m.ExecutorTrace(
             timestamp=m.now(), seq=self._next_seq(), goal_id=goal.id, state_seq=state.seq, t=state.t,
             segment=command.segment, phase=command.phase, estimate=command.estimate.tolist(),
-            ee_velocity=command.ee_velocity.tolist(), qdot=command.qdot.tolist(), gripper=command.gripper)
+            ee_velocity=command.ee_velocity.tolist(), qdot=command.qdot.tolist(), gripper=command.gripper,
+            clipped=list(command.clipped), abort=command.abort)
         records.append((keys.robot_key(self.robot, keys.EXECUTOR_TRACE), m.schema_name(m.ExecutorTrace),
                         m.encode(trace), time.time_ns()))     # logged, never published
         goal.state, goal.progress = "running", _progress(goal.executor)

@@ -250,6 +250,8 @@ class ExecutorTrace(_Message):
     ee_velocity: _Vector
     qdot: _Joints
     gripper: float
+    clipped: list[_Name] = msgspec.field(default_factory=list)   # the limits that changed this command
+    abort: _Text = ""               # the executor's verdict, "" while the goal goes on
 
 
 class GoalConfig(_AboutAGoal):
