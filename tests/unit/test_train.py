@@ -148,17 +148,17 @@ def test_float32_training_follows_float64_training(small_demo, monkeypatch):
     np.testing.assert_allclose(losses[np.float32], losses[np.float64], rtol=0.15)  # Adam paths part
 
 
-def test_cascades_trained_together_equal_cascades_trained_alone(example_demo):
+def test_cascades_trained_together_equal_cascades_trained_alone(small_demo):
     """learn.train_many batches an evaluation's training seeds; each seed's cascade must be
     exactly the one train() makes alone (its initialisation, tube and selection its own)."""
     configs = [TrainConfig(epochs=60, seed=s, select_snapshots=3) for s in (0, 4)]
-    together = learn.train_many(example_demo, configs)
+    together = learn.train_many(small_demo, configs)
     for cfg, batched in zip(configs, together):
-        alone = learn.train(example_demo, cfg)
+        alone = learn.train(small_demo, cfg)
         for a, b in zip(alone.policies, batched.policies):
             for name in a.params:
                 np.testing.assert_array_equal(a.params[name], b.params[name])
         np.testing.assert_array_equal(alone.fit.epoch, batched.fit.epoch)
         assert alone.fidelity == batched.fidelity
     with pytest.raises(ValueError, match="seed only"):
-        learn.train_many(example_demo, [configs[0], replace(configs[1], epochs=61)])
+        learn.train_many(small_demo, [configs[0], replace(configs[1], epochs=61)])
