@@ -120,7 +120,28 @@ def bench_fidelity(demo_seeds=range(10), settings=None) -> dict:
     return run(demo_seeds, settings)
 
 
+def bench_faults(repeats: int = 10) -> dict:
+    from tools.bench_faults import bench_faults as run
+
+    return run(repeats)
+
+
+def bench_fuzz(inputs: int = 100_000) -> dict:
+    from tools.bench_fuzz import bench_fuzz as run
+
+    return run(inputs)
+
+
+def bench_soak(robots: int = 2, minutes: float = 2.0) -> dict:
+    from tools.bench_faults import bench_soak as run
+
+    return run(robots, minutes)
+
+
 BENCHES = {"training": bench_training, "inference": bench_inference, "waypoints": bench_waypoints,
            "ik": bench_ik, "executor": bench_executor, "sim": bench_sim, "round-trip": bench_round_trip,
-           "robots": bench_robots, "log-stall": bench_log_stall, "fidelity": bench_fidelity}
+           "robots": bench_robots, "log-stall": bench_log_stall, "fidelity": bench_fidelity,
+           "faults": bench_faults, "fuzz": bench_fuzz, "soak": bench_soak}
 SCENE_BENCHES = ("fidelity",)     # these take --demo-seeds and --config
+BY_NAME_ONLY = ("fidelity", "faults", "fuzz", "soak")   # minutes each, real processes: not in `all`
+OPTIONS = {"fuzz": ("inputs",), "soak": ("robots", "minutes")}   # the flags each takes
