@@ -58,7 +58,9 @@ class Admission:
 
     def admit(self, sender: str, key: str, seq: int, stamp_ns: int, now_ns: int) -> Refusal | None:
         """None if the command may drive the arm (its sender then holds the robot), else why not."""
-        lead, which = (stamp_ns - now_ns) / 1e9, f"{key} seq {seq} from sender {sender!r}"
+        # In integer ns first: a stamp of 1e300 s must not overflow the float conversion.
+        lead_ns = max(min(stamp_ns - now_ns, 10**18), -10**18)
+        lead, which = lead_ns / 1e9, f"{key} seq {seq} from sender {sender!r}"
         if lead < -self.window_s:
             return Refusal(STALE, f"{which}: stamped {-lead:.3f} s behind the driver's clock (window "
                                   f"{self.window_s:g} s): stale, refused; if the sender's host clock is off, "
@@ -84,14 +86,16 @@ class Admission:
         """The robot is free for the next sender (a transition, or the holder let go)."""
         self.holder = None
 
-    def sender_alive(self, sender: str, alive: bool) -> None:
-        """A sender's liveliness token came or went; the holder's going frees the robot."""
+    def sender_alive(self, sender: str, alive: bool) -> bool:
+        """A sender's liveliness token came or went; the holder's going frees the robot (True)."""
         if alive:
             self._gone.pop(sender, None)
-            return
+            return False
         self._remember(self._gone, sender, True)
-        if sender == self.holder:
-            self.holder = None
+        if sender != self.holder:
+            return False
+        self.holder = None
+        return True
 
     @staticmethod
     def _remember(table: collections.OrderedDict, key, value) -> None:
@@ -168,9 +172,9 @@ class CommandGate:
             self.refuse(refusal.code, refusal.message)
         return refusal is None
 
-    def sender_alive(self, sender: str, alive: bool) -> None:
+    def sender_alive(self, sender: str, alive: bool) -> bool:
         with self._lock:
-            self.admission.sender_alive(sender, alive)
+            return self.admission.sender_alive(sender, alive)
 
     def release(self) -> None:
         with self._lock:

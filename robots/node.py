@@ -169,10 +169,16 @@ class DriverNode:
                 self._gripper = cmd.command
 
     def _on_sender_alive(self, sample) -> None:
+        """The holder gone (killed, or closed before its last command arrived): its stored
+        command is dropped at once, so the arm ramps to rest now instead of after the ttl."""
         try:
-            self._gate.sender_alive(keys.alive_sender(sample.key_expr), sample.kind != zenoh.SampleKind.DELETE)
+            freed = self._gate.sender_alive(keys.alive_sender(sample.key_expr), sample.kind != zenoh.SampleKind.DELETE)
         except ProtocolError:
-            pass    # not a sender's token: nothing of ours
+            return    # not a sender's token: nothing of ours
+        if freed:
+            with self._wake:
+                self._command, self._answer = None, None
+                self._wake.notify()
 
     def _notify(self) -> None:
         with self._wake:
@@ -212,7 +218,7 @@ class DriverNode:
             self._wake.notify()
 
     def _reply_error(self, query, code: str, message: str, drop: bool = True) -> None:
-        query.reply_err(m.encode(m.ErrorReply(code=code, message=message)), encoding=json_encoding(m.ErrorReply))
+        query.reply_err(m.encode(m.ErrorReply(code=code, message=message[:4096])), encoding=json_encoding(m.ErrorReply))
         if drop:
             query.drop()
 

@@ -19,6 +19,9 @@ import numpy as np
 from robots.protocol import messages as m
 
 UNKNOWN_SENSOR_SIGMA = 0.01   # m, until the driver's description says (the estimator assumes the same)
+LIMIT_RANGE = (1e-6, 1e9)     # what a velocity, acceleration or jerk limit may be
+MAX_RATE_HZ = 100_000.0
+MAX_SENSOR_SIGMA = 0.5        # m: beyond it no state could be told from nonsense
 CODES = ("STATE_QUATERNION", "STATE_JOINTS", "STATE_JOINT_LIMITS", "STATE_JOINT_SPEED", "STATE_POSE",
          "STATE_TIME_BACKWARDS", "STATE_NOT_ACTIVE", "STATE_MALFORMED", "STATE_STALE")
 
@@ -64,6 +67,33 @@ def check(state: m.RobotState, model, info: m.DriverInfo | None, goal_t: float |
     if not off <= cfg.pose_tolerance + 6.0 * sigma:
         return (f"STATE_POSE: end effector measured {off:.3g} m from where the joints put it "
                 f"(tolerance {cfg.pose_tolerance + 6.0 * sigma:.3g} m)")
+    return ""
+
+
+def check_description(info: m.DriverInfo, model) -> str:
+    """"" if a driver's description is one the service can act on with `model`, else why not:
+    one limit per joint, finite and in order, a rate and a sensor noise of sensible size. A
+    description is trusted by every later step (the state checks, the executor's limits), so a
+    bad one (v_max of 6 values, j_max = 5e-324, a 1e308 m sensor) is refused here, whole."""
+    n = len(info.joint_names)
+    if n != model.nq:
+        return f"{n} joints, the arm model has {model.nq}"
+    for name in ("q_min", "q_max", "v_max", "a_max", "j_max"):
+        values = getattr(info, name)
+        if name in ("a_max", "j_max") and not values:
+            continue
+        if len(values) != n:
+            return f"{name} has {len(values)} values for {n} joints"
+        if not all(math.isfinite(v) for v in values):
+            return f"{name} is not finite"
+        if name not in ("q_min", "q_max") and not all(LIMIT_RANGE[0] <= v <= LIMIT_RANGE[1] for v in values):
+            return f"{name} {values} is outside [{LIMIT_RANGE[0]:g}, {LIMIT_RANGE[1]:g}]"
+    if not all(lo < hi for lo, hi in zip(info.q_min, info.q_max)):
+        return "q_min is not below q_max on every joint"
+    if not 0.1 <= info.rate_hz <= MAX_RATE_HZ:
+        return f"rate_hz {info.rate_hz:g} is outside [0.1, {MAX_RATE_HZ:g}]"
+    if not info.position_sigma <= MAX_SENSOR_SIGMA:
+        return f"position_sigma {info.position_sigma:g} m is above {MAX_SENSOR_SIGMA:g} m"
     return ""
 
 

@@ -35,7 +35,7 @@ from service.estimator import EstimatorConfig
 from service.executor import DONE, Executor, ExecutorConfig, Observation, resumed_state
 from service.inbox import Received
 from service.limits import Box, JointLimits
-from service.plausibility import Throttle, check as check_state
+from service.plausibility import Throttle, check as check_state, check_description
 from skills.errors import ArtifactCorrupt, NotFound, SkillError
 
 TERMINAL = ("succeeded", "aborted", "canceled")
@@ -88,6 +88,7 @@ class RobotLoop:
         self.driver_alive = False
         self.driver_mode = "unknown"
         self.driver_info: m.DriverInfo | None = None
+        self.driver_info_error = ""     # why the driver's description was refused, "" if it was not
         self.last_state_wall: float | None = None
         self.last_t: float | None = None
         self.period = DEFAULT_PERIOD_S
@@ -179,7 +180,10 @@ class RobotLoop:
     def on_driver_alive(self, sample) -> None:
         alive = sample.kind != sample.kind.DELETE
         with self._lock:
-            self.driver_alive, self.driver_info = alive, None
+            # A new driver (or none) until its first state says otherwise: the dead one's last
+            # mode and state time must not admit a goal, nor time one out at once.
+            self.driver_alive, self.driver_info, self.driver_info_error = alive, None, ""
+            self.driver_mode, self.last_state_wall = "unknown", None
             if not alive and self.goal is not None:
                 self._end("aborted", "DRIVER_UNAVAILABLE: the driver's liveliness token is gone")
         if alive:   # a query must not run inside a Zenoh callback: ask from a thread
@@ -194,8 +198,11 @@ class RobotLoop:
                 except ProtocolError as e:
                     self._log(3, f"rejected the driver's info: {e}")
                     continue
+                wrong = check_description(info, self.model)
                 with self._lock:
-                    self.driver_info = info
+                    self.driver_info, self.driver_info_error = (None, wrong) if wrong else (info, "")
+                if wrong:
+                    self._log(4, f"refused the driver's description ({info.driver}): {wrong}; no goal will run")
                 return
 
     def watchdog(self, now: float) -> None:
@@ -238,15 +245,18 @@ class RobotLoop:
                 raise Refused("INVALID_STATE", f"{self.robot} is busy with goal {self.goal.id} ({self.goal.skill})")
             if not self.driver_alive:
                 raise Refused("DRIVER_UNAVAILABLE", f"no driver for {self.robot} is alive")
+            if self.driver_info_error:
+                raise Refused("INVALID_STATE", f"the driver of {self.robot} describes itself inconsistently: "
+                                               f"{self.driver_info_error}")
             if self.driver_mode != "active":
                 raise Refused("INVALID_STATE", f"the driver of {self.robot} is {self.driver_mode}, not active")
             if start_segment >= len(cascade.segments):
                 raise Refused("INVALID_ARGUMENT", f"start_segment {start_segment}: {skill} has "
                                                   f"{len(cascade.segments)} segments")
-            executor_config = self._executor_config()
             try:
+                executor_config = self._executor_config()
                 executor = Executor(cascade, self.model, executor_config)
-            except SkillError as e:
+            except (SkillError, KinematicsError) as e:
                 raise Refused("INVALID_ARGUMENT", str(e)) from None
             if start_segment:
                 executor.state = resumed_state(cascade, start_segment)
@@ -322,6 +332,9 @@ class RobotLoop:
             command = goal.executor.step(observation(state))
         except (SkillError, KinematicsError) as e:
             self._end("aborted", f"executor refused the observation: {e}", state.seq, records)
+            return
+        except Exception as e:   # never leave a goal running on a step that failed
+            self._end("aborted", f"EXECUTOR_FAILED: {type(e).__name__}: {e}", state.seq, records)
             return
         # Counted as `cascade eval` counts: the step belongs to the segment it started in.
         goal.steps[goal.segment] += 1

@@ -20,6 +20,13 @@ def test_only_commands_stamped_within_the_window_are_taken(age_s, code):
     assert admit(Admission(0.5), age_s=age_s) == code
 
 
+def test_absurd_stamps_are_refused_not_raised():
+    """A timestamp of 1e300 s (Time.sec has no upper bound) once overflowed the float conversion."""
+    a = Admission()
+    assert a.admit("svc", VELOCITY, 1, 10**300 * 10**9, NOW).code == FUTURE
+    assert a.admit("svc", VELOCITY, 2, 0, NOW).code == STALE
+
+
 def test_the_window_is_configurable_for_hosts_whose_clocks_differ():
     assert admit(Admission(5.0), age_s=3.0) is None
 
@@ -47,9 +54,9 @@ def test_the_holders_liveliness_going_frees_the_robot_and_its_stragglers_stay_ou
     a = Admission()
     a.sender_alive("svc", True)
     assert admit(a, "svc") is None
-    a.sender_alive("other", False)                               # someone else's token: no change
+    assert a.sender_alive("other", False) is False               # someone else's token: no change
     assert a.holder == "svc"
-    a.sender_alive("svc", False)
+    assert a.sender_alive("svc", False) is True                  # the node drops its stored command
     assert a.holder is None
     assert admit(a, "svc", seq=2) == NOT_HOLDER                  # in flight when it died
     assert admit(a, "new", seq=1) is None and a.holder == "new"

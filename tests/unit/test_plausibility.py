@@ -8,7 +8,7 @@ import pytest
 
 from robots.kinematics import ArmModel
 from robots.protocol import messages as m
-from service.plausibility import CODES, Throttle, check
+from service.plausibility import CODES, Throttle, check, check_description
 
 
 @pytest.fixture(scope="module")
@@ -97,3 +97,14 @@ def _info(sigma: float = 0.0) -> m.DriverInfo:
         "joint_names": list(model.joint_names), "q_min": model.q_min.tolist(), "q_max": model.q_max.tolist(),
         "v_max": model.v_max.tolist(), "rate_hz": 20.0, "stepping": "realtime", "urdf": "", "urdf_sha256": "",
         "mode": "active", "position_sigma": sigma}, m.DriverInfo)
+
+
+def test_a_description_the_service_cannot_act_on_is_refused_whole():
+    model, good = ArmModel(), _info()
+    assert check_description(good, model) == ""
+    bad = {"v_max": good.v_max[:6], "j_max": [5e-324] * 7, "position_sigma": 1e308, "rate_hz": 5e-324,
+           "q_min": good.q_max, "joint_names": good.joint_names[:6]}
+    for field, value in bad.items():
+        reason = check_description(msgspec.structs.replace(good, **{field: value}), model)
+        assert reason, field
+    assert check_description(msgspec.structs.replace(good, a_max=[], j_max=[]), model) == ""   # unknown: fine
