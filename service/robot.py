@@ -198,12 +198,17 @@ class RobotLoop:
                 except ProtocolError as e:
                     self._log(3, f"rejected the driver's info: {e}")
                     continue
-                wrong = check_description(info, self.model)
-                with self._lock:
-                    self.driver_info, self.driver_info_error = (None, wrong) if wrong else (info, "")
-                if wrong:
-                    self._log(4, f"refused the driver's description ({info.driver}): {wrong}; no goal will run")
+                self.take_driver_info(info)
                 return
+
+    def take_driver_info(self, info: m.DriverInfo) -> str:
+        """Install the driver's description if the service can act on it; "" or why not."""
+        wrong = check_description(info, self.model)
+        with self._lock:
+            self.driver_info, self.driver_info_error = (None, wrong) if wrong else (info, "")
+        if wrong:
+            self._log(4, f"refused the driver's description ({info.driver}): {wrong}; no goal will run")
+        return wrong
 
     def watchdog(self, now: float) -> None:
         """Called by the service a few times a second: silence from the driver aborts the goal."""

@@ -300,14 +300,14 @@ class InProcess:
             info = m.decode(payload, m.DriverInfo)
         except ProtocolError:
             return "rejected:ProtocolError"
-        with self.loop._lock:
-            self.loop.driver_info = info
+        if self.loop.take_driver_info(info):
+            self.loop.take_driver_info(self.info)
+            return "rejected:description"
         try:
             for target in ("state", "invoke", "state", "state"):
                 self.feed(target, json.dumps(msgspec.to_builtins(valid(target))).encode(), valid)
         finally:
-            with self.loop._lock:
-                self.loop.driver_info = self.info
+            self.loop.take_driver_info(self.info)
             if self.loop.goal is not None:      # a goal set up under it ends with it
                 self.feed("cancel", self.loop.goal.id.encode(), valid)
         return "accepted"
