@@ -26,15 +26,13 @@ import msgspec
 import numpy as np
 
 from robots.errors import KinematicsError, ProtocolError
-from robots.ik import IKConfig
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import json_encoding
 from service.config import ServiceConfig
-from service.estimator import EstimatorConfig
-from service.executor import DONE, Executor, ExecutorConfig, Observation, resumed_state
+from service.driver_settings import executor_config, state_timeout
+from service.executor import DONE, Executor, Observation, resumed_state
 from service.inbox import Received
-from service.limits import Box, JointLimits
 from service.plausibility import Throttle, check as check_state, check_description
 from skills.errors import ArtifactCorrupt, NotFound, SkillError
 
@@ -42,10 +40,6 @@ TERMINAL = ("succeeded", "aborted", "canceled")
 STATUS_EVERY_S = 0.5          # robot time between "running" updates within a segment
 TICKS_KEPT = 10_000           # goal steps whose duration service/status summarises
 DEFAULT_PERIOD_S = 0.05
-STALE_PERIODS = 2             # driver periods without a state that abort a goal (realtime, hardware)
-MIN_STATE_TIMEOUT_S = 0.02    # ... but never less: the OS's scheduling jitter
-LOCKSTEP_STATE_TIMEOUT_S = 0.5   # lockstep states come when the simulator has stepped, not by the clock
-UNKNOWN_DRIVER_STATE_TIMEOUT_S = 1.0
 
 
 class Refused(Exception):
@@ -259,8 +253,8 @@ class RobotLoop:
                 raise Refused("INVALID_ARGUMENT", f"start_segment {start_segment}: {skill} has "
                                                   f"{len(cascade.segments)} segments")
             try:
-                executor_config = self._executor_config()
-                executor = Executor(cascade, self.model, executor_config)
+                settings = executor_config(self.config.limits, self.driver_info, self.model, self.period)
+                executor = Executor(cascade, self.model, settings)
             except (SkillError, KinematicsError) as e:
                 raise Refused("INVALID_ARGUMENT", str(e)) from None
             if start_segment:
@@ -270,24 +264,9 @@ class RobotLoop:
             self.goal = goal
             self.journal.goal_started(self.robot, goal, m.GoalConfig(
                 timestamp=m.now(), seq=self._next_seq(), robot=self.robot, goal_id=goal.id, skill=skill,
-                version=goal.version, executor=msgspec.to_builtins(executor_config), start_segment=start_segment))
+                version=goal.version, executor=msgspec.to_builtins(settings), start_segment=start_segment))
             self._publish_status(goal)
             return m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version)
-
-    def _executor_config(self) -> ExecutorConfig:
-        """The limits of the service's config; the IK period, the estimator's sensor noise and the
-        joint acceleration and jerk limits from the driver's description (before it arrives: the
-        observed period, a 1 cm sensor, the arm model's limits)."""
-        info, limits = self.driver_info, self.config.limits
-        estimator = EstimatorConfig.for_sensor(info.position_sigma) if info else EstimatorConfig()
-        period = 1.0 / info.rate_hz if info else self.period
-        arm = info if info else self.model.config
-        return ExecutorConfig(max_speed=limits.max_speed, max_angular_speed=limits.max_angular_speed,
-                              workspace=Box(tuple(limits.workspace.low), tuple(limits.workspace.high)),
-                              joints=JointLimits(tuple(arm.a_max), tuple(arm.j_max)),
-                              segment_timeout_factor=limits.segment_timeout_factor,
-                              segment_timeout_min_s=limits.segment_timeout_min_s,
-                              estimator=estimator, ik=IKConfig(dt=period))
 
     def on_cancel(self, query) -> None:
         try:
@@ -418,19 +397,6 @@ class RobotLoop:
 
     def _next_seq(self) -> int:
         return next(self._seqs)
-
-
-def state_timeout(configured: float | None, info: m.DriverInfo | None) -> float:
-    """How long a goal survives without a state: the configured time, else a few periods of
-    the driver's rate (a hung driver is caught within ~0.1 s at 20 Hz, long before the
-    liveliness lease notices); lockstep states are paced by the simulator's work, not a clock."""
-    if configured is not None:
-        return configured
-    if info is None:
-        return UNKNOWN_DRIVER_STATE_TIMEOUT_S
-    if info.stepping == "lockstep":
-        return LOCKSTEP_STATE_TIMEOUT_S
-    return max(STALE_PERIODS / info.rate_hz, MIN_STATE_TIMEOUT_S)
 
 
 def _same_observation(a: m.RobotState, b: m.RobotState) -> bool:

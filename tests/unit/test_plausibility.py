@@ -78,7 +78,7 @@ def test_throttle_admits_one_per_period_and_counts_the_rest():
 
 
 def test_the_state_timeout_is_a_few_driver_periods_unless_configured():
-    from service.robot import state_timeout
+    from service.driver_settings import state_timeout
 
     def info(rate, stepping):
         return msgspec.structs.replace(_info(), rate_hz=rate, stepping=stepping)

@@ -1,0 +1,44 @@
+"""What the service derives from its configuration and its driver's description: the executor's
+settings for a goal, and how long a goal survives without a state. Robot facts (rate, sensor,
+joint limits) come from the driver (`driver/info`), never from constants; before the
+description arrives, the arm model's limits, the observed period and a 1 cm sensor stand in."""
+
+from robots.ik import IKConfig
+from robots.protocol import messages as m
+from service.config import Limits
+from service.estimator import EstimatorConfig
+from service.executor import ExecutorConfig
+from service.limits import Box, JointLimits
+
+STALE_PERIODS = 2             # driver periods without a state that abort a goal (realtime, hardware)
+MIN_STATE_TIMEOUT_S = 0.02    # ... but never less: the OS's scheduling jitter
+LOCKSTEP_STATE_TIMEOUT_S = 0.5   # lockstep states come when the simulator has stepped, not by the clock
+UNKNOWN_DRIVER_STATE_TIMEOUT_S = 1.0
+
+
+def executor_config(limits: Limits, info: m.DriverInfo | None, model, observed_period: float) -> ExecutorConfig:
+    """The service config's limits; the IK period, the estimator's sensor noise and the joint
+    acceleration and jerk limits from the driver's description."""
+    estimator = EstimatorConfig.for_sensor(info.position_sigma) if info else EstimatorConfig()
+    period = 1.0 / info.rate_hz if info else observed_period
+    arm = info if info else model.config
+    return ExecutorConfig(max_speed=limits.max_speed, max_angular_speed=limits.max_angular_speed,
+                          workspace=Box(tuple(limits.workspace.low), tuple(limits.workspace.high)),
+                          joints=JointLimits(tuple(arm.a_max), tuple(arm.j_max)),
+                          segment_timeout_factor=limits.segment_timeout_factor,
+                          segment_timeout_min_s=limits.segment_timeout_min_s,
+                          estimator=estimator, ik=IKConfig(dt=period))
+
+
+def state_timeout(configured: float | None, info: m.DriverInfo | None) -> float:
+    """How long a goal survives without a state: the configured time, else a few periods of
+    the driver's rate (a hung driver is caught within ~0.1 s at 20 Hz, long before the
+    liveliness lease notices); lockstep states are paced by the simulator's work, not a clock."""
+    if configured is not None:
+        return configured
+    if info is None:
+        return UNKNOWN_DRIVER_STATE_TIMEOUT_S
+    if info.stepping == "lockstep":
+        return LOCKSTEP_STATE_TIMEOUT_S
+    return max(STALE_PERIODS / info.rate_hz, MIN_STATE_TIMEOUT_S)
+
