@@ -20,7 +20,7 @@ VERBS = {
     "skills": (skills_verb, "list, show, verify or sign stored skills; make a signing key"),
     "plot": (plot, "plot a stored cascade: demo vs rollouts, policy streamlines and V"),
     "lasa": (lasa, "the LASA handwriting benchmark, single-shot"),
-    "bench": (bench, "benchmarks: training, inference, waypoints, ik, executor, sim, round-trip, robots"),
+    "bench": (bench, "benchmarks: training, inference, waypoints, ik, executor, sim, round-trip, robots; by name: fidelity, faults, fuzz, soak"),
     "record": (record, "record a scripted expert demonstration in the PyBullet world"),
     "eval": (eval_verb, "the paper's evaluation in PyBullet: tasks x methods x conditions"),
     "serve": (serve, "the long-running service: skills over Zenoh, every session logged to MCAP"),
