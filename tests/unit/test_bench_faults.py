@@ -12,7 +12,7 @@ from robots.errors import ProtocolError
 from robots.kinematics import ArmModel
 from robots.protocol import messages as m
 from tools.bench_faults import reason_code, summary
-from tools.bench_fuzz import KINDS, TARGETS, Valid, fuzz_inputs, malformed
+from tools.fuzz_inputs import KINDS, TARGETS, Valid, fuzz_inputs, malformed
 
 
 def test_summary_gives_n_median_and_range_in_ms():
