@@ -16,40 +16,19 @@ import zenoh
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, open_session, put
+from tests import wire
 from tests.processes import free_endpoint, spawn, wait_for
 
-ROBOT = "panda0"
+ROBOT = wire.ROBOT
 JOINTS = 7
 
 
-class Peer:
-    """The test's side of the wire: collects what the driver publishes, sends commands."""
+class Peer(wire.Peer):
+    """The shared side of the wire (tests/wire.py), with seqs counted for the caller."""
 
     def __init__(self, session):
-        self.session = session
-        self.lock = threading.Lock()
-        self.got = {keys.STATE: [], keys.DRIVER_STATUS: [], keys.DRIVER_FAULT: []}
-        types = {keys.STATE: m.RobotState, keys.DRIVER_STATUS: m.DriverStatus, keys.DRIVER_FAULT: m.DriverFault}
-        self.on_state = None            # optional hook, called with every state (lockstep replies)
-        self.subs = [session.declare_subscriber(keys.robot_key(ROBOT, t), self._collector(t, cls))
-                     for t, cls in types.items()]
+        super().__init__(session)
         self.seq = 0
-
-    def _collector(self, topic, cls):
-        def collect(sample):
-            msg = m.decode(sample.payload.to_bytes(), cls)    # every message must be valid
-            with self.lock:
-                self.got[topic].append(msg)
-            if topic == keys.STATE and self.on_state is not None:
-                self.on_state(msg)
-        return collect
-
-    def messages(self, topic) -> list:
-        with self.lock:
-            return list(self.got[topic])
-
-    def last_state(self) -> m.RobotState:
-        return wait_for(lambda: (self.messages(keys.STATE) or [None])[-1], 30, what="a state message")
 
     def fresh_state(self) -> m.RobotState:
         n = len(self.messages(keys.STATE))
@@ -64,8 +43,7 @@ class Peer:
 
     def gripper(self, command: float) -> None:
         self.seq += 1
-        put(self.session, keys.robot_key(ROBOT, keys.CMD_GRIPPER),
-            m.GripperCommand(timestamp=m.now(), seq=self.seq, command=command))
+        super().gripper(command, self.seq)
 
     def query(self, topic, cls, payload=None):
         replies = list(self.session.get(keys.robot_key(ROBOT, topic), payload=payload, timeout=5.0))

@@ -11,7 +11,7 @@ import signal
 import numpy as np
 
 from tests.processes import wait_for
-from tests.reliability.wire import driver, holder_process
+from tests.wire import driver, holder_process
 
 HOLDER, INTRUDER = "service-a", "intruder"
 GO = [0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]

@@ -8,7 +8,7 @@ import pytest
 
 from robots.panda.config import PandaConfig
 from tests.processes import wait_for
-from tests.reliability.wire import driver
+from tests.wire import driver
 
 ARM = PandaConfig()
 SLACK = 1 + 1e-6

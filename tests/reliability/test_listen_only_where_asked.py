@@ -11,7 +11,7 @@ from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol.session import DEFAULT_ENDPOINT, ZenohSettings, open_session
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
-from tests.reliability.wire import listening_ports
+from tests.wire import listening_ports
 from tools.cli import main
 
 ROBOT = "panda0"

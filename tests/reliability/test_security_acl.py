@@ -18,7 +18,7 @@ from service.client import Client, ServiceError
 from service.logfile import info
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
 from tests.reliability.profiles import edited, role
-from tests.reliability.wire import ROBOT, Peer
+from tests.wire import ROBOT, Peer
 from tools.bench_service import _resting_state
 from tools.cli import main
 

@@ -13,7 +13,7 @@ from robots.protocol.session import open_session
 from service.client import Client
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
 from tests.reliability.profiles import edited, role
-from tests.reliability.wire import ROBOT
+from tests.wire import ROBOT
 from tools.certs import make_certs
 from tools.cli import main
 
