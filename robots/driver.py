@@ -4,6 +4,11 @@ A driver owns one arm and its gripper and knows nothing of Zenoh; `robots.node.D
 any driver over the wire protocol. Lifecycle as in ros2_control:
 
     unconfigured --configure--> inactive --activate--> active --deactivate--> inactive
+                                inactive --recover--> inactive   (clears a hardware fault)
+
+A hardware fault (`HardwareFault` from `_read` or `_send`: a reflex, a lost connection) takes
+an active driver to inactive at once, with the reason in `fault`; `activate` is refused until
+an operator's `recover` (the `_on_recover` hook: a Franka's automatic error recovery) clears it.
 
 A transition from the wrong mode returns `Result(ok=False, ...)` and changes nothing. `write`
 is honest about what it sent: every velocity goes through `robots.motion_limits.limit` (within
@@ -35,7 +40,7 @@ STEPPINGS = ("realtime", "lockstep", "hardware")
 UNCONFIGURED, INACTIVE, ACTIVE = "unconfigured", "inactive", "active"
 # transition -> (the mode it starts from, the mode it ends in)
 TRANSITIONS = {"configure": (UNCONFIGURED, INACTIVE), "activate": (INACTIVE, ACTIVE),
-               "deactivate": (ACTIVE, INACTIVE)}
+               "deactivate": (ACTIVE, INACTIVE), "recover": (INACTIVE, INACTIVE)}
 OPEN, CLOSE = -1.0, 1.0          # gripper commands, as in messages.GripperCommand
 
 
@@ -51,28 +56,37 @@ class DriverConfigError(ValueError):
     code = "InvalidArgument"
 
 
-@functools.lru_cache(maxsize=8)
-def file_sha256(path: str) -> str:
-    with open(path, "rb") as f:
-        return hashlib.sha256(f.read()).hexdigest()
+def urdf_sha256(urdf: str) -> str:
+    return hashlib.sha256(urdf.encode()).hexdigest()
+
+
+class HardwareFault(DriverError):
+    """The arm itself failed or refused (a reflex, a control exception, a lost connection). The
+    driver goes inactive with the reason in `fault` and stays so until an operator asks for
+    `recover`: nothing re-activates an arm that stopped itself without a person looking."""
+
+    code = "HardwareFault"
 
 
 @dataclass(frozen=True)
 class Description:
-    """What a driver is: published as `driver/info`."""
+    """What a driver is: published as `driver/info`. The service builds its kinematic model from
+    `urdf` (the text, not a path: a path means nothing on another host) and `ee_frame`, the URDF
+    frame whose pose `Reading.ee_position` / `ee_orientation_xyzw` report."""
 
     driver: str                     # e.g. "mock", "pybullet-panda", "franka"
-    joint_names: tuple[str, ...]
+    joint_names: tuple[str, ...]    # the arm's joints, in the URDF's order (fingers excluded)
     q_min: tuple[float, ...]
     q_max: tuple[float, ...]
     v_max: tuple[float, ...]
     rate_hz: float
     stepping: Stepping
-    urdf: str
-    urdf_sha256: str
+    urdf: str                       # URDF XML
+    ee_frame: str
     position_sigma: float = 0.0     # m, the end-effector position sensor's noise (the estimator uses it)
     a_max: tuple[float, ...] = ()   # rad/s^2 per joint; () = none known (the command path then limits none)
     j_max: tuple[float, ...] = ()   # rad/s^3 per joint; () = none known
+    q_rest: tuple[float, ...] = ()  # the posture the IK's null space pulls toward; () = mid-range
 
     def __post_init__(self):
         n = len(self.joint_names)
@@ -83,6 +97,10 @@ class Description:
             if values and (len(values) != n or not all(math.isfinite(v) and v > 0 for v in values)):
                 raise DriverConfigError(f"{self.driver}: {name} needs one finite value > 0 per joint ({n}), "
                                         f"or none")
+        if self.q_rest and len(self.q_rest) != n:
+            raise DriverConfigError(f"{self.driver}: q_rest needs one value per joint ({n}), or none")
+        if not self.urdf.lstrip().startswith("<"):
+            raise DriverConfigError(f"{self.driver}: urdf must be the URDF's XML text, got {self.urdf[:60]!r}")
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise DriverConfigError(f"{self.driver}: rate_hz must be finite and > 0, got {self.rate_hz}")
         if self.stepping not in STEPPINGS:
@@ -95,6 +113,10 @@ class Description:
     @property
     def n_joints(self) -> int:
         return len(self.joint_names)
+
+    @functools.cached_property
+    def urdf_sha256(self) -> str:
+        return urdf_sha256(self.urdf)
 
 
 @dataclass(frozen=True)
@@ -150,6 +172,7 @@ class Driver(abc.ABC):
         self._zero = np.zeros(description.n_joints)
         self._motion = Motion.rest(description.n_joints)   # what the limiter slews from
         self._gripper = OPEN         # the latched gripper command
+        self.fault = ""              # a hardware fault's reason, until `recover`
 
     # --- lifecycle ---------------------------------------------------------------------------
     def configure(self) -> Result:
@@ -161,6 +184,12 @@ class Driver(abc.ABC):
     def deactivate(self) -> Result:
         return self._transition("deactivate", self._on_deactivate)
 
+    def recover(self) -> Result:
+        result = self._transition("recover", self._on_recover)
+        if result.ok:
+            self.fault = ""
+        return result
+
     def transition(self, name: str) -> Result:
         """`configure`, `activate` or `deactivate` by name (as `driver/mode` requests them)."""
         if name not in TRANSITIONS:
@@ -171,15 +200,26 @@ class Driver(abc.ABC):
         start, end = TRANSITIONS[name]
         if self.mode != start:
             return Result(False, self.mode, f"cannot {name} in mode {self.mode!r}: {name} needs mode {start!r}")
+        if name == "activate" and self.fault:
+            return Result(False, self.mode, f"cannot activate after a hardware fault ({self.fault}): "
+                                            f"request recover first")
         try:
             hook()
         except Exception as e:   # a failed hook leaves the mode as it was, as in ros2_control
             return Result(False, self.mode, f"{name} failed: {type(e).__name__}: {e}")
         self.mode = end
         self.at_rest()
-        if end != ACTIVE:
+        if end != ACTIVE and name != "recover":
             self._send(self._zero, self._gripper)
         return Result(True, self.mode)
+
+    def _faulted(self, fault: HardwareFault) -> None:
+        """The arm stopped itself: inactive now, without the zero command a transition sends
+        (the connection may be gone, and the arm's own reflex has already stopped it)."""
+        self.fault = str(fault) or type(fault).__name__
+        if self.mode == ACTIVE:
+            self.mode = INACTIVE
+        self.at_rest()
 
     def at_rest(self) -> None:
         """The arm stands still without a write having stopped it (a transition, a restored
@@ -190,7 +230,11 @@ class Driver(abc.ABC):
     def read(self) -> Reading:
         if self.mode == UNCONFIGURED:
             raise DriverError(f"{self.description.driver}: read() before configure()")
-        return self._read()
+        try:
+            return self._read()
+        except HardwareFault as e:
+            self._faulted(e)
+            raise
 
     def write(self, qdot, gripper: float) -> Written:
         """Command joint velocities (rad/s) and the gripper (<= 0 open, > 0 close) until the next
@@ -208,6 +252,8 @@ class Driver(abc.ABC):
             return self._brake("non-finite command")
         self._gripper = CLOSE if gripper > 0 else OPEN
         sent = self._send_limited(qdot)
+        if self.fault and self.mode != ACTIVE:
+            return Written(False, self._zero.copy(), self._gripper, f"hardware fault: {self.fault}")
         return Written(True, sent.motion.velocity.copy(), self._gripper,
                        "scaled into v_max" if V_MAX in sent.bound else "", sent.bound)
 
@@ -218,8 +264,12 @@ class Driver(abc.ABC):
 
     def _send_limited(self, target: np.ndarray) -> Limited:
         sent = limit(target, self._motion, self._limits)
+        try:
+            self._send(sent.motion.velocity, self._gripper)
+        except HardwareFault as e:
+            self._faulted(e)
+            return Limited(Motion.rest(self.description.n_joints), sent.bound)
         self._motion = sent.motion
-        self._send(sent.motion.velocity, self._gripper)
         return sent
 
     def advance(self, seconds: float) -> None:
@@ -250,6 +300,9 @@ class Driver(abc.ABC):
 
     def _on_deactivate(self) -> None:
         """Stop accepting commands (the base class then sends zero velocity)."""
+
+    def _on_recover(self) -> None:
+        """Clear the hardware's error state after a fault (an operator asked for it)."""
 
     @abc.abstractmethod
     def _read(self) -> Reading:

@@ -10,7 +10,9 @@ Topics (keys from robots.protocol.keys, relative to cascade/v1/<robot>/):
     driver/info         queryable -> DriverInfo
     driver/mode         queryable, payload ModeRequest -> DriverStatus (ok False: refused, unchanged)
     driver/status       published at 1 Hz and on every transition
-    driver/fault        a rejected command or a driver error (DriverFault)
+    driver/fault        a rejected command or a driver error (DriverFault); HARDWARE_FAULT: the
+                        arm stopped itself (reflex, lost connection), with the last state; the
+                        driver is then inactive until a driver/mode `recover`
     driver/alive        liveliness token, held while the node runs
     sim/task            queryable -> TaskReport, only for drivers that score a simulated task
                         (ground truth for the evaluator; nothing in the control path reads it)
@@ -51,7 +53,7 @@ import numpy as np
 import zenoh
 
 from robots.admission import COMMAND_WINDOW_S, CommandGate
-from robots.driver import ACTIVE, UNCONFIGURED, Driver, DriverError, Result
+from robots.driver import ACTIVE, UNCONFIGURED, Description, Driver, DriverError, HardwareFault, Result
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
@@ -61,6 +63,24 @@ STATUS_PERIOD = 1.0
 LOCKSTEP_TIMEOUT = 0.1
 HOLD_REPUBLISH_S = 0.05
 _MAX_WAIT = 0.1           # s; the loop looks at the stop flag at least this often
+
+
+def driver_info(d: Description, robot: str, seq: int = 0, mode: str = "inactive", fault: str = "") -> m.DriverInfo:
+    """A driver's description as the `driver/info` message."""
+    return m.DriverInfo(timestamp=m.now(), seq=seq, robot=robot, driver=d.driver, joint_names=list(d.joint_names),
+                        q_min=list(d.q_min), q_max=list(d.q_max), v_max=list(d.v_max), rate_hz=d.rate_hz,
+                        stepping=d.stepping, urdf=d.urdf, urdf_sha256=d.urdf_sha256, ee_frame=d.ee_frame, mode=mode,
+                        position_sigma=d.position_sigma, a_max=list(d.a_max), j_max=list(d.j_max),
+                        q_rest=list(d.q_rest), fault=fault[:4096])
+
+
+def declare_info(session, robot: str, description: Description, mode: str = "active"):
+    """A `driver/info` queryable answering with `description`: for a program that plays a
+    driver itself (a benchmark's or a test's fake robots) instead of running a DriverNode."""
+    def answer(query):
+        reply = m.encode(driver_info(description, robot, mode=mode))
+        query.reply(keys.robot_key(robot, keys.DRIVER_INFO), reply, encoding=json_encoding(m.DriverInfo))
+    return session.declare_queryable(keys.robot_key(robot, keys.DRIVER_INFO), answer)
 
 
 class DriverNode:
@@ -91,6 +111,8 @@ class DriverNode:
         # how long it sat paused (which would break reproducibility).
         self._reading = None
         self._hold = False                       # lockstep after a sim/reset: no step until commanded
+        self._last_state: m.RobotState | None = None   # sent with a hardware fault
+        self._fault_reported = ""                # a read fault reported once, not every period
         self._stop = threading.Event()
         self._entities: list = []
 
@@ -185,12 +207,7 @@ class DriverNode:
             self._wake.notify()
 
     def _on_info(self, query) -> None:
-        d = self.description
-        info = m.DriverInfo(timestamp=m.now(), seq=next(self._seq["info"]), robot=self.robot, driver=d.driver,
-                            joint_names=list(d.joint_names), q_min=list(d.q_min), q_max=list(d.q_max),
-                            v_max=list(d.v_max), rate_hz=d.rate_hz, stepping=d.stepping, urdf=d.urdf,
-                            urdf_sha256=d.urdf_sha256, mode=self.driver.mode, position_sigma=d.position_sigma,
-                            a_max=list(d.a_max), j_max=list(d.j_max))
+        info = driver_info(self.description, self.robot, next(self._seq["info"]), self.driver.mode, self.driver.fault)
         query.reply(self._key(keys.DRIVER_INFO), m.encode(info), encoding=json_encoding(m.DriverInfo))
 
     def _on_mode(self, query) -> None:
@@ -227,7 +244,7 @@ class DriverNode:
         """Run a lifecycle transition; any stored command is forgotten, status is published."""
         result = self.driver.transition(transition)
         if result.ok:
-            self._reading = None
+            self._reading, self._fault_reported = None, ""
             with self._wake:
                 # The gripper stays latched: deactivating must not drop what the hand holds.
                 self._command, self._answer = None, None
@@ -359,6 +376,8 @@ class DriverNode:
         if self.driver.mode == ACTIVE:
             written = self.driver.write(qdot, self._gripper)
             self.limited.update(written.limited)
+            if self.driver.fault:
+                return self._hardware_fault()
             if not written.ok:
                 self._gate.fault("WRITE_REFUSED", written.message)
         if self.description.stepping != "hardware":
@@ -366,24 +385,44 @@ class DriverNode:
         self._reading = None
 
     # --- publishing ----------------------------------------------------------------------------
+    def _hardware_fault(self) -> None:
+        """The arm stopped itself: forget the command, say why with the last state, and stay
+        inactive (the driver's own doing) until an operator's `recover`."""
+        self._fault_reported = self.driver.fault
+        with self._wake:
+            self._command, self._answer = None, None
+        self._gate.release()
+        self._message = f"hardware fault: {self.driver.fault}; inactive until a recover request"
+        put(self._fault_pub, m.DriverFault(timestamp=m.now(), seq=next(self._seq["fault"]), robot=self.robot,
+                                           code="HARDWARE_FAULT", message=self.driver.fault[:4096],
+                                           state=self._last_state))
+        self._publish_status()
+
     def _publish_state(self) -> None:
         if self._reading is None:
-            self._reading = self.driver.read()
+            try:
+                self._reading = self.driver.read()
+            except HardwareFault:
+                if self._fault_reported != self.driver.fault:
+                    self._hardware_fault()
+                return     # nothing measured: no state (the service's watchdog stops a goal)
         r, d, stamp = self._reading, self.description, m.now()
         seq, self._state_seq = self._state_seq, self._state_seq + 1
         x, y, z = r.ee_position.tolist()
         qx, qy, qz, qw = r.ee_orientation_xyzw.tolist()
-        put(self._state_pub, m.RobotState(
+        self._last_state = state = m.RobotState(
             timestamp=stamp, seq=seq, t=r.t,
             joints=m.JointStates(list(d.joint_names), r.q.tolist(), r.qd.tolist()),
             ee_pose=m.PoseInFrame(stamp, "world", m.Pose(m.Vector3(x, y, z), m.Quaternion(qx, qy, qz, qw))),
-            gripper_width=r.gripper_width, mode=self.driver.mode))
+            gripper_width=r.gripper_width, mode=self.driver.mode)
+        put(self._state_pub, state)
 
     def _status(self, ok: bool = True, message: str | None = None) -> m.DriverStatus:
         return m.DriverStatus(timestamp=m.now(), seq=next(self._seq["status"]), robot=self.robot,
                               mode=self.driver.mode, ok=ok, message=self._message if message is None else message,
                               commands=self.commands, expired=self.expired, refused=self._gate.counts(),
-                              limited=dict(self.limited), holder=self._gate.admission.holder)
+                              limited=dict(self.limited), holder=self._gate.admission.holder,
+                              fault=self.driver.fault[:4096])
 
     def _publish_status(self) -> None:
         put(self._status_pub, self._status())

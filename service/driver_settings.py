@@ -1,7 +1,7 @@
 """What the service derives from its configuration and its driver's description: the executor's
 settings for a goal, and how long a goal survives without a state. Robot facts (rate, sensor,
 joint limits) come from the driver (`driver/info`), never from constants; before the
-description arrives, the arm model's limits, the observed period and a 1 cm sensor stand in."""
+description arrives no goal runs."""
 
 from robots.ik import IKConfig
 from robots.protocol import messages as m
@@ -16,12 +16,11 @@ LOCKSTEP_STATE_TIMEOUT_S = 0.5   # lockstep states come when the simulator has s
 UNKNOWN_DRIVER_STATE_TIMEOUT_S = 1.0
 
 
-def executor_config(limits: Limits, info: m.DriverInfo | None, model, observed_period: float) -> ExecutorConfig:
+def executor_config(limits: Limits, info: m.DriverInfo) -> ExecutorConfig:
     """The service config's limits; the IK period, the estimator's sensor noise and the joint
     acceleration and jerk limits from the driver's description."""
-    estimator = EstimatorConfig.for_sensor(info.position_sigma) if info else EstimatorConfig()
-    period = 1.0 / info.rate_hz if info else observed_period
-    arm = info if info else model.config
+    estimator = EstimatorConfig.for_sensor(info.position_sigma)
+    period, arm = 1.0 / info.rate_hz, info
     return ExecutorConfig(max_speed=limits.max_speed, max_angular_speed=limits.max_angular_speed,
                           workspace=Box(tuple(limits.workspace.low), tuple(limits.workspace.high)),
                           joints=JointLimits(tuple(arm.a_max), tuple(arm.j_max)),

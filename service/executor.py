@@ -320,7 +320,7 @@ def _finite(qdot: np.ndarray) -> np.ndarray:
     """Last line of defence after the IK, which promises finite values within the velocity
     limits exactly (robots/ik.py, step 3; tests/unit/test_ik.py holds it to that)."""
     if not (math.isfinite(sum(qdot.tolist())) or np.isfinite(qdot).all()):
-        return np.zeros(7)
+        return np.zeros(len(qdot))
     return qdot
 
 

@@ -7,8 +7,9 @@ such state is refused with a reason code; during a goal a refused state aborts i
 state cannot be trusted), and nothing is commanded on it.
 
 The strongest check is the model's own: the measured end-effector position must lie within a
-noise-derived distance of the forward kinematics of the measured joints (~10 µs). The limits
-come from the driver's description (DriverInfo) where it has arrived, else from the model.
+noise-derived distance of the forward kinematics of the measured joints (~10 µs). The model and
+the limits come from the driver's description (DriverInfo); before it has arrived only the
+orientation can be checked, and no goal runs.
 """
 
 import math
@@ -16,9 +17,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robots.driver import urdf_sha256
+from robots.errors import KinematicsError
+from robots.kinematics import ArmModel
 from robots.protocol import messages as m
 
-UNKNOWN_SENSOR_SIGMA = 0.01   # m, until the driver's description says (the estimator assumes the same)
+UNKNOWN_SENSOR_SIGMA = 0.01   # m, for a model given without its description (tests, tools)
 LIMIT_RANGE = (1e-6, 1e9)     # what a velocity, acceleration or jerk limit may be
 MAX_RATE_HZ = 100_000.0
 MAX_SENSOR_SIGMA = 0.5        # m: beyond it no state could be told from nonsense
@@ -36,9 +40,10 @@ class Plausibility:
 
 def check(state: m.RobotState, model, info: m.DriverInfo | None, goal_t: float | None,
           cfg: Plausibility = Plausibility()) -> str:
-    """"" if the state may be acted on, else "CODE: why" (CODE one of CODES). `goal_t`: the
-    robot time of the previous state the running goal acted on, None when none runs (then
-    any mode is fine, and time may start over: a simulator reset between episodes)."""
+    """"" if the state may be acted on, else "CODE: why" (CODE one of CODES). `model` and
+    `info`: the arm the driver described, both None before it has. `goal_t`: the robot time
+    of the previous state the running goal acted on, None when none runs (then any mode is
+    fine, and time may start over: a simulator reset between episodes)."""
     if goal_t is not None and state.t < goal_t:
         return f"STATE_TIME_BACKWARDS: robot time {state.t:.6f} s after {goal_t:.6f} s"
     if goal_t is not None and state.mode != "active":
@@ -47,10 +52,12 @@ def check(state: m.RobotState, model, info: m.DriverInfo | None, goal_t: float |
     norm = math.sqrt(o.x * o.x + o.y * o.y + o.z * o.z + o.w * o.w)
     if not abs(norm - 1.0) <= cfg.quaternion_tolerance:
         return f"STATE_QUATERNION: orientation norm {norm:.6g}, not a unit quaternion"
+    if model is None:
+        return ""
     q, qd = state.joints.position, state.joints.velocity
     if not len(q) == len(qd) == model.nq:
         return f"STATE_JOINTS: {len(q)} positions and {len(qd)} velocities for {model.nq} joints"
-    q_min, q_max, v_max = (info.q_min, info.q_max, info.v_max) if info else (model.q_min, model.q_max, model.v_max)
+    q_min, q_max, v_max = model.q_min, model.q_max, model.v_max
     q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
     outside = (q < np.asarray(q_min) - cfg.joint_margin) | (q > np.asarray(q_max) + cfg.joint_margin)
     if outside.any():
@@ -70,23 +77,45 @@ def check(state: m.RobotState, model, info: m.DriverInfo | None, goal_t: float |
     return ""
 
 
-def check_description(info: m.DriverInfo, model) -> str:
-    """"" if a driver's description is one the service can act on with `model`, else why not:
-    one limit per joint, finite and in order, a rate and a sensor noise of sensible size. A
-    description is trusted by every later step (the state checks, the executor's limits), so a
-    bad one (v_max of 6 values, j_max = 5e-324, a 1e308 m sensor) is refused here, whole."""
+def arm_model(info: m.DriverInfo) -> tuple[ArmModel | None, str]:
+    """(the kinematic model, "") of a driver's description the service can act on, else
+    (None, why not). A description is trusted by every later step (the state checks, the
+    executor's limits), so a bad one is refused here, whole: limits of the wrong length, not
+    finite or absurd (v_max of 6 values, j_max = 5e-324, a 1e308 m sensor), a URDF that does not
+    parse, lacks a joint or the end-effector frame, whose hash is not the one sent, or whose
+    joint limits are narrower than the ones described (the
+    model is cached by the URDF's hash: a driver that comes back costs no parse)."""
+    wrong = _check_limits(info)
+    if wrong:
+        return None, wrong
+    if urdf_sha256(info.urdf) != info.urdf_sha256:
+        return None, "urdf_sha256 is not the hash of the URDF sent"
+    try:
+        model = ArmModel.of(info)
+    except KinematicsError as e:
+        return None, f"its URDF: {e}"
+    lower, upper = model.model.lowerPositionLimit, model.model.upperPositionLimit
+    speed = model.model.velocityLimit
+    for j, name in enumerate(model.joint_names):
+        if info.q_min[j] < lower[j] - 1e-6 or info.q_max[j] > upper[j] + 1e-6:
+            return None, (f"{name}: limits [{info.q_min[j]}, {info.q_max[j]}] reach beyond the URDF's "
+                          f"[{lower[j]:.6g}, {upper[j]:.6g}]")
+        if speed[j] > 0 and info.v_max[j] > speed[j] + 1e-6:
+            return None, f"{name}: v_max {info.v_max[j]} is above the URDF's {speed[j]:.6g} rad/s"
+    return model, ""
+
+
+def _check_limits(info: m.DriverInfo) -> str:
     n = len(info.joint_names)
-    if n != model.nq:
-        return f"{n} joints, the arm model has {model.nq}"
-    for name in ("q_min", "q_max", "v_max", "a_max", "j_max"):
+    for name in ("q_min", "q_max", "v_max", "a_max", "j_max", "q_rest"):
         values = getattr(info, name)
-        if name in ("a_max", "j_max") and not values:
+        if name in ("a_max", "j_max", "q_rest") and not values:
             continue
         if len(values) != n:
             return f"{name} has {len(values)} values for {n} joints"
         if not all(math.isfinite(v) for v in values):
             return f"{name} is not finite"
-        if name not in ("q_min", "q_max") and not all(LIMIT_RANGE[0] <= v <= LIMIT_RANGE[1] for v in values):
+        if name not in ("q_min", "q_max", "q_rest") and not all(LIMIT_RANGE[0] <= v <= LIMIT_RANGE[1] for v in values):
             return f"{name} {values} is outside [{LIMIT_RANGE[0]:g}, {LIMIT_RANGE[1]:g}]"
     if not all(lo < hi for lo, hi in zip(info.q_min, info.q_max)):
         return "q_min is not below q_max on every joint"

@@ -22,7 +22,7 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from service.catalog import Catalog
 from service.executor import Executor, ExecutorConfig, resumed_state
-from service.robot import observation
+from service.goal import observation
 from service.logfile import read_messages
 from skills.errors import InvalidArgument
 
@@ -96,7 +96,9 @@ def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> Re
     tolerance = check_tolerance(tolerance)
     config, states, traces = _decisions(path, goal_id)
     cascade = Catalog(store).load(config.skill, config.version)
-    executor = Executor(cascade, ArmModel(), msgspec.convert(config.executor, ExecutorConfig))
+    # The arm the goal ran on, from the driver's description the service logged with it.
+    model = ArmModel.of(config.driver) if config.driver is not None else ArmModel.panda()
+    executor = Executor(cascade, model, msgspec.convert(config.executor, ExecutorConfig))
     if config.start_segment:
         executor.state = resumed_state(cascade, config.start_segment)
     largest = 0.0

@@ -20,26 +20,27 @@ import math
 import threading
 import time
 import uuid
-from dataclasses import dataclass
 
 import msgspec
 import numpy as np
 
 from robots.errors import KinematicsError, ProtocolError
+from robots.kinematics import ArmModel
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import json_encoding
 from service.config import ServiceConfig
 from service.driver_settings import executor_config, state_timeout
-from service.executor import DONE, Executor, Observation, resumed_state
+from service.executor import DONE, Executor, resumed_state
+from service.goal import Goal, observation, progress, same_observation
 from service.inbox import Received
-from service.plausibility import Throttle, check as check_state, check_description
+from service.plausibility import Throttle, arm_model, check as check_state
 from skills.errors import ArtifactCorrupt, NotFound, SkillError
 
 TERMINAL = ("succeeded", "aborted", "canceled")
 STATUS_EVERY_S = 0.5          # robot time between "running" updates within a segment
 TICKS_KEPT = 10_000           # goal steps whose duration service/status summarises
-DEFAULT_PERIOD_S = 0.05
+INFO_RETRY_S = 1.0            # how often a live driver that has not described itself is asked again
 
 
 class Refused(Exception):
@@ -50,33 +51,10 @@ class Refused(Exception):
         self.code = code
 
 
-@dataclass
-class Goal:
-    id: str
-    skill: str
-    version: int
-    executor: Executor
-    segments: int
-    state: str = "accepted"
-    segment: int = 0
-    phase: str = ""
-    steps: list = None              # control steps spent per segment
-    last_status_t: float = -math.inf
-    answered: tuple | None = None   # (state, JointVelocityCommand): the last state stepped on and its answer
-    gripper: float | None = None
-    progress: float = 0.0
-    reason: str = ""
-
-
-def observation(state: m.RobotState) -> Observation:
-    p, o = state.ee_pose.pose.position, state.ee_pose.pose.orientation
-    return Observation(state.t, np.array(state.joints.position), np.array(state.joints.velocity),
-                       np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]), state.gripper_width)
-
-
 class RobotLoop:
-    def __init__(self, robot: str, session, catalog, config: ServiceConfig, model, journal, inbox):
-        self.robot, self.session, self.catalog, self.model = robot, session, catalog, model
+    def __init__(self, robot: str, session, catalog, config: ServiceConfig, journal, inbox):
+        self.robot, self.session, self.catalog = robot, session, catalog
+        self.model: ArmModel | None = None     # built from the driver's description, with it
         self.config, self.journal, self.inbox = config, journal, inbox
         self.goal: Goal | None = None
         self.driver_alive = False
@@ -85,7 +63,6 @@ class RobotLoop:
         self.driver_info_error = ""     # why the driver's description was refused, "" if it was not
         self.last_state_wall: float | None = None
         self.last_t: float | None = None
-        self.period = DEFAULT_PERIOD_S
         self.rejected = 0
         self.rejected_reasons: collections.Counter = collections.Counter()
         self.clipped: collections.Counter = collections.Counter()   # limit name -> commands it changed
@@ -96,6 +73,7 @@ class RobotLoop:
         # sender releases it (a goal's end) or its liveliness token below goes (robots/admission.py).
         self.sender = str(session.info.zid())
         self._lock = threading.RLock()
+        self._asking, self._next_ask = False, 0.0     # a driver/info query under way; when to ask again
         key = lambda topic: keys.robot_key(robot, topic)  # noqa: E731
         self._publishers = {topic: session.declare_publisher(key(topic), express=True)
                             for topic in (keys.CMD_JOINT_VELOCITY, keys.CMD_GRIPPER)}
@@ -105,6 +83,7 @@ class RobotLoop:
             inbox.subscribe(session, robot, key(keys.STATE)),
             session.liveliness().declare_subscriber(key(keys.DRIVER_ALIVE), self.on_driver_alive,
                                                     history=True),
+            session.declare_subscriber(key(keys.DRIVER_FAULT), self.on_driver_fault),
             session.declare_queryable(keys.invoke_pattern(robot), self.on_invoke),
             session.declare_queryable(keys.cancel_pattern(robot), self.on_cancel),
             session.declare_queryable(key(keys.SKILLS_LIST), self.on_list),
@@ -153,8 +132,6 @@ class RobotLoop:
                 self._end("aborted", f"{reason}; the robot's state cannot be trusted", state.seq, records)
             return
         self.driver_mode, self.last_state_wall = state.mode, time.monotonic()
-        if self.last_t is not None and state.t > self.last_t:
-            self.period = state.t - self.last_t
         self.last_t = state.t
         if self.goal is not None:
             started = time.perf_counter()
@@ -176,30 +153,57 @@ class RobotLoop:
         with self._lock:
             # A new driver (or none) until its first state says otherwise: the dead one's last
             # mode and state time must not admit a goal, nor time one out at once.
-            self.driver_alive, self.driver_info, self.driver_info_error = alive, None, ""
+            self.driver_alive, self.driver_info, self.driver_info_error, self.model = alive, None, "", None
             self.driver_mode, self.last_state_wall = "unknown", None
             if not alive and self.goal is not None:
                 self._end("aborted", "DRIVER_UNAVAILABLE: the driver's liveliness token is gone")
-        if alive:   # a query must not run inside a Zenoh callback: ask from a thread
-            threading.Thread(target=self._fetch_driver_info, daemon=True).start()
+        if alive:
+            self._ask_driver_info()
+
+    def on_driver_fault(self, sample) -> None:
+        """A hardware fault (the arm stopped itself: a reflex, a lost connection) ends the goal
+        with its reason at once, before the next state says the driver is inactive."""
+        try:
+            fault = m.decode(sample.payload.to_bytes(), m.DriverFault)
+        except ProtocolError:
+            return      # the journal logs what arrived; a malformed fault changes nothing here
+        if fault.code == "HARDWARE_FAULT":
+            with self._lock:
+                if self.goal is not None:
+                    self._end("aborted", f"HARDWARE_FAULT: {fault.message}")
+
+    def _ask_driver_info(self) -> None:
+        """Query driver/info from a thread (a query must not run inside a Zenoh callback); the
+        watchdog asks again every INFO_RETRY_S while a live driver has not answered."""
+        with self._lock:
+            if self._asking:
+                return
+            self._asking, self._next_ask = True, time.monotonic() + INFO_RETRY_S
+        threading.Thread(target=self._fetch_driver_info, daemon=True).start()
 
     def _fetch_driver_info(self) -> None:
-        """The driver's rate and sensor noise set the executor's IK period and estimator."""
-        for reply in self.session.get(keys.robot_key(self.robot, keys.DRIVER_INFO), timeout=5.0):
-            if reply.ok is not None:
-                try:
-                    info = m.decode(reply.ok.payload.to_bytes(), m.DriverInfo)
-                except ProtocolError as e:
-                    self._log(3, f"rejected the driver's info: {e}")
-                    continue
-                self.take_driver_info(info)
-                return
+        """The driver's arm (URDF, limits), rate and sensor noise: the model, the IK period and
+        the estimator of every goal."""
+        try:
+            for reply in self.session.get(keys.robot_key(self.robot, keys.DRIVER_INFO), timeout=5.0):
+                if reply.ok is not None:
+                    try:
+                        info = m.decode(reply.ok.payload.to_bytes(), m.DriverInfo)
+                    except ProtocolError as e:
+                        self._log(3, f"rejected the driver's info: {e}")
+                        continue
+                    self.take_driver_info(info)
+                    return
+        finally:
+            with self._lock:
+                self._asking = False
 
     def take_driver_info(self, info: m.DriverInfo) -> str:
-        """Install the driver's description if the service can act on it; "" or why not."""
-        wrong = check_description(info, self.model)
+        """Install the driver's description and the arm model built from its URDF, if the service
+        can act on them; "" or why not. Whatever arm the driver is, the same service drives it."""
+        model, wrong = arm_model(info)
         with self._lock:
-            self.driver_info, self.driver_info_error = (None, wrong) if wrong else (info, "")
+            self.driver_info, self.driver_info_error, self.model = (None, wrong, None) if wrong else (info, "", model)
         if wrong:
             self._log(4, f"refused the driver's description ({info.driver}): {wrong}; no goal will run")
         return wrong
@@ -207,6 +211,8 @@ class RobotLoop:
     def watchdog(self, now: float) -> None:
         """Called by the service a few times a second: silence from the driver aborts the goal."""
         with self._lock:
+            if self.driver_alive and self.driver_info is None and not self.driver_info_error and now >= self._next_ask:
+                self._ask_driver_info()
             if self.goal is None or self.last_state_wall is None:
                 return
             silent = now - self.last_state_wall
@@ -247,13 +253,16 @@ class RobotLoop:
             if self.driver_info_error:
                 raise Refused("INVALID_STATE", f"the driver of {self.robot} describes itself inconsistently: "
                                                f"{self.driver_info_error}")
+            if self.driver_info is None:
+                raise Refused("INVALID_STATE", f"the driver of {self.robot} has not described itself yet "
+                                               f"(driver/info): its arm is unknown")
             if self.driver_mode != "active":
                 raise Refused("INVALID_STATE", f"the driver of {self.robot} is {self.driver_mode}, not active")
             if start_segment >= len(cascade.segments):
                 raise Refused("INVALID_ARGUMENT", f"start_segment {start_segment}: {skill} has "
                                                   f"{len(cascade.segments)} segments")
             try:
-                settings = executor_config(self.config.limits, self.driver_info, self.model, self.period)
+                settings = executor_config(self.config.limits, self.driver_info)
                 executor = Executor(cascade, self.model, settings)
             except (SkillError, KinematicsError) as e:
                 raise Refused("INVALID_ARGUMENT", str(e)) from None
@@ -264,7 +273,8 @@ class RobotLoop:
             self.goal = goal
             self.journal.goal_started(self.robot, goal, m.GoalConfig(
                 timestamp=m.now(), seq=self._next_seq(), robot=self.robot, goal_id=goal.id, skill=skill,
-                version=goal.version, executor=msgspec.to_builtins(settings), start_segment=start_segment))
+                version=goal.version, executor=msgspec.to_builtins(settings), start_segment=start_segment,
+                driver=self.driver_info))
             self._publish_status(goal)
             return m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version)
 
@@ -307,7 +317,7 @@ class RobotLoop:
         A lockstep driver held after a reset republishes its unchanged state under a new seq
         until one is answered; stepping the executor again on the same observation would make
         the run differ from `cascade eval`'s, so it gets the previous answer again."""
-        if goal.answered is not None and _same_observation(goal.answered[0], state):
+        if goal.answered is not None and same_observation(goal.answered[0], state):
             again = msgspec.structs.replace(goal.answered[1], timestamp=m.now(), seq=self._next_seq(),
                                             state_seq=state.seq)
             self._publish(keys.CMD_JOINT_VELOCITY, again, records)
@@ -343,7 +353,7 @@ class RobotLoop:
             clipped=list(command.clipped), abort=command.abort)
         records.append((keys.robot_key(self.robot, keys.EXECUTOR_TRACE), m.schema_name(m.ExecutorTrace),
                         m.encode(trace), time.time_ns()))     # logged, never published
-        goal.state, goal.progress = "running", _progress(goal.executor)
+        goal.state, goal.progress = "running", progress(goal.executor)
         if command.phase != goal.phase or state.t - goal.last_status_t >= STATUS_EVERY_S:
             goal.phase, goal.last_status_t = command.phase, state.t
             self._publish_status(goal, records)
@@ -355,7 +365,7 @@ class RobotLoop:
     def _end(self, outcome: str, reason: str, state_seq: int = -1, records: list | None = None) -> None:
         """Stop the arm (a zero command, answering the last state in lockstep) and finish the goal."""
         goal, self.goal = self.goal, None
-        self._publish(keys.CMD_JOINT_VELOCITY, m.JointVelocityCommand(timestamp=m.now(), seq=self._next_seq(), velocity=[0.0] * 7,
+        self._publish(keys.CMD_JOINT_VELOCITY, m.JointVelocityCommand(timestamp=m.now(), seq=self._next_seq(), velocity=[0.0] * goal.executor.plan.model.nq,
                                                    ttl_s=self.config.limits.command_ttl_s, state_seq=state_seq,
                                                    sender=self.sender, release=True), records)
         goal.state, goal.reason = outcome, reason
@@ -397,22 +407,6 @@ class RobotLoop:
 
     def _next_seq(self) -> int:
         return next(self._seqs)
-
-
-def _same_observation(a: m.RobotState, b: m.RobotState) -> bool:
-    """The same robot time and the same measurements: one observation, published twice."""
-    return (a.t == b.t and a.joints == b.joints and a.ee_pose.pose == b.ee_pose.pose
-            and a.gripper_width == b.gripper_width)
-
-
-def _progress(executor: Executor) -> float:
-    """Share of the current segment's start distance covered, on the executor's own estimate."""
-    state, plan = executor.state, executor.plan
-    if state.estimate is None or state.start_distance <= 0:
-        return 0.0
-    segment = plan.cascade.segments[min(state.segment, len(plan.cascade.segments) - 1)]
-    left = float(np.linalg.norm(state.estimate.position - segment.subgoal)) / state.start_distance
-    return float(min(max(1.0 - left, 0.0), 1.0))
 
 
 def _reply(query, message, key: str | None = None) -> None:

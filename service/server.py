@@ -10,7 +10,6 @@ aborts its goal) and closes finished per-goal log files.
 import threading
 import time
 
-from robots.kinematics import ArmModel
 from robots.protocol.session import open_session
 from service.catalog import Catalog
 from service.config import ServiceConfig
@@ -35,9 +34,8 @@ class Service:
                                     poll_while=self._goal_running)
             else:
                 self.inbox = Inbox(self._handle_state, on_drop=self._dropped_state)
-            for robot in config.robots:   # one model each: its pin.Data is scratch space
-                self.robots[robot] = RobotLoop(robot, self.session, self.catalog, config, ArmModel(),
-                                               self.journal, self.inbox)
+            for robot in config.robots:   # each learns its arm from its driver's description
+                self.robots[robot] = RobotLoop(robot, self.session, self.catalog, config, self.journal, self.inbox)
         except BaseException:
             self.session.close()
             raise

@@ -81,7 +81,7 @@ def bench_executor(steps: int = 5000) -> dict:
     trained = learn.train(demo, TrainConfig(epochs=300))
     with tempfile.TemporaryDirectory() as store:
         cascade = learn.save(trained, store, "bench")
-    model = ArmModel()
+    model = ArmModel.panda()
     executor = Executor(cascade, model)
     pos, quat = model.fk(model.q_rest)
     obs = Observation(0.0, model.q_rest.copy(), np.zeros(7), pos, quat, 0.08)

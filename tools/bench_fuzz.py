@@ -182,7 +182,7 @@ def _decode_all(payload: bytes, counts: dict, untyped: list) -> None:
 
 def fuzz_in_process(harness: InProcess, n: int, seed: int) -> dict:
     rng = random.Random(seed)
-    valid = Valid(rng, ArmModel(), harness.info)
+    valid = Valid(rng, ArmModel.panda(), harness.info)
     outcomes = {t: collections.Counter() for t in TARGETS}
     decoded = {cls: collections.Counter() for cls in m.SCHEMAS}
     kinds, untyped = collections.Counter(), collections.defaultdict(list)   # cause -> payloads
@@ -203,7 +203,7 @@ def fuzz_in_process(harness: InProcess, n: int, seed: int) -> dict:
 def fuzz_wire(rig: Rig, n: int, rate_hz: float, seed: int, info: m.DriverInfo) -> dict:
     """`n` inputs at `rate_hz` from this process's session into the service and the driver."""
     rng = random.Random(seed)
-    valid = Valid(rng, ArmModel(), info)
+    valid = Valid(rng, ArmModel.panda(), info)
     replies = {t: collections.Counter() for t in TARGETS}
 
     def on_reply(target):

@@ -41,7 +41,7 @@ def _median_us(call, args, rounds: int) -> tuple[float, float]:
 
 def bench_ik(calls: int = 10_000, rounds: int = 3, seed: int = 0) -> dict:
     """Median (and p90) microseconds per call of solve, fk and jacobian over `calls` inputs."""
-    model, config = ArmModel(), IKConfig()
+    model, config = ArmModel.panda(), IKConfig()
     qs, linear, angular = _inputs(model, calls, seed)
     for q in qs[:200]:  # warm-up
         solve(model, q, linear[0], angular[0], config)

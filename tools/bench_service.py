@@ -31,6 +31,8 @@ import numpy as np
 import yaml
 
 from robots.kinematics import ArmModel
+from robots.mock.driver import MockDriver
+from robots.node import declare_info
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, open_session, put
@@ -73,7 +75,7 @@ def round_trips(robots: int, rate_hz: float, seconds: float, warmup_s: float = 2
 
 def _measure(session, client, ids, rate_hz, seconds, warmup_s) -> dict:
     tune_for_latency()   # this process plays the drivers: tuned as `cascade sim` / `driver` are
-    model = ArmModel()
+    model = ArmModel.panda()
     sent = {r: {} for r in ids}
     received = {r: {} for r in ids}
     lock = threading.Lock()
@@ -86,7 +88,9 @@ def _measure(session, client, ids, rate_hz, seconds, warmup_s) -> dict:
                 received[robot][command.state_seq] = now
         return handler
 
-    entities = [session.liveliness().declare_token(keys.robot_key(r, keys.DRIVER_ALIVE)) for r in ids]
+    description = MockDriver().description
+    entities = [declare_info(session, r, description) for r in ids]
+    entities += [session.liveliness().declare_token(keys.robot_key(r, keys.DRIVER_ALIVE)) for r in ids]
     entities += [session.declare_subscriber(keys.robot_key(r, keys.CMD_JOINT_VELOCITY), on_command(r)) for r in ids]
     publishers = {r: session.declare_publisher(keys.robot_key(r, keys.STATE), express=True) for r in ids}
     states = {r: _resting_state(model, 0, 0.0) for r in ids}
@@ -196,7 +200,7 @@ def _summary(name: str, took: np.ndarray) -> dict:
 
 
 def bench_log_stall(steps: int = 3000, rate_hz: float = 1000.0, stall_s: float = 0.5) -> dict:
-    model = ArmModel()
+    model = ArmModel.panda()
     records = [_step_records(model, n) for n in range(steps)]
     result = {"steps": steps, "rate_hz": rate_hz, "stall_s": stall_s, "records_per_step": len(records[0])}
     with tempfile.TemporaryDirectory() as tmp, open_session(ZenohSettings("peer")) as session:

@@ -32,6 +32,7 @@ import numpy as np
 
 from robots.ik import solve
 from robots.kinematics import ArmModel
+from robots.panda.config import PandaConfig
 from robots.pybullet_panda.config import SimConfig
 from service.estimator import EstimatorConfig
 from service.executor import DONE, MOVING, Executor, ExecutorConfig, Observation, resumed_state
@@ -253,9 +254,10 @@ def _episodes(cfg: EvalConfig, unit: tuple[int, int, int, int], world, cascade, 
         # a loop split (skills/loops.py) adds subgoals where the expert saved no physics state
         raise RuntimeError(f"{task} (demo seed {demo_seed}): {len(cascade.segments)} subgoals but "
                            f"{len(expert.states)} saved states; the evaluator resets only at gripper events")
-    model, episodes = ArmModel(), []
-    # The world's Panda is model.config's: the limits the sim driver describes.
-    executor_cfg = ExecutorConfig(joints=JointLimits(model.config.a_max, model.config.j_max))
+    model, episodes = ArmModel.panda(), []
+    # The world's Panda: the limits the sim driver describes.
+    arm = PandaConfig()
+    executor_cfg = ExecutorConfig(joints=JointLimits(arm.a_max, arm.j_max))
     for c_i, condition in enumerate(cfg.conditions):
         for e in range(episodes_of(cfg, condition)):
             rng = np.random.default_rng(episode_seed(unit, c_i, e))

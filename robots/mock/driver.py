@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from robots.driver import CLOSE, Description, Driver, Reading, file_sha256
+from robots.driver import CLOSE, Description, Driver, Reading
 from robots.kinematics import ArmModel
 from robots.mock.config import MockConfig
 
@@ -12,8 +12,9 @@ class MockDriver(Driver):
         self.config = config = config or MockConfig()
         arm = config.arm
         super().__init__(Description("mock", tuple(arm.joint_names), tuple(arm.q_min), tuple(arm.q_max),
-                                     tuple(arm.v_max), config.rate_hz, config.stepping, arm.urdf_path,
-                                     file_sha256(arm.urdf_path), a_max=tuple(arm.a_max), j_max=tuple(arm.j_max)))
+                                     tuple(arm.v_max), config.rate_hz, config.stepping, arm.urdf_text(),
+                                     arm.ee_frame, a_max=tuple(arm.a_max), j_max=tuple(arm.j_max),
+                                     q_rest=tuple(arm.q_rest)))
         self.model: ArmModel | None = None
         self.t = 0.0
         self.q = np.array(arm.q_rest if config.q0 is None else config.q0, dtype=float)
@@ -22,7 +23,7 @@ class MockDriver(Driver):
         self._qdot = np.zeros(len(self.q))
 
     def _on_configure(self) -> None:
-        self.model = ArmModel(self.config.arm)    # loading the URDF is the slow part (~10 ms)
+        self.model = ArmModel.of(self.description)    # loading the URDF is the slow part (~10 ms)
 
     def _read(self) -> Reading:
         position, orientation = self.model.fk(self.q)

@@ -1,5 +1,6 @@
 """Franka Emika Panda as shipped with pybullet_data (`franka_panda/panda.urdf`)."""
 
+import functools
 import os
 from dataclasses import dataclass, field
 
@@ -8,6 +9,12 @@ import pybullet_data
 
 def default_urdf_path() -> str:
     return os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
+
+
+@functools.lru_cache(maxsize=4)
+def read_urdf(path: str) -> str:
+    with open(path, encoding="utf-8") as f:
+        return f.read()
 
 
 @dataclass(frozen=True)
@@ -31,6 +38,10 @@ class PandaConfig:
     q_rest: tuple[float, ...] = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
     finger_min: float = 0.0
     finger_max: float = 0.04
+
+    def urdf_text(self) -> str:
+        """The URDF itself, as a driver serves it on `driver/info`."""
+        return read_urdf(self.urdf_path)
 
     def __post_init__(self):
         n = len(self.joint_names)

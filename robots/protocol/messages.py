@@ -17,6 +17,7 @@ import msgspec
 from robots.errors import ProtocolError
 
 MAX_BYTES = 64 * 1024
+MAX_URDF_BYTES = 1024 * 1024        # a driver's description carries its URDF's text
 _Seq = Annotated[int, msgspec.Meta(ge=0)]
 _Joints = Annotated[list[float], msgspec.Meta(min_length=1, max_length=32)]
 _Vector = Annotated[list[float], msgspec.Meta(min_length=3, max_length=3)]
@@ -124,18 +125,21 @@ class DriverInfo(_Message):
     v_max: _Joints
     rate_hz: Annotated[float, msgspec.Meta(gt=0)]
     stepping: Literal["realtime", "lockstep", "hardware"]
-    urdf: _Text
+    urdf: Annotated[str, msgspec.Meta(max_length=MAX_URDF_BYTES)]   # the URDF's XML text
     urdf_sha256: _Name
+    ee_frame: _Name                 # the URDF frame whose pose `state.ee_pose` reports
     mode: Mode
     position_sigma: Annotated[float, msgspec.Meta(ge=0)] = 0.0   # m: the ee position sensor's noise
     a_max: list[Annotated[float, msgspec.Meta(gt=0)]] = msgspec.field(default_factory=list)   # rad/s^2; [] unknown
     j_max: list[Annotated[float, msgspec.Meta(gt=0)]] = msgspec.field(default_factory=list)   # rad/s^3; [] unknown
+    q_rest: list[float] = msgspec.field(default_factory=list)   # the IK's preferred posture; [] mid-range
+    fault: _Text = ""               # a hardware fault not yet recovered from
 
 
 class ModeRequest(_Message):
     """`driver/mode` query payload; an empty transition asks for the mode without changing it."""
 
-    transition: Literal["", "configure", "activate", "deactivate"] = ""
+    transition: Literal["", "configure", "activate", "deactivate", "recover"] = ""
 
 
 class DriverStatus(_Message):
@@ -150,6 +154,7 @@ class DriverStatus(_Message):
     refused: dict[_Name, _Seq] = msgspec.field(default_factory=dict)   # fault code -> commands refused
     limited: dict[_Name, _Seq] = msgspec.field(default_factory=dict)   # v_max/a_max/j_max -> writes it changed
     holder: _Name | None = None     # the sender holding the robot; None: free for the next one
+    fault: _Text = ""               # a hardware fault's reason until an operator's `recover`; "" none
 
 
 class DriverFault(_Message):
@@ -158,6 +163,7 @@ class DriverFault(_Message):
     robot: _Name
     code: _Name
     message: _Text
+    state: RobotState | None = None     # HARDWARE_FAULT: the last state read before it
 
 
 class InvokeRequest(_Message):
@@ -259,6 +265,7 @@ class GoalConfig(_AboutAGoal):
 
     executor: dict                  # the ExecutorConfig, as msgspec.to_builtins wrote it
     start_segment: _Seq = 0
+    driver: DriverInfo | None = None    # the arm it ran on (the rerun's kinematic model); None: a Panda
 
 
 class TaskReport(_Message):
@@ -297,12 +304,14 @@ SCHEMAS: dict[type, str] = {
 BY_SCHEMA = {name: cls for cls, name in SCHEMAS.items()}
 _ENCODER = msgspec.json.Encoder()
 _DECODERS = {cls: msgspec.json.Decoder(cls) for cls in SCHEMAS}
+_MAX_BYTES = {DriverInfo: MAX_URDF_BYTES + MAX_BYTES, GoalConfig: MAX_URDF_BYTES + MAX_BYTES}
 
 
 def decode(payload: bytes, cls: type):
     """A `cls` message from JSON bytes, or ProtocolError saying what is wrong with it."""
-    if len(payload) > MAX_BYTES:
-        raise ProtocolError(f"{SCHEMAS[cls]}: {len(payload)} bytes is over the {MAX_BYTES}-byte limit")
+    limit = _MAX_BYTES.get(cls, MAX_BYTES)
+    if len(payload) > limit:
+        raise ProtocolError(f"{SCHEMAS[cls]}: {len(payload)} bytes is over the {limit}-byte limit")
     try:
         return _DECODERS[cls].decode(payload)
     except (msgspec.ValidationError, msgspec.DecodeError) as e:

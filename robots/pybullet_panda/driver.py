@@ -7,7 +7,7 @@ predicate) stays in `self.world` for whoever scores a run in-process; it is neve
 
 import numpy as np
 
-from robots.driver import ACTIVE, Description, Driver, DriverError, Reading, TaskOutcome, file_sha256
+from robots.driver import ACTIVE, Description, Driver, DriverError, Reading, TaskOutcome
 from robots.ik import IKConfig, solve
 from robots.kinematics import ArmModel
 from robots.panda.config import PandaConfig
@@ -22,8 +22,8 @@ class PandaSimDriver(Driver):
         self.arm = arm = PandaConfig()
         super().__init__(Description("pybullet-panda", tuple(arm.joint_names), tuple(arm.q_min),
                                      tuple(arm.q_max), tuple(arm.v_max), config.sim.control_rate,
-                                     config.stepping, arm.urdf_path, file_sha256(arm.urdf_path),
-                                     config.disturbance.noise, tuple(arm.a_max), tuple(arm.j_max)))
+                                     config.stepping, arm.urdf_text(), arm.ee_frame, config.disturbance.noise,
+                                     tuple(arm.a_max), tuple(arm.j_max), tuple(arm.q_rest)))
         noise_seed, shove_seed = np.random.SeedSequence(config.seed).spawn(2)
         self.disturbance = Disturbance(config.disturbance, np.random.default_rng(noise_seed),
                                        np.random.default_rng(shove_seed))
@@ -44,7 +44,7 @@ class PandaSimDriver(Driver):
             raise
         self.world = world
         if self.config.disturbance.perturb:
-            self.model = ArmModel(self.arm)
+            self.model = ArmModel.of(self.description)
             self.ik = IKConfig(dt=self.config.sim.control_dt)
 
     def _on_activate(self) -> None:

@@ -48,7 +48,7 @@ def test_a_stalled_subgoal_scores_as_the_timeout_it_would_become(tmp_path):
     from service.executor import ExecutorConfig
     from tools.evaluate import MAX_STEPS, EvalConfig, record, run_episode, train_cascades
 
-    model, executor_cfg = ArmModel(), ExecutorConfig()
+    model, executor_cfg = ArmModel.panda(), ExecutorConfig()
     with PandaWorld(SimConfig()) as world:
         expert = record(world, "square", 0, None)
         cascade, = train_cascades("square", expert.demo, "bc", [0], EvalConfig(epochs=1500), tmp_path)
@@ -102,7 +102,7 @@ def test_a_far_start_episode_begins_off_the_demo_start_inside_the_box(tmp_path):
     with PandaWorld(SimConfig()) as world:
         expert = record(world, "ketchup", 0, None)
         cascade, = train_cascades("ketchup", expert.demo, "ours", [0], EvalConfig(epochs=300), tmp_path)
-        *_, path = run_episode(world, ArmModel(), cascade, expert, "far-start", np.random.default_rng(0),
+        *_, path = run_episode(world, ArmModel.panda(), cascade, expert, "far-start", np.random.default_rng(0),
                                ExecutorConfig())
         world.restore_state(expert.states[0])
         again = place_start(world, far, np.random.default_rng(0))     # the same episode's draw
@@ -129,7 +129,7 @@ def test_a_strong_push_drives_the_end_effector_twenty_centimetres_in_the_world(t
     from tools.conditions import CONDITIONS, Disturbance
     from tools.evaluate import record
 
-    model, ik = ArmModel(), ExecutorConfig().ik
+    model, ik = ArmModel.panda(), ExecutorConfig().ik
     with PandaWorld(SimConfig()) as world:
         expert = record(world, "ketchup", 0, None)
         for seed in (0, 1):

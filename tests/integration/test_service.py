@@ -228,6 +228,8 @@ def test_a_republished_observation_gets_the_same_answer_without_a_second_step(st
     """A lockstep driver held after a reset republishes its unchanged state under a new seq:
     the executor must step once on it, as `cascade eval` does, and the driver get its answer."""
     from robots.kinematics import ArmModel
+    from robots.mock.driver import MockDriver
+    from robots.node import declare_info
     from robots.protocol.session import open_session
     from tools.bench_service import _resting_state
 
@@ -235,10 +237,11 @@ def test_a_republished_observation_gets_the_same_answer_without_a_second_step(st
     with spawn("serve", "--robot", LIVE, "--store", str(store), "--log-dir", str(tmp_path / "logs"),
                "--listen", endpoint, log=tmp_path / "serve.log"), \
             open_session(client_settings(endpoint)) as driver, Client(client_settings(endpoint)) as client:
+        description = declare_info(driver, LIVE, MockDriver().description)
         token = driver.liveliness().declare_token(keys.robot_key(LIVE, keys.DRIVER_ALIVE))
         commands = driver.declare_subscriber(keys.robot_key(LIVE, keys.CMD_JOINT_VELOCITY), lambda s: answers.update(
             {(c := m.decode(s.payload.to_bytes(), m.JointVelocityCommand)).state_seq: c}))
-        state, model = driver.declare_publisher(keys.robot_key(LIVE, keys.STATE)), ArmModel()
+        state, model = driver.declare_publisher(keys.robot_key(LIVE, keys.STATE)), ArmModel.panda()
 
         def publish(seq, t):
             state.put(m.encode(_resting_state(model, seq, t)), encoding="application/json;cascade.RobotState")
@@ -257,6 +260,7 @@ def test_a_republished_observation_gets_the_same_answer_without_a_second_step(st
         assert client.wait(goal, 10).state == "canceled"
         token.undeclare()
         commands.undeclare()
+        description.undeclare()
     log = wait_for(lambda: next(iter((tmp_path / "logs").glob(f"*{goal.goal_id}.mcap")), None), 10, 0.1, "the log")
     wait_for(lambda: info(log).complete, 10, 0.1, "the log to be closed")
     traced = [m.decode(r.data, m.ExecutorTrace).state_seq for r in read_messages(log)

@@ -127,7 +127,7 @@ def test_the_end_effector_is_the_urdf_grasp_target_though_the_hand_is_merged(wor
     from robots.kinematics import ArmModel
 
     world.reset("cheese", 0)
-    model = ArmModel()
+    model = ArmModel.panda()
     ref_client = p.connect(p.DIRECT)
     try:
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=ref_client)

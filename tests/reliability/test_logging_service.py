@@ -49,7 +49,8 @@ def unwritable_dir(tmp_path):
 
 @pytest.fixture
 def full_disk(tmp_path):
-    """A real 256 KiB tmpfs, filled up to its last 16 KiB; skipped where mounting is not allowed."""
+    """A real 256 KiB tmpfs, filled up to its last 48 KiB (a goal's first record, its config with
+    the driver's URDF, takes ~13 KiB); skipped where mounting is not allowed."""
     disk = tmp_path / "disk"
     disk.mkdir()
     mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(disk)], capture_output=True)
@@ -57,7 +58,7 @@ def full_disk(tmp_path):
         pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.decode().strip()}")
     try:
         free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
-        (disk / "filler").write_bytes(bytes(free - 16 * 1024))
+        (disk / "filler").write_bytes(bytes(free - 48 * 1024))
         yield disk
     finally:
         subprocess.run(["umount", "-l", str(disk)], check=False)

@@ -72,7 +72,7 @@ def test_a_session_without_a_known_user_and_password_cannot_open(system, who):
 
 
 def test_an_operator_can_neither_command_the_driver_nor_forge_the_state_the_service_acts_on(system):
-    operator, model = system["operator"], ArmModel()
+    operator, model = system["operator"], ArmModel.panda()
     with open_session(role(system["profile"], "operator")) as session, \
             open_session(role(system["profile"], "driver")) as as_driver:
         intruder = Peer(session)

@@ -9,6 +9,8 @@ import msgspec
 import pytest
 
 from robots.kinematics import ArmModel
+from robots.mock.driver import MockDriver
+from robots.node import declare_info
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import open_session
@@ -38,12 +40,13 @@ def test_a_forged_state_aborts_the_goal_and_a_flood_of_them_is_counted_not_logge
     with spawn("serve", "--robot", ROBOT, "--store", str(store), "--log-dir", str(tmp_path / "logs"),
                "--listen", endpoint, log=tmp_path / "serve.log"), \
             open_session(client_settings(endpoint)) as driver, Client(client_settings(endpoint)) as client:
+        subs = [declare_info(driver, ROBOT, MockDriver().description)]
         token = driver.liveliness().declare_token(keys.robot_key(ROBOT, keys.DRIVER_ALIVE))
-        subs = [driver.declare_subscriber(keys.robot_key(ROBOT, keys.CMD_JOINT_VELOCITY), lambda s: answers.update(
+        subs += [driver.declare_subscriber(keys.robot_key(ROBOT, keys.CMD_JOINT_VELOCITY), lambda s: answers.update(
                     {(c := m.decode(s.payload.to_bytes(), m.JointVelocityCommand)).state_seq: c})),
                 driver.declare_subscriber(keys.robot_key(ROBOT, keys.LOG), lambda s: logs.append(
                     m.decode(s.payload.to_bytes(), m.Log)))]
-        publisher, model = driver.declare_publisher(keys.robot_key(ROBOT, keys.STATE)), ArmModel()
+        publisher, model = driver.declare_publisher(keys.robot_key(ROBOT, keys.STATE)), ArmModel.panda()
 
         def publish(state):
             publisher.put(m.encode(state), encoding=STATE_SCHEMA)

@@ -40,8 +40,8 @@ def test_an_outcome_is_its_state_and_the_reasons_leading_code(state, reason, cod
 def valid():
     info = m.DriverInfo(timestamp=m.now(), seq=0, robot="fuzz0", driver="mock", joint_names=[f"j{i}" for i in range(7)],
                         q_min=[-2.0] * 7, q_max=[2.0] * 7, v_max=[2.0] * 7, rate_hz=20.0, stepping="realtime",
-                        urdf="panda.urdf", urdf_sha256="0" * 64, mode="active", a_max=[15.0] * 7, j_max=[7500.0] * 7)
-    return lambda seed: Valid(random.Random(seed), ArmModel(), info)
+                        urdf="<robot/>", urdf_sha256="0" * 64, ee_frame="tcp", mode="active", a_max=[15.0] * 7, j_max=[7500.0] * 7)
+    return lambda seed: Valid(random.Random(seed), ArmModel.panda(), info)
 
 
 def test_the_valid_message_of_every_target_decodes_as_its_type(valid):

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from robots.kinematics import ArmModel
 from robots.ik import IKConfig
+from robots.panda.config import PandaConfig
 from service.executor import DONE, GRIPPING, Executor, ExecutorConfig, Observation, step
 from service.limits import JointLimits
 from skills import InvalidArgument, TrainConfig, learn
@@ -19,7 +20,7 @@ DT = 0.05
 
 @pytest.fixture(scope="module")
 def model():
-    return ArmModel()
+    return ArmModel.panda()
 
 
 @pytest.fixture(scope="module")
@@ -143,7 +144,7 @@ def test_the_hot_path_state_copy_is_a_replace(model, cascade):
 
     from service.executor import ExecutorState, _with
 
-    executor = Executor(cascade, model, ExecutorConfig(joints=JointLimits(model.config.a_max, model.config.j_max)))
+    executor = Executor(cascade, model, ExecutorConfig(joints=JointLimits(PandaConfig().a_max, PandaConfig().j_max)))
     run(executor, KinematicArm(model, model.q_rest), 90)          # a state with every field set
     state = replace(executor.state, grip_since=1.5, last_width=0.03, abort="SEGMENT_TIMEOUT: test")
     assert state.qdot and state.acceleration and state.watch is not None and state.segment_since is not None

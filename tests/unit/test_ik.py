@@ -12,7 +12,7 @@ from robots.kinematics import ArmModel
 from robots.orientation import OrientationPlan, angular_velocity_toward
 
 CONFIG = IKConfig()
-MODEL = ArmModel()
+MODEL = ArmModel.panda()
 ZERO3 = np.zeros(3)
 
 

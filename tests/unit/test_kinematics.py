@@ -16,7 +16,7 @@ FINGER_JOINTS = (9, 10)
 
 @pytest.fixture(scope="module")
 def model():
-    return ArmModel(PandaConfig())
+    return ArmModel.panda()
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from robots.kinematics import ArmModel
 from robots.ik import IKConfig
+from robots.panda.config import PandaConfig
 from service.estimator import EstimatorConfig
 from service.executor import GRIPPING, MOVING, Executor, ExecutorConfig, ExecutorState, Observation, step, stopping
 from service.limits import Box, JointLimits, Singularity, _reach, cap, keep_inside, ramp_down, slew
@@ -21,12 +22,12 @@ TOL = 1e-9
 
 @pytest.fixture(scope="module")
 def model():
-    return ArmModel()
+    return ArmModel.panda()
 
 
 @pytest.fixture(scope="module")
 def panda(model):
-    return JointLimits(model.config.a_max, model.config.j_max)
+    return JointLimits(PandaConfig().a_max, PandaConfig().j_max)
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,7 @@
 """The driver interface, on the kinematic mock: lifecycle, honest writes, integration, limits."""
 
+import hashlib
+
 import numpy as np
 import pytest
 
@@ -12,7 +14,7 @@ from robots.panda.config import PandaConfig
 
 @pytest.fixture(scope="module")
 def model() -> ArmModel:
-    return ArmModel()
+    return ArmModel.panda()
 
 
 @pytest.fixture
@@ -51,7 +53,8 @@ def test_description_names_the_arm_and_the_urdf_hash():
     desc = MockDriver(MockConfig(rate_hz=50.0, stepping="lockstep")).description
     assert desc.driver == "mock" and desc.n_joints == 7 and desc.joint_names[0] == "panda_joint1"
     assert desc.rate_hz == 50.0 and desc.period == 0.02 and desc.stepping == "lockstep"
-    assert len(desc.urdf_sha256) == 64 and desc.urdf.endswith("panda.urdf")
+    assert desc.urdf.lstrip().startswith("<?xml") and "panda_grasptarget" in desc.urdf   # the text itself
+    assert desc.urdf_sha256 == hashlib.sha256(desc.urdf.encode()).hexdigest() and desc.ee_frame == "panda_grasptarget"
 
 
 def test_velocity_is_integrated_and_the_pose_is_the_model_fk(driver, model):

@@ -6,14 +6,18 @@ import msgspec
 import numpy as np
 import pytest
 
+from robots.driver import urdf_sha256
 from robots.kinematics import ArmModel
+from robots.mock.config import MockConfig
+from robots.mock.driver import MockDriver
+from robots.node import driver_info
 from robots.protocol import messages as m
-from service.plausibility import CODES, Throttle, check, check_description
+from service.plausibility import CODES, Throttle, arm_model, check
 
 
 @pytest.fixture(scope="module")
 def model():
-    return ArmModel()
+    return ArmModel.panda()
 
 
 def state(model, q=None, qd=None, position=None, quaternion=None, t=1.0, mode="active"):
@@ -91,20 +95,37 @@ def test_the_state_timeout_is_a_few_driver_periods_unless_configured():
 
 
 def _info(sigma: float = 0.0) -> m.DriverInfo:
-    model = ArmModel()
-    return msgspec.convert({
-        "timestamp": {"sec": 0, "nsec": 0}, "seq": 0, "robot": "r", "driver": "mock",
-        "joint_names": list(model.joint_names), "q_min": model.q_min.tolist(), "q_max": model.q_max.tolist(),
-        "v_max": model.v_max.tolist(), "rate_hz": 20.0, "stepping": "realtime", "urdf": "", "urdf_sha256": "",
-        "mode": "active", "position_sigma": sigma}, m.DriverInfo)
+    info = driver_info(MockDriver(MockConfig(rate_hz=20.0)).description, "r", mode="active")
+    return msgspec.structs.replace(info, position_sigma=sigma)
+
+
+def _refusal(info: m.DriverInfo) -> str:
+    model, reason = arm_model(info)
+    assert (model is None) == bool(reason)
+    return reason
 
 
 def test_a_description_the_service_cannot_act_on_is_refused_whole():
-    model, good = ArmModel(), _info()
-    assert check_description(good, model) == ""
+    good = _info()
+    model, reason = arm_model(good)
+    assert reason == "" and model.nq == 7 and model.ee_frame == "panda_grasptarget"
     bad = {"v_max": good.v_max[:6], "j_max": [5e-324] * 7, "position_sigma": 1e308, "rate_hz": 5e-324,
-           "q_min": good.q_max, "joint_names": good.joint_names[:6]}
+           "q_min": good.q_max, "joint_names": good.joint_names[:6], "q_rest": [0.0] * 3}
     for field, value in bad.items():
-        reason = check_description(msgspec.structs.replace(good, **{field: value}), model)
-        assert reason, field
-    assert check_description(msgspec.structs.replace(good, a_max=[], j_max=[]), model) == ""   # unknown: fine
+        assert _refusal(msgspec.structs.replace(good, **{field: value})), field
+    assert _refusal(msgspec.structs.replace(good, a_max=[], j_max=[])) == ""   # unknown: fine
+
+
+def test_a_description_whose_urdf_does_not_fit_it_is_refused_with_the_reason():
+    good = _info()
+    forged = good.urdf.replace('name="panda_joint7"', 'name="wrist"')
+    cases = {
+        "urdf_sha256 is not the hash": msgspec.structs.replace(good, urdf=forged),
+        "does not parse": msgspec.structs.replace(good, urdf="<robot", urdf_sha256=urdf_sha256("<robot")),
+        "no joint panda_joint7": msgspec.structs.replace(good, urdf=forged, urdf_sha256=urdf_sha256(forged)),
+        "no frame 'tcp'": msgspec.structs.replace(good, ee_frame="tcp"),
+        "beyond the URDF's": msgspec.structs.replace(good, q_max=[3.5] * 7),
+        "above the URDF's": msgspec.structs.replace(good, v_max=[3.0] * 7),
+    }
+    for expected, info in cases.items():
+        assert expected in _refusal(info), expected

@@ -10,7 +10,7 @@ from service.executor import Executor, ExecutorConfig
 from service.catalog import Catalog
 from service.recorder import Recorder
 from service.rerun import describe, rerun
-from service.robot import observation
+from service.goal import observation
 from skills import TrainConfig, learn, read_demo
 from skills.demo_io import example_demo_path
 from skills.errors import InvalidArgument
@@ -28,7 +28,7 @@ def store(tmp_path_factory):
 def _log(path, store, nudge: float = 0.0, at: int = 5):
     """A goal's config, 10 states at the rest posture and the executor's decisions on them,
     decision `at` with its first joint velocity nudged by `nudge` rad/s."""
-    model, config = ArmModel(), ExecutorConfig()
+    model, config = ArmModel.panda(), ExecutorConfig()
     executor = Executor(Catalog(store).load("pick", 0), model, config)
     pos, quat = model.fk(model.q_rest)
     with Recorder(path) as rec:
