@@ -11,7 +11,8 @@ from service.executor import ExecutorConfig
 from service.limits import Box, JointLimits
 
 STALE_PERIODS = 2             # driver periods without a state that abort a goal (realtime, hardware)
-MIN_STATE_TIMEOUT_S = 0.02    # ... but never less: the OS's scheduling jitter
+MIN_STATE_TIMEOUT_S = 0.1     # ... but never less: a loaded 2-core host running franky-sim's 1 kHz
+                              # loop next to the driver went 48 ms without a 50 Hz state
 LOCKSTEP_STATE_TIMEOUT_S = 0.5   # lockstep states come when the simulator has stepped, not by the clock
 UNKNOWN_DRIVER_STATE_TIMEOUT_S = 1.0
 

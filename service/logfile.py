@@ -5,49 +5,29 @@ writer died has no summary: it is read front to back with `NonSeekingReader`, wh
 the first damaged or truncated record; everything before it is intact, because the recorder
 only ever appends whole records (see service/recorder.py). `recover` rewrites what survived into
 a valid, indexed file. Messages come back in file order, which is the order they were recorded.
+
+The reading itself knows nothing of the protocol and lives in skills/mcap_file.py, which the
+demo reader (skills/demo_mcap.py) shares; what is here reads the protocol in it (goals) and
+writes (CSV, recover).
 """
 
 import csv
 import os
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, NamedTuple, TextIO
+from typing import TextIO
 
 import msgspec
-from mcap.exceptions import EndOfFile, McapError
-from mcap.reader import NonSeekingReader, make_reader
-from mcap.records import Header
-from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from robots.errors import ProtocolError
 from robots.protocol import keys, messages
-from skills.errors import InvalidArgument, NotFound, SkillError
+from skills.errors import InvalidArgument, NotFound
+from skills.mcap_file import LogCorrupt, LogMessage, McapFile, read_messages
+from skills.mcap_file import message as _message
 
-MAGIC = b"\x89MCAP0\r\n"
-# A damaged length field must not make the reader allocate gigabytes: protocol messages are at
-# most 64 KiB and our records never reach this.
-RECORD_SIZE_LIMIT = 64 * 2**20
-# What a truncated or overwritten record raises inside the mcap reader (CRC errors are
-# ValueErrors, a cut string is a UnicodeDecodeError).
-_DAMAGE = (McapError, struct.error, ValueError)
-
-
-class LogCorrupt(SkillError):
-    """A file is not an MCAP log, or is damaged beyond what can be read."""
-
-    code = "LogCorrupt"
-
-
-class LogMessage(NamedTuple):
-    topic: str
-    schema_name: str        # "" for a channel without schema
-    encoding: str           # the channel's message encoding, "json" for the recorder's logs
-    data: bytes
-    log_time_ns: int
-    publish_time_ns: int
-    sequence: int
+__all__ = ["GoalInfo", "LogCorrupt", "LogInfo", "LogMessage", "TopicInfo", "export_csv", "info", "is_complete",
+           "read_messages", "recover"]
 
 
 @dataclass(frozen=True)
@@ -86,90 +66,14 @@ class LogInfo:
         return (self.end_ns - self.start_ns) / 1e9
 
 
-class _Log:
-    """One log file: checked at once, then read in passes (a NonSeekingReader reads only once)."""
-
-    def __init__(self, path):
-        self.path = Path(path)
-        if not self.path.exists():
-            raise NotFound(f"{self.path}: no such log file")
-        if not self.path.is_file():
-            raise InvalidArgument(f"{self.path} is not a file; pass an .mcap log")
-        with open(self.path, "rb") as f:
-            head = f.read(len(MAGIC))
-        if not head:
-            raise LogCorrupt(f"{self.path} is empty: its writer stopped before writing anything "
-                             "(a chunked writer killed with kill -9 leaves this); nothing to read")
-        if head != MAGIC:
-            raise LogCorrupt(f"{self.path} is not an MCAP file (it does not start with the MCAP magic)")
-        self.complete = self._has_summary()
-        self.damage = ""
-
-    def _has_summary(self) -> bool:
-        """A valid footer and summary at the end: only a writer that finished leaves them."""
-        with open(self.path, "rb") as f:
-            try:
-                make_reader(f).get_summary()
-                return True
-            except (*_DAMAGE, OSError):   # OSError: a file shorter than a footer
-                return False
-
-    def _reader(self, f):
-        return make_reader(f) if self.complete else NonSeekingReader(f, record_size_limit=RECORD_SIZE_LIMIT)
-
-    def _guarded(self, records: Iterator, f) -> Iterator:
-        """`records` up to the first damage; the damage is noted, not raised."""
-        while True:
-            try:
-                item = next(records)
-            except StopIteration:
-                return
-            except _DAMAGE as e:
-                # A short read is EndOfFile or, inside a fixed-size field, struct.error.
-                cut = isinstance(e, (EndOfFile, struct.error))
-                why = "the file is truncated (no footer)" if cut else f"{type(e).__name__}: {e}"
-                self.damage = f"reading stopped near byte {f.tell()}: {why}"
-                return
-            yield item
-
-    def records(self) -> Iterator:
-        """(schema or None, channel, message) mcap records, in file order."""
-        with open(self.path, "rb") as f:
-            yield from self._guarded(self._reader(f).iter_messages(log_time_order=False), f)
-
-    def metadata(self) -> dict[str, dict[str, str]]:
-        with open(self.path, "rb") as f:
-            return {m.name: dict(m.metadata) for m in self._guarded(self._reader(f).iter_metadata(), f)}
-
-    def header(self) -> Header:
-        with open(self.path, "rb") as f:
-            first = next(self._guarded(StreamReader(f, record_size_limit=RECORD_SIZE_LIMIT).records, f), None)
-        if not isinstance(first, Header):
-            raise LogCorrupt(f"{self.path}: no MCAP header record after the magic; nothing to read")
-        return first
-
-
-def read_messages(path) -> Iterator[LogMessage]:
-    """Every readable message of a finished or unfinished log, in file order.
-
-    The file is checked when this is called (NotFound, LogCorrupt), not at the first message."""
-    log = _Log(path)
-    return (_message(schema, channel, msg) for schema, channel, msg in log.records())
-
-
 def is_complete(path) -> bool:
     """Whether the log's writer finished it (summary and footer present)."""
-    return _Log(path).complete
-
-
-def _message(schema, channel, msg) -> LogMessage:
-    return LogMessage(channel.topic, schema.name if schema else "", channel.message_encoding,
-                      msg.data, msg.log_time, msg.publish_time, msg.sequence)
+    return McapFile(path).complete
 
 
 def info(path) -> LogInfo:
     """Topics with schema and count, time span, goals with their last state, completeness."""
-    log = _Log(path)
+    log = McapFile(path)
     counts: dict[tuple[str, str], int] = {}
     goals: dict[tuple[str, str], GoalInfo] = {}
     start = end = 0
@@ -209,7 +113,7 @@ def export_csv(path, topic: str, out) -> int:
 
     Columns: log_time, publish_time (ns since the Unix epoch), then the JSON payload's fields,
     nested keys joined with '.' and list items as key.0, key.1, ... in order of first appearance."""
-    log = _Log(path)
+    log = McapFile(path)
     rows, columns = [], {"log_time": None, "publish_time": None}
     topics = set()
     for schema, channel, msg in log.records():
@@ -265,7 +169,7 @@ def recover(path, out) -> int:
     with the same schemas, channels, metadata and header; returns the number of messages.
 
     Written under a temporary name and renamed, so `out` never holds half a file."""
-    log = _Log(path)
+    log = McapFile(path)
     out = Path(out)
     if out.resolve() == log.path.resolve():
         raise InvalidArgument(f"recover {log.path}: the output must be another file (e.g. --out "

@@ -305,7 +305,11 @@ class RobotLoop:
                                      tick_us_p50=float(np.percentile(ticks, 50)),
                                      tick_us_p99=float(np.percentile(ticks, 99)),
                                      dropped=self.inbox.dropped[self.robot], rejected=self.rejected,
-                                     rejected_reasons=dict(self.rejected_reasons), clipped=dict(self.clipped))
+                                     rejected_reasons=dict(self.rejected_reasons), clipped=dict(self.clipped),
+                                     driver_refused=self.driver_info_error[:4096])
+            if self.driver_info is not None:
+                status.driver = self.driver_info.driver
+                status.arm = f"{self.model.nq} joints, ee {self.model.ee_frame}"[:64]
         status.log_alarm, status.log_dropped = self.journal.health(self.robot)
         _reply(query, status, keys.robot_key(self.robot, keys.SERVICE_STATUS))
 

@@ -13,6 +13,9 @@ npz (``.npz``), one demo per file, loaded without pickle. Either the robomimic n
 names (``positions`` (N, 2|3), ``orientations`` (N, 4) xyzw, ``gripper`` (N,)), plus an
 optional scalar ``dt``.
 
+MCAP (``.mcap``): a recording of one robot's states (``cascade record --from-robot``), read by
+skills/demo_mcap.py.
+
 The gripper command comes from the sign of the action's last column (> 0 closed, else open);
 without actions, from the finger opening; with neither, it is open throughout.
 """
@@ -24,10 +27,12 @@ import h5py
 import numpy as np
 
 from skills.demo import CLOSE, OPEN, Demo
+from skills.demo_mcap import read_mcap_demo
 from skills.errors import DemoError
 
 HDF5_SUFFIXES = (".hdf5", ".h5")
 NPZ_SUFFIXES = (".npz",)
+MCAP_SUFFIXES = (".mcap",)
 DEFAULT_DT = 0.05
 QPOS_OPEN, QPOS_CLOSED = (0.04, -0.04), (0.0, 0.0)
 MIN_WIDTH_RANGE = 0.002
@@ -47,16 +52,18 @@ def example_demo_path() -> Path:
 
 
 def read_demo(path, index: int = 0) -> Demo:
-    """Read demo number ``index`` from an HDF5 or npz file; any problem raises DemoError."""
+    """Read demo number ``index`` from an HDF5, npz or MCAP file; any problem raises DemoError."""
     path = Path(path)
     suffix = path.suffix.lower()
-    supported = ", ".join(HDF5_SUFFIXES + NPZ_SUFFIXES)
-    if suffix not in HDF5_SUFFIXES + NPZ_SUFFIXES:
+    supported = ", ".join(HDF5_SUFFIXES + NPZ_SUFFIXES + MCAP_SUFFIXES)
+    if suffix not in HDF5_SUFFIXES + NPZ_SUFFIXES + MCAP_SUFFIXES:
         raise DemoError(f"{path}: unsupported file type {suffix or '(none)'!r}; supported: {supported}")
     if not path.is_file():
         raise DemoError(f"{path}: file does not exist")
     if suffix in HDF5_SUFFIXES:
         return _read_hdf5(path, index)
+    if suffix in MCAP_SUFFIXES:
+        return read_mcap_demo(path, index)
     return _read_npz(path, index)
 
 

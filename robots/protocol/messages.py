@@ -240,6 +240,9 @@ class ServiceStatus(_Message):
     clipped: dict[_Name, _Seq] = msgspec.field(default_factory=dict)   # command-path limit -> times it clipped
     log_alarm: _Text = ""           # why the session log is not being written, "" while it is
     log_dropped: _Seq = 0           # records the log writer could not take (its queue was full)
+    driver: _Name = ""              # the driver's kind and arm, from its description ("" until it arrives)
+    arm: _Name = ""                 # e.g. "7 joints, ee fr3_ee"
+    driver_refused: _Text = ""      # why the service refused the driver's description, "" if it did not
 
 
 class ExecutorTrace(_Message):

@@ -15,7 +15,7 @@ def run(args) -> int:
         print("no service answered")
         return 1
     for s in found:
-        driver = f"driver {s.driver_mode}" if s.driver_alive else "no driver"
+        driver = f"{s.driver or 'driver'} {s.driver_mode}" if s.driver_alive else "no driver"
         goal = f"goal {s.goal_id} ({s.skill}) {s.state}" if s.goal_id else "idle"
         print(f"{s.robot:12s} {driver:18s} {goal}")
         for line in _health(s):
@@ -25,7 +25,9 @@ def run(args) -> int:
 
 def _health(s) -> list[str]:
     """What the service refused, clipped or failed to log, only where there is something."""
-    lines = []
+    lines = [f"arm: {s.arm}"] if s.arm else []
+    if s.driver_refused:
+        lines.append(f"DRIVER REFUSED: {s.driver_refused}")
     if s.rejected:
         reasons = ", ".join(f"{code} {n}" for code, n in sorted(s.rejected_reasons.items()))
         lines.append(f"rejected states: {s.rejected} ({reasons})")

@@ -17,7 +17,8 @@ FLAGS = ("method", "eta", "epochs", "gamma", "seed", "fidelity_tolerance")
 
 
 def add_arguments(p):
-    p.add_argument("demo", type=Path, help="demonstration file (.hdf5 robomimic/LIBERO layout, or .npz)")
+    p.add_argument("demo", type=Path, help="demonstration file (.hdf5 robomimic/LIBERO layout, .npz, or an .mcap "
+                   "recording from `cascade record --from-robot`)")
     p.add_argument("--name", required=True, help="skill name in the store")
     p.add_argument("--store", type=Path, required=True, help="skill store directory")
     p.add_argument("--demo", dest="demo_index", type=int, default=0, help="demo index in the file (default 0)")
