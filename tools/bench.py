@@ -138,10 +138,16 @@ def bench_soak(robots: int = 2, minutes: float = 2.0) -> dict:
     return run(robots, minutes)
 
 
+def bench_franka(trials: int = 10) -> dict:
+    from tools.bench_franka import bench_franka as run
+
+    return run(trials)
+
+
 BENCHES = {"training": bench_training, "inference": bench_inference, "waypoints": bench_waypoints,
            "ik": bench_ik, "executor": bench_executor, "sim": bench_sim, "round-trip": bench_round_trip,
            "robots": bench_robots, "log-stall": bench_log_stall, "fidelity": bench_fidelity,
-           "faults": bench_faults, "fuzz": bench_fuzz, "soak": bench_soak}
+           "faults": bench_faults, "fuzz": bench_fuzz, "soak": bench_soak, "franka": bench_franka}
 SCENE_BENCHES = ("fidelity",)     # these take --demo-seeds and --config
-BY_NAME_ONLY = ("fidelity", "faults", "fuzz", "soak")   # minutes each, real processes: not in `all`
-OPTIONS = {"fuzz": ("inputs",), "soak": ("robots", "minutes")}   # the flags each takes
+BY_NAME_ONLY = ("fidelity", "faults", "fuzz", "soak", "franka")   # minutes each, real processes: not in `all`
+OPTIONS = {"fuzz": ("inputs",), "soak": ("robots", "minutes"), "franka": ("trials",)}   # the flags each takes

@@ -22,3 +22,20 @@ def test_cascade_demo_trains_serves_executes_and_logs(tmp_path):
     # Both children were stopped: their logs end with no traceback.
     for child in ("serve.log", "sim.log"):
         assert "Traceback" not in (out / child).read_text()
+
+
+def test_cascade_demo_on_franky_sim_teaches_trains_and_runs_the_fr3(tmp_path):
+    """`cascade demo --driver franka-sim`: the same service with the Franka driver on franky-sim's
+    FR3 (libfranka's protocol on loopback), a demonstration taught on the arm and recorded to MCAP."""
+    out = tmp_path / "fr3"
+    run = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--driver", "franka-sim", "--out", str(out),
+                          "--epochs", "3000"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "sg1 ok" in run.stdout and "sg3 ok" in run.stdout and "skill       SUCCESS" in run.stdout
+    assert "closed and opened at the taught subgoals" in run.stdout and "every command reproduced" in run.stdout
+    (log,) = (out / "logs").glob("*_fr3_fr3-pick_*.mcap")
+    summary = info(log)
+    assert summary.complete and [g.state for g in summary.goals] == ["succeeded"]
+    assert info(out / "demos" / "fr3.mcap").complete
+    for child in ("serve.log", "driver.log", "franka-sim.log", "record.log"):
+        assert "Traceback" not in (out / child).read_text()

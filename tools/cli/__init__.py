@@ -10,8 +10,8 @@ import sys
 
 from robots.errors import ProtocolError
 from skills.errors import SkillError
-from tools.cli import (bench, cancel, demo, driver, invoke, lasa, log, plot, record, replay, router, security,
-                       serve, sim, skills_verb, status, train)
+from tools.cli import (bench, cancel, demo, driver, driver_check, franka_sim, invoke, lasa, log, mode, plot, record,
+                       replay, router, security, serve, sim, skills_verb, status, train)
 from tools.cli import eval as eval_verb
 
 VERBS = {
@@ -20,8 +20,8 @@ VERBS = {
     "skills": (skills_verb, "list, show, verify or sign stored skills; make a signing key"),
     "plot": (plot, "plot a stored cascade: demo vs rollouts, policy streamlines and V"),
     "lasa": (lasa, "the LASA handwriting benchmark, single-shot"),
-    "bench": (bench, "benchmarks: training, inference, waypoints, ik, executor, sim, round-trip, robots; by name: fidelity, faults, fuzz, soak"),
-    "record": (record, "record a scripted expert demonstration in the PyBullet world"),
+    "bench": (bench, "benchmarks: training, inference, waypoints, ik, executor, sim, round-trip, robots; by name: fidelity, faults, fuzz, soak, franka"),
+    "record": (record, "record a demonstration: a scripted expert in PyBullet, or a robot over Zenoh (MCAP)"),
     "eval": (eval_verb, "the paper's evaluation in PyBullet: tasks x methods x conditions"),
     "serve": (serve, "the long-running service: skills over Zenoh, every session logged to MCAP"),
     "invoke": (invoke, "run a stored skill on a robot through the service"),
@@ -30,7 +30,10 @@ VERBS = {
     "router": (router, "a Zenoh router, for deployments across hosts"),
     "security": (security, "Zenoh security profiles: passwords, access control per role, TLS certificates"),
     "sim": (sim, "the PyBullet Panda as a driver process over Zenoh (realtime or lockstep)"),
-    "driver": (driver, "run a driver (kind: mock) as a node process over Zenoh"),
+    "driver": (driver, "run a driver (kind: mock, franka) as a node process over Zenoh"),
+    "franka-sim": (franka_sim, "franky-sim's MuJoCo FR3, headless, on a loopback host: a Franka to drive without one"),
+    "mode": (mode, "a driver's lifecycle mode, or a transition: configure, activate, deactivate, recover"),
+    "driver-check": (driver_check, "check a running driver against the contract the service relies on"),
     "log": (log, "session logs (MCAP): info, export a topic as CSV, recover a killed recording"),
     "replay": (replay, "replay a session log: republish it under cascade/v1/replay/..., or rerun its executor"),
 }

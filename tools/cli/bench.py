@@ -17,6 +17,7 @@ def add_arguments(p):
     p.add_argument("--inputs", type=int, help="fuzz: inputs fed in process (default 100,000)")
     p.add_argument("--robots", type=int, help="soak: mock drivers (default 2)")
     p.add_argument("--minutes", type=float, help="soak: how long (default 2)")
+    p.add_argument("--trials", type=int, help="franka: goals from held-out starts on franky-sim's FR3 (default 10)")
 
 
 def run(args) -> int:

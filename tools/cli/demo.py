@@ -1,19 +1,27 @@
-"""cascade demo [--out DIR]: record, train, serve and execute a one-shot skill, across processes."""
+"""cascade demo [--out DIR] [--driver pybullet|franka-sim]: record (or teach), train, serve and
+execute a one-shot skill, across processes."""
 
 from pathlib import Path
 
 from tools.demo import DemoSettings, run_demo
 
+DRIVERS = ("pybullet", "franka-sim")
+
 
 def add_arguments(p):
     p.add_argument("--out", type=Path, default=DemoSettings.out, help="working directory (default cascade-demo)")
+    p.add_argument("--driver", choices=DRIVERS, default="pybullet",
+                   help="pybullet: the PyBullet Panda in a task scene (default); franka-sim: the same service with "
+                        "the Franka driver on franky-sim's FR3, a demo taught on the arm")
     p.add_argument("--task", default=DemoSettings.task, help="PyBullet task (default ketchup)")
     p.add_argument("--noise", type=float, default=DemoSettings.noise,
-                   help="sigma of the end-effector position noise in m (default 0.01)")
+                   help="sigma of the end-effector position noise in m (default 0.01; PyBullet only)")
     p.add_argument("--epochs", type=int, default=DemoSettings.epochs, help="training epochs (default 10000)")
 
 
 def run(args) -> int:
+    if args.driver == "franka-sim":
+        return _franka(args)
     result = run_demo(DemoSettings(args.out, args.task, args.noise, args.epochs))
     marks = " ".join(f"sg{k + 1} {'ok' if ok else 'MISSED'}" for k, ok in enumerate(result.subgoals))
     print(f"subgoals    {marks}")
@@ -23,3 +31,20 @@ def run(args) -> int:
     print(f"plot        {result.plot}")
     print(f"took        {result.seconds:.0f} s")
     return 0 if result.task_success else 1
+
+
+def _franka(args) -> int:
+    from tools.demo_franka import run_franka_demo     # franky and MuJoCo load only for this driver
+
+    result = run_franka_demo(args.out, args.epochs)
+    marks = " ".join(f"sg{k + 1} {'MISSED' if d is None or d > eps else 'ok'} ({'-' if d is None else f'{1e3 * d:.1f}'} mm)"
+                     for k, (d, eps) in enumerate(zip(result.subgoals, result.epsilons)))
+    print(f"subgoals    {marks}")
+    print(f"gripper     {'closed and opened at the taught subgoals' if result.gripper_ok else 'NOT as taught'}")
+    print(f"rerun       {'every command reproduced from the log' if result.rerun_ok else 'DIVERGED from the log'}")
+    print(f"skill       {'SUCCESS' if result.success else 'FAILED'} (goal {result.outcome}"
+          f"{': ' + result.reason if result.reason else ''})")
+    print(f"log         {result.log}  (cascade log info {result.log})")
+    print(f"plot        {result.plot}")
+    print(f"took        {result.seconds:.0f} s")
+    return 0 if result.success else 1

@@ -1,0 +1,355 @@
+"""The Franka driver against franky-sim: a MuJoCo FR3 that speaks libfranka's network protocol,
+reached by franky-control exactly as a real arm's FCI address would be.
+
+The first tests run the driver in-process against a simulator embedded in this module (host
+127.0.0.31); the last ones run `cascade franka-sim` and `cascade driver --kind franka` as
+processes over real Zenoh on loopback (hosts 127.0.0.32 and .33), so tests of other modules,
+on other loopback hosts, never collide with these (libfranka's ports are fixed per host).
+Two faults franky-sim cannot produce, a reflex aborting `move` and one surfacing from the
+running motion, use a test double at franky's boundary (see `ReflexingRobot`).
+"""
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+franky = pytest.importorskip("franky")
+pytest.importorskip("franky_sim")
+
+from robots.driver import CLOSE, OPEN, DriverError  # noqa: E402
+from robots.franka.config import FrankaConfig  # noqa: E402
+from robots.franka.driver import FrankaDriver, FrankaUnavailable, connect_franky  # noqa: E402
+from robots.kinematics import ArmModel  # noqa: E402
+from robots.node import driver_info  # noqa: E402
+from robots.protocol import keys  # noqa: E402
+from robots.protocol import messages as m  # noqa: E402
+from robots.protocol.session import ZenohSettings, open_session  # noqa: E402
+from service.plausibility import arm_model, check  # noqa: E402
+from tests import wire  # noqa: E402
+from tests.processes import ROOT, free_endpoint, spawn, wait_for  # noqa: E402
+
+EMBEDDED_HOST, SERVE_HOST, FAULT_HOST = "127.0.0.31", "127.0.0.32", "127.0.0.33"
+PERIOD = 0.02
+# rad over 0.2 s: still. franky-sim's idle arm settles slowly toward its held posture (~1 mrad per
+# 0.2 s on joint 7 after a motion), while every motion here runs at 0.3-0.6 rad/s.
+STILL = 5e-3
+REFLEX = 'libfranka: Move command aborted: motion aborted by reflex! ["cartesian_reflex"]'
+
+
+@pytest.fixture(scope="module")
+def sim():
+    """franky-sim's MuJoCo FR3 in this process, serving libfranka's protocol on EMBEDDED_HOST."""
+    from franky_sim import SimulationServer
+    from franky_sim.mujoco_simulator import MujocoSimulator
+
+    with MujocoSimulator(enable_visualization=False) as simulator:
+        robot = simulator.add_robot()
+        with SimulationServer(simulator, hostname_candidates=[EMBEDDED_HOST]) as server:
+            server.run_async()
+            yield robot.hostname
+
+
+def config(**overrides) -> FrankaConfig:
+    settings = dict(host=EMBEDDED_HOST, realtime_config="ignore", relative_dynamics_factor=0.5, gripper_speed=0.1)
+    return FrankaConfig(**{**settings, **overrides})
+
+
+@contextlib.contextmanager
+def franka(sim, activate=True, **kwargs):
+    driver = FrankaDriver(config(), **kwargs)
+    try:
+        if activate:
+            assert driver.configure().ok and driver.activate().ok
+        yield driver
+    finally:
+        if driver.mode == "active":
+            driver.deactivate()
+        driver.close()
+
+
+def run(driver, qdot, seconds: float, gripper: float = OPEN):
+    """Write `qdot` every period for `seconds`, as the node would; (the last Written, the last Reading)."""
+    written = None
+    for _ in range(max(1, round(seconds / PERIOD))):
+        written = driver.write(qdot, gripper)
+        time.sleep(PERIOD)
+    return written, driver.read()
+
+
+def settle(driver, seconds: float = 0.3):
+    """Zero velocity for `seconds`; the reading after it."""
+    return run(driver, np.zeros(7), seconds)[1]
+
+
+def fk_error(model: ArmModel, reading) -> tuple[float, float]:
+    """(m, rad) between the URDF's FK of the measured joints and the arm's own O_T_EE."""
+    position, quaternion = model.fk(reading.q)
+    dot = min(1.0, abs(float(np.dot(quaternion, reading.ee_orientation_xyzw))))
+    return float(np.linalg.norm(position - reading.ee_position)), 2 * np.arccos(dot)
+
+
+# --- in-process, against the embedded simulator ------------------------------------------------------
+def test_the_description_comes_from_the_arm_and_the_service_accepts_it(sim):
+    with franka(sim, activate=False) as driver:
+        d = driver.description
+        connect_s = driver.connect_s
+    robot = franky.Robot(sim, realtime_config=franky.RealtimeConfig.Ignore)   # after the driver let go
+    v, a, j = (np.array(limit.max) for limit in (robot.joint_velocity_limit, robot.joint_acceleration_limit,
+                                                robot.joint_jerk_limit))
+    del robot
+    assert connect_s < 2.0, connect_s
+    assert (d.driver, d.stepping, d.rate_hz, d.ee_frame) == ("franka", "hardware", 50.0, "fr3_ee")
+    assert d.joint_names == tuple(f"joint{i}" for i in range(1, 8))
+    np.testing.assert_allclose(d.v_max, 0.5 * v)                    # franky's limits x the dynamics factor
+    np.testing.assert_allclose(d.a_max, 0.5 * a)
+    np.testing.assert_allclose(d.j_max, 0.5 * j)
+    assert d.q_rest == FrankaConfig(host="x").q_rest
+    assert '<link name="fr3_ee"/>' in d.urdf and 'parent link="link8"' in d.urdf
+    ArmModel.of(d)                                                  # the URDF text parses, the frame exists
+    model, why = arm_model(driver_info(d, "fr0"))                   # what the service does with driver/info
+    assert model is not None, why
+    np.testing.assert_allclose(model.q_min, d.q_min)               # the URDF's own joint limits
+
+
+def test_the_urdf_forward_kinematics_reproduce_o_t_ee_at_several_postures(sim):
+    with franka(sim) as driver:
+        model = ArmModel.of(driver.description)
+        errors = [fk_error(model, settle(driver, 0.1))]
+        for qdot in ([0.4, 0.3, -0.3, -0.3, 0.4, 0.3, 0.6], [-0.6, -0.4, 0.5, 0.4, -0.5, -0.4, -0.8],
+                     [0.3, 0.2, 0.3, 0.3, 0.6, -0.3, 0.4]):
+            _, moving = run(driver, qdot, 0.4)
+            errors += [fk_error(model, moving), fk_error(model, settle(driver, 0.15))]
+        assert max(e for e, _ in errors) < 1e-3, errors             # < 1 mm, moving or still
+        assert max(r for _, r in errors) < 1e-3, errors             # < 1 mrad
+
+
+def test_the_lifecycle_refuses_what_its_mode_does_not_allow(sim):
+    with franka(sim, activate=False) as driver:
+        with pytest.raises(DriverError, match="before configure"):
+            driver.read()
+        assert not driver.activate().ok and driver.mode == "unconfigured"
+        assert driver.configure().ok and driver.mode == "inactive"
+        q0 = driver.read().q
+        refused = driver.write([0.5] * 7, OPEN)
+        assert not refused.ok and "inactive" in refused.message and not refused.qdot_sent.any()
+        time.sleep(0.2)
+        assert np.abs(driver.read().q - q0).max() < STILL          # nothing moved it
+        assert driver.activate().ok and driver.mode == "active"
+        assert not driver.configure().ok
+        run(driver, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.8], 0.3)
+        t = time.monotonic()
+        assert driver.deactivate().ok and driver.mode == "inactive"
+        assert time.monotonic() - t < driver.config.stop_timeout_s
+        at_stop = driver.read().q                                   # deactivate waited for rest itself
+        time.sleep(0.3)
+        assert np.abs(driver.read().q - at_stop).max() < STILL
+        assert driver.recover().ok and driver.activate().ok         # recover without a fault is harmless
+
+
+def test_a_write_moves_the_arm_and_returns_what_was_sent(sim):
+    with franka(sim) as driver:
+        before = settle(driver, 0.1)
+        written, moving = run(driver, [0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0.5)
+        assert written.ok and written.qdot_sent.tolist() == [0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        assert moving.qd[0] == pytest.approx(0.3, abs=0.05)
+        robot_s = moving.t - before.t                               # robot time: the sim may run slow
+        assert 0.3 * robot_s - 0.05 < moving.q[0] - before.q[0] < 0.3 * robot_s + 0.01
+        assert len(driver.move_s) > 10 and np.median(driver.move_s) < 2e-3
+        fast, _ = run(driver, [-5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0.5)   # beyond v_max: scaled into it
+        assert fast.ok and "v_max" in fast.limited
+        assert fast.qdot_sent[0] == pytest.approx(-driver.description.v_max[0])
+
+
+def test_zero_and_silence_both_stop_the_arm(sim):
+    with franka(sim) as driver:
+        run(driver, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.6], 0.3)
+        still = settle(driver, 0.3)                                 # zero, ramped within the limits
+        time.sleep(0.2)
+        assert np.abs(driver.read().q - still.q).max() < STILL
+        run(driver, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.6], 0.3)
+        time.sleep(driver.config.command_hold_s + 0.4)             # no write at all: the hold runs out
+        quiet = driver.read()                                       # and franky ramps it to zero
+        time.sleep(0.2)
+        assert np.abs(driver.read().q - quiet.q).max() < STILL
+        assert driver.mode == "active" and not driver.fault        # the motion ended; no fault
+
+
+def test_the_gripper_closes_and_opens_with_the_width_read_back(sim):
+    with franka(sim) as driver:
+        opened = settle(driver, 0.1).gripper_width
+        deadline = time.monotonic() + 3.0
+        while (r := run(driver, np.zeros(7), 0.1, CLOSE)[1]).gripper_width > 0.005 and time.monotonic() < deadline:
+            pass
+        assert r.gripper_width < 0.005, (opened, r.gripper_width)
+        written = driver.write(np.zeros(7), OPEN)
+        assert written.gripper_sent == OPEN
+        deadline = time.monotonic() + 3.0
+        while (r := run(driver, np.zeros(7), 0.1, OPEN)[1]).gripper_width < 0.07 and time.monotonic() < deadline:
+            pass
+        assert r.gripper_width > 0.07
+        reads = driver.hand_read_s()
+        assert reads and np.median(reads) < 0.01                    # read on its own thread, every period
+
+
+class ReflexingRobot:
+    """A test double at franky's boundary: a real `franky.Robot` on franky-sim, except that
+    `move` (or `poll_motion`, as for a reflex during the running motion) raises franky's own
+    `ControlException` once armed, with libfranka's message for a cartesian reflex. franky-sim
+    has no collision model and never raises one."""
+
+    def __init__(self, robot, fail: str):
+        object.__setattr__(self, "_robot", robot)
+        object.__setattr__(self, "fail", fail)
+        object.__setattr__(self, "armed", False)
+        object.__setattr__(self, "recoveries", 0)
+
+    def __getattr__(self, name):
+        return getattr(self._robot, name)
+
+    def __setattr__(self, name, value):
+        if name in ("armed", "recoveries"):
+            object.__setattr__(self, name, value)
+        else:
+            setattr(self._robot, name, value)
+
+    def _maybe_fail(self, where: str) -> None:
+        if self.armed and self.fail == where:
+            self.armed = False
+            self._robot.join_motion(2.0)        # a reflex has stopped the arm before libfranka says so
+            raise franky.ControlException(REFLEX)
+
+    def move(self, motion, asynchronous=False):
+        self._maybe_fail("move")
+        return self._robot.move(motion, asynchronous=asynchronous)
+
+    def poll_motion(self):
+        self._maybe_fail("poll")
+        return self._robot.poll_motion()
+
+    def recover_from_errors(self):
+        self.recoveries += 1
+        return self._robot.recover_from_errors()
+
+
+@pytest.mark.parametrize("fail", ["move", "poll"])
+def test_a_reflex_faults_the_driver_until_recover(sim, fail):
+    doubles = []
+
+    def connect(cfg):
+        robot, _ = connect_franky(FrankaConfig(**{**cfg.__dict__, "gripper": False}))
+        doubles.append(ReflexingRobot(robot, fail))
+        return doubles[-1], None
+
+    with franka(sim, connect=connect) as driver:
+        run(driver, [0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0.2)
+        doubles[-1].armed = True
+        if fail == "move":
+            written = driver.write([0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], OPEN)
+            assert not written.ok and "hardware fault" in written.message and not written.qdot_sent.any()
+        else:
+            with pytest.raises(DriverError, match="reflex"):
+                driver.read()
+        assert driver.mode == "inactive" and "cartesian_reflex" in driver.fault
+        assert driver.read().q.shape == (7,)                        # still connected: states go on
+        refused = driver.activate()
+        assert not refused.ok and "recover" in refused.message
+        assert driver.recover().ok and doubles[-1].recoveries == 1 and not driver.fault
+        assert driver.activate().ok
+        assert run(driver, np.zeros(7), 0.1)[0].ok
+
+
+def test_nothing_at_the_host_is_a_clear_start_up_error():
+    with pytest.raises(FrankaUnavailable, match="cannot connect to the Franka at 127.0.0.39.*franka-sim"):
+        FrankaDriver(FrankaConfig(host="127.0.0.39", realtime_config="ignore"))
+
+
+# --- processes over Zenoh -----------------------------------------------------------------------------
+@contextlib.contextmanager
+def franka_sim(host: str, log):
+    """`cascade franka-sim --host HOST`, waited for until it prints its ready line."""
+    with spawn("franka-sim", "--host", host, log=log) as proc:
+        wait_for(lambda: "ready" in log.read_text() or proc.poll() is not None, 60, what="franka-sim's ready line")
+        assert proc.poll() is None, log.read_text()
+        assert host in log.read_text()
+        yield proc
+
+
+@contextlib.contextmanager
+def franka_driver(host: str, tmp_path):
+    """A router session of this test's, a Peer on it, and `cascade driver --kind franka` connected to it."""
+    endpoint = free_endpoint()
+    with open_session(ZenohSettings("router", listen=(endpoint,))) as session:
+        peer = wire.Peer(session)
+        log = tmp_path / f"driver-{host}.log"
+        with spawn("driver", "--kind", "franka", "--host", host, "--realtime-config", "ignore",
+                   "--relative-dynamics-factor", "0.5", "--robot", wire.ROBOT, "--connect", endpoint, log=log) as proc:
+            wait_for(lambda: peer.states() or proc.poll() is not None, 60, what="a state from the franka driver")
+            assert proc.poll() is None, log.read_text()
+            yield endpoint, proc, peer
+
+
+def query_info(peer) -> m.DriverInfo:
+    replies = list(peer.session.get(keys.robot_key(wire.ROBOT, keys.DRIVER_INFO), timeout=5.0))
+    return m.decode(replies[0].ok.payload.to_bytes(), m.DriverInfo)
+
+
+def cascade_mode(endpoint: str, transition: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tools.cli", "mode", "--robot", wire.ROBOT, transition,
+                           "--connect", endpoint], cwd=ROOT, capture_output=True, text=True, timeout=60)
+
+
+def test_the_franka_driver_process_serves_plausible_states_at_its_rate(tmp_path):
+    with franka_sim(SERVE_HOST, tmp_path / "sim.log"), franka_driver(SERVE_HOST, tmp_path) as (_, _, peer):
+        n0, t0 = len(peer.states()), time.monotonic()
+        time.sleep(1.0)
+        states = peer.states()[n0:]
+        rate = len(states) / (time.monotonic() - t0)
+        assert 40 <= rate <= 55, rate
+        info = query_info(peer)
+        model, why = arm_model(info)
+        assert model is not None, why
+        assert (info.driver, info.stepping, info.ee_frame) == ("franka", "hardware", "fr3_ee")
+        assert all(s.mode == "active" and check(s, model, info, None) == "" for s in states)   # FK agrees
+        seq = 0
+        q0 = peer.last_state().joints.position[0]
+        for _ in range(15):
+            seq += 1
+            peer.command([0.4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], seq, ttl_s=0.3)
+            time.sleep(PERIOD)
+        moved = wait_for(lambda: (s := peer.last_state()).joints.position[0] - q0 > 0.05 and s, 5, what="motion")
+        assert check(moved, model, info, None) == ""
+        time.sleep(0.8)                                             # the ttl is over: zero, ramped
+        a = peer.last_state().joints.position[0]
+        time.sleep(0.2)
+        assert abs(peer.last_state().joints.position[0] - a) < STILL
+
+
+def test_losing_the_arm_faults_the_driver_and_cascade_mode_recovers_it(tmp_path):
+    with franka_sim(FAULT_HOST, tmp_path / "sim.log") as sim_proc, \
+            franka_driver(FAULT_HOST, tmp_path) as (endpoint, _, peer):
+        last = peer.last_state()
+        os.kill(sim_proc.pid, signal.SIGKILL)                      # the arm is gone, mid-stream
+        sim_proc.wait()
+        fault = wait_for(lambda: peer.faults("HARDWARE_FAULT"), 10, what="a HARDWARE_FAULT")[0]
+        assert "lost" in fault.message and FAULT_HOST in fault.message
+        assert fault.state is not None and fault.state.seq >= last.seq   # the last state read before it
+        status = peer.status()
+        assert status.mode == "inactive" and status.fault == fault.message
+        refused = cascade_mode(endpoint, "activate")
+        assert refused.returncode == 1 and "refused" in refused.stdout and "recover" in refused.stdout
+
+        with franka_sim(FAULT_HOST, tmp_path / "sim2.log"):        # the arm is back
+            recovered = cascade_mode(endpoint, "recover")
+            assert recovered.returncode == 0, recovered.stdout + recovered.stderr
+            assert "mode inactive, ok" in recovered.stdout and "fault" not in recovered.stdout
+            activated = cascade_mode(endpoint, "activate")
+            assert activated.returncode == 0 and "mode active, ok" in activated.stdout
+            n = len(peer.states())
+            fresh = wait_for(lambda: len(peer.states()) > n + 5 and peer.states()[-1], 5, what="states again")
+            assert fresh.mode == "active" and peer.status().fault == ""
