@@ -36,6 +36,7 @@ class RoundTrips:
 
     def __init__(self, session):
         self._lock = threading.Lock()
+        self.recording = False          # only during goals: the teacher moving the arm answers states too
         self.states: dict[int, int] = {}
         self.answers: dict[int, int] = {}
         self._subs = [session.declare_subscriber(keys.robot_key(ROBOT, keys.STATE), self._on_state),
@@ -45,13 +46,15 @@ class RoundTrips:
         now = time.perf_counter_ns()
         seq = m.decode(sample.payload.to_bytes(), m.RobotState).seq
         with self._lock:
-            self.states[seq] = now
+            if self.recording:
+                self.states[seq] = now
 
     def _on_command(self, sample) -> None:
         now = time.perf_counter_ns()
         command = m.decode(sample.payload.to_bytes(), m.JointVelocityCommand)
         with self._lock:
-            self.answers.setdefault(command.state_seq, now)
+            if self.recording:
+                self.answers.setdefault(command.state_seq, now)
 
     def microseconds(self) -> np.ndarray:
         with self._lock:
@@ -79,14 +82,16 @@ def bench_franka(trials: int = 10, epochs: int = 10_000) -> dict:
         with franka_rig(out, say=lambda _: None) as (client, endpoint, store, logs):
             cascade, _ = teach_and_train(client, endpoint, out, store, epochs, say=lambda _: None)
             demo_start = np.array(TEACH["waypoints"][0]["position"])
-            trips, results, seconds, states = RoundTrips(client.session), [], [], 0
+            trips, results, seconds, states, failures = RoundTrips(client.session), [], [], 0, []
             try:
                 for n in range(trials):
                     start = demo_start + rng.uniform(-START_BOX_M, START_BOX_M, 3)
                     move_to(start, out, endpoint, n)
                     before, began = len(trips.states), time.monotonic()
+                    trips.recording = True
                     goal = client.invoke(SKILL, ROBOT)
                     final = client.wait(goal, 300)
+                    trips.recording = False
                     seconds.append(time.monotonic() - began)
                     states += len(trips.states) - before
                     log = goal_log(logs, goal.goal_id)
@@ -94,6 +99,11 @@ def bench_franka(trials: int = 10, epochs: int = 10_000) -> dict:
                     ok = (final.state == "succeeded" and gripper_ok
                           and all(d is not None and d <= s.epsilon for d, s in zip(distances, cascade.segments)))
                     results.append(ok)
+                    if not ok:
+                        closest = ", ".join("-" if d is None else f"{1e3 * d:.1f}" for d in distances)
+                        failures.append(f"trial {n} from {np.round(start, 3).tolist()}: goal {final.state} "
+                                        f"{final.reason!r}, closest approach {closest} mm, gripper "
+                                        f"{'as taught' if gripper_ok else 'NOT as taught'}")
                 round_trip = trips.microseconds()
             finally:
                 trips.close()
@@ -103,4 +113,5 @@ def bench_franka(trials: int = 10, epochs: int = 10_000) -> dict:
             "driver rate during goals (states/s)": round(states / sum(seconds), 1),
             "round trip state->command us p50": round(float(np.percentile(round_trip, 50))),
             "round trip state->command us p99": round(float(np.percentile(round_trip, 99))),
-            "round trips measured": len(round_trip)}
+            "round trips measured": len(round_trip),
+            "failures": "; ".join(failures) or "none"}
