@@ -1,12 +1,19 @@
-"""Read and write demonstration files.
+"""Read and write demonstrations: files, and lerobot dataset directories.
 
-HDF5 (``.hdf5`` / ``.h5``): the robomimic / LIBERO layout, one group per demo::
+HDF5 (``.hdf5`` / ``.h5``): one group per demo, ``data/demo_<i>``, in the robomimic / robosuite
+layout or LIBERO's (skills/demo_libero.py has both tables of keys)::
 
-    data/demo_<i>/obs/robot0_eef_pos       (N, 3) metres, required
-    data/demo_<i>/obs/robot0_eef_quat      (N, 4) xyzw, optional
-    data/demo_<i>/obs/robot0_gripper_qpos  (N, 2) finger joints, optional
+    data/demo_<i>/obs/robot0_eef_pos       (N, 3) metres, required  LIBERO: obs/ee_pos (or ee_states[:, :3])
+    data/demo_<i>/obs/robot0_eef_quat      (N, 4) xyzw, optional    LIBERO: obs/ee_ori, axis-angle
+    data/demo_<i>/obs/robot0_gripper_qpos  (N, 2) finger joints     LIBERO: obs/gripper_states
     data/demo_<i>/actions                  (N, k) last column = gripper, -1 open / +1 close
     data/demo_<i>.attrs["dt"]              optional; else control_freq in data.attrs["env_args"]
+    mask/<filter_key>                      optional robomimic filter lists: mask/train = [b"demo_1", ...]
+
+A demo is picked by name ("demo_1") or by index: the index counts within the file's demos
+sorted by number (robosuite files start at demo_1: index 0 is demo_1 there), or within the
+filter key's list when one is given. Without a filter key, an index I that is not demo_I while
+a demo_I exists is refused as ambiguous (say demo_I, or its index).
 
 npz (``.npz``), one demo per file, loaded without pickle. Either the robomimic names
 (``robot0_eef_pos``, ``robot0_eef_quat``, ``robot0_gripper_qpos``, ``actions``) or the short
@@ -14,19 +21,28 @@ names (``positions`` (N, 2|3), ``orientations`` (N, 4) xyzw, ``gripper`` (N,)), 
 optional scalar ``dt``.
 
 MCAP (``.mcap``): a recording of one robot's states (``cascade record --from-robot``), read by
-skills/demo_mcap.py.
+skills/demo_mcap.py. A directory with ``meta/info.json``: a lerobot v2.x dataset, the index
+being the episode index (skills/demo_lerobot.py, with its FieldMap of columns).
 
 The gripper command comes from the sign of the action's last column (> 0 closed, else open);
-without actions, from the finger opening; with neither, it is open throughout.
+without actions, from the finger opening; with neither, it is open throughout. When a demo has
+both, they must agree (``gripper_sign``): an action whose sign is inverted trains a skill that
+opens at the grasp, so "check" (the default) refuses a demo whose action and fingers disagree
+on more frames than they agree, naming both keys; "invert" flips the action's sign (and still
+checks it); "trust" takes the action as it is, unchecked.
 """
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from skills.demo import CLOSE, OPEN, Demo
+from skills.demo_lerobot import FieldMap, is_lerobot_dataset, read_lerobot_episode
+from skills.demo_libero import check_rows as _check_rows
+from skills.demo_libero import dataset, found_keys, read_observations
 from skills.demo_mcap import read_mcap_demo
 from skills.errors import DemoError
 
@@ -36,6 +52,8 @@ MCAP_SUFFIXES = (".mcap",)
 DEFAULT_DT = 0.05
 QPOS_OPEN, QPOS_CLOSED = (0.04, -0.04), (0.0, 0.0)
 MIN_WIDTH_RANGE = 0.002
+GRIPPER_SIGNS = ("check", "invert", "trust")
+MIN_AGREEMENT = 0.5   # "check": the action's open/close must match the fingers' on at least this fraction
 
 _NPZ_KEYS = {
     "positions": ("robot0_eef_pos", "positions"),
@@ -46,25 +64,81 @@ _NPZ_KEYS = {
 }
 
 
+@dataclass(frozen=True)
+class DemoOrigin:
+    """Where a demo came from: the file holding its bytes (the episode's parquet file for a
+    lerobot dataset), its index and its name there."""
+
+    file: Path
+    index: int
+    name: str
+
+
 def example_demo_path() -> Path:
     """The shipped example: a synthetic 3-D pick-and-place demo at 20 Hz."""
     return Path(__file__).resolve().parent / "data" / "example_pick_place.hdf5"
 
 
-def read_demo(path, index: int = 0) -> Demo:
-    """Read demo number ``index`` from an HDF5, npz or MCAP file; any problem raises DemoError."""
+def read_demo(path, index: int | str = 0, *, filter_key: str | None = None, gripper_sign: str = "check",
+              fields: FieldMap | None = None) -> Demo:
+    """Demo `index` (an index, or a name such as "demo_1") of an HDF5, npz or MCAP file or of a
+    lerobot dataset directory (the episode index); any problem raises DemoError."""
+    return read_demo_with_origin(path, index, filter_key=filter_key, gripper_sign=gripper_sign, fields=fields)[0]
+
+
+def read_demo_with_origin(path, index: int | str = 0, *, filter_key: str | None = None,
+                          gripper_sign: str = "check", fields: FieldMap | None = None) -> tuple[Demo, DemoOrigin]:
+    """read_demo, and where exactly the demo came from."""
     path = Path(path)
+    if gripper_sign not in GRIPPER_SIGNS:
+        raise DemoError(f"gripper sign {gripper_sign!r}: choose one of {', '.join(GRIPPER_SIGNS)}")
+    index = _selector(index)
+    lerobot = is_lerobot_dataset(path)
+    if fields is not None and not lerobot:
+        raise DemoError(f"{path}: a field map applies to lerobot datasets (a directory with meta/info.json) only")
+    if lerobot:
+        if filter_key is not None:
+            raise DemoError(f"{path}: filter keys are robomimic HDF5 masks; pick a lerobot episode by its index")
+        if not isinstance(index, int):
+            raise DemoError(f"{path}: a lerobot episode is picked by its episode index (an integer), not {index!r}")
+        where, pos, quat, fingers, actions, dt, file = read_lerobot_episode(path, index, fields)
+        n = _check_rows(pos, 3, "position", where)
+        demo = _build(where, n, pos, quat, fingers, actions, None, dt, gripper_sign, "fingers", "action")
+        return demo, DemoOrigin(Path(file), index, f"episode {index}")
     suffix = path.suffix.lower()
     supported = ", ".join(HDF5_SUFFIXES + NPZ_SUFFIXES + MCAP_SUFFIXES)
+    if path.is_dir():
+        raise DemoError(f"{path}: a directory but not a lerobot dataset (no meta/info.json); "
+                        f"give a demo file ({supported}) or a lerobot v2.x dataset directory")
     if suffix not in HDF5_SUFFIXES + NPZ_SUFFIXES + MCAP_SUFFIXES:
-        raise DemoError(f"{path}: unsupported file type {suffix or '(none)'!r}; supported: {supported}")
+        raise DemoError(f"{path}: unsupported file type {suffix or '(none)'!r}; supported: {supported}, "
+                        "or a lerobot dataset directory")
     if not path.is_file():
         raise DemoError(f"{path}: file does not exist")
+    if filter_key is not None and suffix not in HDF5_SUFFIXES:
+        raise DemoError(f"{path}: filter keys (mask/<key>) exist in robomimic HDF5 files only")
     if suffix in HDF5_SUFFIXES:
-        return _read_hdf5(path, index)
+        return _read_hdf5(path, index, filter_key, gripper_sign)
+    if not isinstance(index, int):
+        raise DemoError(f"{path}: this file holds one demo, index 0; it has no demo named {index!r}")
     if suffix in MCAP_SUFFIXES:
-        return read_mcap_demo(path, index)
-    return _read_npz(path, index)
+        if gripper_sign != "check":
+            raise DemoError(f"{path}: an MCAP recording has no gripper actions to invert or trust; "
+                            "leave the gripper sign at 'check'")
+        return read_mcap_demo(path, index), DemoOrigin(path, index, "recording")
+    return _read_npz(path, index, gripper_sign), DemoOrigin(path, index, "npz")
+
+
+def _selector(index) -> int | str:
+    if isinstance(index, str) and index.strip().isdigit():
+        return int(index)
+    if isinstance(index, (int, np.integer)) and not isinstance(index, bool):
+        if index < 0:
+            raise DemoError(f"demo index must be >= 0, got {index}")
+        return int(index)
+    if isinstance(index, str) and index.strip():
+        return index.strip()
+    raise DemoError(f"a demo is picked by an index (0, 1, ...) or a name (demo_1), got {index!r}")
 
 
 def write_demo_hdf5(path, demos, env_name: str = "skill-cascade") -> Path:
@@ -80,7 +154,7 @@ def write_demo_hdf5(path, demos, env_name: str = "skill-cascade") -> Path:
             raise DemoError(f"{path}: demo {i} ({demo.source}) has d = {demo.dim}; "
                             "HDF5 is for 3-D arm demos, write d = 2 demos as .npz (positions key)")
     env_args = {"env_name": env_name, "type": 1,
-                "env_kwargs": {"control_freq": int(round(1.0 / demos[0].dt))}}
+                "env_kwargs": {"control_freq": round(1.0 / demos[0].dt)}}
     with h5py.File(path, "w") as f:
         data = f.create_group("data")
         data.attrs["total"] = int(sum(d.frames for d in demos))
@@ -103,7 +177,7 @@ def write_demo_hdf5(path, demos, env_name: str = "skill-cascade") -> Path:
     return path
 
 
-def _read_hdf5(path: Path, index: int) -> Demo:
+def _read_hdf5(path: Path, selector: int | str, filter_key: str | None, sign: str) -> tuple[Demo, DemoOrigin]:
     try:
         f = h5py.File(path, "r")
     except OSError as e:
@@ -111,39 +185,66 @@ def _read_hdf5(path: Path, index: int) -> Demo:
     with f:
         data = f.get("data")
         if not isinstance(data, h5py.Group):
-            raise DemoError(f"{path}: missing 'data' group (expected the robomimic layout data/demo_<i>)")
-        name = f"demo_{index}"
-        group = data.get(name)
-        if not isinstance(group, h5py.Group):
-            raise DemoError(f"{path}: no demo with index {index} (data/{name}); "
-                            f"available indices: {_demo_indices(data) or 'none'}")
-        where = f"{path} [data/{name}]"
-        pos = _dataset(group, "obs/robot0_eef_pos", where, required=True)
-        n = _check_rows(pos, 3, "obs/robot0_eef_pos", where)
-        quat = _dataset(group, "obs/robot0_eef_quat", where)
-        qpos = _dataset(group, "obs/robot0_gripper_qpos", where)
-        actions = _dataset(group, "actions", where)
+            raise DemoError(f"{path}: missing 'data' group (expected the robomimic/LIBERO layout "
+                            f"data/demo_<i>); found {found_keys(f)}")
+        name, index, note = _select(f, data, selector, filter_key, path)
+        group = data[name]
+        where = f"{path} [data/{name}{note}]"
+        obs = read_observations(group, where)
+        actions = dataset(group, "actions", where)
         dt = _hdf5_dt(group, data, where)
-    return _build(where, n, pos, quat, qpos, actions, None, dt)
+    n = obs.positions.shape[0]
+    demo = _build(where, n, obs.positions, obs.orientations, obs.fingers, actions, None, dt, sign,
+                  obs.fingers_key, "actions")
+    return demo, DemoOrigin(path, index, name)
 
 
-def _demo_indices(data: h5py.Group) -> list[int]:
-    names = [k[len("demo_"):] for k in data.keys() if k.startswith("demo_")]
-    return sorted(int(s) for s in names if s.isdigit())
+def _select(f: h5py.File, data: h5py.Group, selector: int | str, filter_key: str | None,
+            path: Path) -> tuple[str, int, str]:
+    """(group name, index, a note for messages) of the demo that `selector` picks."""
+    if filter_key is None:
+        names, scope = _demo_names(data.keys()), "data"
+    else:
+        masks = f.get("mask")
+        mask = masks.get(filter_key) if isinstance(masks, h5py.Group) else None
+        if not isinstance(mask, h5py.Dataset):
+            have = sorted(masks.keys()) if isinstance(masks, h5py.Group) else []
+            raise DemoError(f"{path}: no filter key {filter_key!r} (mask/{filter_key}); "
+                            f"filter keys in the file: {', '.join(have) or 'none'}")
+        listed = [x.decode() if isinstance(x, bytes) else str(x) for x in np.asarray(mask[()]).reshape(-1)]
+        absent = [x for x in listed if not isinstance(data.get(x), h5py.Group)]
+        if absent:
+            raise DemoError(f"{path}: mask/{filter_key} lists {absent[0]}, which is not a group in data/")
+        names, scope = _demo_names(listed), f"mask/{filter_key}"
+    if not names:
+        raise DemoError(f"{path}: no demos in {scope} (expected groups data/demo_<i>); found {found_keys(data)}")
+    if isinstance(selector, str):
+        if selector not in names:
+            raise DemoError(f"{path}: no demo named {selector!r} in {scope}; it has {_names(names)}")
+        index = names.index(selector)
+    elif filter_key is None and f"demo_{selector}" in names and names[selector:selector + 1] != [f"demo_{selector}"]:
+        named = f"demo_{selector}"
+        shown = f"index {selector} is {names[selector]}" if selector < len(names) else f"there is no index {selector}"
+        raise DemoError(f"{path}: --demo {selector} is ambiguous: {shown} (the file's demos start at {names[0]}), "
+                        f"but data/{named} exists; pick it by name (--demo {named}) or by its index, "
+                        f"{names.index(named)}")
+    elif selector >= len(names):
+        raise DemoError(f"{path}: no demo with index {selector} in {scope}: it has {len(names)} "
+                        f"({_names(names)}), indices 0..{len(names) - 1}; or pick one by name (--demo {names[0]})")
+    else:
+        index = selector
+    note = f", {scope} #{index}" if filter_key is not None else ""
+    return names[index], index, note
 
 
-def _dataset(group: h5py.Group, key: str, where: str, required: bool = False) -> np.ndarray | None:
-    node = group.get(key)
-    if node is None:
-        if required:
-            raise DemoError(f"{where}: missing dataset {key}")
-        return None
-    if not isinstance(node, h5py.Dataset):
-        raise DemoError(f"{where}: {key} is not a dataset")
-    try:
-        return np.asarray(node[()], dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise DemoError(f"{where}: {key} is not numeric ({e})") from None
+def _demo_names(keys) -> list[str]:
+    """The demo_<i> names among `keys`, sorted by number (as robomimic sorts them)."""
+    found = {k for k in keys if k.startswith("demo_") and k[len("demo_"):].isdigit()}
+    return sorted(found, key=lambda k: int(k[len("demo_"):]))
+
+
+def _names(names: list[str]) -> str:
+    return ", ".join(names) if len(names) <= 6 else f"{', '.join(names[:4])}, ..., {names[-1]}"
 
 
 def _hdf5_dt(group: h5py.Group, data: h5py.Group, where: str) -> float:
@@ -172,7 +273,17 @@ def _positive(value, what: str, where: str) -> float:
     return x
 
 
-def _read_npz(path: Path, index: int) -> Demo:
+def _positive(value, what: str, where: str) -> float:
+    try:
+        x = float(np.asarray(value).reshape(()))
+    except (TypeError, ValueError):
+        raise DemoError(f"{where}: {what} must be a single number, got {value!r}") from None
+    if not (np.isfinite(x) and x > 0):
+        raise DemoError(f"{where}: {what} must be a positive number, got {x}")
+    return x
+
+
+def _read_npz(path: Path, index: int, sign: str) -> Demo:
     if index != 0:
         raise DemoError(f"{path}: an npz file holds one demo; index {index} does not exist (available: 0)")
     try:
@@ -198,21 +309,14 @@ def _read_npz(path: Path, index: int) -> Demo:
         dt = _positive(archive["dt"], "dt", where) if "dt" in archive.files else DEFAULT_DT
     pos = fields["positions"]
     n = _check_rows(pos, None, "positions", where)
-    return _build(where, n, pos, fields.get("orientations"), fields.get("qpos"),
-                  fields.get("actions"), fields.get("gripper"), dt)
+    return _build(where, n, pos, fields.get("orientations"), fields.get("qpos"), fields.get("actions"),
+                  fields.get("gripper"), dt, sign, "robot0_gripper_qpos", "actions")
 
 
-def _check_rows(a: np.ndarray, cols: int | None, key: str, where: str, n: int | None = None) -> int:
-    ok_cols = a.ndim == 2 and (cols is None and a.shape[1] in (2, 3) or a.shape[1] == cols)
-    if not ok_cols or (n is not None and a.shape[0] != n):
-        want = f"({n if n is not None else 'N'}, {cols if cols is not None else '2 or 3'})"
-        raise DemoError(f"{where}: {key} must have shape {want}, got {a.shape}")
-    return a.shape[0]
-
-
-def _build(where, n, pos, quat, qpos, actions, gripper, dt) -> Demo:
+def _build(where, n, pos, quat, qpos, actions, gripper, dt, sign="check", qpos_key="robot0_gripper_qpos",
+           actions_key="actions") -> Demo:
     if quat is not None:
-        _check_rows(quat, 4, "robot0_eef_quat", where, n)
+        _check_rows(quat, 4, "orientations (xyzw)", where, n)
         norms = np.linalg.norm(quat, axis=1)
         near_unit = np.isfinite(norms) & (np.abs(norms - 1.0) <= 1e-3)
         quat = quat.copy()
@@ -223,15 +327,19 @@ def _build(where, n, pos, quat, qpos, actions, gripper, dt) -> Demo:
         _check_finite(gripper, "gripper", where)
     if actions is not None:
         if actions.ndim != 2 or actions.shape[0] != n or actions.shape[1] < 1:
-            raise DemoError(f"{where}: actions must have shape ({n}, 7), got {actions.shape}")
-        _check_finite(actions, "actions", where)
+            raise DemoError(f"{where}: {actions_key} must have shape ({n}, 7), got {actions.shape}")
+        _check_finite(actions, actions_key, where)
     if qpos is not None:
-        _check_rows(qpos, 2, "robot0_gripper_qpos", where, n)
-        _check_finite(qpos, "robot0_gripper_qpos", where)
+        if qpos.ndim != 2 or qpos.shape != (n, qpos.shape[1]) or qpos.shape[1] not in (1, 2):
+            raise DemoError(f"{where}: {qpos_key} must have shape ({n}, 2) (finger joints) "
+                            f"or ({n}, 1) (opening), got {qpos.shape}")
+        _check_finite(qpos, qpos_key, where)
     if gripper is not None:
         command = gripper
     elif actions is not None:
-        command = actions[:, -1]
+        command = actions[:, -1] * (-1.0 if sign == "invert" else 1.0)
+        if qpos is not None and sign != "trust":
+            _check_gripper_sign(command, qpos, sign, where, qpos_key, actions_key)
     elif qpos is not None:
         command = _command_from_qpos(qpos)
     else:
@@ -240,12 +348,38 @@ def _build(where, n, pos, quat, qpos, actions, gripper, dt) -> Demo:
     return Demo(positions=pos, orientations=quat, gripper=grip, dt=float(dt), source=where)
 
 
+def _opening(qpos: np.ndarray) -> np.ndarray:
+    return qpos[:, 0] if qpos.shape[1] == 1 else np.abs(qpos[:, 0] - qpos[:, 1])
+
+
 def _command_from_qpos(qpos: np.ndarray) -> np.ndarray:
-    width = np.abs(qpos[:, 0] - qpos[:, 1])
+    width = _opening(qpos)
     lo, hi = float(width.min()), float(width.max())
     if hi - lo < MIN_WIDTH_RANGE:
         return np.full(len(width), OPEN)
     return np.where(width < (lo + hi) / 2, CLOSE, OPEN)
+
+
+def _check_gripper_sign(command, qpos, sign, where, qpos_key, actions_key) -> None:
+    """Refuse an action gripper column that says closed where the fingers are open, and back.
+    Fingers that hardly move say nothing; a lag of a few frames after each toggle is tolerated."""
+    fingers = _command_from_qpos(qpos) > 0
+    if _opening(qpos).max() - _opening(qpos).min() < MIN_WIDTH_RANGE:
+        return
+    said = command > 0
+    agree = float(np.mean(said == fingers))
+    if agree >= MIN_AGREEMENT:
+        return
+    flipped = " (after --gripper-sign invert)" if sign == "invert" else ""
+    raise DemoError(
+        f"{where}: the gripper command in {actions_key}[:, -1]{flipped} (+1 close) disagrees with the finger "
+        f"opening {qpos_key}: the action says closed on {int(said.sum())} of {len(said)} frames, the fingers "
+        f"are closed on {int(fingers.sum())}, and they agree on only {100 * agree:.0f} % of frames; the "
+        "action's gripper sign looks inverted (training would open the hand at the grasp). "
+        + ("Check the data, or pass --gripper-sign trust to use the action unchecked"
+           if sign == "invert" else
+           "Pass --gripper-sign invert to flip it (gripper_sign='invert'), or --gripper-sign trust to use it "
+           "as it is"))
 
 
 def _check_finite(a: np.ndarray, key: str, where: str) -> None:

@@ -80,14 +80,19 @@ def test_write_single_demo_and_2d_refused(tmp_path, demo):
         write_demo_hdf5(tmp_path / "flat.hdf5", flat)
 
 
-def test_choose_by_index_and_missing_index(tmp_path):
+def test_choose_by_index_name_and_missing_index(tmp_path):
     path = _write_raw(tmp_path / "multi.hdf5", {
         0: {"obs/robot0_eef_pos": _positions(seed=0)},
         3: {"obs/robot0_eef_pos": _positions(seed=3)},
     })
-    np.testing.assert_allclose(read_demo(path, 3).positions, _positions(seed=3))
-    with pytest.raises(DemoError, match=r"multi\.hdf5.*index 1.*available indices: \[0, 3\]"):
-        read_demo(path, 1)
+    np.testing.assert_allclose(read_demo(path, "demo_3").positions, _positions(seed=3))
+    np.testing.assert_allclose(read_demo(path, 1).positions, _positions(seed=3))   # the index counts demos
+    with pytest.raises(DemoError, match=r"multi\.hdf5.*index 2.*it has 2 \(demo_0, demo_3\), indices 0\.\.1"):
+        read_demo(path, 2)
+    with pytest.raises(DemoError, match=r"multi\.hdf5.*ambiguous.*--demo demo_3"):
+        read_demo(path, 3)                      # demo_3 exists but is index 1: say which
+    with pytest.raises(DemoError, match=r"no demo named 'demo_7' in data; it has demo_0, demo_3"):
+        read_demo(path, "demo_7")
 
 
 def test_gripper_from_actions_sign(tmp_path):

@@ -1,28 +1,54 @@
-"""cascade train DEMO --name NAME --store DIR [...]: learn, certify and store a cascade."""
+"""cascade train DEMO --name NAME --store DIR [...]: learn, certify and store a cascade.
+
+DEMO is a demonstration file (.hdf5 robomimic / robosuite / LIBERO layout, .npz, .mcap) or a
+lerobot v2.x dataset directory (skills/demo_io.py says what is read from each). `--print-config`
+prints the effective training settings (the YAML, then the flags on top) and exits.
+"""
 
 import sys
+from dataclasses import fields
 from pathlib import Path
 
+import yaml
 from tqdm import tqdm
 
 from skills import learn
 from skills.certificate import passed
 from skills.config import METHODS, TrainConfig, config_from_mapping, load_config
-from skills.demo_io import read_demo
-from skills.errors import FidelityError
+from skills.demo_io import GRIPPER_SIGNS, read_demo_with_origin
+from skills.demo_lerobot import FieldMap, is_lerobot_dataset, load_field_map
+from skills.errors import FidelityError, InvalidArgument
 from skills.fidelity import Fidelity
 from skills.signature import key_id, load_private_key
 
 FLAGS = ("method", "eta", "epochs", "gamma", "seed", "fidelity_tolerance")
+FIELDS = tuple(f.name for f in fields(FieldMap))
 
 
 def add_arguments(p):
-    p.add_argument("demo", type=Path, help="demonstration file (.hdf5 robomimic/LIBERO layout, .npz, or an .mcap "
-                   "recording from `cascade record --from-robot`)")
-    p.add_argument("--name", required=True, help="skill name in the store")
-    p.add_argument("--store", type=Path, required=True, help="skill store directory")
-    p.add_argument("--demo", dest="demo_index", type=int, default=0, help="demo index in the file (default 0)")
+    p.add_argument("demo", type=Path, nargs="?",
+                   help="demonstration file (.hdf5 robomimic/robosuite/LIBERO layout, .npz, an .mcap recording "
+                   "from `cascade record --from-robot`) or a lerobot v2.x dataset directory")
+    p.add_argument("--name", help="skill name in the store (required)")
+    p.add_argument("--store", type=Path, help="skill store directory (required)")
+    p.add_argument("--demo", dest="demo_index", metavar="I|NAME",
+                   help="the demo in the file: an index (default 0; counts the file's demos in order, or the "
+                   "filter key's) or a name, e.g. demo_1")
+    p.add_argument("--filter-key", metavar="KEY",
+                   help="robomimic HDF5: pick among the demos listed in mask/KEY (e.g. train, valid)")
+    p.add_argument("--episode", type=int, metavar="N", help="lerobot dataset: the episode index (default 0)")
+    p.add_argument("--fields", type=Path, metavar="FILE.yaml",
+                   help="lerobot dataset: which columns are position, orientation, fingers, action (YAML; "
+                   "default: the robomimic-on-the-Hub layout, observation.state = eef_pos + eef_quat + gripper_qpos)")
+    p.add_argument("--field", action="append", default=[], metavar="NAME=SPEC",
+                   help=f"lerobot dataset: one field of the map, over --fields ({', '.join(FIELDS)}), "
+                   "e.g. orientation=observation.state[3:6] orientation_format=axis_angle fingers=none")
+    p.add_argument("--gripper-sign", choices=GRIPPER_SIGNS, default="check",
+                   help="check (default): refuse a demo whose action gripper column disagrees with the finger "
+                   "opening; invert: flip the action's sign (still checked); trust: take it unchecked")
     p.add_argument("--config", type=Path, help="YAML file of training settings; flags override it")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the effective training settings (YAML + flags) and exit")
     p.add_argument("--method", choices=sorted(METHODS))
     p.add_argument("--eta", type=float, help="AWE tolerance in metres (default 0.01)")
     p.add_argument("--epochs", type=int, help="training epochs (default 10000)")
@@ -43,10 +69,42 @@ def effective_config(args) -> TrainConfig:
     return config_from_mapping(flags, base, where="command line")
 
 
+def read_chosen_demo(args):
+    """(Demo, DemoOrigin) of the demo the arguments pick."""
+    if is_lerobot_dataset(args.demo):
+        if args.demo_index is not None and args.episode is not None and str(args.episode) != str(args.demo_index):
+            raise InvalidArgument(f"--demo {args.demo_index} and --episode {args.episode} disagree; give one")
+        index = args.episode if args.episode is not None else (args.demo_index or 0)
+        overrides = dict(_field_flag(f) for f in args.field)
+        mapping = load_field_map(args.fields, overrides)
+    else:
+        if args.episode is not None or args.fields is not None or args.field:
+            raise InvalidArgument(f"{args.demo}: --episode, --fields and --field are for lerobot dataset "
+                                  "directories (with meta/info.json); use --demo I or --demo NAME")
+        index, mapping = args.demo_index or 0, None
+    return read_demo_with_origin(args.demo, index, filter_key=args.filter_key, gripper_sign=args.gripper_sign,
+                                 fields=mapping)
+
+
+def _field_flag(text: str) -> tuple[str, str]:
+    name, eq, spec = text.partition("=")
+    if not eq or name.strip() not in FIELDS:
+        raise InvalidArgument(f"--field {text!r}: expected NAME=SPEC with NAME one of {', '.join(FIELDS)}")
+    return name.strip(), spec
+
+
 def run(args) -> int:
     cfg = effective_config(args)
+    if args.print_config:
+        sys.stdout.write(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+        return 0
+    missing = [flag for flag, value in (("DEMO", args.demo), ("--name", args.name), ("--store", args.store))
+               if value is None]
+    if missing:
+        raise InvalidArgument(f"cascade train: {', '.join(missing)} required (see cascade train --help)")
     signing_key = load_private_key(args.sign) if args.sign else None   # a bad key fails before training
-    demo = read_demo(args.demo, args.demo_index)
+    demo, origin = read_chosen_demo(args)
+    print(f"demo: {demo.source}, {demo.frames} frames at {1 / demo.dt:g} Hz")
     with tqdm(total=cfg.epochs, desc=f"train {cfg.method}", unit="epoch", disable=args.quiet) as bar:
         def progress(epoch, losses):
             bar.update(epoch - bar.n)
@@ -54,8 +112,8 @@ def run(args) -> int:
 
         trained = learn.train(demo, cfg, progress)
     if args.strict:
-        _refuse_unfaithful(learn.manifest_of(trained, args.name, None, args.demo, args.demo_index))
-    cascade = learn.save(trained, args.store, args.name, args.demo, args.demo_index, signing_key)
+        _refuse_unfaithful(learn.manifest_of(trained, args.name, None, origin.file, origin.index))
+    cascade = learn.save(trained, args.store, args.name, origin.file, origin.index, signing_key)
     print(render_summary(cascade.manifest))
     print_fidelity_warnings(cascade.manifest)
     if signing_key is not None:
@@ -81,8 +139,8 @@ def render_summary(m: dict) -> str:
     width = max(len("fidelity"), *map(len, shown))
     lines = [m["demo"]["segmentation"],
              f"method {m['method']}, {m['config']['epochs']} epochs in {m['training']['seconds']:.1f} s",
-             f"{'seg':>3} {'frames':>6} {'wayp':>4} {'grip':>5} {'policy':>6} {'loss':>9} "
-             f"{'dV/dt+aV max':>13} {'min V':>9} {'conv':>5}  {'fidelity':<{width}}  certificate"]
+             (f"{'seg':>3} {'frames':>6} {'wayp':>4} {'grip':>5} {'policy':>6} {'loss':>9} "
+              f"{'dV/dt+aV max':>13} {'min V':>9} {'conv':>5}  {'fidelity':<{width}}  certificate")]
     for k, s in enumerate(m["segments"]):
         p = m["policies"][s["policy"]]
         c = p["certificate"]

@@ -1,0 +1,247 @@
+"""Episodes of a lerobot dataset (the v2.x layout), read with pyarrow.
+
+    DIR/meta/info.json           codebase_version "v2.0" / "v2.1", fps, chunks_size, data_path
+                                 (default data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet)
+    DIR/meta/episodes.jsonl      one {"episode_index": i, "length": n, ...} per line (optional)
+    DIR/data/chunk-000/episode_000000.parquet   one episode: a row per frame
+
+Which columns hold what is a FieldMap: each field names a column, optionally with a slice of
+its per-frame vector (``observation.state[3:7]``), or ``none``. The defaults are the layout of
+robomimic data on the Hub, ``observation.state`` = eef_pos (3) + eef_quat (4, xyzw) +
+gripper_qpos (2) and ``action`` (7, the last column the gripper, -1 open / +1 close)::
+
+    position: observation.state[0:3]
+    orientation: observation.state[3:7]      # or none
+    orientation_format: quat_xyzw            # quat_wxyz, or axis_angle (a rotation vector, 3 values)
+    fingers: observation.state[7:9]          # finger joints (2) or the opening (1); or none
+    action: action                           # the gripper command is its last column; or none
+
+(LIBERO on the Hub, ``observation.state`` = eef_pos + axis-angle + gripper_qpos:
+``orientation: observation.state[3:6]``, ``orientation_format: axis_angle``,
+``fingers: observation.state[6:8]``.) The time step is 1 / fps. Frames are ordered by
+``frame_index`` when the file has it. The v3.0 layout (many episodes per file) is refused.
+"""
+
+import json
+import re
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import yaml
+
+from skills.demo_libero import continuous, quaternions_from_axis_angle
+from skills.errors import DemoError
+
+DEFAULT_DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
+ORIENTATION_FORMATS = {"quat_xyzw": 4, "quat_wxyz": 4, "axis_angle": 3}
+_SPEC = re.compile(r"^(?P<column>[^\[\]]+?)(?:\[(?P<start>\d*):(?P<stop>\d*)\]|\[(?P<one>\d+)\])?$")
+
+
+@dataclass(frozen=True)
+class FieldMap:
+    """Which parquet column (and slice of it) is which part of the demonstration."""
+
+    position: str = "observation.state[0:3]"
+    orientation: str | None = "observation.state[3:7]"
+    orientation_format: str = "quat_xyzw"
+    fingers: str | None = "observation.state[7:9]"
+    action: str | None = "action"
+
+    def __post_init__(self):
+        if self.position is None:
+            raise DemoError("field map: position: a column is required (e.g. observation.state[0:3])")
+        for name in ("position", "orientation", "fingers", "action"):
+            spec = getattr(self, name)
+            if spec is not None and (not isinstance(spec, str) or not _SPEC.match(spec.strip())):
+                raise DemoError(f"field map: {name}: {spec!r} is not COLUMN or COLUMN[start:stop] "
+                                "(e.g. observation.state[3:7]), or none")
+        if self.orientation_format not in ORIENTATION_FORMATS:
+            raise DemoError(f"field map: orientation_format: {self.orientation_format!r} is not one of "
+                            f"{', '.join(ORIENTATION_FORMATS)}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def field_map(values: dict | None = None, base: FieldMap | None = None, where: str = "field map") -> FieldMap:
+    """`base` (the defaults) with `values` applied; "none" / null drops an optional field."""
+    values = values or {}
+    if not isinstance(values, dict):
+        raise DemoError(f"{where}: expected a mapping of field: column, got {type(values).__name__}")
+    known = [f.name for f in fields(FieldMap)]
+    unknown = [k for k in values if k not in known]
+    if unknown:
+        raise DemoError(f"{where}: unknown field {unknown[0]!r}; known fields: {', '.join(known)}")
+    cleaned = {k: None if v is None or str(v).strip().lower() in ("none", "null", "") else str(v).strip()
+               for k, v in values.items()}
+    try:
+        return replace(base or FieldMap(), **cleaned)
+    except DemoError as e:
+        raise DemoError(f"{where}: {str(e).removeprefix('field map: ')}") from None
+
+
+def load_field_map(path, overrides: dict | None = None) -> FieldMap:
+    """A FieldMap from a YAML file (a mapping at top level), then `overrides` (flags) on top."""
+    base = FieldMap()
+    if path is not None:
+        path = Path(path)
+        try:
+            values = yaml.safe_load(path.read_text())
+        except FileNotFoundError:
+            raise DemoError(f"{path}: field map file does not exist") from None
+        except yaml.YAMLError as e:
+            raise DemoError(f"{path}: not valid YAML: {e}") from None
+        base = field_map(values, where=str(path))
+    return field_map(overrides, base, where="command line") if overrides else base
+
+
+def is_lerobot_dataset(path) -> bool:
+    return Path(path).is_dir() and (Path(path) / "meta" / "info.json").is_file()
+
+
+def episode_file(root, episode: int) -> Path:
+    """The parquet file of `episode`; a DemoError listing the episodes there are when it has none."""
+    root = Path(root)
+    info = _info(root)
+    episodes = _episodes(root, info)
+    if episode not in episodes:
+        raise DemoError(f"{root}: no episode {episode}; the dataset has {_summary(episodes)}")
+    template = info.get("data_path", DEFAULT_DATA_PATH)
+    chunk = episode // int(info.get("chunks_size", 1000))
+    try:
+        path = root / template.format(episode_chunk=chunk, episode_index=episode)
+    except (KeyError, IndexError, ValueError) as e:
+        raise DemoError(f"{root / 'meta' / 'info.json'}: data_path {template!r} is not a "
+                        f"{{episode_chunk}}/{{episode_index}} template ({e})") from None
+    if not path.is_file():
+        raise DemoError(f"{root}: episode {episode} is listed but its file {path.relative_to(root)} does not exist")
+    return path
+
+
+def read_lerobot_episode(root, episode: int, mapping: FieldMap | None = None):
+    """(where, positions, orientations, fingers, actions, dt, file) of one episode, each array
+    checked for its width (the frame count and the values are checked by the caller)."""
+    root = Path(root)
+    mapping = mapping or FieldMap()
+    info = _info(root)
+    path = episode_file(root, episode)
+    where = f"{root} [episode {episode}: {path.relative_to(root)}]"
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as e:
+        raise DemoError(f"{where}: not a readable parquet file ({e})") from None
+    table = _ordered(table, episode, where)
+    pos = _field(table, mapping.position, "position", where, want=3)
+    quat = None
+    if mapping.orientation is not None:
+        width = ORIENTATION_FORMATS[mapping.orientation_format]
+        raw = _field(table, mapping.orientation, f"orientation ({mapping.orientation_format})", where, want=width)
+        if not np.all(np.isfinite(raw)):
+            raise DemoError(f"{where}: orientation {mapping.orientation} contains NaN or Inf")
+        if mapping.orientation_format == "axis_angle":
+            quat = quaternions_from_axis_angle(raw)
+        else:
+            quat = raw if mapping.orientation_format == "quat_xyzw" else raw[:, [1, 2, 3, 0]]
+            norms = np.linalg.norm(quat, axis=1, keepdims=True)
+            quat = continuous(quat / np.where(np.abs(norms - 1) <= 1e-3, norms, 1.0))
+    fingers = None if mapping.fingers is None else _field(table, mapping.fingers, "fingers", where, want=(1, 2))
+    actions = None if mapping.action is None else _field(table, mapping.action, "action", where)
+    fps = info.get("fps")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or fps <= 0:
+        raise DemoError(f"{root / 'meta' / 'info.json'}: fps must be a positive number, got {fps!r}")
+    return where, pos, quat, fingers, actions, 1.0 / float(fps), str(path)
+
+
+def _info(root: Path) -> dict:
+    path = root / "meta" / "info.json"
+    try:
+        info = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DemoError(f"{root}: not a lerobot dataset (no meta/info.json)") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DemoError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(info, dict):
+        raise DemoError(f"{path}: expected a JSON object, got {type(info).__name__}")
+    version = str(info.get("codebase_version", ""))
+    if not version.startswith("v2"):
+        raise DemoError(f"{path}: codebase_version {version or '(none)'!r}: only the lerobot v2.x layout "
+                        "(one parquet file per episode) is read; convert the dataset to v2.1")
+    return info
+
+
+def _episodes(root: Path, info: dict) -> list[int]:
+    listed = root / "meta" / "episodes.jsonl"
+    if listed.is_file():
+        found = []
+        for k, line in enumerate(listed.read_text().splitlines()):
+            if not line.strip():
+                continue
+            try:
+                found.append(int(json.loads(line)["episode_index"]))
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+                raise DemoError(f"{listed}: line {k + 1} is not a JSON object with an episode_index") from None
+        return sorted(found)
+    names = (p.stem for p in root.glob("data/*/episode_*.parquet"))
+    return sorted(int(s[len("episode_"):]) for s in names if s[len("episode_"):].isdigit())
+
+
+def _summary(episodes: list[int]) -> str:
+    if not episodes:
+        return "no episodes"
+    if episodes == list(range(episodes[0], episodes[-1] + 1)):
+        return f"episodes {episodes[0]}..{episodes[-1]}"
+    shown = ", ".join(map(str, episodes[:8])) + (", ..." if len(episodes) > 8 else "")
+    return f"episodes {shown}"
+
+
+def _ordered(table: pa.Table, episode: int, where: str) -> pa.Table:
+    names = table.column_names
+    if "episode_index" in names:
+        found = np.unique(np.asarray(table.column("episode_index").to_numpy(zero_copy_only=False)))
+        if found.tolist() != [episode]:
+            raise DemoError(f"{where}: the file's episode_index column holds {found.tolist()[:5]}, not {episode}")
+    if "frame_index" in names:
+        order = np.argsort(np.asarray(table.column("frame_index").to_numpy(zero_copy_only=False)), kind="stable")
+        table = table.take(pa.array(order))
+    return table
+
+
+def _field(table: pa.Table, spec: str, what: str, where: str, want=None) -> np.ndarray:
+    m = _SPEC.match(spec.strip())
+    column = m["column"].strip()
+    if column not in table.column_names:
+        raise DemoError(f"{where}: {what}: no column {column!r}; columns found: {', '.join(table.column_names)}")
+    values = _matrix(table.column(column), column, where)
+    k = values.shape[1]
+    if m["one"] is not None:
+        sel = slice(int(m["one"]), int(m["one"]) + 1)
+    elif m["start"] is not None:
+        sel = slice(int(m["start"] or 0), int(m["stop"]) if m["stop"] else k)
+    else:
+        sel = slice(0, k)
+    if sel.stop > k or sel.start >= sel.stop:
+        raise DemoError(f"{where}: {what}: {spec} is out of range; {column} has {k} values per frame")
+    out = values[:, sel]
+    allowed = (want,) if isinstance(want, int) else want
+    if allowed is not None and out.shape[1] not in allowed:
+        raise DemoError(f"{where}: {what}: {spec} gives {out.shape[1]} values per frame, expected "
+                        f"{' or '.join(map(str, allowed))}; set it in the field map")
+    return out
+
+
+def _matrix(col: pa.ChunkedArray, name: str, where: str) -> np.ndarray:
+    n = len(col)
+    arr = pa.concat_arrays(col.chunks) if col.num_chunks != 1 else col.chunk(0)
+    try:
+        if pa.types.is_list(arr.type) or pa.types.is_large_list(arr.type) or pa.types.is_fixed_size_list(arr.type):
+            lengths = np.asarray(arr.value_lengths().to_numpy(zero_copy_only=False)) if n else np.zeros(0)
+            if n and (np.any(lengths != lengths[0]) or arr.null_count):
+                raise DemoError(f"{where}: column {name} has frames of different lengths or empty frames")
+            flat = np.asarray(arr.flatten().to_numpy(zero_copy_only=False), dtype=np.float64)
+            return flat.reshape(n, -1 if n else 0)
+        return np.asarray(arr.to_numpy(zero_copy_only=False), dtype=np.float64).reshape(n, 1)
+    except (pa.ArrowException, TypeError, ValueError) as e:
+        raise DemoError(f"{where}: column {name} is not numeric ({e})") from None

@@ -1,0 +1,150 @@
+"""Demonstrations from lerobot v2.x datasets (meta/info.json + one parquet file per episode),
+with the field map that says which columns are what; trained through `cascade train`."""
+
+import hashlib
+import json
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from scipy.spatial.transform import Rotation
+
+from skills.demo_io import read_demo, read_demo_with_origin
+from skills.demo_lerobot import FieldMap, field_map, load_field_map
+from skills.errors import DemoError
+from tests.unit.test_demo_datasets import GRIP, POS, N, fingers, rotvecs_down
+from tools.cli import main
+
+FPS = 20
+
+
+def _vectors(a: np.ndarray, fixed: bool) -> pa.Array:
+    flat = pa.array(a.astype(np.float32).ravel())
+    if fixed:
+        return pa.FixedSizeListArray.from_arrays(flat, a.shape[1])
+    return pa.ListArray.from_arrays(pa.array(np.arange(0, a.size + 1, a.shape[1], dtype=np.int32)), flat)
+
+
+def lerobot_dataset(root, episodes=2, state="robomimic", action_sign=1.0, shuffle=True, version="v2.1"):
+    """A lerobot v2.1 dataset as `LeRobotDataset` writes it: `state` "robomimic" is eef_pos +
+    eef_quat (xyzw) + gripper_qpos (9); "libero" is eef_pos + axis-angle + gripper_qpos (8)."""
+    rotvec = rotvecs_down()
+    if state == "robomimic":
+        obs = np.c_[POS, Rotation.from_rotvec(rotvec).as_quat(), fingers(GRIP)]
+    else:
+        obs = np.c_[POS, rotvec, fingers(GRIP)]
+    act = np.zeros((N, 7))
+    act[:, 6] = action_sign * GRIP
+    (root / "meta").mkdir(parents=True)
+    features = {"observation.state": {"dtype": "float32", "shape": [obs.shape[1]], "names": None},
+                "action": {"dtype": "float32", "shape": [7], "names": None},
+                **{k: {"dtype": "int64", "shape": [1], "names": None}
+                   for k in ("frame_index", "episode_index", "index", "task_index")},
+                "timestamp": {"dtype": "float32", "shape": [1], "names": None}}
+    info = {"codebase_version": version, "robot_type": "panda", "total_episodes": episodes,
+            "total_frames": episodes * N, "total_tasks": 1, "total_videos": 0, "total_chunks": 1,
+            "chunks_size": 1000, "fps": FPS, "splits": {"train": f"0:{episodes}"},
+            "data_path": "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+            "video_path": None, "features": features}
+    (root / "meta" / "info.json").write_text(json.dumps(info, indent=2))
+    (root / "meta" / "episodes.jsonl").write_text("".join(
+        json.dumps({"episode_index": e, "tasks": ["lift the can"], "length": N}) + "\n" for e in range(episodes)))
+    (root / "meta" / "tasks.jsonl").write_text(json.dumps({"task_index": 0, "task": "lift the can"}) + "\n")
+    (root / "data" / "chunk-000").mkdir(parents=True)
+    for e in range(episodes):
+        order = np.random.default_rng(e).permutation(N) if shuffle and e == 1 else np.arange(N)
+        shifted = obs.copy()
+        shifted[:, :3] += 0.01 * e
+        table = pa.table({
+            "observation.state": _vectors(shifted[order], fixed=True),
+            "action": _vectors(act[order], fixed=False),
+            "timestamp": pa.array((order / FPS).astype(np.float32)),
+            "frame_index": pa.array(order.astype(np.int64)),
+            "episode_index": pa.array(np.full(N, e, dtype=np.int64)),
+            "index": pa.array((e * N + order).astype(np.int64)),
+            "task_index": pa.array(np.zeros(N, dtype=np.int64)),
+        })
+        pq.write_table(table, root / "data" / "chunk-000" / f"episode_{e:06d}.parquet")
+    return root
+
+
+def test_robomimic_on_the_hub_layout_with_the_default_field_map(tmp_path):
+    root = lerobot_dataset(tmp_path / "lift")
+    demo, origin = read_demo_with_origin(root, 1)           # its rows are stored out of order
+    np.testing.assert_allclose(demo.positions, POS + 0.01, atol=1e-6)
+    np.testing.assert_array_equal(demo.gripper, GRIP)
+    assert demo.dt == pytest.approx(1 / FPS)
+    same = Rotation.from_quat(demo.orientations).inv() * Rotation.from_rotvec(rotvecs_down())
+    assert np.max(same.magnitude()) < 1e-5
+    assert origin.file == root / "data" / "chunk-000" / "episode_000001.parquet" and origin.index == 1
+    assert "episode 1" in demo.source
+
+
+def test_libero_on_the_hub_layout_with_an_axis_angle_field_map(tmp_path):
+    root = lerobot_dataset(tmp_path / "libero", state="libero")
+    with pytest.raises(DemoError, match=r"fingers: observation.state\[7:9\] is out of range; "
+                                        r"observation.state has 8 values per frame"):
+        read_demo(root)
+    (tmp_path / "fields.yaml").write_text("orientation: observation.state[3:6]\norientation_format: axis_angle\n"
+                                          "fingers: observation.state[6:8]\n")
+    demo = read_demo(root, fields=load_field_map(tmp_path / "fields.yaml"))
+    same = Rotation.from_quat(demo.orientations).inv() * Rotation.from_rotvec(rotvecs_down())
+    assert np.max(same.magnitude()) < 1e-5
+    assert np.all(np.sum(demo.orientations[1:] * demo.orientations[:-1], axis=1) > 0)
+    np.testing.assert_array_equal(demo.gripper, GRIP)
+
+
+def test_field_map_validation():
+    assert field_map({"orientation": "none", "fingers": None}) == FieldMap(orientation=None, fingers=None)
+    with pytest.raises(DemoError, match=r"unknown field 'gripper'; known fields: position, orientation"):
+        field_map({"gripper": "action[6]"})
+    with pytest.raises(DemoError, match=r"orientation_format: 'euler' is not one of quat_xyzw, quat_wxyz, axis_angle"):
+        field_map({"orientation_format": "euler"})
+    with pytest.raises(DemoError, match=r"position: 'observation.state\[0:3' is not COLUMN"):
+        field_map({"position": "observation.state[0:3"})
+
+
+def test_errors_name_the_columns_and_episodes_there_are(tmp_path):
+    root = lerobot_dataset(tmp_path / "lift")
+    with pytest.raises(DemoError, match=r"position: no column 'observation.eef_pos'; columns found: "
+                                        r"observation.state, action, timestamp"):
+        read_demo(root, fields=field_map({"position": "observation.eef_pos"}))
+    with pytest.raises(DemoError, match=r"lift: no episode 5; the dataset has episodes 0..1"):
+        read_demo(root, 5)
+    with pytest.raises(DemoError, match=r"picked by its episode index"):
+        read_demo(root, "demo_0")
+    v3 = lerobot_dataset(tmp_path / "v3", version="v3.0")
+    with pytest.raises(DemoError, match=r"codebase_version 'v3.0': only the lerobot v2.x layout"):
+        read_demo(v3)
+    (tmp_path / "plain").mkdir()
+    with pytest.raises(DemoError, match=r"plain: a directory but not a lerobot dataset \(no meta/info.json\)"):
+        read_demo(tmp_path / "plain")
+
+
+def test_inverted_action_is_refused_in_a_lerobot_episode(tmp_path):
+    root = lerobot_dataset(tmp_path / "inv", action_sign=-1.0)
+    with pytest.raises(DemoError, match=r"gripper command in action\[:, -1\].*disagrees with the finger opening "
+                                        r"fingers"):
+        read_demo(root)
+    np.testing.assert_array_equal(read_demo(root, gripper_sign="invert").gripper, GRIP)
+
+
+def test_cascade_train_from_a_lerobot_episode(tmp_path, capsys):
+    root = lerobot_dataset(tmp_path / "libero", state="libero")
+    store = tmp_path / "store"
+    (tmp_path / "fields.yaml").write_text("orientation: observation.state[3:6]\norientation_format: quat_xyzw\n"
+                                          "fingers: observation.state[6:8]\n")
+    common = ["--store", str(store), "--epochs", "20", "--quiet"]
+    assert main(["train", str(root), "--name", "hub", "--episode", "1", "--fields", str(tmp_path / "fields.yaml"),
+                 "--field", "orientation_format=axis_angle", *common]) == 0     # the flag over the YAML
+    m = json.loads((store / "hub" / "1" / "manifest.json").read_text())
+    episode = root / "data" / "chunk-000" / "episode_000001.parquet"
+    assert m["demo"]["index"] == 1 and m["demo"]["file"] == str(episode)
+    assert m["demo"]["sha256"] == hashlib.sha256(episode.read_bytes()).hexdigest()
+    assert m["demo"]["dt"] == pytest.approx(1 / FPS) and len(m["segments"]) == 3
+    capsys.readouterr()
+    assert main(["train", str(root), "--name", "x", "--field", "gripper=action", *common]) == 2
+    assert "expected NAME=SPEC" in capsys.readouterr().err
+    assert main(["train", str(tmp_path / "libero" / "meta" / "info.json"), "--name", "x", "--episode", "0",
+                 *common]) == 2
