@@ -273,16 +273,6 @@ def _positive(value, what: str, where: str) -> float:
     return x
 
 
-def _positive(value, what: str, where: str) -> float:
-    try:
-        x = float(np.asarray(value).reshape(()))
-    except (TypeError, ValueError):
-        raise DemoError(f"{where}: {what} must be a single number, got {value!r}") from None
-    if not (np.isfinite(x) and x > 0):
-        raise DemoError(f"{where}: {what} must be a positive number, got {x}")
-    return x
-
-
 def _read_npz(path: Path, index: int, sign: str) -> Demo:
     if index != 0:
         raise DemoError(f"{path}: an npz file holds one demo; index {index} does not exist (available: 0)")
