@@ -144,10 +144,17 @@ def bench_franka(trials: int = 10) -> dict:
     return run(trials)
 
 
+def bench_hops(delay_ms: float = 0.0) -> dict:
+    from tools.bench_hops import bench_hops as run
+
+    return run(delay_ms=delay_ms)
+
+
 BENCHES = {"training": bench_training, "inference": bench_inference, "waypoints": bench_waypoints,
            "ik": bench_ik, "executor": bench_executor, "sim": bench_sim, "round-trip": bench_round_trip,
            "robots": bench_robots, "log-stall": bench_log_stall, "fidelity": bench_fidelity,
-           "faults": bench_faults, "fuzz": bench_fuzz, "soak": bench_soak, "franka": bench_franka}
+           "faults": bench_faults, "fuzz": bench_fuzz, "soak": bench_soak, "franka": bench_franka,
+           "hops": bench_hops}    # hops: root, network namespaces, the driver 0/1/2 routers from the service
 SCENE_BENCHES = ("fidelity",)     # these take --demo-seeds and --config
-BY_NAME_ONLY = ("fidelity", "faults", "fuzz", "soak", "franka")   # minutes each, real processes: not in `all`
-OPTIONS = {"fuzz": ("inputs",), "soak": ("robots", "minutes"), "franka": ("trials",)}   # the flags each takes
+BY_NAME_ONLY = ("fidelity", "faults", "fuzz", "soak", "franka", "hops")   # minutes each, real processes: not in `all`
+OPTIONS = {"fuzz": ("inputs",), "soak": ("robots", "minutes"), "franka": ("trials",), "hops": ("delay_ms",)}   # the flags each takes

@@ -24,10 +24,12 @@ import yaml
 
 from robots.protocol import keys
 from robots.protocol import messages as m
+from service.client import ServiceError
 from tools.demo_franka import ROBOT, SKILL, TEACH, franka_rig, goal_log, judge, teach_and_train
 from tools.processes import spawn
 
 TRIAL_SEED = 20261218
+GOAL_WAIT_S = 120.0         # wall clock; franky-sim's robot time runs slower than it on a loaded host
 START_BOX_M = 0.10          # half-width of the start box around the first taught waypoint
 
 
@@ -90,7 +92,14 @@ def bench_franka(trials: int = 10, epochs: int = 10_000) -> dict:
                     before, began = len(trips.states), time.monotonic()
                     trips.recording = True
                     goal = client.invoke(SKILL, ROBOT)
-                    final = client.wait(goal, 300)
+                    try:
+                        final = client.wait(goal, GOAL_WAIT_S)
+                    except ServiceError as e:    # a goal still running: cancel it, count it failed
+                        if e.code != "TIMEOUT":
+                            raise
+                        client.cancel(goal.goal_id)
+                        final = client.wait(goal, 30)
+                        final.reason = f"still running after {GOAL_WAIT_S} s wall clock: canceled"
                     trips.recording = False
                     seconds.append(time.monotonic() - began)
                     states += len(trips.states) - before

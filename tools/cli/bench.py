@@ -18,6 +18,7 @@ def add_arguments(p):
     p.add_argument("--robots", type=int, help="soak: mock drivers (default 2)")
     p.add_argument("--minutes", type=float, help="soak: how long (default 2)")
     p.add_argument("--trials", type=int, help="franka: goals from held-out starts on franky-sim's FR3 (default 10)")
+    p.add_argument("--delay-ms", type=float, help="hops: tc netem delay on the link between the two routers")
 
 
 def run(args) -> int:
