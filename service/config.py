@@ -2,7 +2,7 @@
 
     robots: [panda0, panda1]
     store: store
-    log: {dir: logs, per: goal}          # per: goal | run
+    log: {dir: logs, per: goal, foxglove: true, foxglove_hz: 50, foxglove_port: null}   # per: goal | run
     limits: {max_speed: 0.25, command_ttl_s: 0.2, state_timeout_s: null, max_angular_speed: 1.0,
              workspace: {low: [-0.3, -0.8, 0.0], high: [1.0, 0.8, 1.2]},
              segment_timeout_factor: 10, segment_timeout_min_s: 50}
@@ -37,12 +37,23 @@ class LogPolicy(msgspec.Struct, forbid_unknown_fields=True):
     """Session logs (service/journal.py). A log that cannot be written (read-only directory, disk
     full) leaves goals running unlogged, with an alarm; `required` refuses an invoke instead
     (LOG_UNAVAILABLE) while it cannot. `queue`: records waiting for the log writer; when it is
-    full (a stalled disk) newer ones are dropped and counted, never waited for."""
+    full (a stalled disk) newer ones are dropped and counted, never waited for.
+
+    `compression`: of each chunk of a log file (service/recorder.py). `foxglove`: also record the Foxglove-native channels derived from the traffic (joint states,
+    link frames, the scene, logs: service/foxglove_view.py), at most `foxglove_hz` per second of
+    robot time (the protocol topics are recorded in full either way). `foxglove_port`: stream the
+    same channels live to the Foxglove app over its WebSocket protocol on `foxglove_host`
+    (`cascade serve --foxglove [PORT]`); None: no live view."""
 
     dir: str = "logs"
     per: Literal["goal", "run"] = "goal"
     required: bool = False
     queue: Annotated[int, msgspec.Meta(ge=1)] = 10_000
+    compression: Literal["zstd", "lz4", "none"] = "zstd"   # of the files' chunks
+    foxglove: bool = True
+    foxglove_hz: Annotated[float, msgspec.Meta(gt=0, le=1000)] = 50.0
+    foxglove_port: Annotated[int, msgspec.Meta(ge=0, le=65535)] | None = None   # 0: any free port
+    foxglove_host: str = "127.0.0.1"
 
 
 class Workspace(msgspec.Struct, forbid_unknown_fields=True):

@@ -20,6 +20,11 @@ A log that cannot be written (read-only directory, disk full) degrades instead o
 goals go on unlogged, the robot's status says why (`health`), and `tick` publishes one alarm on
 the robot's log topic when that begins and one notice when it ends. The writer tries again
 when the next goal starts. An invoke that must be logged (`log.required`) asks `probe` first.
+
+Files are chunked and indexed (service/recorder.py). Besides the protocol topics the writer
+records Foxglove-native channels derived from them (service/foxglove_view.py) and, for a
+lockstep driver, logs at the robot's clock (service/log_views.py); with `log.foxglove_port` it
+streams the same channels live to the Foxglove app (service/foxglove_live.py).
 """
 
 import collections
@@ -37,6 +42,8 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import json_encoding, schema_of
 from service.config import LogPolicy
+from service.foxglove_live import LiveView
+from service.log_views import LogViews, clock_name
 from service.recorder import LogUnwritable, Recorder, create_new, make_dir, service_run_path, session_path
 
 GRACE_S = 0.3
@@ -65,6 +72,8 @@ class Journal:
         self._last_drop: dict[str, float] = {}
         self._errors: dict[str, str] = {}         # robot -> why its log is not written (the writer's)
         self._announced = dict.fromkeys(self.robots, "")   # the alarm `tick` last published
+        self.live = None if policy.foxglove_port is None else \
+            LiveView(policy.foxglove_host, policy.foxglove_port, service_name)
         self._writer = _Writer(self, opener, service_name)
         self._writer.start()
         # Remote traffic only: the service's own publications are recorded by `record`.
@@ -162,6 +171,10 @@ class Journal:
             self.record(robot, key, m.schema_name(m.Log), payload)
             print(f"{robot}: {text}", file=sys.stderr, flush=True)
 
+    def live_url(self) -> str:
+        """Where the Foxglove app connects for the live view ("" without one)."""
+        return self.live.url() if self.live is not None else ""
+
     def close(self) -> None:
         """Let the writer write what is queued and close every file; a writer stuck on a stalled
         disk is left behind after CLOSE_TIMEOUT_S so that the service still ends."""
@@ -175,6 +188,8 @@ class Journal:
             print(f"the session log writer is still blocked after {CLOSE_TIMEOUT_S} s (is the disk under "
                   f"{self.dir} stalled?); `cascade log recover` rebuilds logs left unfinished",
                   file=sys.stderr, flush=True)
+        if self.live is not None:
+            self.live.close()
 
     # -- for the writer ------------------------------------------------------------------
 
@@ -207,6 +222,8 @@ class _Writer(threading.Thread):
         super().__init__(name="log writer", daemon=True)
         self.journal, self.opener, self.service_name = journal, opener, service_name
         self.per_run = journal.policy.per == "run"
+        policy = journal.policy
+        self.views = LogViews(self.per_run, policy.foxglove, policy.foxglove_hz, journal.live)
         self.files: dict[str, Recorder] = {}            # slot -> its open file
         self.grace: list[tuple[float, str, Recorder]] = []   # per-goal files that close at a time
         self.handlers = {"records": self._records, "start": self._start, "end": self._end, "probe": self._probe}
@@ -262,7 +279,8 @@ class _Writer(threading.Thread):
 
     def _open(self, slot: str, path_of, metadata: dict) -> Recorder | None:
         try:
-            recorder = Recorder(path_of(), flush_interval_s=None, metadata=metadata, opener=self.opener)
+            recorder = Recorder(path_of(), flush_interval_s=None, metadata=metadata, opener=self.opener,
+                                compression=self.journal.policy.compression)
         except OSError as e:       # choosing a free name looks into the directory
             self._alarm_on(slot, e.strerror or str(e))
             return None
@@ -281,9 +299,14 @@ class _Writer(threading.Thread):
     def _records(self, robot: str, records: list) -> None:
         slot = self._slot(robot)
         recorder = self.files.get(slot)
+        if recorder is not None or self.views.live is not None:
+            self._calls(slot, recorder, self.views.process(robot, records))
+
+    def _calls(self, slot: str, recorder: Recorder | None, calls: list) -> None:
+        """Recorder calls (service/log_views.py) in order, until one fails (it ends the file)."""
         if recorder is not None:
-            for key, schema_name, payload, log_time_ns in records:
-                if not self._guarded(slot, recorder.write, key, schema_name, payload, log_time_ns):
+            for name, *args in calls:
+                if not self._guarded(slot, getattr(recorder, name), *args):
                     return
 
     def _start(self, robot: str, goal, config: m.GoalConfig, started_at: datetime, log_time_ns: int) -> None:
@@ -296,13 +319,16 @@ class _Writer(threading.Thread):
             previous = self.files.pop(robot, None)
             if previous is not None and all(g[2] is not previous for g in self.grace):
                 self.grace.append((time.monotonic() + GRACE_S, robot, previous))
-            metadata = {"robot": robot, "skill": goal.skill, "version": str(goal.version), "goal_id": goal.id}
+            metadata = {"robot": robot, "skill": goal.skill, "version": str(goal.version), "goal_id": goal.id,
+                        "log_time": clock_name(config)}
             recorder = self._open(slot, lambda: session_path(self.journal.dir, robot, goal.skill, goal.id,
                                                              started_at), metadata)
         if recorder is not None:
             self.journal.paths[goal.id] = recorder.path
-            self._guarded(slot, recorder.write_message, keys.robot_key(robot, keys.EXECUTOR_CONFIG), config,
-                          log_time_ns)
+            if not self._guarded(slot, recorder.write_message, keys.robot_key(robot, keys.EXECUTOR_CONFIG),
+                                 config, log_time_ns):
+                recorder = None
+        self._calls(slot, recorder, self.views.goal_started(robot, goal, config, log_time_ns))
 
     def _end(self, robot: str, deadline: float) -> None:
         recorder = self.files.get(robot)

@@ -8,7 +8,7 @@ a valid, indexed file. Messages come back in file order, which is the order they
 
 The reading itself knows nothing of the protocol and lives in skills/mcap_file.py, which the
 demo reader (skills/demo_mcap.py) shares; what is here reads the protocol in it (goals) and
-writes (CSV, recover).
+writes (CSV and JSON lines exports, recover).
 """
 
 import csv
@@ -26,8 +26,8 @@ from skills.errors import InvalidArgument, NotFound
 from skills.mcap_file import LogCorrupt, LogMessage, McapFile, read_messages
 from skills.mcap_file import message as _message
 
-__all__ = ["GoalInfo", "LogCorrupt", "LogInfo", "LogMessage", "TopicInfo", "export_csv", "info", "is_complete",
-           "read_messages", "recover"]
+__all__ = ["EXPORT_FORMATS", "GoalInfo", "LogCorrupt", "LogInfo", "LogMessage", "TopicInfo", "export", "export_csv",
+           "export_jsonl", "info", "is_complete", "read_messages", "recover"]
 
 
 @dataclass(frozen=True)
@@ -108,37 +108,66 @@ def _note_goal(goals: dict, m: LogMessage) -> None:
         first.first_ns if first else m.log_time_ns, m.log_time_ns)
 
 
-def export_csv(path, topic: str, out) -> int:
-    """Write `topic`'s messages as CSV to `out` (a path or a text stream); returns the row count.
+EXPORT_FORMATS = ("csv", "jsonl")
 
-    Columns: log_time, publish_time (ns since the Unix epoch), then the JSON payload's fields,
-    nested keys joined with '.' and list items as key.0, key.1, ... in order of first appearance."""
-    log = McapFile(path)
-    rows, columns = [], {"log_time": None, "publish_time": None}
-    topics = set()
+
+def export(path, topic: str, out, fmt: str = "csv") -> int:
+    """Write `topic`'s messages to `out` (a path or a text stream) as CSV or JSON lines; returns
+    the number of rows. A path is written under a temporary name and renamed, so it never holds
+    half an export (Ctrl-C, a full disk, a corrupt message half way).
+
+    csv: columns log_time, publish_time (ns since the Unix epoch), then the JSON payload's fields,
+    nested keys joined with '.' and list items as key.0, key.1, ... in order of first appearance.
+    jsonl: one JSON object per message, `{"log_time": ns, "publish_time": ns, "message": payload}`,
+    the payload as recorded (nested, typed)."""
+    if fmt not in EXPORT_FORMATS:
+        raise InvalidArgument(f"export format {fmt!r}: one of {', '.join(EXPORT_FORMATS)}")
+    rows = _topic_rows(McapFile(path), topic)
+    write = _write_csv if fmt == "csv" else _write_jsonl
+    if not isinstance(out, (str, os.PathLike)):
+        write(out, rows)
+        return len(rows)
+    out = Path(out)
+    partial = out.with_name(f".{out.name}.{os.getpid()}.partial")
+    try:
+        with open(partial, "w", newline="") as f:
+            write(f, rows)
+        os.replace(partial, out)
+    finally:
+        partial.unlink(missing_ok=True)
+    return len(rows)
+
+
+def export_csv(path, topic: str, out) -> int:
+    """`export(path, topic, out, "csv")`."""
+    return export(path, topic, out, "csv")
+
+
+def export_jsonl(path, topic: str, out) -> int:
+    """`export(path, topic, out, "jsonl")`."""
+    return export(path, topic, out, "jsonl")
+
+
+def _topic_rows(log: McapFile, topic: str) -> list[tuple[int, int, object]]:
+    """(log_time, publish_time, decoded JSON payload) of every message on `topic`, in file order;
+    NotFound (naming the topics there are) when the log has no such topic."""
+    rows, topics = [], set()
     for schema, channel, msg in log.records():
         topics.add(channel.topic)
         if channel.topic != topic:
             continue
         if channel.message_encoding != "json":
             raise InvalidArgument(f"{log.path}: topic {topic} is {channel.message_encoding!r}, "
-                                  "only JSON messages can be exported as CSV")
+                                  "only JSON messages can be exported")
         try:
             payload = msgspec.json.decode(msg.data)
         except msgspec.DecodeError as e:
             raise LogCorrupt(f"{log.path}: {topic} message at log time {msg.log_time} is not "
                              f"JSON: {e}") from None
-        row = {"log_time": msg.log_time, "publish_time": msg.publish_time, **_flatten(payload)}
-        columns.update(dict.fromkeys(row))
-        rows.append(row)
+        rows.append((msg.log_time, msg.publish_time, payload))
     if topic not in topics:
         raise NotFound(f"{log.path} has no topic {topic!r}; it has: {', '.join(sorted(topics)) or 'none'}")
-    if isinstance(out, (str, os.PathLike)):
-        with open(out, "w", newline="") as f:
-            _write_csv(f, list(columns), rows)
-    else:
-        _write_csv(out, list(columns), rows)
-    return len(rows)
+    return rows
 
 
 def _flatten(value, prefix: str = "") -> dict:
@@ -158,10 +187,22 @@ def _cell(value):
     return value
 
 
-def _write_csv(f: TextIO, columns: list, rows: list) -> None:
-    writer = csv.DictWriter(f, fieldnames=columns, restval="", lineterminator="\n")
+def _write_csv(f: TextIO, rows: list) -> None:
+    flat = [{"log_time": log_time, "publish_time": publish_time, **_flatten(payload)}
+            for log_time, publish_time, payload in rows]
+    columns = {"log_time": None, "publish_time": None}
+    for row in flat:
+        columns.update(dict.fromkeys(row))
+    writer = csv.DictWriter(f, fieldnames=list(columns), restval="", lineterminator="\n")
     writer.writeheader()
-    writer.writerows(rows)
+    writer.writerows(flat)
+
+
+def _write_jsonl(f: TextIO, rows: list) -> None:
+    for log_time, publish_time, payload in rows:
+        f.write(msgspec.json.encode({"log_time": log_time, "publish_time": publish_time,
+                                     "message": payload}).decode())
+        f.write("\n")
 
 
 def recover(path, out) -> int:

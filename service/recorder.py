@@ -1,18 +1,24 @@
 """Session logs: an MCAP writer that survives a kill -9 of the process that writes it.
 
-The mcap library's default writer buffers 1 MiB chunks in memory and writes the index only
-in `finish()`, so a service killed with kill -9 leaves a 0-byte file (measured, see
-shared/facts.md). Here messages are written unchunked, straight into the file's buffer, and a
-background thread pushes that buffer to the operating system every `flush_interval_s` (also
-when no message arrives), so a killed process loses at most the last interval. The page cache
-outlives the process, so no fsync is needed for that guarantee (it would be for power loss).
-An owner that already has a thread of its own for the file (service/journal.py) passes
+The file is chunked and indexed, as Foxglove's indexed reader (and mcap's `SeekingReader`) need:
+an unchunked MCAP has no chunk or message index, so they read no message from it and the app
+refuses to load one over 1 GB. The mcap library's default writer closes a chunk only at 1 MiB,
+so a service killed with kill -9 used to lose everything since the last one (a 0-byte file for
+a short run, see shared/facts.md). Here a chunk is closed, with its message indexes, and handed
+to the operating system every `flush_interval_s` (50 ms; also when no message arrives) or at
+CHUNK_BYTES, whichever comes first, by a background thread; so a killed process loses at most
+the chunk in progress. The page cache outlives the process, so no fsync is needed for that
+guarantee (it would be for power loss). Chunks are zstd-compressed (`compression`); closing
+writes the chunk indexes, statistics and summary. A write error (a full disk) shows when the
+chunk is written, at the next flush, not at the message. An owner that already has a thread of its own for the file (service/journal.py) passes
 `flush_interval_s=None` and calls `flush()` itself. `service.logfile` reads such a file back up
 to the damage and `recover` rebuilds its index.
 
-Messages are JSON (message encoding "json") with their JSON Schema registered (schema encoding
-"jsonschema"), so Foxglove opens a log as is. Writes may come from several threads, so every
-write holds one lock.
+Protocol messages are JSON (message encoding "json") with their JSON Schema registered (schema
+encoding "jsonschema"); `write_encoded` takes any other encoding with its own schema (the
+Foxglove channels: protobuf with foxglove-sdk's descriptors, service/foxglove_view.py), `attach`
+an attachment and `add_metadata` a metadata record. Writes may come from several threads, so
+every write holds one lock.
 
 A file that cannot be created or written (read-only directory, disk full) raises LogUnwritable,
 a fresh one each time: re-raising one stored exception grows its traceback with every raise.
@@ -24,14 +30,24 @@ import importlib.metadata
 import threading
 from datetime import datetime
 from pathlib import Path
-from typing import BinaryIO, Callable, NoReturn
+from typing import BinaryIO, Callable, NoReturn, Protocol
 
-from mcap.writer import Writer
+from mcap.writer import CompressionType, Writer
 
 from robots.protocol import keys, messages
 from skills.errors import SkillError
 
 PERMISSIVE_SCHEMA = b'{"type": "object"}'
+CHUNK_BYTES = 256 * 1024      # a chunk closes at this size even between flushes
+COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+class SchemaDef(Protocol):
+    """A schema record's content (foxglove.Schema is one)."""
+
+    name: str
+    encoding: str
+    data: bytes
 
 
 class LogUnwritable(SkillError):
@@ -78,12 +94,15 @@ class Recorder:
     `metadata` (str -> str, e.g. robot, skill, goal id, service version) is stored as one MCAP
     metadata record named "session". Closing writes the summary; a file whose writer died
     without closing is still readable with `service.logfile`. `opener(path)` creates the file
-    (a buffered binary file object; tests pass one that stalls or fails)."""
+    (a buffered binary file object; tests pass one that stalls or fails). `compression`: of the
+    chunks, "zstd", "lz4" or "none"."""
 
     def __init__(self, path, *, flush_interval_s: float | None = 0.05, metadata: dict | None = None,
-                 opener: Callable[[Path], BinaryIO] = create_new):
+                 opener: Callable[[Path], BinaryIO] = create_new, compression: str = "zstd"):
         if flush_interval_s is not None and not flush_interval_s > 0:
             raise ValueError(f"flush_interval_s must be > 0 or None, got {flush_interval_s}")
+        if compression not in COMPRESSION:
+            raise ValueError(f"compression must be one of {', '.join(COMPRESSION)}, got {compression!r}")
         self.path = Path(path)
         self._lock = threading.Lock()
         self._schemas: dict[str, int] = {}
@@ -94,7 +113,7 @@ class Recorder:
         self._failed = ""             # why writing stopped; "" while it works
         self._file = self._create(opener)
         try:
-            self._writer = Writer(self._file, use_chunking=False)
+            self._writer = Writer(self._file, chunk_size=CHUNK_BYTES, compression=COMPRESSION[compression])
             self._writer.start(profile="", library=_library())
             if metadata:
                 self._writer.add_metadata("session", {str(k): str(v) for k, v in metadata.items()})
@@ -125,17 +144,54 @@ class Recorder:
 
         `schema_name` is the Zenoh encoding's schema (e.g. "cascade.RobotState"); a name the
         protocol does not know gets a permissive object schema, and "" no schema at all."""
+        self._add(topic, schema_name, lambda: self._register_channel(topic, schema_name), payload,
+                  log_time_ns, publish_time_ns)
+
+    def write_encoded(self, topic: str, schema: SchemaDef, message_encoding: str, payload: bytes,
+                      log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        """Append one message of any encoding with its own schema (e.g. a foxglove-sdk message:
+        `schema=fm.JointStates.get_schema()`, "protobuf", `msg.encode()`)."""
+        def register() -> int:
+            schema_id = self._schemas.get(schema.name)
+            if schema_id is None:
+                schema_id = self._writer.register_schema(schema.name, schema.encoding, bytes(schema.data))
+                self._schemas[schema.name] = schema_id
+            return self._new_channel(topic, schema.name, message_encoding, schema_id)
+        self._add(topic, schema.name, register, payload, log_time_ns, publish_time_ns)
+
+    def _add(self, topic: str, schema_name: str, register: Callable[[], int], payload: bytes,
+             log_time_ns: int, publish_time_ns: int | None) -> None:
         with self._lock:
             self._check_open()
             try:
                 channel_id = self._channels.get((topic, schema_name))
                 if channel_id is None:
-                    channel_id = self._register_channel(topic, schema_name)
+                    channel_id = register()
                 sequence = self._sequence[channel_id]
                 self._sequence[channel_id] = sequence + 1
                 self._writer.add_message(channel_id, log_time=log_time_ns, data=bytes(payload),
                                          publish_time=log_time_ns if publish_time_ns is None
                                          else publish_time_ns, sequence=sequence)
+            except OSError as e:
+                self._fail(e)
+            self._dirty = True
+
+    def attach(self, name: str, media_type: str, data: bytes, log_time_ns: int) -> None:
+        """An MCAP attachment (e.g. the driver's URDF), listed in the summary's attachment index."""
+        with self._lock:
+            self._check_open()
+            try:
+                self._writer.add_attachment(log_time_ns, log_time_ns, name, media_type, bytes(data))
+            except OSError as e:
+                self._fail(e)
+            self._dirty = True
+
+    def add_metadata(self, name: str, values: dict) -> None:
+        """One more MCAP metadata record (str -> str), e.g. which clock the log times are."""
+        with self._lock:
+            self._check_open()
+            try:
+                self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
             except OSError as e:
                 self._fail(e)
             self._dirty = True
@@ -148,13 +204,14 @@ class Recorder:
         self.write(topic, messages.schema_name(type(msg)), messages.encode(msg), log_time_ns, publish)
 
     def flush(self) -> None:
-        """Hand what was written to the operating system (what a kill -9 then cannot lose)."""
+        """Close the chunk in progress (with its message index) and hand what was written to
+        the operating system (what a kill -9 then cannot lose)."""
         with self._lock:
             self._check_open()
             if not self._dirty:
                 return
             try:
-                self._file.flush()
+                self._writer.flush()
             except OSError as e:
                 self._fail(e)
             self._dirty = False
@@ -194,7 +251,10 @@ class Recorder:
                 data = messages.json_schema(cls) if cls else PERMISSIVE_SCHEMA
                 schema_id = self._writer.register_schema(schema_name, "jsonschema", data)
                 self._schemas[schema_name] = schema_id
-        channel_id = self._writer.register_channel(topic, "json", schema_id)
+        return self._new_channel(topic, schema_name, "json", schema_id)
+
+    def _new_channel(self, topic: str, schema_name: str, message_encoding: str, schema_id: int) -> int:
+        channel_id = self._writer.register_channel(topic, message_encoding, schema_id)
         self._channels[(topic, schema_name)] = channel_id
         self._sequence[channel_id] = 0
         return channel_id

@@ -7,8 +7,15 @@
 4. the skill invoked through the Python client, progress printed from its goal status;
 5. per-subgoal and task success (the sim's `sim/task` predicate on the physics state), the
    MCAP session log and a plot of the executed path against the demo; children stopped.
+
+The settings are checked before anything is created. Every file appears whole or not at all
+(written under a temporary name, then renamed); a run that fails or is interrupted before its
+demonstration is recorded removes the folder it created.
 """
 
+import math
+import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,9 +25,12 @@ import numpy as np
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings
+from robots.pybullet_panda.tasks import TASKS
 from service.client import Client
 from service.logfile import read_messages
 from skills import Cascade, TrainConfig, learn, read_demo
+from skills.errors import InvalidArgument
+from tools.cli.errors import ExpertFailed, Unavailable
 from tools.plots import plot_paths
 from tools.processes import free_endpoint, spawn, wait_for
 
@@ -37,6 +47,19 @@ class DemoSettings:
     noise: float = 0.01
     epochs: int = 10_000
     seed: int = 0
+
+    def train_config(self) -> TrainConfig:
+        return TrainConfig(epochs=self.epochs, seed=self.seed)     # ConfigError names a bad value
+
+    def check(self) -> None:
+        """InvalidArgument / ConfigError for a setting the run would fail on later."""
+        if self.task not in TASKS:
+            raise InvalidArgument(f"--task {self.task}: no such task; one of {', '.join(TASKS)}")
+        if not (math.isfinite(self.noise) and self.noise >= 0):
+            raise InvalidArgument(f"--noise {self.noise}: must be a finite number of metres >= 0")
+        if self.out.exists() and not self.out.is_dir():
+            raise InvalidArgument(f"--out {self.out}: a file is in the way; choose another folder")
+        self.train_config()
 
 
 @dataclass(frozen=True)
@@ -59,18 +82,40 @@ def record_if_missing(settings: DemoSettings, say) -> Path:
 
     result = record_demo(settings.task, settings.seed)
     if not result.success:
-        raise RuntimeError(f"the scripted expert failed on {settings.task}")
+        raise ExpertFailed(f"task {settings.task} seed {settings.seed}: the scripted expert's demonstration "
+                           "did not satisfy the task's success predicate; nothing written")
     path.parent.mkdir(parents=True, exist_ok=True)
-    result.save(path)
+    whole(path, result.save)
     say(f"demo        {path} recorded ({len(result.demo.positions)} frames)")
     return path
 
 
+def whole(path: Path, write) -> Path:
+    """`write(temporary)` then rename onto `path`: `path` never holds half a file. The temporary
+    name keeps the suffix, which the writers go by."""
+    partial = path.with_name(f".{path.stem}.{os.getpid()}.partial{path.suffix}")
+    try:
+        write(partial)
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
+    return path
+
+
 def train(settings: DemoSettings, demo_file: Path, say) -> Path:
-    store = settings.out / "store"
-    trained = learn.train(read_demo(demo_file), TrainConfig(epochs=settings.epochs, seed=settings.seed))
+    store, cfg = settings.out / "store", settings.train_config()
+    say(f"training    {cfg.method}, {cfg.epochs} epochs")
+    shown = set()
+
+    def progress(epoch: int, losses) -> None:
+        tenth = 10 * epoch // cfg.epochs
+        if tenth not in shown and tenth > 0:
+            shown.add(tenth)
+            say(f"training    {10 * tenth:3d}%  epoch {epoch}/{cfg.epochs}  loss {float(losses.max()):.4f}")
+
+    trained = learn.train(read_demo(demo_file), cfg, progress)
     cascade = learn.save(trained, store, settings.task, demo_file=demo_file)
-    say(f"trained     ours, {len(cascade.segments)} segments in {trained.seconds:.1f} s -> {cascade.path}")
+    say(f"trained     {cfg.method}, {len(cascade.segments)} segments in {trained.seconds:.1f} s -> {cascade.path}")
     return store
 
 
@@ -107,9 +152,16 @@ def executed_path(log: Path) -> np.ndarray:
 
 def run_demo(settings: DemoSettings, say=print) -> DemoResult:
     started = time.monotonic()
+    settings.check()
     out = settings.out
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
-    demo_file = record_if_missing(settings, say)
+    try:
+        demo_file = record_if_missing(settings, say)
+    except BaseException:                   # Ctrl-C included: no empty or half-made folder stays
+        if created:
+            shutil.rmtree(out, ignore_errors=True)
+        raise
     store = train(settings, demo_file, say)
     endpoint, logs = free_endpoint(), out / "logs"
     serve = ("serve", "--robot", ROBOT, "--store", str(store), "--log-dir", str(logs), "--listen", endpoint)
@@ -117,8 +169,12 @@ def run_demo(settings: DemoSettings, say=print) -> DemoResult:
            "--seed", str(settings.seed), "--connect", endpoint)
     with spawn(*serve, log=out / "serve.log"), spawn(*sim, log=out / "sim.log"), \
             Client(ZenohSettings(connect=(endpoint,))) as client:
-        wait_for(lambda: any(s.driver_alive and s.driver_mode == "active" for s in client.status()),
-                 READY_S, 0.2, "the service and the sim driver")
+        try:
+            wait_for(lambda: any(s.driver_alive and s.driver_mode == "active" for s in client.status()),
+                     READY_S, 0.2, "the service and the sim driver")
+        except TimeoutError:
+            raise Unavailable(f"the service and the sim driver did not come up within {READY_S:g} s; "
+                              f"their output is in {out / 'serve.log'} and {out / 'sim.log'}") from None
         clock = RobotClock(client.session)
         say(f"running     service + sim driver ({ROBOT}, {settings.task}, noise {settings.noise} m) on {endpoint}")
         goal = client.invoke(settings.task, ROBOT)
@@ -142,8 +198,8 @@ def run_demo(settings: DemoSettings, say=print) -> DemoResult:
         path = executed_path(log)
         if len(path):
             subgoals = np.array([s.subgoal for s in Cascade.load(store / settings.task).segments])
-            plot = plot_paths(demo.positions, [path], subgoals, f"{settings.task}: demo vs executed (measured)",
-                              out / "executed.png")
+            plot = whole(out / "executed.png", lambda file: plot_paths(
+                demo.positions, [path], subgoals, f"{settings.task}: demo vs executed (measured)", file))
     return DemoResult(final.state, final.reason, reached, report.success, log, plot,
                       time.monotonic() - started)
 

@@ -156,6 +156,6 @@ def test_no_driver_is_a_typed_error_and_writes_nothing(router, tmp_path):
     out = tmp_path / "none.mcap"
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "record", "--from-robot", "nobody", "--out", str(out),
                            "--connect", endpoint, "--wait", "1"], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 1
+    assert proc.returncode == 9     # Unavailable (tools/cli/errors.py)
     assert "error [DriverUnavailable]: no driver description for robot 'nobody'" in proc.stderr
     assert "Traceback" not in proc.stderr and not out.exists()

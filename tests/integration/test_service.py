@@ -71,8 +71,10 @@ def test_invoke_runs_the_cascade_to_success_and_logs_every_topic(system, capsys)
     assert topics[keys.goal_status(LIVE, goal.goal_id)].schema_name == "cascade.GoalStatus"
     assert [g.state for g in summary.goals if g.goal_id == goal.goal_id] == ["succeeded"]
     # Every recorded message decodes as its schema says; no state the driver sent is missing.
+    # (the log's Foxglove channels, /<robot>/..., are derived from these and checked in test_foxglove_*)
     for record in read_messages(log):
-        m.decode(record.data, m.BY_SCHEMA[record.schema_name])
+        if record.topic.startswith("cascade/v1/"):
+            m.decode(record.data, m.BY_SCHEMA[record.schema_name])
     seqs = [m.decode(r.data, m.RobotState).seq for r in read_messages(log) if r.topic == keys.robot_key(LIVE, keys.STATE)]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
 

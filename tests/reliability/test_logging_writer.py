@@ -137,7 +137,8 @@ def session():
 
 def test_a_stalled_flush_never_holds_up_the_control_path_and_overflow_is_counted(session, tmp_path):
     gate, log = Gate(), LogTopic(session)
-    journal = Journal(session, [ROBOT], LogPolicy(dir=str(tmp_path), queue=10 * RECORDS_PER_STEP),
+    # Uncompressed chunks: the stalling file must see the mark go by.
+    journal = Journal(session, [ROBOT], LogPolicy(dir=str(tmp_path), queue=10 * RECORDS_PER_STEP, compression="none"),
                       opener=lambda path: StallingFile(path, gate))
     goal = Goal("g1")
     try:
@@ -191,6 +192,8 @@ def test_a_full_disk_raises_one_alarm_control_goes_on_and_the_next_goal_is_logge
             journal.record_many(ROBOT, step(n))
             journal.tick(time.monotonic())
         journal.probe(ROBOT)          # every step above has reached the writer
+        # the chunk that holds them fails when it is closed, at the writer's next flush (<= 50 ms)
+        alarm = wait_for(lambda: journal.health(ROBOT)[0], 5, what="the alarm")
         journal.tick(time.monotonic())
         alarm, dropped = journal.health(ROBOT)
         assert "No space left on device" in alarm and str(tmp_path) in alarm and dropped == 0
@@ -241,7 +244,8 @@ def test_a_disk_that_fills_as_a_goal_ends_raises_the_alarm_too(session, tmp_path
 
 def test_close_gives_up_on_a_writer_stuck_in_a_flush_so_the_service_can_end(session, tmp_path, capfd):
     gate = Gate()
-    journal = Journal(session, [ROBOT], LogPolicy(dir=str(tmp_path)), opener=lambda path: StallingFile(path, gate))
+    journal = Journal(session, [ROBOT], LogPolicy(dir=str(tmp_path), compression="none"),
+                      opener=lambda path: StallingFile(path, gate))
     goal = Goal("g1")
     try:
         journal.goal_started(ROBOT, goal, config(goal))
@@ -263,12 +267,15 @@ def test_a_failed_recorder_raises_a_fresh_error_each_time_not_a_growing_one(tmp_
     recorder.write(STATE, "test.Counter", b'{"n": 0}', time.time_ns())
     disk.full.set()
     raised = []
+    with pytest.raises(LogUnwritable, match="No space left on device") as error:
+        recorder.flush()              # writing the chunk in progress fails
+    raised.append(error.value)
     for n in range(1, 4):
         with pytest.raises(LogUnwritable, match="No space left on device") as error:
             recorder.write(STATE, "test.Counter", b'{"n": %d}' % n, time.time_ns())
         raised.append(error.value)
-    assert len({id(e) for e in raised}) == 3
-    assert len({len(traceback.extract_tb(e.__traceback__)) for e in raised}) == 1
+    assert len({id(e) for e in raised}) == 4
+    assert len({len(traceback.extract_tb(e.__traceback__)) for e in raised[1:]}) == 1
     assert disk.refusals == 1, "after the first failure the recorder stops writing"
     with pytest.raises(LogUnwritable):
         recorder.close()

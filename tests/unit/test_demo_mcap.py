@@ -3,6 +3,7 @@ recorded commands or, without any, from the gripper width; still ends trimmed; t
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from robots.protocol import keys, messages as m
 from service.recorder import Recorder
@@ -31,7 +32,7 @@ def path_x(n_still: int = 5, n_move: int = 40) -> np.ndarray:
     return np.concatenate([np.full(n_still, 0.3), ramp, np.full(n_still, 0.5)])
 
 
-def write(path, xs, dt=0.05, widths=None, commands=(), ts=None, robot=ROBOT):
+def write(path, xs, dt=0.05, widths=None, commands=(), ts=None, robot=ROBOT, chunk_every=None):
     """One state per x; `commands`: (after state k, message) pairs recorded right after state k."""
     after = {}
     for k, msg in commands:
@@ -47,6 +48,8 @@ def write(path, xs, dt=0.05, widths=None, commands=(), ts=None, robot=ROBOT):
             for msg in after.get(k, []):
                 key = keys.CMD_GRIPPER if isinstance(msg, m.GripperCommand) else keys.CMD_JOINT_VELOCITY
                 rec.write_message(keys.robot_key(robot, key), msg, T0 + k)
+            if chunk_every and k % chunk_every == chunk_every - 1:
+                rec.flush()     # closes a chunk, as the recorder's flusher does every 50 ms
     return path
 
 
@@ -153,10 +156,11 @@ def test_other_unusable_recordings_are_typed_errors(tmp_path):
 
 def test_a_recording_cut_short_reads_up_to_the_cut(tmp_path):
     """A recorder killed with kill -9 leaves a file without its summary: what is there is read."""
-    full = write(tmp_path / "rec.mcap", path_x())
+    full = write(tmp_path / "rec.mcap", path_x(), chunk_every=10)
+    with open(full, "rb") as f:
+        third_chunk = make_reader(f).get_summary().chunk_indexes[2].chunk_start_offset
     cut = tmp_path / "cut.mcap"
-    data = full.read_bytes()
-    cut.write_bytes(data[:int(len(data) * 0.7)])
+    cut.write_bytes(full.read_bytes()[:third_chunk + 5])     # + 5: inside the third chunk
     demo = read_demo(cut)
     assert 10 < demo.frames < 42
     np.testing.assert_allclose(demo.positions[0, 0], 0.3)

@@ -186,11 +186,15 @@ def test_recover_rewrites_a_truncated_file_into_a_valid_indexed_one(tmp_path):
     with Recorder(path) as rec:
         for i in range(50):
             rec.write_message(keys.robot_key(ROBOT, keys.STATE), state(i), T0 + i)
+            if i % 10 == 9:
+                rec.flush()         # a chunk of 10, as the flusher closes one every 50 ms
     data = path.read_bytes()
+    with open(path, "rb") as f:
+        third_chunk = make_reader(f).get_summary().chunk_indexes[2].chunk_start_offset
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) * 2 // 3 + 5])     # + 5: the cut lands inside a record
+    cut.write_bytes(data[: third_chunk + 5])     # + 5: the cut lands inside the third chunk
     salvaged = list(logfile.read_messages(cut))
-    assert 0 < len(salvaged) < 50
+    assert len(salvaged) == 20
     assert [msgspec.json.decode(r.data)["seq"] for r in salvaged] == list(range(len(salvaged)))
     damaged = logfile.info(cut)
     assert not damaged.complete and "truncated" in damaged.damage

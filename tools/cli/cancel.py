@@ -1,7 +1,8 @@
-"""cascade cancel GOAL: stop a running goal (the robot that runs it answers)."""
+"""cascade cancel GOAL: stop a running goal (the robot that runs it answers). No such goal is
+NOT_FOUND (exit 3); other refusals map to their exit status as well (tools/cli/errors.py)."""
 
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, settings_from_args
-from service.client import CLI_CONNECT_TIMEOUT_S, Client, ServiceError
+from service.client import CLI_CONNECT_TIMEOUT_S, Client
 
 
 def add_arguments(p):
@@ -11,10 +12,6 @@ def add_arguments(p):
 
 def run(args) -> int:
     with Client(settings_from_args(args, CONNECTOR), connect_timeout=CLI_CONNECT_TIMEOUT_S) as client:
-        try:
-            client.cancel(args.goal)
-        except ServiceError as e:
-            print(f"error [{e.code}]: {e}")
-            return 3 if e.code == "NOT_FOUND" else 2
+        client.cancel(args.goal)
     print(f"canceled {args.goal}")
     return 0

@@ -1,8 +1,10 @@
-"""cascade demo [--out DIR] [--driver pybullet|franka-sim]: record (or teach), train, serve and
-execute a one-shot skill, across processes."""
+"""cascade demo [--out DIR] [--task T] [--noise SIGMA] [--driver pybullet|franka-sim]: record (or
+teach), train, serve and execute a one-shot skill, across processes, printing each step."""
 
 from pathlib import Path
 
+from robots.pybullet_panda.tasks import TASKS
+from skills.errors import InvalidArgument
 from tools.demo import DemoSettings, run_demo
 
 DRIVERS = ("pybullet", "franka-sim")
@@ -13,16 +15,23 @@ def add_arguments(p):
     p.add_argument("--driver", choices=DRIVERS, default="pybullet",
                    help="pybullet: the PyBullet Panda in a task scene (default); franka-sim: the same service with "
                         "the Franka driver on franky-sim's FR3, a demo taught on the arm")
-    p.add_argument("--task", default=DemoSettings.task, help="PyBullet task (default ketchup)")
-    p.add_argument("--noise", type=float, default=DemoSettings.noise,
-                   help="sigma of the end-effector position noise in m (default 0.01; PyBullet only)")
+    p.add_argument("--task", help=f"PyBullet task: {', '.join(TASKS)} (default {DemoSettings.task})")
+    p.add_argument("--noise", type=float, metavar="SIGMA",
+                   help=f"sigma of the end-effector position noise in m (default {DemoSettings.noise:g}; "
+                        "PyBullet only)")
     p.add_argument("--epochs", type=int, default=DemoSettings.epochs, help="training epochs (default 10000)")
 
 
 def run(args) -> int:
     if args.driver == "franka-sim":
+        given = [flag for flag in ("task", "noise") if getattr(args, flag) is not None]
+        if given:
+            raise InvalidArgument(f"{', '.join('--' + g for g in given)}: only with --driver pybullet "
+                                  "(the franka-sim demo teaches its own pick and place, without noise)")
         return _franka(args)
-    result = run_demo(DemoSettings(args.out, args.task, args.noise, args.epochs))
+    task = DemoSettings.task if args.task is None else args.task
+    noise = DemoSettings.noise if args.noise is None else args.noise
+    result = run_demo(DemoSettings(args.out, task, noise, args.epochs))
     marks = " ".join(f"sg{k + 1} {'ok' if ok else 'MISSED'}" for k, ok in enumerate(result.subgoals))
     print(f"subgoals    {marks}")
     print(f"task        {'SUCCESS' if result.task_success else 'FAILED'} (goal {result.outcome}"

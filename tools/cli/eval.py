@@ -49,19 +49,20 @@ def parse_seeds(text: str, flag: str) -> tuple[int, ...]:
 
 def add_arguments(p):
     p.add_argument("--tasks", default="all", help=f"comma-separated: {','.join(TASKS)} (default all)")
-    p.add_argument("--methods", default="ours,bc-seg,bc,snds")
-    p.add_argument("--conditions", default="deterministic,noisy,perturbed")
+    p.add_argument("--methods", default="ours,bc-seg,bc,snds", help="comma-separated methods (default ours,bc-seg,bc,snds)")
+    p.add_argument("--conditions", default="deterministic,noisy,perturbed",
+                   help="comma-separated conditions (default deterministic,noisy,perturbed; also strong-push, far-start)")
     p.add_argument("--seeds", type=int, default=3, help="training seeds per method")
     p.add_argument("--episodes", type=int, default=10,
                    help="episodes per (training seed, demo seed) and condition")
     p.add_argument("--demo-seeds", default="0",
                    help="scenes: each picks the objects' placement and the expert's demo, trained and "
                         "evaluated on its own; e.g. 0-4 or 3,5,10-12 (default 0, the paper's table)")
-    p.add_argument("--epochs", type=int, default=10_000)
-    p.add_argument("--eta", type=float, default=0.01)
+    p.add_argument("--epochs", type=int, default=10_000, help="training epochs per policy (default 10000)")
+    p.add_argument("--eta", type=float, default=0.01, help="AWE waypoint tolerance in m (default 0.01)")
     p.add_argument("--config", type=Path, help="YAML file of training settings (as for `cascade train`); "
                                                 "method, epochs, eta and seed come from this command's flags")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True, help="output folder: results.json, table.md, plots")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                    help="units (task, method, training seed, demo seed) evaluated in parallel processes")
     p.add_argument("--through-service", action="store_true",
@@ -70,7 +71,7 @@ def add_arguments(p):
     p.add_argument("--full-timeouts", action="store_true",
                    help="run every timed-out subgoal out to its 1000 steps instead of stopping a stalled "
                         "one early (same scores, several times slower for the baselines)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no per-episode progress lines")
 
 
 def run(args) -> int:

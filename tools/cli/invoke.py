@@ -1,18 +1,26 @@
 """cascade invoke NAME --robot panda0 [--version N] [--wait]: start a skill; with --wait, follow
-it to the end (exit 0 only when it succeeded)."""
+it to the end (exit 0 only when it succeeded, 6 when it aborted, 7 when it was canceled).
+
+A refusal is the service's typed error, printed and mapped to its exit status by `cascade`
+(tools/cli/errors.py). Ctrl-C while waiting cancels the goal: the arm stops with the command."""
+
+import sys
 
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, settings_from_args
 from service.client import CLI_CONNECT_TIMEOUT_S, Client, ServiceError
+from tools.cli.errors import INTERRUPTED, exit_status
 
-EXIT = {"succeeded": 0, "aborted": 6, "canceled": 7}
+EXIT = {"succeeded": 0, "aborted": exit_status("GoalAborted"), "canceled": exit_status("GoalCanceled")}
 
 
 def add_arguments(p):
-    p.add_argument("name", help="skill name")
+    p.add_argument("name", help="skill name, as `cascade skills list` shows it")
     p.add_argument("--robot", required=True, help="robot id")
     p.add_argument("--version", type=int, default=0, help="skill version (default: the newest)")
-    p.add_argument("--wait", action="store_true", help="print progress until the goal ends")
-    p.add_argument("--timeout", type=float, default=600.0, help="with --wait: give up after this many s")
+    p.add_argument("--wait", action="store_true",
+                   help="print progress until the goal ends; Ctrl-C cancels the goal")
+    p.add_argument("--timeout", type=float, default=600.0, metavar="S",
+                   help="with --wait: stop waiting after this many s (exit 12; the goal runs on)")
     add_zenoh_arguments(p)
 
 
@@ -24,17 +32,27 @@ def describe(status) -> str:
 
 def run(args) -> int:
     with Client(settings_from_args(args, CONNECTOR), connect_timeout=CLI_CONNECT_TIMEOUT_S) as client:
-        try:
-            goal = client.invoke(args.name, args.robot, args.version)
-        except ServiceError as e:
-            print(f"error [{e.code}]: {e}")
-            return 3 if e.code == "NOT_FOUND" else 2
+        goal = client.invoke(args.name, args.robot, args.version)
         print(f"goal {goal.goal_id}: {goal.skill} v{goal.version} on {goal.robot}", flush=True)
         if not args.wait:
             return 0
         try:
             final = client.wait(goal, args.timeout, on_status=lambda s: print(describe(s), flush=True))
+        except KeyboardInterrupt:
+            return _cancel_on_interrupt(client, goal)
         except ServiceError as e:
-            print(f"error [{e.code}]: {e}")
-            return 8
+            if e.code == "TIMEOUT":
+                raise ServiceError(e.code, f"{e}; it is still running (`cascade cancel {goal.goal_id}` "
+                                           "stops it)") from None
+            raise
         return EXIT[final.state]
+
+
+def _cancel_on_interrupt(client: Client, goal) -> int:
+    try:
+        client.cancel(goal)
+        outcome = f"goal {goal.goal_id} canceled"
+    except ServiceError as e:      # it ended meanwhile (NOT_FOUND), or the service is gone
+        outcome = f"goal {goal.goal_id} not canceled: {e}"
+    print(f"interrupted: {outcome}", file=sys.stderr)
+    return INTERRUPTED

@@ -1,4 +1,4 @@
-"""cascade log info FILE | export FILE --topic T --csv [--out OUT.csv] | recover FILE [--out OUT]."""
+"""cascade log info FILE | export FILE --topic T [--csv | --jsonl] [--out OUT] | recover FILE [--out OUT]."""
 
 import sys
 from datetime import datetime
@@ -9,19 +9,26 @@ from skills.errors import InvalidArgument
 
 
 def add_arguments(p):
-    actions = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    actions = p.add_subparsers(dest="action", required=True, metavar="ACTION",
+                               help="`cascade log ACTION --help` for its arguments")
     info = actions.add_parser("info", help="topics, counts, duration, goals and their outcomes")
-    info.add_argument("file", type=Path)
-    export = actions.add_parser("export", help="one topic's messages as a table")
-    export.add_argument("file", type=Path)
-    export.add_argument("--topic", required=True, help="the full topic, e.g. cascade/v1/panda0/state")
-    fmt = export.add_mutually_exclusive_group(required=True)
-    fmt.add_argument("--csv", action="store_true", help="CSV: log_time, publish_time (ns), then "
-                     "the payload's fields, nested keys joined with '.'")
-    export.add_argument("--out", type=Path, help="output file (default: stdout)")
+    info.add_argument("file", type=Path, help="a session log (.mcap), finished or not")
+    export = actions.add_parser("export", help="one topic's messages as CSV (default) or JSON lines")
+    export.add_argument("file", type=Path, help="a session log (.mcap), finished or not")
+    export.add_argument("--topic", required=True, help="the full topic, e.g. cascade/v1/panda0/state "
+                        "(`cascade log info FILE` lists them)")
+    fmt = export.add_mutually_exclusive_group()
+    fmt.add_argument("--csv", dest="format", action="store_const", const="csv",
+                     help="CSV (the default): log_time, publish_time (ns), then the payload's fields, "
+                          "nested keys joined with '.'")
+    fmt.add_argument("--jsonl", dest="format", action="store_const", const="jsonl",
+                     help='JSON lines: one {"log_time", "publish_time", "message"} object per message, '
+                          "the payload as recorded")
+    export.set_defaults(format="csv")
+    export.add_argument("--out", type=Path, help="output file, written whole or not at all (default: stdout)")
     recover = actions.add_parser("recover", help="rebuild a valid, indexed file from a log whose "
                                  "writer was killed")
-    recover.add_argument("file", type=Path)
+    recover.add_argument("file", type=Path, help="the log its writer did not finish")
     recover.add_argument("--out", type=Path, help="output file (default: FILE with .recovered.mcap)")
 
 
@@ -68,10 +75,10 @@ def _clock(ns: int) -> str:
 
 def _export(args) -> int:
     if args.out is None:
-        rows = logfile.export_csv(args.file, args.topic, sys.stdout)
+        logfile.export(args.file, args.topic, sys.stdout, args.format)
     else:
-        rows = logfile.export_csv(args.file, args.topic, args.out)
-        print(f"{rows} rows of {args.topic} -> {args.out}")
+        rows = logfile.export(args.file, args.topic, args.out, args.format)
+        print(f"{rows} {'rows' if args.format == 'csv' else 'lines'} of {args.topic} -> {args.out}")
     return 0
 
 

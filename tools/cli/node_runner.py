@@ -37,21 +37,18 @@ def add_node_arguments(p, default_rate: float) -> None:
 
 def serve(build_driver, args) -> int:
     """Build the driver with `build_driver()`, configure (and activate) it, serve until a signal."""
-    try:
-        driver = build_driver()
-        settings = settings_from_args(args, CONNECTOR)
-        keys.check_robot(args.robot)
-        if not args.command_window > 0:
-            raise DriverConfigError(f"--command-window must be > 0 s, got {args.command_window}")
-    except (DriverConfigError, ProtocolError) as e:
-        print(f"error [{e.code}]: {e}", file=sys.stderr)
-        return 2
+    # A bad setting or an arm that does not answer (FrankaUnavailable) reaches `cascade`'s
+    # main(), which prints it with its code and exits with its status (tools/cli/errors.py).
+    settings = settings_from_args(args, CONNECTOR)
+    keys.check_robot(args.robot)
+    if not args.command_window > 0:
+        raise DriverConfigError(f"--command-window must be > 0 s, got {args.command_window}")
+    driver = build_driver()
     try:
         session = open_session(settings)
-    except ProtocolError as e:
+    except ProtocolError:
         driver.close()
-        print(f"error [{e.code}]: {e}", file=sys.stderr)
-        return 2
+        raise
     with session:
         node = DriverNode(driver, args.robot, session, lockstep_timeout=args.lockstep_timeout,
                           command_window_s=args.command_window)

@@ -7,7 +7,6 @@ recorded into an MCAP file while a person guides the arm, or while a scripted te
 `cascade train F.mcap` learns from it.
 """
 
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from service.client import CLI_CONNECT_TIMEOUT_S
 from skills.demo_io import HDF5_SUFFIXES, MCAP_SUFFIXES
 from skills.errors import InvalidArgument
 from skills.segment import segment
+from tools.cli.errors import ExpertFailed
 from tools.cli.lifecycle import stop_on_signals
 
 FAULTS = {"drop": {"drop_midway": True}, "misplace": {"place_shift": (0.0, -0.15, 0.0)}}
@@ -75,9 +75,8 @@ def _expert(args) -> int:
     result = record_demo(args.task, seed, **FAULTS.get(args.fault, {}))
     demo = result.demo
     if not result.success:
-        print(f"error [ExpertFailed]: task {args.task} seed {seed}: the expert's demonstration "
-              f"did not satisfy the task's success predicate; nothing written to {out}", file=sys.stderr)
-        return 1
+        raise ExpertFailed(f"task {args.task} seed {seed}: the expert's demonstration did not satisfy the task's "
+                           f"success predicate; nothing written to {out}")
     result.save(out)
     segs = segment(demo)
     print(f"task {args.task}, seed {seed}: {demo.frames} frames at {1 / demo.dt:.0f} Hz "

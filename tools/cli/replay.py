@@ -17,7 +17,7 @@ from robots.protocol.session import add_arguments as add_zenoh_arguments
 from service import logfile
 from service.replay import check_speed, republish
 from service.rerun import describe, rerun
-from skills.errors import NotFound
+from tools.cli.errors import Unavailable
 
 PEER_TIMEOUT_S = 5.0
 # Once a peer is connected its subscriptions reach us within a few ms (measured ~2 ms on
@@ -66,7 +66,7 @@ def _wait_for_peer(session, settings) -> None:
     while not (session.info.peers_zid() or session.info.routers_zid()):
         if time.monotonic() > deadline:
             where = ", ".join(settings.listen + settings.connect) or settings.config_file
-            raise NotFound(f"no Zenoh peer or router reached at {where} within {PEER_TIMEOUT_S:g} s: "
+            raise Unavailable(f"no Zenoh peer or router reached at {where} within {PEER_TIMEOUT_S:g} s: "
                            "start the service or a router there, or pass --connect / --listen")
         time.sleep(0.02)
     time.sleep(SETTLE_S)

@@ -17,7 +17,8 @@ def _names(text: str) -> list[str]:
 
 
 def add_arguments(p):
-    actions = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    actions = p.add_subparsers(dest="action", required=True, metavar="ACTION",
+                              help="make-certs: a test CA and per-role certificates; make-profile: per-role Zenoh configs")
     certs = actions.add_parser("make-certs", help="a test CA and a certificate per role (common name = role)")
     certs.add_argument("--out", type=Path, required=True, help="directory (an existing CA in it signs the new names)")
     certs.add_argument("--names", type=_names, help="comma-separated roles (default: the role table's "

@@ -1,4 +1,4 @@
-"""cascade serve --robot panda0 [--robot panda1 ...] --store DIR --log-dir DIR [--config service.yaml]
+"""cascade serve --robot panda0 [--robot panda1 ...] --store DIR --log-dir DIR [--config service.yaml] [--foxglove [PORT]]
 
 The long-running service. Flags override the YAML file; `--print-config` prints the effective
 configuration and exits.
@@ -10,6 +10,8 @@ from robots.protocol.session import add_arguments as add_zenoh_arguments
 from service.config import from_mapping, load, merge
 from service.server import Service
 from tools.cli.lifecycle import stop_on_signals, tune_for_latency
+
+FOXGLOVE_PORT = 8765          # the Foxglove app's default for a WebSocket connection
 
 
 def add_arguments(p):
@@ -24,6 +26,9 @@ def add_arguments(p):
     p.add_argument("--busy-poll", action="store_true", default=None,
                    help="while a goal runs, poll for states instead of sleeping (one core at 100 %%)")
     p.add_argument("--cpu", type=int, help="pin the control thread to this CPU (with --busy-poll)")
+    p.add_argument("--foxglove", nargs="?", type=int, const=FOXGLOVE_PORT, metavar="PORT",
+                   help=f"stream live views to the Foxglove app over WebSocket on 127.0.0.1:PORT "
+                        f"(default {FOXGLOVE_PORT}; log.foxglove_host to bind elsewhere)")
     p.add_argument("--print-config", action="store_true", help="print the effective configuration and exit")
     add_zenoh_arguments(p)
 
@@ -31,6 +36,7 @@ def add_arguments(p):
 def effective_config(args):
     values = load(args.config) if args.config else {}
     overrides = {"robots": args.robots, "store": args.store, "log.dir": args.log_dir, "log.per": args.log_per,
+                 "log.foxglove_port": args.foxglove,
                  "limits.max_speed": args.max_speed, "limits.state_timeout_s": args.state_timeout,
                  "control.busy_poll": args.busy_poll, "control.cpu": args.cpu, "zenoh.config_file": args.zenoh_config,
                  "zenoh.listen": args.listen or None, "zenoh.connect": args.connect or None}
@@ -50,7 +56,8 @@ def run(args) -> int:
         tune_for_latency()
         where = ', '.join(config.zenoh.listen) or config.zenoh.config_file or \
             f"no listener, connected to {', '.join(config.zenoh.connect)}"
-        print(f"serving {', '.join(config.robots)} from {config.store} on {where}; logs in {config.log.dir}",
-              flush=True)
+        live = service.journal.live_url() if config.log.foxglove_port is not None else ""
+        print(f"serving {', '.join(config.robots)} from {config.store} on {where}; logs in {config.log.dir}"
+              + (f"; Foxglove live view on {live}" if live else ""), flush=True)
         service.run(stop)
     return 0

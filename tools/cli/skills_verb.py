@@ -18,7 +18,9 @@ RECHECK_POINTS = 2000
 
 
 def add_arguments(p):
-    p.add_argument("action", choices=("list", "show", "verify", "sign", "keygen"))
+    p.add_argument("action", choices=("list", "show", "verify", "sign", "keygen"),
+                   help="list: skills and versions; show: one version's summary; verify: re-check it; "
+                        "sign: sign it with --key; keygen: make a signing key")
     p.add_argument("name", nargs="?", help="skill name (show, verify, sign); NAME/VERSION picks a version")
     p.add_argument("--store", type=Path, help="skill store directory (all but keygen)")
     p.add_argument("--json", action="store_true", help="show: print the whole manifest")

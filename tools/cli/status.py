@@ -1,7 +1,9 @@
-"""cascade status: every robot the reachable services run, its driver, and its goal."""
+"""cascade status: every robot the reachable services run, its driver, and its goal; no service
+answering is Unavailable (exit 9)."""
 
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, settings_from_args
 from service.client import CLI_CONNECT_TIMEOUT_S, Client
+from tools.cli.errors import Unavailable
 
 
 def add_arguments(p):
@@ -9,11 +11,13 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    with Client(settings_from_args(args, CONNECTOR), connect_timeout=CLI_CONNECT_TIMEOUT_S) as client:
+    settings = settings_from_args(args, CONNECTOR)
+    with Client(settings, connect_timeout=CLI_CONNECT_TIMEOUT_S) as client:
         found = client.status()
     if not found:
-        print("no service answered")
-        return 1
+        where = ", ".join(settings.connect) or settings.config_file or "the default endpoint"
+        raise Unavailable(f"no service answered through {where}: is `cascade serve` running and "
+                          "connected there? (--connect chooses another endpoint)")
     for s in found:
         driver = f"{s.driver or 'driver'} {s.driver_mode}" if s.driver_alive else "no driver"
         goal = f"goal {s.goal_id} ({s.skill}) {s.state}" if s.goal_id else "idle"

@@ -49,11 +49,11 @@ def add_arguments(p):
     p.add_argument("--config", type=Path, help="YAML file of training settings; flags override it")
     p.add_argument("--print-config", action="store_true",
                    help="print the effective training settings (YAML + flags) and exit")
-    p.add_argument("--method", choices=sorted(METHODS))
+    p.add_argument("--method", choices=sorted(METHODS), help="what to train (default ours: the stable cascade)")
     p.add_argument("--eta", type=float, help="AWE tolerance in metres (default 0.01)")
     p.add_argument("--epochs", type=int, help="training epochs (default 10000)")
     p.add_argument("--gamma", type=float, help="hybrid loss weight of the velocity term (default 0.5)")
-    p.add_argument("--seed", type=int)
+    p.add_argument("--seed", type=int, help="training seed (default 0)")
     p.add_argument("--fidelity-tolerance", type=float, metavar="M",
                    help="metres a segment's rollout may stray from the demo before it is flagged (default 0.02)")
     p.add_argument("--strict", action="store_true",

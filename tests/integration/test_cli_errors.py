@@ -1,0 +1,141 @@
+"""The command line's errors and Ctrl-C across real processes: one line on stderr, the documented
+exit status, nothing half-written left behind; Ctrl-C during `invoke --wait` cancels the goal."""
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from service.client import Client
+from service.logfile import info
+from skills import read_demo
+from skills.demo_io import example_demo_path
+from tests.processes import ROOT, client_settings, free_endpoint, spawn, wait_for
+
+ROBOT = "panda0"
+
+
+class Child:
+    """`cascade *args` with its stdout and stderr collected by threads, so a test can wait for a
+    word and then send a signal."""
+
+    def __init__(self, *args: str):
+        self.proc = subprocess.Popen([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, text=True,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self.out, self.err = [], []
+        self._threads = [threading.Thread(target=self._pump, args=(s, into), daemon=True)
+                         for s, into in ((self.proc.stdout, self.out), (self.proc.stderr, self.err))]
+        for t in self._threads:
+            t.start()
+
+    def _pump(self, stream, into) -> None:
+        for chunk in iter(lambda: stream.read(1), ""):
+            into.append(chunk)
+
+    @property
+    def stdout(self) -> str:
+        return "".join(self.out)
+
+    @property
+    def stderr(self) -> str:
+        return "".join(self.err)
+
+    def wait_for(self, word: str, timeout: float = 120.0, stream: str = "stdout") -> None:
+        wait_for(lambda: word in getattr(self, stream) or self.proc.poll() is not None, timeout, 0.05, repr(word))
+        assert word in getattr(self, stream), f"exited {self.proc.returncode} before {word!r}:\n" \
+                                              f"{self.stdout[-2000:]}\n{self.stderr[-2000:]}"
+
+    def interrupt(self, timeout: float = 60.0) -> int:
+        self.proc.send_signal(signal.SIGINT)
+        code = self.proc.wait(timeout)
+        for t in self._threads:
+            t.join(5)
+        return code
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def assert_interrupted(child: Child, code: int, line: str = "interrupted") -> None:
+    assert code == 130, child.stdout[-2000:] + child.stderr[-2000:]
+    assert "Traceback" not in child.stderr and "KeyboardInterrupt" not in child.stderr
+    assert child.stderr.replace("\r", "\n").rstrip("\n").splitlines()[-1] == line
+
+
+def leftovers(folder) -> list:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if "partial" in p.name or
+                  p.name.startswith(".incoming"))
+
+
+def test_ctrl_c_during_train_is_one_line_exit_130_and_stores_nothing(tmp_path):
+    store = tmp_path / "store"
+    child = Child("train", str(example_demo_path()), "--name", "pick", "--store", str(store), "--epochs", "1000000")
+    try:
+        child.wait_for("train ours", stream="stderr")
+        time.sleep(0.5)                                   # in the epochs, not in the set-up
+        assert_interrupted(child, child.interrupt())
+    finally:
+        child.kill()
+    assert not (store / "pick" / "1").exists() and leftovers(tmp_path) == []
+
+
+def test_ctrl_c_during_the_demo_keeps_the_recorded_demo_whole_and_nothing_half_written(tmp_path):
+    out = tmp_path / "demo"
+    child = Child("demo", "--out", str(out))
+    try:
+        child.wait_for("training    ours")
+        assert_interrupted(child, child.interrupt())
+    finally:
+        child.kill()
+    assert "Traceback" not in child.stdout
+    assert read_demo(out / "demos" / "ketchup.hdf5").frames > 100     # whole: it reads
+    assert not (out / "store" / "ketchup" / "1").exists() and leftovers(out) == []
+
+
+@pytest.fixture(scope="module")
+def service(pick_store, tmp_path_factory):
+    """A service with `pick` and a lockstep mock driver at 20 Hz (a goal takes several seconds)."""
+    tmp = tmp_path_factory.mktemp("cli-service")
+    endpoint = free_endpoint()
+    with spawn("serve", "--robot", ROBOT, "--store", str(pick_store), "--log-dir", str(tmp / "logs"),
+               "--listen", endpoint, log=tmp / "serve.log"), \
+            spawn("driver", "--kind", "mock", "--robot", ROBOT, "--lockstep", "--rate", "20", "--connect", endpoint,
+                  log=tmp / "driver.log"), \
+            Client(client_settings(endpoint)) as client:
+        wait_for(lambda: any(s.driver_mode == "active" for s in client.status()), 60, 0.1, "service and driver")
+        yield {"endpoint": endpoint, "client": client, "logs": tmp / "logs"}
+
+
+def test_ctrl_c_during_invoke_wait_cancels_the_goal(service):
+    child = Child("invoke", "pick", "--robot", ROBOT, "--wait", "--connect", service["endpoint"])
+    try:
+        child.wait_for("running")
+        goal_id = child.stdout.split()[1].rstrip(":")
+        assert_interrupted(child, child.interrupt(), f"interrupted: goal {goal_id} canceled")
+    finally:
+        child.kill()
+    client = service["client"]
+    wait_for(lambda: all(not s.goal_id or s.state in ("canceled", "succeeded", "aborted") for s in client.status()),
+             20, 0.1, "the goal to end")
+    (log,) = service["logs"].glob(f"*{goal_id}*.mcap")
+    wait_for(lambda: info(log).goals and info(log).goals[-1].state == "canceled", 20, 0.1, "the canceled status")
+
+
+def test_cancel_of_no_such_goal_is_the_services_not_found_with_exit_3(service):
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "cancel", "nosuchgoal", "--connect", service["endpoint"]],
+                          cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
+    assert done.returncode == 3, done.stdout + done.stderr
+    assert done.stderr.startswith("error [NOT_FOUND]: ") and "nosuchgoal" in done.stderr
+    assert done.stderr.count("\n") == 1 and done.stdout == ""
+
+
+def test_invoke_of_no_such_skill_is_the_services_not_found_with_exit_3(service):
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "invoke", "nothing", "--robot", ROBOT,
+                           "--connect", service["endpoint"]],
+                          cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
+    assert done.returncode == 3 and done.stderr.startswith("error [NOT_FOUND]: "), done.stdout + done.stderr

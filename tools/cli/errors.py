@@ -1,0 +1,74 @@
+"""One error vocabulary, from the wire to the exit status. Not a verb itself.
+
+Every typed error carries a stable `code`: `skills.errors.SkillError` and its kin in the tools
+(`NotFound`, `ArtifactCorrupt`, `LogCorrupt`, `DriverUnavailable`, ...), `robots.errors`'
+`ProtocolError` and the drivers' errors, and the service's refusals, which reach the client as
+`service.client.ServiceError` with the wire's spelling (`NOT_FOUND`, `INVALID_STATE`, ...).
+`cascade` prints any of them as `error [<code>]: <message>` on stderr, the code unchanged, and
+exits with the status STATUSES gives that code; a code it does not know exits 1.
+
+This module is light on purpose (no numpy, torch or zenoh): `cascade` imports it before any verb,
+so that even an early Ctrl-C ends in one line.
+"""
+
+from skills.errors import SkillError
+
+FAILED = 1            # the command ran and the answer is no; or a code this table does not know
+USAGE = 2             # what argparse exits with for a command line it rejects: the same as InvalidArgument
+INTERRUPTED = 130     # Ctrl-C (128 + SIGINT, as shells report it)
+
+# (exit status, what it means, the codes that map to it: ours, then the wire's spelling)
+STATUSES = (
+    (0, "success", ()),
+    (FAILED, "the answer is no: the task failed, `skills verify` found a defect, `replay --rerun` diverged",
+     ("Internal",)),
+    (2, "invalid argument, demonstration or configuration; a command line that does not parse",
+     ("InvalidArgument", "InvalidDemo", "InvalidConfig", "INVALID_ARGUMENT")),
+    (3, "not found: a skill, version, file, topic or goal", ("NotFound", "NOT_FOUND")),
+    (4, "corrupt: a stored skill (hash, schema, signature) or a session log",
+     ("ArtifactCorrupt", "LogCorrupt", "ARTIFACT_CORRUPT")),
+    (5, "training diverged", ("TrainingDiverged",)),
+    (6, "`invoke --wait`: the goal aborted", ("GoalAborted",)),
+    (7, "`invoke --wait`: the goal was canceled", ("GoalCanceled",)),
+    (8, "`train --strict`: a segment strays from its demonstration", ("FidelityExceeded",)),
+    (9, "unavailable: no service, router, driver or arm answered",
+     ("Unavailable", "UNAVAILABLE", "DriverUnavailable", "DRIVER_UNAVAILABLE")),
+    (10, "invalid state: the robot is busy, its driver is not active, or the arm faulted",
+     ("InvalidState", "INVALID_STATE", "HardwareFault", "HARDWARE_FAULT")),
+    (11, "I/O: a file, a log or a port cannot be read, written or bound (the message says why)",
+     ("IOError", "LogUnwritable", "LOG_UNAVAILABLE", "LiveViewUnavailable")),
+    (12, "timeout: something did not happen in time (`invoke --wait --timeout`: the goal runs on)",
+     ("Timeout", "TIMEOUT")),
+    (13, "a scripted expert or teacher did not achieve its task", ("ExpertFailed", "TeachFailed")),
+    (INTERRUPTED, "interrupted (Ctrl-C); nothing half-written is left", ("Interrupted",)),
+)
+
+EXIT_CODES = {code: status for status, _, codes in STATUSES for code in codes}
+
+
+def exit_status(code: str) -> int:
+    """The exit status of an error code, in either spelling; FAILED for a code not in STATUSES."""
+    return EXIT_CODES.get(code, FAILED)
+
+
+def render_statuses() -> str:
+    """The table for `cascade --help`."""
+    return "\n".join(f"  {status:>3}  {meaning}" for status, meaning, _ in STATUSES)
+
+
+class ExpertFailed(SkillError):
+    """A scripted expert's demonstration did not satisfy its task's success predicate."""
+
+    code = "ExpertFailed"
+
+
+class Unavailable(SkillError):
+    """Something the command waits for (a service, a driver, a peer) did not come up or answer."""
+
+    code = "Unavailable"
+
+
+class Timeout(SkillError):
+    """Something did not happen within the time the command gives it."""
+
+    code = "Timeout"
