@@ -27,10 +27,10 @@ from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings
 from robots.pybullet_panda.tasks import TASKS
 from service.client import Client
-from service.logfile import read_messages
 from skills import Cascade, TrainConfig, learn, read_demo
 from skills.errors import InvalidArgument
 from tools.cli.errors import ExpertFailed, Unavailable
+from tools.plot_run import read_goal
 from tools.plots import plot_paths
 from tools.processes import free_endpoint, spawn, wait_for
 
@@ -140,16 +140,6 @@ def task_report(client: Client, clock: RobotClock) -> m.TaskReport:
     return client.query(keys.robot_key(ROBOT, keys.SIM_TASK), m.TaskReport)
 
 
-def executed_path(log: Path) -> np.ndarray:
-    """The measured end-effector positions the driver reported during the goal."""
-    points = []
-    for record in read_messages(log):
-        if record.topic == keys.robot_key(ROBOT, keys.STATE):
-            p = m.decode(record.data, m.RobotState).ee_pose.pose.position
-            points.append((p.x, p.y, p.z))
-    return np.array(points)
-
-
 def run_demo(settings: DemoSettings, say=print) -> DemoResult:
     started = time.monotonic()
     settings.check()
@@ -194,12 +184,11 @@ def run_demo(settings: DemoSettings, say=print) -> DemoResult:
     log = next(iter(sorted(logs.glob(f"*{goal.goal_id}*.mcap"))), None)
     plot = None
     if log is not None:
-        demo = read_demo(demo_file)
-        path = executed_path(log)
-        if len(path):
-            subgoals = np.array([s.subgoal for s in Cascade.load(store / settings.task).segments])
-            plot = whole(out / "executed.png", lambda file: plot_paths(
-                demo.positions, [path], subgoals, f"{settings.task}: demo vs executed (measured)", file))
+        demo, run = read_demo(demo_file), read_goal(log, goal.goal_id)
+        subgoals = np.array([s.subgoal for s in Cascade.load(store / settings.task).segments])
+        plot = whole(out / "executed.png", lambda file: plot_paths(
+            demo.positions, [np.array(run.estimate)], subgoals, f"{settings.task}: demo vs executed", file,
+            label="executed (filtered estimate)", faint=np.array(run.measured)))
     return DemoResult(final.state, final.reason, reached, report.success, log, plot,
                       time.monotonic() - started)
 

@@ -31,6 +31,7 @@ from service.client import Client
 from service.logfile import info, read_messages
 from service.rerun import rerun
 from skills import Cascade, TrainConfig, learn, read_demo
+from tools.plot_run import read_goal
 from tools.plots import plot_paths
 from tools.processes import free_endpoint, spawn, wait_for
 
@@ -170,10 +171,9 @@ def run_franka_demo(out: Path, epochs: int, say=print) -> FrankaDemoResult:
         return FrankaDemoResult(final.state, final.reason, [None] * len(epsilons), False, False, None, None,
                                 time.monotonic() - started, epsilons)
     distances, gripper_ok = judge(log, cascade, goal.goal_id)
-    path = np.array([(p.x, p.y, p.z) for p in (m.decode(r.data, m.RobotState).ee_pose.pose.position
-                                                for r in read_messages(log)
-                                                if r.topic == keys.robot_key(ROBOT, keys.STATE))])
-    plot = plot_paths(read_demo(demo_file).positions, [path], np.array([s.subgoal for s in cascade.segments]),
-                      "FR3 (franky-sim): taught demo vs executed (measured)", out / "executed.png")
+    run = read_goal(log, goal.goal_id)
+    plot = plot_paths(read_demo(demo_file).positions, [np.array(run.estimate)],
+                      np.array([s.subgoal for s in cascade.segments]), "FR3 (franky-sim): taught demo vs executed",
+                      out / "executed.png", label="executed (filtered estimate)", faint=np.array(run.measured))
     return FrankaDemoResult(final.state, final.reason, distances, gripper_ok, rerun(log, store, goal.goal_id).matches,
                             log, plot, time.monotonic() - started, epsilons)

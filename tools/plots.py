@@ -65,17 +65,22 @@ def plot_rollouts(cascade: Cascade, out_dir, starts: np.ndarray | None = None,
     return [plot_paths(cascade.demo_positions, paths, subgoals, title, Path(out_dir) / "rollouts.png")]
 
 
-def plot_paths(demo: np.ndarray, paths: list[np.ndarray], subgoals: np.ndarray, title: str, file: Path) -> Path:
-    """Demo (blue), subgoals (crosses) and paths (red) in the xy/xz/yz projections (xy for 2-D)."""
-    projections = PROJECTIONS[demo.shape[1]]
+def plot_paths(demo: np.ndarray | None, paths: list[np.ndarray], subgoals: np.ndarray, title: str, file: Path,
+               label: str = "rollouts", faint: np.ndarray | None = None) -> Path:
+    """Demo (blue, if any), subgoals (crosses) and paths (red, named `label`) in the xy/xz/yz
+    projections (xy for 2-D); `faint`: the measured positions, thin and grey beside them."""
+    projections = PROJECTIONS[(paths[0] if demo is None else demo).shape[1]]
     fig = new_figure(len(projections))
     for k, (i, j) in enumerate(projections):
         ax = fig.add_subplot(1, len(projections), k + 1)
+        if faint is not None:
+            ax.plot(faint[:, i], faint[:, j], color=STREAM, lw=0.5, alpha=0.6, label="measured")
         for n, path in enumerate(paths):
             ax.plot(path[:, i], path[:, j], color=ROLLOUT, lw=1.0, alpha=0.8,
-                    label="rollouts" if n == 0 else None)
+                    label=label if n == 0 else None)
             ax.plot(path[0, i], path[0, j], "o", color=ROLLOUT, ms=3)
-        ax.plot(demo[:, i], demo[:, j], color=DEMO, lw=2.0, label="demo")
+        if demo is not None:
+            ax.plot(demo[:, i], demo[:, j], color=DEMO, lw=2.0, label="demo")
         ax.plot(subgoals[:, i], subgoals[:, j], "x", color=SUBGOAL, ms=9, mew=2, label="subgoals")
         ax.set_xlabel(f"{AXES[i]} (m)")
         ax.set_ylabel(f"{AXES[j]} (m)")

@@ -19,6 +19,11 @@ def test_cascade_demo_trains_serves_executes_and_logs(tmp_path):
     summary = info(logs[0])
     assert summary.complete and [g.state for g in summary.goals] == ["succeeded"]
     assert (out / "executed.png").stat().st_size > 10_000
+    plotted = subprocess.run([sys.executable, "-m", "tools.cli", "plot", str(logs[0]), "--store", str(out / "store"),
+                              "--out", str(tmp_path / "plots")], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert plotted.returncode == 0, plotted.stderr
+    for name in ("path.png", "signals.png"):      # `cascade plot LOG.mcap`: the run as PNGs
+        assert (tmp_path / "plots" / name).stat().st_size > 10_000
     # Both children were stopped: their logs end with no traceback.
     for child in ("serve.log", "sim.log"):
         assert "Traceback" not in (out / child).read_text()

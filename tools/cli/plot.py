@@ -1,20 +1,32 @@
 """cascade plot NAME --store DIR --out DIR: demo vs cascade rollouts, and per segment the
-policy's streamlines with contours of V."""
+policy's streamlines with contours of V. cascade plot LOG.mcap --out DIR [--store DIR] [--goal ID]:
+one goal of a session log, its path and its signals against robot time (tools/plot_run.py)."""
 
 from pathlib import Path
 
 from skills.cascade import Cascade
+from skills.errors import InvalidArgument
 from tools.plots import plot_rollouts, plot_segment_fields
 
 
 def add_arguments(p):
-    p.add_argument("name", help="skill name in the store, or NAME/VERSION")
-    p.add_argument("--store", type=Path, required=True, help="skill store directory")
+    p.add_argument("name", help="skill name in the store (or NAME/VERSION), or a session log LOG.mcap")
+    p.add_argument("--store", type=Path, help="skill store directory (a skill: required; a log: adds the "
+                                                "demo and the subgoals of the skill it ran)")
     p.add_argument("--out", type=Path, required=True, help="directory for the PNG files")
+    p.add_argument("--goal", help="a log: the goal to plot (default: the first one that ran)")
 
 
 def run(args) -> int:
-    cascade = Cascade.load(args.store / args.name)
-    for path in plot_rollouts(cascade, args.out) + plot_segment_fields(cascade, args.out):
+    if args.name.endswith(".mcap"):
+        from tools.plot_run import plot_run
+
+        files = plot_run(Path(args.name), args.out, args.store, args.goal)
+    else:
+        if args.store is None:
+            raise InvalidArgument(f"plotting the skill {args.name!r} needs --store (or give a LOG.mcap)")
+        cascade = Cascade.load(args.store / args.name)
+        files = plot_rollouts(cascade, args.out) + plot_segment_fields(cascade, args.out)
+    for path in files:
         print(path)
     return 0
