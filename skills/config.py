@@ -1,8 +1,9 @@
 """Training settings: one dataclass, loadable from YAML, overridable by flags, validated."""
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+import msgspec
 import yaml
 
 from skills.errors import ConfigError
@@ -112,18 +113,14 @@ def config_from_mapping(values: dict, base: TrainConfig | None = None, where: st
     for key in values:
         if key not in known:
             raise ConfigError(f"{where}: unknown setting {key!r}; known settings: {', '.join(known)}")
-    cleaned = {k: _coerce(k, v) for k, v in values.items()}
+    # Validated by msgspec, as every other config of the project is (service.yaml, sim.yaml):
+    # types first ("Expected `int`, got `str` - at `$.epochs`"), then the ranges in __post_init__.
     try:
-        return replace(base or TrainConfig(), **cleaned)
+        return msgspec.convert({**asdict(base or TrainConfig()), **values}, TrainConfig)
+    except msgspec.ValidationError as e:
+        raise ConfigError(f"{where}: {e}") from None
     except ConfigError as e:
         raise ConfigError(f"{where}: {e}") from None
-
-
-def _coerce(key: str, value):
-    default = getattr(TrainConfig, key)
-    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    return value
 
 
 def load_settings(path) -> dict:

@@ -166,10 +166,13 @@ def cascade(*args):
 
 
 def test_cli_record_writes_a_demo_that_reads_back(tmp_path):
-    out = tmp_path / "cheese.hdf5"
+    out = tmp_path / "demos" / "cheese.hdf5"          # its folder is created
     proc = cascade("record", "--task", "cheese", "--out", out, "--seed", 1)
     assert proc.returncode == 0, proc.stderr
     assert "3 segments" in proc.stdout and read_demo(out).frames > 100
+    before = out.read_bytes()
+    again = cascade("record", "--task", "cheese", "--out", out, "--seed", 2)
+    assert again.returncode == 2 and "--force" in again.stderr and out.read_bytes() == before
 
 
 def test_cli_record_writes_nothing_when_the_expert_fails(tmp_path):

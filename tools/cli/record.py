@@ -1,4 +1,5 @@
-"""cascade record --task T --out F.hdf5 [--seed S]: one scripted expert demonstration in PyBullet.
+"""cascade record --task T --out F.hdf5 [--seed S] [--force]: one scripted expert demonstration in
+PyBullet (its folder created; an existing file kept unless --force).
 
 cascade record --from-robot R --out F.mcap [--duration S] [--rate HZ] [--script teach.yaml]
 [--force]: robot R's driver over Zenoh (any kind: `cascade sim`, `cascade driver`, a Franka),
@@ -21,7 +22,7 @@ from tools.cli.errors import ExpertFailed
 from tools.cli.lifecycle import stop_on_signals
 
 FAULTS = {"drop": {"drop_midway": True}, "misplace": {"place_shift": (0.0, -0.15, 0.0)}}
-ROBOT_FLAGS = ("duration", "rate", "script", "force", "wait", "listen", "connect", "zenoh_config")
+ROBOT_FLAGS = ("duration", "rate", "script", "wait", "listen", "connect", "zenoh_config")
 DEFAULT_WAIT_S = 10.0
 
 
@@ -39,6 +40,7 @@ def add_arguments(p):
     expert.add_argument("--fault", choices=sorted(FAULTS),
                         help="make the expert fail on purpose (drop the object midway, or release it off "
                              "target), to see the success check refuse the demonstration")
+    p.add_argument("--force", action="store_true", help="overwrite --out if it exists (default: refuse)")
     robot = p.add_argument_group("--from-robot")
     robot.add_argument("--duration", type=float, metavar="S",
                        help="stop after S s of wall time (default: when the script ends, or Ctrl-C / SIGTERM)")
@@ -49,7 +51,6 @@ def add_arguments(p):
                        help="move the arm through the file's Cartesian waypoints and gripper actions "
                             "(waypoints: [{position: [x, y, z], gripper: open|close, hold_s: 0.5}, ...], "
                             "speed, tolerance, timeout_s): a teacher for a simulated arm")
-    robot.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     robot.add_argument("--wait", type=float, metavar="S",
                        help=f"how long to wait for the driver's description (default {DEFAULT_WAIT_S:g} s)")
     add_zenoh_arguments(p)
@@ -68,8 +69,10 @@ def _expert(args) -> int:
     out, seed = args.out, 0 if args.seed is None else args.seed
     if out.suffix.lower() not in HDF5_SUFFIXES:
         raise InvalidArgument(f"{out}: the output must end in {' or '.join(HDF5_SUFFIXES)}")
-    if not out.parent.is_dir():
-        raise InvalidArgument(f"{out}: directory {out.parent} does not exist")
+    if out.exists() and not args.force:
+        raise InvalidArgument(f"{out} exists; pass --force to overwrite it, or choose another --out")
+    if out.parent.exists() and not out.parent.is_dir():
+        raise InvalidArgument(f"{out}: {out.parent} is not a directory")
     from robots.pybullet_panda.expert import record_demo   # pybullet prints a banner on import: only here
 
     result = record_demo(args.task, seed, **FAULTS.get(args.fault, {}))
@@ -77,6 +80,7 @@ def _expert(args) -> int:
     if not result.success:
         raise ExpertFailed(f"task {args.task} seed {seed}: the expert's demonstration did not satisfy the task's "
                            f"success predicate; nothing written to {out}")
+    out.parent.mkdir(parents=True, exist_ok=True)
     result.save(out)
     segs = segment(demo)
     print(f"task {args.task}, seed {seed}: {demo.frames} frames at {1 / demo.dt:.0f} Hz "
