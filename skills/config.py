@@ -123,15 +123,21 @@ def config_from_mapping(values: dict, base: TrainConfig | None = None, where: st
         raise ConfigError(f"{where}: {e}") from None
 
 
-def load_settings(path) -> dict:
-    """The settings of a YAML file (a mapping at top level), validated as a TrainConfig."""
+def read_yaml(path, error=ConfigError, what: str = "config file"):
+    """A YAML file's content; `error` (a typed error class) names the file when it is missing or
+    not YAML."""
     path = Path(path)
     try:
-        values = yaml.safe_load(path.read_text())
+        return yaml.safe_load(path.read_text())
     except FileNotFoundError:
-        raise ConfigError(f"{path}: config file does not exist") from None
+        raise error(f"{path}: {what} does not exist") from None
     except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+        raise error(f"{path}: not valid YAML: {e}") from None
+
+
+def load_settings(path) -> dict:
+    """The settings of a YAML file (a mapping at top level), validated as a TrainConfig."""
+    values = read_yaml(path)
     config_from_mapping(values or {}, where=str(path))
     return dict(values or {})
 

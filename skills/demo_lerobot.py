@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-import yaml
 
+from skills.config import read_yaml
 from skills.demo_libero import continuous, quaternions_from_axis_angle
 from skills.errors import DemoError
 
@@ -87,13 +87,7 @@ def load_field_map(path, overrides: dict | None = None) -> FieldMap:
     """A FieldMap from a YAML file (a mapping at top level), then `overrides` (flags) on top."""
     base = FieldMap()
     if path is not None:
-        path = Path(path)
-        try:
-            values = yaml.safe_load(path.read_text())
-        except FileNotFoundError:
-            raise DemoError(f"{path}: field map file does not exist") from None
-        except yaml.YAMLError as e:
-            raise DemoError(f"{path}: not valid YAML: {e}") from None
+        values = read_yaml(path, DemoError, "field map file")
         base = field_map(values, where=str(path))
     return field_map(overrides, base, where="command line") if overrides else base
 

@@ -40,7 +40,7 @@ import numpy as np
 import yaml
 
 from skills.errors import SkillError
-from tools.processes import ROOT
+from tools.processes import ROOT, stop
 
 PORT = 7447
 SUBNET = "10.213"           # link i is SUBNET.i.0/24: .1 on its first namespace, .2 on the second
@@ -119,7 +119,7 @@ class Chain:
             try:
                 yield proc
             finally:
-                _stop(proc, grace_s)
+                stop(proc, grace_s)
 
     def listening(self, name: str) -> set[str]:
         """`address:port` of every TCP socket listening in `name`."""
@@ -136,16 +136,6 @@ class Chain:
                         "delay", f"{ms:g}ms")
         if done.returncode:
             raise NetnsUnavailable(f"tc netem: {done.stderr.strip()} (the kernel needs sch_netem)")
-
-
-def _stop(proc: subprocess.Popen, grace_s: float) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(grace_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 @contextlib.contextmanager
