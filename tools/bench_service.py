@@ -32,7 +32,7 @@ import yaml
 
 from robots.kinematics import ArmModel
 from robots.mock.driver import MockDriver
-from robots.node import declare_info
+from robots.protocol.description import declare_info
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, open_session, put

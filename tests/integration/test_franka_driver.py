@@ -26,7 +26,7 @@ from robots.driver import CLOSE, OPEN, DriverError  # noqa: E402
 from robots.franka.config import FrankaConfig  # noqa: E402
 from robots.franka.driver import FrankaDriver, FrankaUnavailable, connect_franky  # noqa: E402
 from robots.kinematics import ArmModel  # noqa: E402
-from robots.node import driver_info  # noqa: E402
+from robots.protocol.description import driver_info  # noqa: E402
 from robots.protocol import keys  # noqa: E402
 from robots.protocol import messages as m  # noqa: E402
 from robots.protocol.session import ZenohSettings, open_session  # noqa: E402

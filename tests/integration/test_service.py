@@ -231,7 +231,7 @@ def test_a_republished_observation_gets_the_same_answer_without_a_second_step(st
     the executor must step once on it, as `cascade eval` does, and the driver get its answer."""
     from robots.kinematics import ArmModel
     from robots.mock.driver import MockDriver
-    from robots.node import declare_info
+    from robots.protocol.description import declare_info
     from robots.protocol.session import open_session
     from tools.bench_service import _resting_state
 

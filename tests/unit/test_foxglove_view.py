@@ -12,7 +12,7 @@ import pytest
 
 from robots.kinematics import ArmModel
 from robots.mock.driver import MockDriver
-from robots.node import driver_info
+from robots.protocol.description import driver_info
 from robots.protocol import messages as m
 from service.foxglove_view import EXECUTOR_VIEW, ROBOT_DESCRIPTION, RobotView, topic
 from service.log_views import Clock, LogViews

@@ -14,7 +14,7 @@ from robots.driver import DriverConfigError
 from robots.franka.config import READY_POSE, FrankaConfig
 from robots.franka.description import _rpy, describe, with_tcp
 from robots.kinematics import ArmModel
-from robots.node import driver_info
+from robots.protocol.description import driver_info
 from service.plausibility import arm_model
 from tools.cli import main
 

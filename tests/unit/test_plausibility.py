@@ -10,7 +10,7 @@ from robots.driver import urdf_sha256
 from robots.kinematics import ArmModel
 from robots.mock.config import MockConfig
 from robots.mock.driver import MockDriver
-from robots.node import driver_info
+from robots.protocol.description import driver_info
 from robots.protocol import messages as m
 from service.plausibility import CODES, Throttle, arm_model, check
 
