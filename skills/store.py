@@ -128,9 +128,13 @@ def _clean(skill_dir: Path) -> list[Path]:
 def _left_over(path: Path) -> bool:
     """An incoming directory no live writer holds (a dead one's is never taken up again), an
     empty version directory (reserved by releases before `.last-version`), or an interrupted
-    counter write."""
+    counter write. An entry gone by the time it is looked at (a writer renamed its incoming
+    directory into place: it does that without the skill's lock) is not left over."""
     if path.name.startswith(INCOMING) and path.is_dir():
-        held = _try_lock(path)
+        try:
+            held = _try_lock(path)
+        except FileNotFoundError:
+            return False
         if held is not None:
             os.close(held)
         return held is not None

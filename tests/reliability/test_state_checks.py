@@ -65,6 +65,8 @@ def test_a_forged_state_aborts_the_goal_and_a_flood_of_them_is_counted_not_logge
         publish(forged)
         final = client.wait(goal, 10)
         assert final.state == "aborted" and final.reason.startswith("STATE_QUATERNION"), final.reason
+        # The stopping command and the goal's status travel separately: wait for the command.
+        wait_for(lambda: 11 in answers, 10, 0.01, "the stopping command answering the forged state")
         assert not any(answers[11].velocity), "the forged state must get only the stopping command"
 
         before = len(logs)
