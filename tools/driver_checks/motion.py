@@ -7,7 +7,7 @@ at the end. Thresholds:
 
     direction   0.5 s at min(0.2 rad/s, v_max / 4): the joint moves that way by at least half the
                 commanded distance, its measured qd reaches 80 % of the command, no other joint
-                moves more than a fifth as far (+ 2 mrad)
+                moves more than a fifth as far (+ 5 mrad)
     v_max       2 v_max commanded until v_max could be reached within a_max and j_max (+ one period):
                 DriverStatus.limited["v_max"] rises, the speed from the positions (|dq| / dt between
                 states, robot time) stays within v_max + 2 % (a measured qd may overshoot: franky-sim's
@@ -16,7 +16,7 @@ at the end. Thresholds:
                 ramp-down + one period + a tolerance (one more period + 100 ms: the node notices an
                 expired ttl at its next tick), and not before ttl - one period - 20 ms (a driver
                 that drops a command before its ttl is out jerks the arm between commands). At
-                rest: from that state on every joint stays within 2 mrad for max(0.1 s, 3 periods),
+                rest: from that state on every joint stays within 5 mrad for max(0.1 s, 3 periods),
                 judged from the positions (a measured qd can chatter around zero, as franky-sim's
                 does by 0.08 rad/s, while q stands still).
                 The ramp-down is what robots.motion_limits.limit takes from that speed to zero
@@ -37,7 +37,9 @@ from robots.motion_limits import Motion, MotionLimits, limit
 from tools.driver_checks.probe import Probe
 from tools.driver_checks.result import Result, skip, verdict
 
-HELD_TOLERANCE = 2e-3     # rad a joint may read differently while nothing drives it
+HELD_TOLERANCE = 5e-3     # rad a joint may read differently while nothing drives it: franky-sim's idle FR3
+                          # creeps ~1 mrad per 0.2 s (2.1 mrad once failed a refusal check in CI); a
+                          # refused command applied instead would move it tens of mrad in the window
 REST_HOLD_S = 0.1         # at rest: every joint within HELD_TOLERANCE for this long (robot time), 3 periods at least
 ROOM = 0.8                # rad a joint needs to its limits both ways to be the one moved
 RETURN_TOLERANCE = 5e-3   # rad
@@ -229,7 +231,7 @@ def silence(probe: Probe, info, joint: int, sign: int) -> Result:
     ramp = ramp_down_s(info, velocity)
     ttl = 0.0 if probe.lockstep else probe.ttl_s
     budget = ttl + ramp + period + period + SILENCE_SLACK_S
-    # Not before the ttl is out either (less a period, and the 2 mrad the band takes at that speed).
+    # Not before the ttl is out either (less a period, and the 5 mrad the band takes at that speed).
     earliest = 0.0 if probe.lockstep else max(0.0, ttl - period - EARLY_SLACK_S)
     expected = (f"at rest (every joint within {HELD_TOLERANCE:g} rad for {hold:g} s) after {earliest:.3f} s and "
                 f"within {budget:.3f} s = ttl {ttl:g} + ramp {ramp:.3f} + period {period:.3f} + tolerance "

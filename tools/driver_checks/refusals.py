@@ -7,7 +7,7 @@ with min(0.2 rad/s, v_max / 4) on the kit's joint so that taking it would show:
     NaN           null (JSON's NaN) on another joint                  -> INVALID_COMMAND
     stale         a valid command stamped 60 s ago                    -> STALE_COMMAND
 
-A refusal counts once in DriverStatus.refused[code], moves nothing (every joint within 2 mrad
+A refusal counts once in DriverStatus.refused[code], moves nothing (every joint within 5 mrad
 while it would have held) and goes out on driver/fault with its code.
 """
 
