@@ -7,7 +7,8 @@ On `points` uniform samples in the box:
     the projection makes it <= 0, so anything above `tolerance` (float round-off) fails;
   * min_lyapunov_away: min of V over samples farther than 1 mm from the subgoal (must be > 0).
 From `starts` uniform starts in the box, rollouts of the continuous-time system for up to 100
-segment durations: converged_fraction = share ending within 1 mm of the subgoal. The integrator
+segment durations (or until it comes to rest, or, for plain BC, escapes beyond ESCAPED):
+converged_fraction = share ending within 1 mm of the subgoal. The integrator
 is forward Euler with a per-start step (at most 1/200 of the duration) that is halved whenever a
 step would not decrease V, the quantity the continuous flow must decrease: this follows the
 flow faithfully through stiff regions instead of certifying the integrator. Plain behaviour
@@ -26,6 +27,9 @@ CONVERGED_M = 1e-3
 STEP = 1.0 / 200
 MAX_DURATIONS = 100
 MAX_STEPS = 40_000
+SETTLED = 1e-12                # normalised units a step: a fixed-step rollout has come to rest
+ESCAPED = 10.0                 # segment lengths from the subgoal (5x the box's reach): a tanh
+                               # network is in its saturated, constant far field there
 
 
 def certificate_box(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -66,7 +70,8 @@ def passed(cert: dict, stable: bool) -> bool:
 
 def flow_distances(policy: Policy, starts: np.ndarray, adaptive: bool, step: float = STEP):
     """Final distance to the goal (m) of each rollout, and the time (s) at which it first came
-    within 1 mm (the end of the run if it never did)."""
+    within 1 mm (the end of its run if it never did). Only the rollouts still running are
+    stepped: a plain BC flow often leaves a few starts circling for the whole run."""
     P, C, s = policy.params, policy.constants, policy.structure
     z = policy.normalise(starts)
     adaptive = adaptive and s.stable
@@ -75,22 +80,33 @@ def flow_distances(policy: Policy, starts: np.ndarray, adaptive: bool, step: flo
     t = np.zeros(len(starts))
     first = np.full(len(starts), np.nan)
     V = snds.lyapunov(P, C, s, z)[0] if adaptive else None
+    run = np.arange(len(starts))                    # the rollouts still running
     for i in range(MAX_STEPS):
-        z_new = z + h * snds.forward(P, C, s, z)
+        zr = z[:, run]
+        move = h[:, run] * snds.forward(P, C, s, zr)
+        z_new = zr + move
         if adaptive:
             V_new = snds.lyapunov(P, C, s, z_new)[0]
-            ok = V_new <= V
-            z = np.where(ok[..., None], z_new, z)
-            V = np.where(ok, V_new, V)
-            t += np.where(ok[0], h[0, :, 0], 0.0)
-            h = np.where(ok[..., None], np.minimum(h * 1.5, STEP), h * 0.5)
+            ok = V_new <= V[:, run]
+            z[:, run] = np.where(ok[..., None], z_new, zr)
+            V[:, run] = np.where(ok, V_new, V[:, run])
+            t[run] += np.where(ok[0], h[0, run, 0], 0.0)
+            h[:, run] = np.where(ok[..., None], np.minimum(h[:, run] * 1.5, STEP), h[:, run] * 0.5)
         else:
-            z, t = z_new, t + h[0, :, 0]
+            z[:, run], t[run] = z_new, t[run] + h[0, run, 0]
         if i % 25 == 0:
-            inside = np.linalg.norm(z[0], axis=1) <= radius
-            first[np.isnan(first) & inside] = t[np.isnan(first) & inside]
-            if inside.all() or np.all(t >= MAX_DURATIONS):
+            distance = np.linalg.norm(z[0, run], axis=1)
+            inside = distance <= radius
+            new = np.isnan(first[run]) & inside
+            first[run[new]] = t[run[new]]
+            going = t[run] < MAX_DURATIONS               # a rollout stops at its time limit ...
+            if not adaptive:                             # ... where it has come to rest ...
+                going &= np.abs(move[0]).max(-1) > SETTLED
+            if not s.stable:                             # ... or where plain BC has left for good
+                going &= distance < ESCAPED
+            if np.all(np.linalg.norm(z[0], axis=1) <= radius) or not going.any():
                 break
+            run = run[going]
     final = np.linalg.norm(z[0], axis=1) * policy.length
     first[np.isnan(first)] = t[np.isnan(first)]
     return final, first * policy.duration

@@ -18,9 +18,10 @@ Nominal dynamics f(z) = MLP(z) - MLP(0) (so f(0) = 0), projected so that V decre
 
 Plain behaviour cloning (stable=False) uses pi(z) = MLP(z): no Lyapunov network, no equilibrium.
 
-The forward pass keeps what the hand-written reverse pass needs; training in skills/train.py
-differentiates rollouts through it without an autodiff framework (an op-for-op torch
-reference in skills/snds_torch.py checks both passes in the tests).
+This module is what a kept policy runs (float64, any batch). Training runs the same equations
+through fused numba kernels with a hand-written reverse pass (skills/snds_kernels.py), and
+pushes the gradients of the per-epoch constants back here (backward_constants); an op-for-op
+torch reference in skills/snds_torch.py checks both in the tests.
 """
 
 from dataclasses import dataclass
@@ -99,93 +100,25 @@ def constants(P: dict, s: Structure) -> dict:
     return c
 
 
-def forward(P: dict, C: dict, s: Structure, z: np.ndarray, keep: bool = False):
-    """Velocities pi(z) for z of shape (K, N, d); with keep=True also the tape for backward()."""
-    m = np.tanh(z @ P["A0"] + P["c0"][:, None])
-    f = m @ P["A2"]
+def forward(P: dict, C: dict, s: Structure, z: np.ndarray) -> np.ndarray:
+    """Velocities pi(z) for z of shape (K, N, d)."""
+    f = np.tanh(z @ P["A0"] + P["c0"][:, None]) @ P["A2"]
     if not s.stable:
-        return (f, dict(z=z, m=m)) if keep else f
+        return f
     f = f - C["f0"][:, None]
-    tape = dict(z=z, m=m, f=f)
-    V, gV = _lyapunov(P, C, s, z, tape)
-    q = np.vecdot(gV, f) + s.alpha * V
-    r = np.maximum(q, 0.0)
+    V, gV = lyapunov(P, C, s, z)
+    r = np.maximum(np.vecdot(gV, f) + s.alpha * V, 0.0)
     n = np.maximum(np.vecdot(gV, gV), floor(gV))
-    c = r / n
-    pi = f - c[..., None] * gV
-    if not keep:
-        return pi
-    tape.update(V=V, gV=gV, q=q, r=r, n=n, c=c)
-    return pi, tape
+    return f - (r / n)[..., None] * gV
 
 
 def lyapunov(P: dict, C: dict, s: Structure, z: np.ndarray):
     """V(z) and grad V(z) for z of shape (K, N, d)."""
-    return _lyapunov(P, C, s, z, {})
-
-
-def _lyapunov(P, C, s, z, tape):
-    a = z @ P["W"] + P["b"][:, None]
-    sp, sa, ir = squareplus(a)
-    u = C["u"][:, None]
-    I = (sp @ C["u"][..., None])[..., 0]
-    beta = u * sa
-    gI = beta @ _t(P["W"])
+    sp, sa, _ = squareplus(z @ P["W"] + P["b"][:, None])
     J0 = C["J0"][:, None]
-    V = I - C["I0"][:, None] + np.vecdot(z, s.eps * z - J0)
-    gV = gI - J0 + 2.0 * s.eps * z
-    tape.update(sa=sa, sp=sp, ir=ir)
+    V = (sp @ C["u"][..., None])[..., 0] - C["I0"][:, None] + np.vecdot(z, s.eps * z - J0)
+    gV = (C["u"][:, None] * sa) @ _t(P["W"]) - J0 + 2.0 * s.eps * z
     return V, gV
-
-
-def zero_grads(P: dict) -> dict:
-    return {name: np.zeros_like(v) for name, v in P.items()}
-
-
-def backward(P: dict, C: dict, s: Structure, tape: dict, g_pi: np.ndarray, G: dict, GC: dict,
-             g_V=None, g_gV=None):
-    """Reverse pass of forward(): adds parameter gradients into G, gradients of the constants
-    (I0, J0, f0) into GC (apply them once with backward_constants), returns dL/dz. g_V (K, N)
-    and g_gV (K, N, d), if given, are gradients of a loss on V and grad V at the same points
-    (the demo-consistency term of skills/train.py), pushed back in the same pass."""
-    z, m = tape["z"], tape["m"]
-    if s.stable:
-        gV, f, c, n, q = tape["gV"], tape["f"], tape["c"], tape["n"], tape["q"]
-        g_c = -np.vecdot(g_pi, gV)
-        g_q = np.where(q > 0.0, g_c / n, 0.0)
-        g_n = -g_c * c / n
-        through_gV = -c[..., None] * g_pi + g_q[..., None] * f + 2.0 * g_n[..., None] * gV
-        g_f = g_pi + g_q[..., None] * gV
-        through_V = s.alpha * g_q
-        if g_V is not None:
-            through_V, through_gV = through_V + g_V, through_gV + g_gV
-        g_z = _lyapunov_backward(P, C, s, tape, through_V, through_gV, G, GC)
-        GC["f0"] -= g_f.sum(1)
-    else:
-        g_f = g_pi
-        g_z = np.zeros_like(z)
-    G["A2"] += _t(m) @ g_f
-    g_p0 = (g_f @ _t(P["A2"])) * (1.0 - m * m)
-    G["A0"] += _t(z) @ g_p0
-    G["c0"] += g_p0.sum(1)
-    return g_z + g_p0 @ _t(P["A0"])
-
-
-def _lyapunov_backward(P, C, s, tape, g_V, g_gV, G, GC):
-    z, sa, sp, ir = (tape[k] for k in ("z", "sa", "sp", "ir"))
-    u = C["u"][:, None]
-    g_e = g_V[..., None]
-    g_z = 2.0 * s.eps * (z * g_e + g_gV)
-    GC["J0"] -= g_gV.sum(1) + (g_e * z).sum(1)
-    GC["I0"] -= g_V.sum(1)
-    g_z -= g_e * C["J0"][:, None]
-    G["W"] += _t(g_gV) @ (u * sa)
-    g_beta = g_gV @ P["W"]
-    GC["u"] += (_t(sp) @ g_e)[..., 0] + np.vecdot(g_beta, sa, axis=1)
-    g_a = u * (g_e * sa + g_beta * (ir * ir * ir))
-    G["W"] += _t(z) @ g_a
-    G["b"] += g_a.sum(1)
-    return g_z + g_a @ _t(P["W"])
 
 
 def new_constant_grads(C: dict, s: Structure) -> dict:

@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from skills import snds
+from skills import snds, snds_kernels
 from skills.config import TrainConfig
 from skills.errors import SkillError
 from skills.selection import tracking_errors
@@ -226,11 +226,10 @@ class _Trainer:
     (run(first, last)) so that fit() can snapshot the rows in between; the losses of the last
     epoch of a piece are in lv (velocity term) and lr_ (rollout term).
 
-    Training runs in float32 (DTYPE), as torch trains by default: the epoch is bound by tanh and
-    the elementwise ops of 80-point batches, which float32 makes about 1.5x faster on an x86
-    core without AVX-512; the kept policies are stored and run in float64."""
+    The forward and reverse passes are fused numba kernels in float32 (skills/snds_kernels.py),
+    as torch trains by default; the kept policies are stored and run in float64."""
 
-    DTYPE = np.float32
+    DTYPE = snds_kernels.F32
 
     def __init__(self, sets: list[TrainingSet], structure: snds.Structure, cfg: TrainConfig,
                  inits: list[tuple[int, int]] | None = None):
@@ -268,23 +267,23 @@ class _Trainer:
             self.grads.flat.fill(0.0)
             C = snds.constants(P, structure)
             GC = snds.new_constant_grads(C, structure)
-            pi, tape = snds.forward(P, C, structure, self.z0, keep=True)
+            pi, tape = snds_kernels.forward(P, C, structure, self.z0)
             dv = pi - v
             z, tapes, err = self.z0[:, :on_demo], [tape], []
             for step in range(h):
                 if step > 0:
-                    pi, tape = snds.forward(P, C, structure, z, keep=True)
+                    pi, tape = snds_kernels.forward(P, C, structure, z)
                     tapes.append(tape)
                 z = z + ds * pi[:, :on_demo]
                 err.append(z - target[:, :, step])
             g_z = 2.0 * wr * weight_h[-1] * err[-1]
             for step in range(h - 1, 0, -1):
-                g_z = g_z + snds.backward(P, C, structure, tapes[step], ds * g_z, G, GC)
+                g_z = g_z + snds_kernels.backward(P, C, structure, tapes[step], ds * g_z, G, GC)
                 g_z = g_z + 2.0 * wr * weight_h[step - 1] * err[step - 1]
             g_pi = 2.0 * wv * dv
             g_pi[:, :on_demo] += ds * g_z
             extra = self.decrease(tapes[0]) if self.decrease is not None else (None, None)
-            snds.backward(P, C, structure, tapes[0], g_pi, G, GC, *extra)
+            snds_kernels.backward(P, C, structure, tapes[0], g_pi, G, GC, *extra)
             snds.backward_constants(P, C, structure, GC, G)
             logged = epoch % every == 0 or epoch == cfg.epochs
             if logged or epoch == last:

@@ -127,25 +127,23 @@ def test_example_cascade_rollout_reaches_every_subgoal(tmp_path, example_demo):
     assert all(result.reached)
 
 
-def test_float32_training_follows_float64_training(small_demo, monkeypatch):
-    """Training runs in float32 (train._Trainer.DTYPE) for speed. The same 300 epochs in
-    float64 end at nearly the same losses (Adam's paths part a little), with no overflow or
-    invalid operation on the way."""
+def test_float32_training_reduces_the_loss_without_overflow(small_demo):
+    """Training runs in float32 (numba kernels, skills/snds_kernels.py; their gradients are
+    checked against torch in test_snds.py): 300 epochs lower every policy's loss several-fold,
+    with no overflow or invalid operation in the numpy parts on the way."""
     from skills.learn import pieces, structure_for
     from skills.segment import segment
     from skills.train import _Trainer
 
     cfg = TrainConfig(epochs=300)
     sets = [training_set(p, small_demo.dt, cfg) for p in pieces(small_demo, segment(small_demo), cfg)]
-    losses = {}
-    for dtype in (np.float32, np.float64):
-        monkeypatch.setattr(_Trainer, "DTYPE", dtype)
-        trainer = _Trainer(sets, structure_for(cfg, 3), cfg)
-        with np.errstate(over="raise", invalid="raise", divide="raise"):
-            trainer.run(1, cfg.epochs)
-        assert trainer.params.flat.dtype == dtype
-        losses[dtype] = cfg.gamma * trainer.lv + (1 - cfg.gamma) * trainer.lr_
-    np.testing.assert_allclose(losses[np.float32], losses[np.float64], rtol=0.15)  # Adam paths part
+    trainer = _Trainer(sets, structure_for(cfg, 3), cfg)
+    with np.errstate(over="raise", invalid="raise", divide="raise"):
+        trainer.run(1, cfg.epochs)
+    assert trainer.params.flat.dtype == np.float32
+    curve = np.array(trainer.curve)
+    assert np.all(np.isfinite(curve))
+    assert np.all(curve[-1] < 0.5 * curve[0]), curve[[0, -1]]
 
 
 def test_cascades_trained_together_equal_cascades_trained_alone(small_demo):
