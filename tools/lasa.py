@@ -24,6 +24,8 @@ Metrics, per shape:
   conv. @dt: the same starts rolled out with fixed forward-Euler steps at demo 0's dt: what a
              controller at the demo's rate would see; it can chatter where the projected field
              is stiff, which the continuous-time guarantee does not exclude.
+vel RMSE and DTW take any VelocityField (`field_metrics`): tools/lasa_reference.py scores the
+authors' SNDS with the same code.
 """
 
 import contextlib
@@ -32,10 +34,11 @@ import json
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
-from skills.certificate import certificate_box, flow_distances
+from skills.certificate import CONVERGED_M, MAX_DURATIONS, MAX_STEPS, SETTLED, certificate_box, flow_distances
 from skills.config import TrainConfig
 from skills.demo import OPEN, Demo
 from skills.errors import InvalidArgument
@@ -55,6 +58,15 @@ ABLATION_GAMMA = 1.0
 METRICS = (("vel_rmse", "vel RMSE", "{:.2f}"), ("dtw", "DTW", "{:.2f}"),
            ("converged", "conv.", "{:.2f}"), ("converged_at_demo_rate", "conv. @dt", "{:.2f}"),
            ("train_share_s", "train s", "{:.1f}"))
+
+
+class VelocityField(Protocol):
+    """What the metrics need of a model: our Policy, or a wrapped external one (see
+    tools/lasa_reference.py), so both are measured by the same code."""
+
+    goal: np.ndarray                                   # (2,), where rollouts stop
+
+    def velocity(self, X) -> np.ndarray: ...           # (N, 2) positions -> (N, 2) units/s
 
 
 @dataclass(frozen=True)
@@ -127,26 +139,50 @@ def train_shapes(shapes: list[Shape], cfg: TrainConfig, progress=None) -> tuple[
     return policies, seconds
 
 
-def shape_rollouts(policy: Policy, shape: Shape) -> list[np.ndarray]:
+def shape_rollouts(field: VelocityField, shape: Shape) -> list[np.ndarray]:
     radius = RADIUS_SHARE * shape.extent
-    return [rollout(policy, p[0], float(t[1] - t[0]), ROLLOUT_FACTOR * len(p), radius)
+    return [rollout(field, p[0], float(t[1] - t[0]), ROLLOUT_FACTOR * len(p), radius)
             for p, t in zip(shape.positions, shape.times)]
 
 
-def evaluate(policy: Policy, shape: Shape, seed: int) -> dict:
+def field_metrics(field: VelocityField, shape: Shape) -> dict:
+    """vel_rmse and DTW: the metrics that need only velocities, so any model can be scored."""
     X, V = np.vstack(shape.positions), np.vstack(shape.velocities)
-    vel_rmse = float(np.sqrt(np.mean(np.sum((policy.velocity(X) - V) ** 2, axis=1))))
-    paths = shape_rollouts(policy, shape)
-    dtws = [dtw(resample(r), resample(p)) for r, p in zip(paths, shape.positions)]
-    lo, hi = certificate_box(X)
-    starts = np.random.default_rng(seed).uniform(lo, hi, size=(STARTS, 2))
+    vel_rmse = float(np.sqrt(np.mean(np.sum((field.velocity(X) - V) ** 2, axis=1))))
+    dtws = [dtw(resample(r), resample(p)) for r, p in zip(shape_rollouts(field, shape), shape.positions)]
+    return {"vel_rmse": vel_rmse, "dtw": float(np.mean(dtws)), "dtw_per_demo": dtws}
+
+
+def convergence_starts(shape: Shape, seed: int) -> np.ndarray:
+    lo, hi = certificate_box(np.vstack(shape.positions))
+    return np.random.default_rng(seed).uniform(lo, hi, size=(STARTS, 2))
+
+
+def fixed_step_distances(field: VelocityField, starts: np.ndarray, dt: float, duration: float) -> np.ndarray:
+    """Final distances to the goal of forward-Euler rollouts at step dt, for a field without
+    our V-guarded integrator: the fixed-step rule of `flow_distances` (same step budget, same
+    stops: every start within CONVERGED_M of the goal, or none moving more than SETTLED times
+    the farthest start's distance a step), in data units."""
+    x = np.array(starts, dtype=np.float64)
+    rest = SETTLED * float(np.max(np.linalg.norm(x - field.goal, axis=1)))
+    for i in range(min(MAX_STEPS, int(MAX_DURATIONS * duration / dt))):
+        move = dt * field.velocity(x)
+        x = x + move
+        if i % 25 == 0 and (np.all(np.linalg.norm(x - field.goal, axis=1) <= CONVERGED_M)
+                            or np.abs(move).max() <= rest):
+            break
+    return np.linalg.norm(x - field.goal, axis=1)
+
+
+def evaluate(policy: Policy, shape: Shape, seed: int) -> dict:
+    starts = convergence_starts(shape, seed)
     radius = RADIUS_SHARE * shape.extent
     flow, _ = flow_distances(policy, starts, adaptive=True)
     fixed, _ = flow_distances(policy, starts, adaptive=False, step=shape.demo.dt / policy.duration)
-    return {"vel_rmse": vel_rmse, "dtw": float(np.mean(dtws)), "dtw_per_demo": dtws,
-            "converged": float(np.mean(flow <= radius)), "max_final_distance": float(flow.max()),
-            "converged_at_demo_rate": float(np.mean(fixed <= radius)),
-            "radius": radius, "eta": ETA_SHARE * shape.extent, "extent": shape.extent}
+    return field_metrics(policy, shape) | {
+        "converged": float(np.mean(flow <= radius)), "max_final_distance": float(flow.max()),
+        "converged_at_demo_rate": float(np.mean(fixed <= radius)),
+        "radius": radius, "eta": ETA_SHARE * shape.extent, "extent": shape.extent}
 
 
 def variants(cfg: TrainConfig, ablation: bool) -> dict[str, TrainConfig]:

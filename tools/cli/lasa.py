@@ -1,5 +1,6 @@
-"""cascade lasa [--shapes ...] [--out DIR] [--epochs N] [--no-ablation]: the LASA handwriting
-benchmark, single-shot (train on demo 0, evaluate on all 7); the method is in tools/lasa.py."""
+"""cascade lasa [--shapes ...] [--out DIR] [--epochs N] [--no-ablation] [--reference PATH]: the
+LASA handwriting benchmark, single-shot (train on demo 0, evaluate on all 7); the method is in
+tools/lasa.py, the comparison with the authors' SNDS (--reference) in tools/lasa_reference.py."""
 
 from dataclasses import replace
 from pathlib import Path
@@ -8,6 +9,8 @@ from tqdm import tqdm
 
 from skills.config import TrainConfig
 from tools.lasa import SHAPES, benchmark, table
+from tools.lasa_reference import (REFERENCE_EPOCHS, checked_reference, compare, comparison_table,
+                                  reference_benchmark, write_comparison)
 
 
 def add_arguments(p):
@@ -19,6 +22,11 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, help="training and evaluation seed (default 0)")
     p.add_argument("--no-ablation", dest="ablation", action="store_false",
                    help="skip the gamma = 1 (velocity loss only) ablation")
+    p.add_argument("--reference", type=Path, metavar="PATH",
+                   help="also train the reference SNDS from this checkout of "
+                        "github.com/aminabyaneh/stable-imitation-policy and compare it shape by shape")
+    p.add_argument("--reference-epochs", type=int, default=REFERENCE_EPOCHS, metavar="N",
+                   help=f"training epochs of the reference (default {REFERENCE_EPOCHS}, its own default)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -33,9 +41,17 @@ def run(args) -> int:
         bars[label].update(epoch - bars[label].n)
         bars[label].set_postfix(loss=f"{losses.max():.4f}")
 
+    if args.reference is not None:
+        checked_reference(args.reference, args.reference_epochs)
     results = benchmark(args.shapes, cfg, args.ablation, args.out, progress)
     for bar in bars.values():
         bar.close()
     print(table(results))
     print(f"written: {args.out / 'lasa.md'}, {args.out / 'lasa.json'}, {args.out}/lasa_<shape>.png")
+    if args.reference is not None:
+        reference = reference_benchmark(args.reference, args.shapes, args.reference_epochs, cfg.seed, args.quiet)
+        comparison = compare(results, reference)
+        print()
+        print(comparison_table(comparison))
+        print("written: " + ", ".join(str(p) for p in write_comparison(reference, comparison, args.out)))
     return 0

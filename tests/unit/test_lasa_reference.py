@@ -1,0 +1,160 @@
+"""The reference-SNDS comparison without the reference: a fake checkout whose NL_DS is a linear
+field fitted in closed form stands in for it, so what is tested is the adapter (loading,
+normalisation and its undoing, the shared metrics, the comparison), not the reference."""
+
+import json
+import logging
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from skills.errors import InvalidArgument
+from tools.cli import main
+from tools.lasa import fixed_step_distances
+from tools.lasa_reference import (ReferenceField, compare, comparison_table, load_reference,
+                                  reference_benchmark, write_comparison)
+
+FAKE_NL_DS = '''
+import logging
+import numpy as np
+
+logging.basicConfig(level=logging.INFO, force=True)   # as utils/log_config.py does; force: pytest
+                                                      # has put its own handlers on the root logger
+
+CALLS = []
+
+
+class NL_DS:
+    """xdot = -gain x, gain the ratio of the data's mean speed to its mean distance."""
+
+    def __init__(self, network="nn", data_dim=2, gpu=True, eps=0.01, alpha=0.01, relaxed=False):
+        self.settings = dict(network=network, data_dim=data_dim, gpu=gpu, eps=eps, alpha=alpha,
+                             relaxed=relaxed)
+        self.gain = None
+
+    def fit(self, trajectory, velocity, n_epochs=200, batch_size=128, show_stats=True,
+            trajectory_test=None, velocity_test=None, **kwargs):
+        CALLS.append(dict(self.settings, n_epochs=n_epochs, trajectory=trajectory, velocity=velocity,
+                          trajectory_test=trajectory_test))
+        self.gain = np.linalg.norm(velocity, axis=1).mean() / np.linalg.norm(trajectory, axis=1).mean()
+
+    def predict(self, trajectory):
+        return -self.gain * trajectory.astype(np.float32)
+'''
+
+
+def checkout(root, source):
+    (root / "src").mkdir(parents=True)
+    (root / "src" / "learn_nn_ds.py").write_text(textwrap.dedent(source))
+    return root
+
+
+@pytest.fixture(scope="module")
+def fake(tmp_path_factory):
+    return checkout(tmp_path_factory.mktemp("fake_reference"), FAKE_NL_DS)
+
+
+def test_a_missing_checkout_is_a_typed_error_naming_the_expected_file(tmp_path):
+    with pytest.raises(InvalidArgument, match=r"src/learn_nn_ds\.py is missing"):
+        load_reference(tmp_path / "nowhere")
+
+
+def test_an_import_failure_names_the_missing_module(tmp_path):
+    broken = checkout(tmp_path / "broken", "import no_such_module_for_snds\n")
+    with pytest.raises(InvalidArgument, match="no_such_module_for_snds"):
+        load_reference(broken)
+
+
+def test_loading_leaves_the_root_logger_and_sys_path_as_they_were(tmp_path):
+    root = logging.getLogger()
+    before = (list(root.handlers), root.level, list(sys.path))
+    module = load_reference(checkout(tmp_path / "fresh", FAKE_NL_DS + "import sys\nsys.path.append('..')\n"))
+    assert hasattr(module, "NL_DS")
+    assert (list(root.handlers), root.level, list(sys.path)) == before
+
+
+def test_the_field_undoes_both_scales():
+    class Identity:
+        def predict(self, Z):
+            return Z.astype(np.float32)
+
+    field = ReferenceField(Identity(), goal=[1.0, -2.0], position_scale=10.0, velocity_scale=3.0)
+    np.testing.assert_allclose(field.velocity([[11.0, -2.0], [1.0, 3.0]]), [[3.0, 0.0], [0.0, 1.5]])
+
+
+def test_fixed_steps_stop_at_the_goal_or_at_rest():
+    class Field:
+        def __init__(self, gain):
+            self.goal, self.gain = np.zeros(2), gain
+
+        def velocity(self, X):
+            return -self.gain * (X - self.goal)
+
+    starts = np.array([[5.0, 0.0], [0.0, -3.0]])
+    assert np.all(fixed_step_distances(Field(2.0), starts, 0.01, 1.0) <= 1e-3)
+    np.testing.assert_allclose(fixed_step_distances(Field(0.0), starts, 0.01, 1.0), [5.0, 3.0])
+
+
+@pytest.fixture(scope="module")
+def reference(fake):
+    return reference_benchmark(fake, ["Sine"], epochs=3, seed=0, quiet=True)
+
+
+def test_the_adapter_trains_on_normalised_demo_0_with_the_reference_settings(fake, reference):
+    call = load_reference(fake).CALLS[-1]
+    settings = tuple(call[k] for k in ("network", "gpu", "alpha", "eps", "relaxed"))
+    assert settings == ("snds", False, 0.01, 0.01, False)
+    assert call["n_epochs"] == 3
+    assert len(call["trajectory"]) + len(call["trajectory_test"]) == 1000 and len(call["trajectory_test"]) == 10
+    assert np.linalg.norm(call["trajectory"], axis=1).max() <= 1.0 + 1e-12
+    assert np.linalg.norm(call["velocity"], axis=1).max() <= 1.0 + 1e-12
+
+
+def test_our_metrics_run_on_the_reference_in_data_units(reference):
+    m = reference["per_shape"]["Sine"]
+    assert len(m["dtw_per_demo"]) == 7 and np.all(np.isfinite(m["dtw_per_demo"]))
+    assert m["dtw"] > 0 and m["vel_rmse"] > 0 and m["train_s"] >= 0
+    assert m["converged_at_demo_rate"] == 1.0        # a linear stable field reaches every goal
+    assert reference["settings"]["network"] == "snds" and reference["epochs"] == 3
+
+
+def ours_with(dtw, vel_rmse):
+    per_shape = {"Sine": {"dtw": dtw, "vel_rmse": vel_rmse, "converged_at_demo_rate": 1.0}}
+    return {"shapes": ["Sine"], "epochs": 7, "variants": {"gamma=0.5": {"per_shape": per_shape}}}
+
+
+def test_the_comparison_names_the_shapes_where_ours_is_above(reference, tmp_path):
+    ref = reference["per_shape"]["Sine"]
+    worse = compare(ours_with(ref["dtw"] + 1.0, ref["vel_rmse"] - 1.0), reference)
+    assert worse["ours_above_reference"] == {"dtw": ["Sine"], "vel_rmse": []}
+    assert worse["per_shape"]["Sine"]["dtw"]["reference"] == ref["dtw"]
+    text = comparison_table(worse)
+    assert "| Sine |" in text and "in DTW: Sine" in text and "in vel RMSE: none" in text
+    paths = write_comparison(reference, worse, tmp_path / "out")
+    assert [p.name for p in paths] == ["lasa_reference.md", "lasa_reference.json"]
+    assert all(p.stat().st_size > 0 for p in paths)
+
+
+def test_the_verb_fails_early_on_a_bad_reference_path_or_epoch_count(fake, tmp_path, capsys):
+    common = ["lasa", "--shapes", "Sine", "--quiet", "--out", str(tmp_path / "out"), "--reference"]
+    assert main(common + [str(tmp_path / "nowhere")]) != 0
+    assert "learn_nn_ds.py is missing" in capsys.readouterr().err
+    assert main(common + [str(fake), "--reference-epochs", "0"]) != 0
+    assert "at least 1 training epoch" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_verb_prints_and_writes_the_comparison(fake, reference, tmp_path, capsys, monkeypatch):
+    import tools.cli.lasa as verb
+    ref = reference["per_shape"]["Sine"]
+    monkeypatch.setattr(verb, "benchmark", lambda *args: ours_with(ref["dtw"] - 1.0, ref["vel_rmse"] + 1.0))
+    monkeypatch.setattr(verb, "table", lambda results: "ours' table")        # ours is tested in test_lasa
+    out = tmp_path / "out"
+    assert main(["lasa", "--shapes", "Sine", "--quiet", "--out", str(out), "--reference", str(fake),
+                 "--reference-epochs", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert "| Sine |" in printed and "in DTW: none" in printed and "in vel RMSE: Sine" in printed
+    stored = json.loads((out / "lasa_reference.json").read_text())
+    assert stored["reference"]["epochs"] == 2 and stored["comparison"]["ours_above_reference"]["vel_rmse"] == ["Sine"]
