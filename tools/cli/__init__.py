@@ -13,7 +13,8 @@ import os
 import signal
 import sys
 
-from tools.cli.errors import EXIT_CODES, INTERRUPTED, exit_status, render_statuses
+from tools.cli.errors import (EXIT_CODES, INTERRUPTED, exit_status, install_interrupt, interrupt_caught,
+                             render_statuses, restore_interrupt)
 
 __all__ = ["EXIT_CODES", "VERBS", "main", "parser", "version"]
 
@@ -89,11 +90,13 @@ def _verb_in(argv: list[str]) -> str | None:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    previous = install_interrupt()
     try:
         args = parser([_verb_in(argv)]).parse_args(argv)
         return args.run(args)
     except KeyboardInterrupt:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)    # a second Ctrl-C while exiting: no traceback
+        interrupt_caught()
+        previous = (signal.SIG_IGN, previous[1])       # a second Ctrl-C while exiting: no traceback
         print("interrupted", file=sys.stderr)
         return INTERRUPTED
     except BrokenPipeError:   # `cascade log export ... | head`: the reader has what it wanted
@@ -105,6 +108,8 @@ def main(argv=None) -> int:
             raise                  # not a typed error: a bug, whose traceback is the report
         print(f"error [{code}]: {e}", file=sys.stderr)
         return exit_status(code)
+    finally:
+        restore_interrupt(previous)
 
 
 def _code_of(e: Exception) -> str | None:

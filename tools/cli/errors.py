@@ -11,6 +11,8 @@ This module is light on purpose (no numpy, torch or zenoh): `cascade` imports it
 so that even an early Ctrl-C ends in one line.
 """
 
+import signal
+
 from skills.errors import SkillError
 
 FAILED = 1            # the command ran and the answer is no; or a code this table does not know
@@ -72,3 +74,31 @@ class Timeout(SkillError):
     """Something did not happen within the time the command gives it."""
 
     code = "Timeout"
+
+
+RERAISE_S = 0.2       # how often a Ctrl-C that got lost is raised again
+
+
+def raise_interrupt(signum=None, frame=None):
+    """SIGINT's (and SIGALRM's) handler while a verb runs. Python raises KeyboardInterrupt
+    wherever the interpreter happens to be; inside a weakref callback or a __del__ (numba's
+    dispatch runs some between training's kernel calls) it is printed as "ignored" and lost,
+    and the command would run on to its end. So it is raised again every RERAISE_S until
+    interrupt_caught() says that someone has it."""
+    signal.setitimer(signal.ITIMER_REAL, RERAISE_S, RERAISE_S)
+    raise KeyboardInterrupt
+
+
+def interrupt_caught() -> None:
+    signal.setitimer(signal.ITIMER_REAL, 0)
+
+
+def install_interrupt() -> tuple:
+    """raise_interrupt as the handler of SIGINT and SIGALRM; returns the previous handlers."""
+    return tuple(signal.signal(sig, raise_interrupt) for sig in (signal.SIGINT, signal.SIGALRM))
+
+
+def restore_interrupt(previous: tuple) -> None:
+    interrupt_caught()
+    for sig, handler in zip((signal.SIGINT, signal.SIGALRM), previous):
+        signal.signal(sig, handler)

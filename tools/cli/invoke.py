@@ -8,7 +8,7 @@ import sys
 
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, settings_from_args
 from service.client import CLI_CONNECT_TIMEOUT_S, Client, ServiceError
-from tools.cli.errors import INTERRUPTED, exit_status
+from tools.cli.errors import INTERRUPTED, exit_status, interrupt_caught
 
 EXIT = {"succeeded": 0, "aborted": exit_status("GoalAborted"), "canceled": exit_status("GoalCanceled")}
 
@@ -39,6 +39,7 @@ def run(args) -> int:
         try:
             final = client.wait(goal, args.timeout, on_status=lambda s: print(describe(s), flush=True))
         except KeyboardInterrupt:
+            interrupt_caught()
             return _cancel_on_interrupt(client, goal)
         except ServiceError as e:
             if e.code == "TIMEOUT":
