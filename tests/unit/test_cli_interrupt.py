@@ -8,13 +8,13 @@ import sys
 from tests.processes import ROOT
 
 LOST_IN_A_CALLBACK = """
-import os, signal, sys, time, weakref
+import signal, sys, time, weakref
 {install}
 class Thing: pass
 thing = Thing()
 def callback(ref):
-    os.kill(os.getpid(), signal.SIGINT)    # handled here, inside the callback: Python drops it
-    for _ in range(1000): pass
+    signal.raise_signal(signal.SIGINT)     # handled here, inside the callback: Python drops it
+    time.sleep(0.05)
 keep = weakref.ref(thing, callback)
 try:
     del thing
