@@ -9,6 +9,7 @@ from tests.processes import ROOT
 
 LOST_IN_A_CALLBACK = """
 import signal, sys, time, weakref
+signal.signal(signal.SIGINT, signal.default_int_handler)   # as in a terminal, even if started with SIGINT ignored
 {install}
 class Thing: pass
 thing = Thing()
