@@ -23,6 +23,12 @@ and g demo 0's last point, i.e. the normalisation undone, so velocities and path
 data's units as ours are. vel RMSE and DTW are tools/lasa.py `field_metrics`; the reference has
 no V-guarded integrator here, so of the convergence metrics only conv. @dt is given (the same
 starts, fixed Euler steps at the demo's dt: `fixed_step_distances`).
+
+Its Lyapunov candidate is checked where it is used: V(x) = g(x) - g(0) + eps |x|^2 with g an
+input-convex network (src/nns/deep_dynamics.py PosDefICNN under Calibrate) is zero at the goal
+but keeps g's slope there, so it is not positive definite by construction; `lyapunov_negative`
+is the share of a GRID x GRID grid over the certificate box where the trained V is below 0 (where
+dV/dt <= -alpha V lets V, and the distance to the goal, grow).
 """
 
 import contextlib
@@ -37,12 +43,14 @@ from pathlib import Path
 import numpy as np
 
 from skills.errors import InvalidArgument
+from skills.certificate import certificate_box
 from tools.lasa import (RADIUS_SHARE, SHAPES, Shape, convergence_starts, field_metrics,
                         fixed_step_distances, load_shape)
 
 ENTRY = "learn_nn_ds"              # the module under src/ that defines NL_DS
 REFERENCE_EPOCHS = 10000
 TEST_SHARE = 0.01
+GRID = 60
 SETTINGS = {"network": "snds", "alpha": 0.01, "eps": 0.01, "relaxed": False}
 COMPARED = (("dtw", "DTW"), ("vel_rmse", "vel RMSE"), ("converged_at_demo_rate", "conv. @dt"))
 
@@ -105,6 +113,12 @@ class ReferenceField:
         Z = (np.asarray(X, dtype=np.float64) - self.goal) / self.position_scale
         return np.asarray(self.model.predict(Z), dtype=np.float64) * self.velocity_scale
 
+    def lyapunov(self, X) -> np.ndarray:
+        """The model's V at positions X (N, 2), in its own normalised units; its `lpf` takes one
+        point at a time."""
+        Z = (np.asarray(X, dtype=np.float64) - self.goal) / self.position_scale
+        return np.array([float(np.ravel(self.model.lpf(z))[0]) for z in Z])
+
 
 def training_data(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
     """Demo 0's positions (as ours trains on them) and the dataset's velocities for them, which
@@ -141,7 +155,11 @@ def train_reference(module, shape: Shape, epochs: int = REFERENCE_EPOCHS, seed: 
 def evaluate_reference(field: ReferenceField, shape: Shape, seed: int) -> dict:
     """tools/lasa.py's metrics, with conv. @dt from plain fixed-step rollouts."""
     final = fixed_step_distances(field, convergence_starts(shape, seed), shape.demo.dt, float(shape.times[0][-1]))
+    lo, hi = certificate_box(np.vstack(shape.positions))
+    axes = [np.linspace(lo[i], hi[i], GRID) for i in range(2)]
+    grid = np.stack([a.ravel() for a in np.meshgrid(*axes)], axis=1)
     return field_metrics(field, shape) | {
+        "lyapunov_negative": float(np.mean(field.lyapunov(grid) < 0.0)),
         "converged_at_demo_rate": float(np.mean(final <= RADIUS_SHARE * shape.extent)),
         "max_final_distance_at_demo_rate": float(final.max()),
         "radius": RADIUS_SHARE * shape.extent, "extent": shape.extent}
@@ -178,22 +196,25 @@ def compare(ours: dict, reference: dict) -> dict:
     mine = ours["variants"][label]["per_shape"]
     theirs = reference["per_shape"]
     names = [n for n in ours["shapes"] if n in theirs]
-    rows = {n: {key: {"ours": mine[n][key], "reference": theirs[n][key]} for key, _ in COMPARED} for n in names}
+    rows = {n: {key: {"ours": mine[n][key], "reference": theirs[n][key]} for key, _ in COMPARED}
+            | {"reference_lyapunov_negative": theirs[n].get("lyapunov_negative", float("nan"))} for n in names}
     above = {key: [n for n in names if mine[n][key] > theirs[n][key]] for key in ("dtw", "vel_rmse")}
     return {"ours_variant": label, "ours_epochs": ours["epochs"], "reference_epochs": reference["epochs"],
             "per_shape": rows, "ours_above_reference": above}
 
 
 def comparison_table(comparison: dict) -> str:
-    header = ["shape"] + [f"{title} {who}" for _, title in COMPARED for who in ("ours", "ref")]
+    header = ["shape"] + [f"{title} {who}" for _, title in COMPARED for who in ("ours", "ref")] + ["V < 0 ref"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, row in comparison["per_shape"].items():
-        cells = [name] + [f"{row[key][who]:.2f}" for key, _ in COMPARED for who in ("ours", "reference")]
+        cells = [name] + [f"{row[key][who]:.2f}" for key, _ in COMPARED for who in ("ours", "reference")] \
+            + [f"{row['reference_lyapunov_negative']:.0%}"]
         lines.append("| " + " | ".join(cells) + " |")
     above = comparison["ours_above_reference"]
     settings = (f"ours: {comparison['ours_variant']}, {comparison['ours_epochs']} epochs; reference SNDS: "
                 f"{comparison['reference_epochs']} epochs, its default settings (tools/lasa_reference.py). "
-                "Same demo 0, same metrics; conv. @dt: fixed Euler steps at the demo's dt for both.")
+                "Same demo 0, same metrics; conv. @dt: fixed Euler steps at the demo's dt for both; "
+                "V < 0 ref: share of the certificate box where the reference's Lyapunov candidate is negative.")
     verdict = (f"ours above the reference in DTW: {', '.join(above['dtw']) or 'none'}; "
                f"in vel RMSE: {', '.join(above['vel_rmse']) or 'none'}.")
     return "\n".join(lines + ["", settings, verdict])

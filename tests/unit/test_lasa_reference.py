@@ -12,7 +12,8 @@ import pytest
 
 from skills.errors import InvalidArgument
 from tools.cli import main
-from tools.lasa import fixed_step_distances
+from skills.certificate import certificate_box
+from tools.lasa import fixed_step_distances, load_shape
 from tools.lasa_reference import (ReferenceField, compare, comparison_table, load_reference,
                                   reference_benchmark, write_comparison)
 
@@ -42,6 +43,12 @@ class NL_DS:
 
     def predict(self, trajectory):
         return -self.gain * trajectory.astype(np.float32)
+
+    def lpf(self, x):
+        """As the reference's: one point, V = g(x) - g(0) + eps |x|^2 with g's slope at 0 kept
+        (here |x|^2 - x_0 / 2, negative inside the disc of radius 1/4 around (1/4, 0))."""
+        x = np.asarray(x, dtype=np.float32).reshape(1, 2)
+        return (x ** 2).sum(1, keepdims=True) - 0.5 * x[:, :1]
 '''
 
 
@@ -118,6 +125,15 @@ def test_our_metrics_run_on_the_reference_in_data_units(reference):
     assert m["dtw"] > 0 and m["vel_rmse"] > 0 and m["train_s"] >= 0
     assert m["converged_at_demo_rate"] == 1.0        # a linear stable field reaches every goal
     assert reference["settings"]["network"] == "snds" and reference["epochs"] == 3
+
+
+def test_the_share_of_negative_lyapunov_values_is_measured_in_the_models_units(reference):
+    shape = load_shape("Sine")
+    lo, hi = certificate_box(np.vstack(shape.positions))
+    goal = shape.positions[0][-1]
+    scale = np.linalg.norm(shape.positions[0] - goal, axis=1).max()
+    disc = np.pi * 0.25 ** 2 / np.prod((hi - lo) / scale)       # the fake's V < 0 there
+    assert reference["per_shape"]["Sine"]["lyapunov_negative"] == pytest.approx(disc, rel=0.3)
 
 
 def ours_with(dtw, vel_rmse):
