@@ -70,43 +70,75 @@ def passed(cert: dict, stable: bool) -> bool:
 
 def flow_distances(policy: Policy, starts: np.ndarray, adaptive: bool, step: float = STEP):
     """Final distance to the goal (m) of each rollout, and the time (s) at which it first came
-    within 1 mm (the end of its run if it never did). Only the rollouts still running are
-    stepped: a plain BC flow often leaves a few starts circling for the whole run."""
+    within 1 mm (the end of its run if it never did). adaptive: the V-guarded integration of a
+    stable policy (a plain BC policy has no V and always takes fixed steps)."""
     P, C, s = policy.params, policy.constants, policy.structure
-    z = policy.normalise(starts)
-    adaptive = adaptive and s.stable
-    h = np.full((1, len(starts), 1), min(step, STEP) if adaptive else step)
+    z = policy.normalise(starts)[0]
     radius = CONVERGED_M / policy.length
-    t = np.zeros(len(starts))
-    first = np.full(len(starts), np.nan)
-    V = snds.lyapunov(P, C, s, z)[0] if adaptive else None
-    run = np.arange(len(starts))                    # the rollouts still running
+    if adaptive and s.stable:
+        final, first = _guarded_distances(policy, z, radius)
+    else:
+        steps = min(MAX_STEPS, int(np.ceil(MAX_DURATIONS / step)))
+        final, first = fixed_step_distances(lambda x: snds.forward(P, C, s, x[None])[0], z, step, steps, radius,
+                                            escaped=np.inf if s.stable else ESCAPED)
+    return final * policy.length, first * policy.duration
+
+
+def fixed_step_distances(velocity, z: np.ndarray, step: float, steps: int, radius: float,
+                         escaped: float = np.inf):
+    """Forward Euler at a fixed step from each start z (N, d), in coordinates centred on the
+    goal: the final distances |z| and the times at which each first came within `radius`.
+    `velocity` maps (n, d) positions to velocities in units of z per unit time; any field will
+    do (tools/lasa_reference.py rolls out the authors' SNDS with it). Only the rollouts still
+    running are stepped: one stops at the step budget, where it has come to rest (moving
+    less than SETTLED a step) or where it is farther than `escaped` (a plain BC flow often
+    leaves a few starts circling or drifting for the whole run)."""
+    z = np.array(z, dtype=np.float64)
+    t = np.zeros(len(z))
+    first = np.full(len(z), np.nan)
+    run = np.arange(len(z))
+    for i in range(steps):
+        move = step * velocity(z[run])
+        z[run] += move
+        t[run] += step
+        if i % 25 == 0:
+            distance = np.linalg.norm(z[run], axis=1)
+            new = np.isnan(first[run]) & (distance <= radius)
+            first[run[new]] = t[run[new]]
+            going = (np.abs(move).max(-1) > SETTLED) & (distance < escaped)
+            if np.all(np.linalg.norm(z, axis=1) <= radius) or not going.any():
+                break
+            run = run[going]
+    first[np.isnan(first)] = t[np.isnan(first)]
+    return np.linalg.norm(z, axis=1), first
+
+
+def _guarded_distances(policy: Policy, z: np.ndarray, radius: float):
+    """The certificate's integration of a stable policy in normalised coordinates: forward
+    Euler with a per-start step, halved whenever it would not decrease V and grown by 1.5
+    (up to STEP) when it does; each rollout stops at MAX_DURATIONS."""
+    P, C, s = policy.params, policy.constants, policy.structure
+    z = z[None].copy()
+    h = np.full((1, z.shape[1], 1), STEP)
+    t = np.zeros(z.shape[1])
+    first = np.full(z.shape[1], np.nan)
+    V = snds.lyapunov(P, C, s, z)[0]
+    run = np.arange(z.shape[1])
     for i in range(MAX_STEPS):
         zr = z[:, run]
-        move = h[:, run] * snds.forward(P, C, s, zr)
-        z_new = zr + move
-        if adaptive:
-            V_new = snds.lyapunov(P, C, s, z_new)[0]
-            ok = V_new <= V[:, run]
-            z[:, run] = np.where(ok[..., None], z_new, zr)
-            V[:, run] = np.where(ok, V_new, V[:, run])
-            t[run] += np.where(ok[0], h[0, run, 0], 0.0)
-            h[:, run] = np.where(ok[..., None], np.minimum(h[:, run] * 1.5, STEP), h[:, run] * 0.5)
-        else:
-            z[:, run], t[run] = z_new, t[run] + h[0, run, 0]
+        z_new = zr + h[:, run] * snds.forward(P, C, s, zr)
+        V_new = snds.lyapunov(P, C, s, z_new)[0]
+        ok = V_new <= V[:, run]
+        z[:, run] = np.where(ok[..., None], z_new, zr)
+        V[:, run] = np.where(ok, V_new, V[:, run])
+        t[run] += np.where(ok[0], h[0, run, 0], 0.0)
+        h[:, run] = np.where(ok[..., None], np.minimum(h[:, run] * 1.5, STEP), h[:, run] * 0.5)
         if i % 25 == 0:
-            distance = np.linalg.norm(z[0, run], axis=1)
-            inside = distance <= radius
-            new = np.isnan(first[run]) & inside
+            new = np.isnan(first[run]) & (np.linalg.norm(z[0, run], axis=1) <= radius)
             first[run[new]] = t[run[new]]
-            going = t[run] < MAX_DURATIONS               # a rollout stops at its time limit ...
-            if not adaptive:                             # ... where it has come to rest ...
-                going &= np.abs(move[0]).max(-1) > SETTLED
-            if not s.stable:                             # ... or where plain BC has left for good
-                going &= distance < ESCAPED
+            going = t[run] < MAX_DURATIONS
             if np.all(np.linalg.norm(z[0], axis=1) <= radius) or not going.any():
                 break
             run = run[going]
-    final = np.linalg.norm(z[0], axis=1) * policy.length
     first[np.isnan(first)] = t[np.isnan(first)]
-    return final, first * policy.duration
+    return np.linalg.norm(z[0], axis=1), first

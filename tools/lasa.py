@@ -38,7 +38,7 @@ from typing import Protocol
 
 import numpy as np
 
-from skills.certificate import CONVERGED_M, MAX_DURATIONS, MAX_STEPS, SETTLED, certificate_box, flow_distances
+from skills.certificate import certificate_box, flow_distances
 from skills.config import TrainConfig
 from skills.demo import OPEN, Demo
 from skills.errors import InvalidArgument
@@ -156,22 +156,6 @@ def field_metrics(field: VelocityField, shape: Shape) -> dict:
 def convergence_starts(shape: Shape, seed: int) -> np.ndarray:
     lo, hi = certificate_box(np.vstack(shape.positions))
     return np.random.default_rng(seed).uniform(lo, hi, size=(STARTS, 2))
-
-
-def fixed_step_distances(field: VelocityField, starts: np.ndarray, dt: float, duration: float) -> np.ndarray:
-    """Final distances to the goal of forward-Euler rollouts at step dt, for a field without
-    our V-guarded integrator: the fixed-step rule of `flow_distances` (same step budget, same
-    stops: every start within CONVERGED_M of the goal, or none moving more than SETTLED times
-    the farthest start's distance a step), in data units."""
-    x = np.array(starts, dtype=np.float64)
-    rest = SETTLED * float(np.max(np.linalg.norm(x - field.goal, axis=1)))
-    for i in range(min(MAX_STEPS, int(MAX_DURATIONS * duration / dt))):
-        move = dt * field.velocity(x)
-        x = x + move
-        if i % 25 == 0 and (np.all(np.linalg.norm(x - field.goal, axis=1) <= CONVERGED_M)
-                            or np.abs(move).max() <= rest):
-            break
-    return np.linalg.norm(x - field.goal, axis=1)
 
 
 def evaluate(policy: Policy, shape: Shape, seed: int) -> dict:

@@ -12,8 +12,8 @@ import pytest
 
 from skills.errors import InvalidArgument
 from tools.cli import main
-from skills.certificate import certificate_box
-from tools.lasa import fixed_step_distances, load_shape
+from skills.certificate import certificate_box, fixed_step_distances
+from tools.lasa import load_shape
 from tools.lasa_reference import (ReferenceField, compare, comparison_table, load_reference,
                                   reference_benchmark, write_comparison)
 
@@ -92,16 +92,31 @@ def test_the_field_undoes_both_scales():
 
 
 def test_fixed_steps_stop_at_the_goal_or_at_rest():
-    class Field:
+    class Model:
         def __init__(self, gain):
-            self.goal, self.gain = np.zeros(2), gain
+            self.gain = gain
 
-        def velocity(self, X):
-            return -self.gain * (X - self.goal)
+        def predict(self, Z):
+            return -self.gain * Z.astype(np.float32)
 
-    starts = np.array([[5.0, 0.0], [0.0, -3.0]])
-    assert np.all(fixed_step_distances(Field(2.0), starts, 0.01, 1.0) <= 1e-3)
-    np.testing.assert_allclose(fixed_step_distances(Field(0.0), starts, 0.01, 1.0), [5.0, 3.0])
+    starts = np.array([[6.0, 0.0], [1.0, -3.0]])      # 5 and 3 from the goal (1, 0)
+    arrive = ReferenceField(Model(2.0), goal=[1.0, 0.0], position_scale=10.0, velocity_scale=10.0)
+    assert np.all(arrive.fixed_step_distances(starts, 0.01, 1.0) <= 1e-3)
+    rest = ReferenceField(Model(0.0), goal=[1.0, 0.0], position_scale=10.0, velocity_scale=10.0)
+    np.testing.assert_allclose(rest.fixed_step_distances(starts, 0.01, 1.0), [5.0, 3.0])
+
+
+def test_fixed_step_rollouts_stop_one_by_one_and_time_their_arrival():
+    calls = []
+
+    def velocity(z):                                  # the first start is at rest, the second decays
+        calls.append(len(z))
+        return -np.array([0.0, 1.0])[:len(z), None] * z if len(z) == 2 else -z
+
+    final, first = fixed_step_distances(velocity, np.array([[1.0, 0.0], [0.0, 2.0]]), 0.01, 10_000, 1e-3)
+    assert final[0] == 1.0 and final[1] <= 1e-3
+    assert calls[0] == 2 and calls[-1] == 1            # the resting start left the batch
+    assert first[1] == pytest.approx(np.log(2.0 / 1e-3), abs=0.3)   # |z| = 2 exp(-t) reaches 1e-3
 
 
 @pytest.fixture(scope="module")
