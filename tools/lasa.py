@@ -24,6 +24,9 @@ Metrics, per shape:
   conv. @dt: the same starts rolled out with fixed forward-Euler steps at demo 0's dt: what a
              controller at the demo's rate would see; it can chatter where the projected field
              is stiff, which the continuous-time guarantee does not exclude.
+  uphill:    share of demo 0's frames whose own velocity runs against the learned V faster
+             than the guarantee allows (grad V . xdot + alpha V > 0): there the projection must
+             bend the flow away from the demo, whatever the nominal network learned.
 vel RMSE and DTW take any VelocityField (`field_metrics`): tools/lasa_reference.py scores the
 authors' SNDS with the same code.
 """
@@ -38,6 +41,7 @@ from typing import Protocol
 
 import numpy as np
 
+from skills import snds
 from skills.certificate import certificate_box, flow_distances
 from skills.config import TrainConfig
 from skills.demo import OPEN, Demo
@@ -57,7 +61,7 @@ ROLLOUT_FACTOR = 3
 ABLATION_GAMMA = 1.0
 METRICS = (("vel_rmse", "vel RMSE", "{:.2f}"), ("dtw", "DTW", "{:.2f}"),
            ("converged", "conv.", "{:.2f}"), ("converged_at_demo_rate", "conv. @dt", "{:.2f}"),
-           ("train_share_s", "train s", "{:.1f}"))
+           ("uphill", "uphill", "{:.2f}"), ("train_share_s", "train s", "{:.1f}"))
 
 
 class VelocityField(Protocol):
@@ -158,6 +162,15 @@ def convergence_starts(shape: Shape, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).uniform(lo, hi, size=(STARTS, 2))
 
 
+def demo_uphill(policy: Policy, shape: Shape) -> float:
+    """The share of demo 0's frames where its velocity runs uphill on the policy's V (see the
+    module docstring), in the policy's normalised time."""
+    z = policy.normalise(shape.positions[0])
+    V, gV = snds.lyapunov(policy.params, policy.constants, policy.structure, z)
+    v = shape.velocities[0] * (policy.duration / policy.length)
+    return float(np.mean(np.vecdot(gV[0], v) + policy.structure.alpha * V[0] > 0.0))
+
+
 def evaluate(policy: Policy, shape: Shape, seed: int) -> dict:
     starts = convergence_starts(shape, seed)
     radius = RADIUS_SHARE * shape.extent
@@ -165,7 +178,7 @@ def evaluate(policy: Policy, shape: Shape, seed: int) -> dict:
     fixed, _ = flow_distances(policy, starts, adaptive=False, step=shape.demo.dt / policy.duration)
     return field_metrics(policy, shape) | {
         "converged": float(np.mean(flow <= radius)), "max_final_distance": float(flow.max()),
-        "converged_at_demo_rate": float(np.mean(fixed <= radius)),
+        "converged_at_demo_rate": float(np.mean(fixed <= radius)), "uphill": demo_uphill(policy, shape),
         "radius": radius, "eta": ETA_SHARE * shape.extent, "extent": shape.extent}
 
 

@@ -8,7 +8,9 @@ import pytest
 from skills import TrainConfig
 from skills.errors import InvalidArgument
 from tools.cli import main
-from tools.lasa import METRICS, benchmark, dtw, load_shape, resample, table
+from skills import snds
+from skills.policy import Policy
+from tools.lasa import METRICS, Shape, benchmark, demo_uphill, dtw, load_shape, resample, table
 
 SHAPES = ("GShape", "Worm")
 EPOCHS = 200
@@ -93,3 +95,16 @@ def test_lasa_verb_without_ablation(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "| Sine |" in printed and "gamma=1 " not in printed
     assert (out / "lasa.md").is_file() and (out / "lasa_Sine.png").is_file()
+
+
+def test_uphill_counts_the_demo_frames_that_v_forbids():
+    """Any V here is convex with its minimum at the goal, so grad V . z >= V: a demo running
+    straight out runs uphill everywhere, one running in at twice alpha's rate nowhere."""
+    structure = snds.Structure(dim=2, hidden=8, stable=True)
+    params = snds.init_params(structure, 1, np.random.default_rng(3))
+    policy = Policy(structure, params, goal=[1.0, 2.0], length=5.0, duration=2.0)
+    t = np.linspace(0.0, 2.0, 50)
+    ray = np.array([1.0, 2.0]) + np.outer(np.linspace(4.0, 1.0, 50), [0.6, 0.8])
+    inward = -2.0 * structure.alpha / policy.duration * (ray - policy.goal)
+    assert demo_uphill(policy, Shape("in", [ray], [t], [inward], 4.0)) == 0.0
+    assert demo_uphill(policy, Shape("out", [ray], [t], [-inward], 4.0)) == 1.0

@@ -15,7 +15,7 @@ from tools.cli import main
 from skills.certificate import certificate_box, fixed_step_distances
 from tools.lasa import load_shape
 from tools.lasa_reference import (ReferenceField, compare, comparison_table, load_reference,
-                                  reference_benchmark, write_comparison)
+                                  load_reference_results, reference_benchmark, write_comparison)
 
 FAKE_NL_DS = '''
 import logging
@@ -189,3 +189,29 @@ def test_the_verb_prints_and_writes_the_comparison(fake, reference, tmp_path, ca
     assert "| Sine |" in printed and "in DTW: none" in printed and "in vel RMSE: Sine" in printed
     stored = json.loads((out / "lasa_reference.json").read_text())
     assert stored["reference"]["epochs"] == 2 and stored["comparison"]["ours_above_reference"]["vel_rmse"] == ["Sine"]
+
+
+def test_stored_reference_figures_are_compared_without_training_it_again(fake, reference, tmp_path, capsys,
+                                                                        monkeypatch):
+    import tools.cli.lasa as verb
+    ref = reference["per_shape"]["Sine"]
+    monkeypatch.setattr(verb, "benchmark", lambda *args: ours_with(ref["dtw"] + 1.0, ref["vel_rmse"] + 1.0))
+    monkeypatch.setattr(verb, "table", lambda results: "ours' table")
+    monkeypatch.setattr(verb, "reference_benchmark", lambda *args: pytest.fail("the reference was trained"))
+    earlier = write_comparison(reference, compare(ours_with(1.0, 1.0), reference), tmp_path / "earlier")[1]
+    out = tmp_path / "out"
+    assert main(["lasa", "--shapes", "Sine", "--quiet", "--out", str(out), "--reference-results", str(earlier)]) == 0
+    assert "in DTW: Sine" in capsys.readouterr().out
+    stored = json.loads((out / "lasa_reference.json").read_text())
+    assert stored["reference"]["per_shape"]["Sine"] == ref and stored["reference"]["sources"] == [str(earlier)]
+
+
+def test_stored_reference_figures_must_cover_the_shapes_and_be_readable(reference, tmp_path):
+    earlier = write_comparison(reference, compare(ours_with(1.0, 1.0), reference), tmp_path)[1]
+    with pytest.raises(InvalidArgument, match="no reference figures for GShape"):
+        load_reference_results([earlier], ["Sine", "GShape"])
+    (tmp_path / "bad.json").write_text("{\"reference\": 3}")
+    with pytest.raises(InvalidArgument, match="bad.json: not a lasa_reference.json"):
+        load_reference_results([tmp_path / "bad.json"], ["Sine"])
+    with pytest.raises(InvalidArgument, match="no such reference results file"):
+        load_reference_results([tmp_path / "missing.json"], ["Sine"])

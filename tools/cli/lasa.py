@@ -1,6 +1,8 @@
-"""cascade lasa [--shapes ...] [--out DIR] [--epochs N] [--no-ablation] [--reference PATH]: the
-LASA handwriting benchmark, single-shot (train on demo 0, evaluate on all 7); the method is in
-tools/lasa.py, the comparison with the authors' SNDS (--reference) in tools/lasa_reference.py."""
+"""cascade lasa [--shapes ...] [--out DIR] [--epochs N] [--no-ablation] [--reference PATH |
+--reference-results FILE ...]: the LASA handwriting benchmark, single-shot (train on demo 0,
+evaluate on all 7); the method is in tools/lasa.py, the comparison with the authors' SNDS
+(--reference trains it, ~10 min of CPU a shape; --reference-results reads the
+lasa_reference.json of earlier runs) in tools/lasa_reference.py."""
 
 from dataclasses import replace
 from pathlib import Path
@@ -9,8 +11,9 @@ from tqdm import tqdm
 
 from skills.config import TrainConfig
 from tools.lasa import SHAPES, benchmark, table
+from skills.errors import InvalidArgument
 from tools.lasa_reference import (REFERENCE_EPOCHS, checked_reference, compare, comparison_table,
-                                  reference_benchmark, write_comparison)
+                                  load_reference_results, reference_benchmark, write_comparison)
 
 
 def add_arguments(p):
@@ -25,6 +28,9 @@ def add_arguments(p):
     p.add_argument("--reference", type=Path, metavar="PATH",
                    help="also train the reference SNDS from this checkout of "
                         "github.com/aminabyaneh/stable-imitation-policy and compare it shape by shape")
+    p.add_argument("--reference-results", type=Path, nargs="+", metavar="FILE",
+                   help="compare with the reference's figures in these lasa_reference.json files "
+                        "(written by earlier --reference runs) instead of training it again")
     p.add_argument("--reference-epochs", type=int, default=REFERENCE_EPOCHS, metavar="N",
                    help=f"training epochs of the reference (default {REFERENCE_EPOCHS}, its own default)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -41,15 +47,19 @@ def run(args) -> int:
         bars[label].update(epoch - bars[label].n)
         bars[label].set_postfix(loss=f"{losses.max():.4f}")
 
+    if args.reference is not None and args.reference_results:
+        raise InvalidArgument("--reference trains the reference, --reference-results reads it: give one")
     if args.reference is not None:
         checked_reference(args.reference, args.reference_epochs)
+    stored = load_reference_results(args.reference_results, args.shapes) if args.reference_results else None
     results = benchmark(args.shapes, cfg, args.ablation, args.out, progress)
     for bar in bars.values():
         bar.close()
     print(table(results))
     print(f"written: {args.out / 'lasa.md'}, {args.out / 'lasa.json'}, {args.out}/lasa_<shape>.png")
-    if args.reference is not None:
-        reference = reference_benchmark(args.reference, args.shapes, args.reference_epochs, cfg.seed, args.quiet)
+    if args.reference is not None or stored is not None:
+        reference = stored or reference_benchmark(args.reference, args.shapes, args.reference_epochs, cfg.seed,
+                                                  args.quiet)
         comparison = compare(results, reference)
         print()
         print(comparison_table(comparison))
