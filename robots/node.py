@@ -58,7 +58,7 @@ from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.description import driver_info
-from robots.protocol.session import json_encoding, put
+from robots.protocol.session import put, reply, reply_error
 
 STATUS_PERIOD = 1.0
 LOCKSTEP_TIMEOUT = 0.1
@@ -191,7 +191,7 @@ class DriverNode:
 
     def _on_info(self, query) -> None:
         info = driver_info(self.description, self.robot, next(self._seq["info"]), self.driver.mode, self.driver.fault)
-        query.reply(self._key(keys.DRIVER_INFO), m.encode(info), encoding=json_encoding(m.DriverInfo))
+        reply(query, info, self._key(keys.DRIVER_INFO))
 
     def _on_mode(self, query) -> None:
         self._enqueue_request(query, keys.DRIVER_MODE, m.ModeRequest, self._answer_mode)
@@ -218,7 +218,7 @@ class DriverNode:
             self._wake.notify()
 
     def _reply_error(self, query, code: str, message: str, drop: bool = True) -> None:
-        query.reply_err(m.encode(m.ErrorReply(code=code, message=message[:4096])), encoding=json_encoding(m.ErrorReply))
+        reply_error(query, code, message)
         if drop:
             query.drop()
 
@@ -312,7 +312,7 @@ class DriverNode:
     def _answer_mode(self, query, request: m.ModeRequest) -> None:
         result = self.change_mode(request.transition) if request.transition else Result(True, self.driver.mode)
         status = self._status(result.ok, result.message)
-        query.reply(self._key(keys.DRIVER_MODE), m.encode(status), encoding=json_encoding(m.DriverStatus))
+        reply(query, status, self._key(keys.DRIVER_MODE))
 
     def _answer_reset(self, query, request: m.SimReset) -> None:
         try:
@@ -325,8 +325,7 @@ class DriverNode:
         # Lockstep: time stands still after a reset until a controller answers a state, so the
         # first observation of an episode is the restored scene itself (as in `cascade eval`).
         self._reading, self._hold = None, True
-        query.reply(self._key(keys.SIM_RESET), m.encode(self._status(True, f"reset to demo state {request.demo_state}")),
-                    encoding=json_encoding(m.DriverStatus))
+        reply(query, self._status(True, f"reset to demo state {request.demo_state}"), self._key(keys.SIM_RESET))
 
     def _answer_task(self, query) -> None:
         if self.driver.mode == UNCONFIGURED:
@@ -335,7 +334,7 @@ class DriverNode:
         outcome = self.driver.task_outcome()
         report = m.TaskReport(timestamp=m.now(), seq=next(self._seq["task"]), robot=self.robot, task=outcome.task,
                               success=outcome.success, detail=outcome.detail)
-        query.reply(self._key(keys.SIM_TASK), m.encode(report), encoding=json_encoding(m.TaskReport))
+        reply(query, report, self._key(keys.SIM_TASK))
 
     def _live_velocity(self) -> np.ndarray:
         """The newest command's velocity while its ttl holds, else zero (counted once as expired)."""

@@ -28,7 +28,7 @@ from robots.errors import KinematicsError, ProtocolError
 from robots.kinematics import ArmModel
 from robots.protocol import keys
 from robots.protocol import messages as m
-from robots.protocol.session import json_encoding
+from robots.protocol.session import json_encoding, reply, reply_error
 from service.config import ServiceConfig
 from service.driver_settings import executor_config, state_timeout
 from service.executor import DONE, Executor, resumed_state
@@ -185,10 +185,10 @@ class RobotLoop:
         """The driver's arm (URDF, limits), rate and sensor noise: the model, the IK period and
         the estimator of every goal."""
         try:
-            for reply in self.session.get(keys.robot_key(self.robot, keys.DRIVER_INFO), timeout=5.0):
-                if reply.ok is not None:
+            for answer in self.session.get(keys.robot_key(self.robot, keys.DRIVER_INFO), timeout=5.0):
+                if answer.ok is not None:
                     try:
-                        info = m.decode(reply.ok.payload.to_bytes(), m.DriverInfo)
+                        info = m.decode(answer.ok.payload.to_bytes(), m.DriverInfo)
                     except ProtocolError as e:
                         self._log(3, f"rejected the driver's info: {e}")
                         continue
@@ -227,10 +227,10 @@ class RobotLoop:
             request = m.decode_request(query.payload, m.InvokeRequest)
             accepted = self.invoke(skill, request.version, request.start_segment)
         except ProtocolError as e:
-            return _reply_error(query, "INVALID_ARGUMENT", str(e))
+            return reply_error(query, "INVALID_ARGUMENT", str(e))
         except Refused as e:
-            return _reply_error(query, e.code, str(e))
-        _reply(query, accepted)
+            return reply_error(query, e.code, str(e))
+        reply(query, accepted)
 
     def invoke(self, skill: str, version: int = 0, start_segment: int = 0) -> m.GoalAccepted:
         try:
@@ -282,17 +282,17 @@ class RobotLoop:
         try:
             goal_id = keys.cancelled_goal(str(query.key_expr))
         except ProtocolError as e:
-            return _reply_error(query, "INVALID_ARGUMENT", str(e))
+            return reply_error(query, "INVALID_ARGUMENT", str(e))
         with self._lock:
             if self.goal is None or self.goal.id != goal_id:
                 return   # not ours: the goal's robot answers (cancel goes to every robot)
             goal = self.goal
             self._end("canceled", "canceled on request")
-        _reply(query, m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version),
+        reply(query, m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version),
                keys.goal_cancel(self.robot, goal.id))
 
     def on_list(self, query) -> None:
-        _reply(query, m.SkillList(timestamp=m.now(), seq=self._next_seq(), skills=self.catalog.list()))
+        reply(query, m.SkillList(timestamp=m.now(), seq=self._next_seq(), skills=self.catalog.list()))
 
     def on_status(self, query) -> None:
         with self._lock:
@@ -311,7 +311,7 @@ class RobotLoop:
                 status.driver = self.driver_info.driver
                 status.arm = f"{self.model.nq} joints, ee {self.model.ee_frame}"[:64]
         status.log_alarm, status.log_dropped = self.journal.health(self.robot)
-        _reply(query, status, keys.robot_key(self.robot, keys.SERVICE_STATUS))
+        reply(query, status, keys.robot_key(self.robot, keys.SERVICE_STATUS))
 
     # -- the goal -----------------------------------------------------------------------------
 
@@ -369,9 +369,10 @@ class RobotLoop:
     def _end(self, outcome: str, reason: str, state_seq: int = -1, records: list | None = None) -> None:
         """Stop the arm (a zero command, answering the last state in lockstep) and finish the goal."""
         goal, self.goal = self.goal, None
-        self._publish(keys.CMD_JOINT_VELOCITY, m.JointVelocityCommand(timestamp=m.now(), seq=self._next_seq(), velocity=[0.0] * goal.executor.plan.model.nq,
-                                                   ttl_s=self.config.limits.command_ttl_s, state_seq=state_seq,
-                                                   sender=self.sender, release=True), records)
+        stop = m.JointVelocityCommand(timestamp=m.now(), seq=self._next_seq(), velocity=[0.0] * goal.executor.plan.model.nq,
+                                      ttl_s=self.config.limits.command_ttl_s, state_seq=state_seq, sender=self.sender,
+                                      release=True)
+        self._publish(keys.CMD_JOINT_VELOCITY, stop, records)
         goal.state, goal.reason = outcome, reason
         if outcome == "succeeded":
             goal.progress = 1.0
@@ -412,13 +413,3 @@ class RobotLoop:
     def _next_seq(self) -> int:
         return next(self._seqs)
 
-
-def _reply(query, message, key: str | None = None) -> None:
-    """Answer on the concrete `key` (default: the query's): a get on a wildcard consolidates
-    replies that share a key into one, so every robot must answer on its own."""
-    query.reply(key or query.key_expr, m.encode(message), encoding=json_encoding(type(message)))
-
-
-def _reply_error(query, code: str, message: str) -> None:
-    query.reply_err(m.encode(m.ErrorReply(code=code, message=message[:4096])),
-                    encoding=json_encoding(m.ErrorReply))

@@ -4,7 +4,7 @@ program that plays a driver itself (a benchmark's or a test's fake robots)."""
 from robots.driver import Description
 from robots.protocol import keys
 from robots.protocol import messages as m
-from robots.protocol.session import json_encoding
+from robots.protocol.session import reply
 
 
 def driver_info(d: Description, robot: str, seq: int = 0, mode: str = "inactive", fault: str = "") -> m.DriverInfo:
@@ -20,6 +20,5 @@ def declare_info(session, robot: str, description: Description, mode: str = "act
     """A `driver/info` queryable answering with `description`: for a program that plays a
     driver itself (a benchmark's or a test's fake robots) instead of running a DriverNode."""
     def answer(query):
-        reply = m.encode(driver_info(description, robot, mode=mode))
-        query.reply(keys.robot_key(robot, keys.DRIVER_INFO), reply, encoding=json_encoding(m.DriverInfo))
+        reply(query, driver_info(description, robot, mode=mode), keys.robot_key(robot, keys.DRIVER_INFO))
     return session.declare_queryable(keys.robot_key(robot, keys.DRIVER_INFO), answer)

@@ -21,7 +21,7 @@ from pathlib import Path
 import zenoh
 
 from robots.errors import ProtocolError
-from robots.protocol.messages import encode, schema_name
+from robots.protocol.messages import ErrorReply, encode, schema_name
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LISTENER, CONNECTOR = "listener", "connector"
@@ -117,3 +117,14 @@ def put(session_or_publisher, key_or_message, message=None) -> None:
         session_or_publisher.put(encode(key_or_message), encoding=json_encoding(type(key_or_message)))
     else:
         session_or_publisher.put(key_or_message, encode(message), encoding=json_encoding(type(message)))
+
+
+def reply(query, message, key=None) -> None:
+    """Answer `query` with `message` on the concrete `key` (default: the query's own): a get on a
+    wildcard consolidates replies that share a key into one, so each answerer names its own."""
+    query.reply(key or query.key_expr, encode(message), encoding=json_encoding(type(message)))
+
+
+def reply_error(query, code: str, message: str) -> None:
+    """Refuse `query` with an ErrorReply (`code` from the protocol's vocabulary)."""
+    query.reply_err(encode(ErrorReply(code=code, message=message[:4096])), encoding=json_encoding(ErrorReply))
