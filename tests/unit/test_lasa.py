@@ -19,7 +19,9 @@ EPOCHS = 200
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     out = tmp_path_factory.mktemp("lasa")
-    return benchmark(SHAPES, TrainConfig(epochs=EPOCHS), ablation=True, out=out), out
+    # 2 snapshots: LASA's rollouts never reach the metre-valued switch radius, so each of the
+    # default 20 selection rollouts runs its full 3 durations (BENCHMARKS.md, LASA)
+    return benchmark(SHAPES, TrainConfig(epochs=EPOCHS, select_snapshots=2), ablation=True, out=out), out
 
 
 def test_table_has_a_row_per_shape_and_finite_numbers(results):
