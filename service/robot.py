@@ -369,7 +369,8 @@ class RobotLoop:
     def _end(self, outcome: str, reason: str, state_seq: int = -1, records: list | None = None) -> None:
         """Stop the arm (a zero command, answering the last state in lockstep) and finish the goal."""
         goal, self.goal = self.goal, None
-        stop = m.JointVelocityCommand(timestamp=m.now(), seq=self._next_seq(), velocity=[0.0] * goal.executor.plan.model.nq,
+        stop = m.JointVelocityCommand(timestamp=m.now(), seq=self._next_seq(),
+                                      velocity=[0.0] * goal.executor.plan.model.nq,
                                       ttl_s=self.config.limits.command_ttl_s, state_seq=state_seq, sender=self.sender,
                                       release=True)
         self._publish(keys.CMD_JOINT_VELOCITY, stop, records)

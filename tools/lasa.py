@@ -42,7 +42,8 @@ from typing import Protocol
 import numpy as np
 
 from skills import snds
-from skills.certificate import certificate_box, flow_distances
+from skills.certificate import (CONVERGED_M, MAX_DURATIONS, MAX_STEPS, certificate_box, fixed_step_distances,
+                                flow_distances)
 from skills.config import TrainConfig
 from skills.demo import OPEN, Demo
 from skills.errors import InvalidArgument
@@ -160,6 +161,19 @@ def field_metrics(field: VelocityField, shape: Shape) -> dict:
 def convergence_starts(shape: Shape, seed: int) -> np.ndarray:
     lo, hi = certificate_box(np.vstack(shape.positions))
     return np.random.default_rng(seed).uniform(lo, hi, size=(STARTS, 2))
+
+
+def field_fixed_step_distances(field: VelocityField, starts: np.ndarray, dt: float, duration: float,
+                               scale: float) -> np.ndarray:
+    """Final distances (data units) of `field`'s forward-Euler rollouts at step dt for up to
+    MAX_DURATIONS durations: the certificate's fixed-step rule, run in (x - goal) / scale so
+    that its test of having come to rest means what it means for ours (scale: the model's own
+    length unit). For fields without our V-guarded integrator (the reference, prototypes)."""
+    steps = min(MAX_STEPS, int(np.ceil(MAX_DURATIONS * duration / dt)))
+    z = (np.asarray(starts, dtype=np.float64) - field.goal) / scale
+    final, _ = fixed_step_distances(lambda x: field.velocity(field.goal + scale * x) / scale, z, dt, steps,
+                                    CONVERGED_M / scale)
+    return final * scale
 
 
 def demo_uphill(policy: Policy, shape: Shape) -> float:

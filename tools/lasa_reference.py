@@ -22,7 +22,7 @@ Evaluation: the learned field is xdot = S_v f((x - g) / S_x), S_x and S_v the tw
 and g demo 0's last point, i.e. the normalisation undone, so velocities and paths are in the
 data's units as ours are. vel RMSE and DTW are tools/lasa.py `field_metrics`; the reference has
 no V-guarded integrator here, so of the convergence metrics only conv. @dt is given (the same
-starts, fixed Euler steps at the demo's dt: skills/certificate.py `fixed_step_distances`).
+starts, fixed Euler steps at the demo's dt: tools/lasa.py `field_fixed_step_distances`).
 
 Its Lyapunov candidate is checked where it is used: V(x) = g(x) - g(0) + eps |x|^2 with g an
 input-convex network (src/nns/deep_dynamics.py PosDefICNN under Calibrate) is zero at the goal
@@ -43,8 +43,9 @@ from pathlib import Path
 import numpy as np
 
 from skills.errors import InvalidArgument
-from skills.certificate import CONVERGED_M, MAX_DURATIONS, MAX_STEPS, certificate_box, fixed_step_distances
-from tools.lasa import RADIUS_SHARE, SHAPES, Shape, convergence_starts, field_metrics, load_shape
+from skills.certificate import certificate_box
+from tools.lasa import (RADIUS_SHARE, SHAPES, Shape, convergence_starts, field_fixed_step_distances,
+                        field_metrics, load_shape)
 
 ENTRY = "learn_nn_ds"              # the module under src/ that defines NL_DS
 REFERENCE_EPOCHS = 10000
@@ -112,18 +113,6 @@ class ReferenceField:
         Z = (np.asarray(X, dtype=np.float64) - self.goal) / self.position_scale
         return np.asarray(self.model.predict(Z), dtype=np.float64) * self.velocity_scale
 
-    def fixed_step_distances(self, starts: np.ndarray, dt: float, duration: float) -> np.ndarray:
-        """Final distances (data units) of forward-Euler rollouts at step dt for up to
-        MAX_DURATIONS demo durations: the certificate's fixed-step rule, in the model's units
-        (where SETTLED, its test of having come to rest, means what it means for ours)."""
-        def velocity(Z):
-            return np.asarray(self.model.predict(Z), dtype=np.float64) * (self.velocity_scale / self.position_scale)
-
-        steps = min(MAX_STEPS, int(np.ceil(MAX_DURATIONS * duration / dt)))
-        z = (np.asarray(starts, dtype=np.float64) - self.goal) / self.position_scale
-        final, _ = fixed_step_distances(velocity, z, dt, steps, CONVERGED_M / self.position_scale)
-        return final * self.position_scale
-
     def lyapunov(self, X) -> np.ndarray:
         """The model's V at positions X (N, 2), in its own normalised units; its `lpf` takes one
         point at a time."""
@@ -165,7 +154,8 @@ def train_reference(module, shape: Shape, epochs: int = REFERENCE_EPOCHS, seed: 
 
 def evaluate_reference(field: ReferenceField, shape: Shape, seed: int) -> dict:
     """tools/lasa.py's metrics, with conv. @dt from plain fixed-step rollouts."""
-    final = field.fixed_step_distances(convergence_starts(shape, seed), shape.demo.dt, float(shape.times[0][-1]))
+    final = field_fixed_step_distances(field, convergence_starts(shape, seed), shape.demo.dt,
+                                       float(shape.times[0][-1]), field.position_scale)
     lo, hi = certificate_box(np.vstack(shape.positions))
     axes = [np.linspace(lo[i], hi[i], GRID) for i in range(2)]
     grid = np.stack([a.ravel() for a in np.meshgrid(*axes)], axis=1)

@@ -13,7 +13,7 @@ import pytest
 from skills.errors import InvalidArgument
 from tools.cli import main
 from skills.certificate import certificate_box, fixed_step_distances
-from tools.lasa import load_shape
+from tools.lasa import field_fixed_step_distances, load_shape
 from tools.lasa_reference import (ReferenceField, compare, comparison_table, load_reference,
                                   load_reference_results, reference_benchmark, write_comparison)
 
@@ -101,9 +101,9 @@ def test_fixed_steps_stop_at_the_goal_or_at_rest():
 
     starts = np.array([[6.0, 0.0], [1.0, -3.0]])      # 5 and 3 from the goal (1, 0)
     arrive = ReferenceField(Model(2.0), goal=[1.0, 0.0], position_scale=10.0, velocity_scale=10.0)
-    assert np.all(arrive.fixed_step_distances(starts, 0.01, 1.0) <= 1e-3)
+    assert np.all(field_fixed_step_distances(arrive, starts, 0.01, 1.0, 10.0) <= 1e-3)
     rest = ReferenceField(Model(0.0), goal=[1.0, 0.0], position_scale=10.0, velocity_scale=10.0)
-    np.testing.assert_allclose(rest.fixed_step_distances(starts, 0.01, 1.0), [5.0, 3.0])
+    np.testing.assert_allclose(field_fixed_step_distances(rest, starts, 0.01, 1.0, 10.0), [5.0, 3.0])
 
 
 def test_fixed_step_rollouts_stop_one_by_one_and_time_their_arrival():

@@ -10,8 +10,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from skills.config import TrainConfig
-from tools.lasa import SHAPES, benchmark, table
 from skills.errors import InvalidArgument
+from tools.lasa import SHAPES, benchmark, table
 from tools.lasa_reference import (REFERENCE_EPOCHS, checked_reference, compare, comparison_table,
                                   load_reference_results, reference_benchmark, write_comparison)
 

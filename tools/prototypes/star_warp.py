@@ -24,12 +24,12 @@ from dataclasses import replace
 import numpy as np
 from scipy.optimize import minimize
 
-from skills.certificate import CONVERGED_M, MAX_DURATIONS, MAX_STEPS, fixed_step_distances
 from skills.config import TrainConfig
 from skills.learn import structure_for
 from skills.policy import Policy
 from skills.train import fit, training_set
-from tools.lasa import ETA_SHARE, RADIUS_SHARE, SHAPES, convergence_starts, field_metrics, load_shape
+from tools.lasa import (ETA_SHARE, RADIUS_SHARE, SHAPES, convergence_starts, field_fixed_step_distances,
+                        field_metrics, load_shape)
 
 WIDTH_DEG = 20.0       # kernel width over directions
 NEAR_GOAL = 0.05       # samples nearer the goal (normalised) have no trustworthy direction
@@ -97,12 +97,9 @@ class WarpedField:
 def converged_at_demo_rate(field: WarpedField, shape, seed: int) -> float:
     """tools/lasa.py's conv. @dt: the share of its starts whose fixed-step rollout at the demo's
     dt ends within RADIUS_SHARE of the extent from the goal."""
-    p, dt = field.policy, shape.demo.dt
-    z = (convergence_starts(shape, seed) - p.goal) / p.length
-    steps = min(MAX_STEPS, int(np.ceil(MAX_DURATIONS * p.duration / dt)))
-    final, _ = fixed_step_distances(lambda x: field.velocity(p.goal + p.length * x) / p.length, z, dt, steps,
-                                    CONVERGED_M / p.length)
-    return float(np.mean(final * p.length <= RADIUS_SHARE * shape.extent))
+    p = field.policy
+    final = field_fixed_step_distances(field, convergence_starts(shape, seed), shape.demo.dt, p.duration, p.length)
+    return float(np.mean(final <= RADIUS_SHARE * shape.extent))
 
 
 def run(names=SHAPES, delta: float = 0.2, cfg: TrainConfig = TrainConfig()) -> dict:
