@@ -174,6 +174,8 @@ def test_the_verb_fails_early_on_a_bad_reference_path_or_epoch_count(fake, tmp_p
     assert "learn_nn_ds.py is missing" in capsys.readouterr().err
     assert main(common + [str(fake), "--reference-epochs", "0"]) != 0
     assert "at least 1 training epoch" in capsys.readouterr().err
+    assert main(common + [str(fake), "--reference-results", str(tmp_path / "earlier.json")]) != 0
+    assert "give one" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
 
 
