@@ -3,6 +3,7 @@ fitted warp makes a demo that swings out before it turns in approach the goal in
 
 import numpy as np
 
+from tests.warps import assert_jacobians_exact
 from tools.prototypes.star_warp import StarWarp
 
 
@@ -21,14 +22,7 @@ def test_the_warp_keeps_rays_and_its_jacobian_solve_inverts_it():
     y = warp.psi(z)
     cos = (y * z).sum(1) / np.linalg.norm(y, axis=1) / np.linalg.norm(z, axis=1)
     np.testing.assert_allclose(cos, 1.0, atol=1e-12)                     # same ray, same side
-    v = np.random.default_rng(1).normal(size=(50, 2))
-    np.testing.assert_allclose(warp.jacobian_solve(z, warp.jacobian_times(z, v)), v, atol=1e-9)
-    h = 1e-6
-    for i in range(2):                                                    # J against finite differences
-        e = np.zeros(2)
-        e[i] = h
-        column = (warp.psi(z + e) - warp.psi(z - e)) / (2 * h)
-        np.testing.assert_allclose(warp.jacobian_times(z, np.tile(e / h, (50, 1))), column, atol=1e-5)
+    assert_jacobians_exact(warp, z)
 
 
 def test_the_fitted_warp_turns_a_swing_out_into_an_approach():

@@ -27,7 +27,7 @@ from scipy.optimize import minimize
 from skills.config import TrainConfig
 from skills.learn import structure_for
 from skills.policy import Policy
-from skills.train import fit, training_set
+from skills.train import TrainingSet, fit, training_set
 from tools.lasa import (ETA_SHARE, RADIUS_SHARE, SHAPES, convergence_starts, field_fixed_step_distances,
                         field_metrics, load_shape)
 
@@ -82,8 +82,16 @@ class StarWarp:
         return (w - z * ((g * w).sum(1) / s)[:, None]) / s[:, None]
 
 
+def warped_set(t: TrainingSet, warp) -> TrainingSet:
+    """A training set carried into the warp's coordinates y = psi(z): positions mapped, velocities
+    pushed forward by the Jacobian."""
+    return replace(t, z=warp.psi(t.z), v=warp.jacobian_times(t.z, t.v),
+                   rollout=warp.psi(t.rollout.reshape(-1, t.z.shape[1])).reshape(t.rollout.shape))
+
+
 class WarpedField:
-    """A policy learned in y as a velocity field in the data's units."""
+    """A policy learned in y as a velocity field in the data's units (any warp with psi and
+    jacobian_solve)."""
 
     def __init__(self, policy: Policy, warp: StarWarp):
         self.policy, self.warp, self.goal = policy, warp, policy.goal
@@ -94,10 +102,10 @@ class WarpedField:
         return self.warp.jacobian_solve(z, p.velocity(p.goal + p.length * self.warp.psi(z)))
 
 
-def converged_at_demo_rate(field: WarpedField, shape, seed: int) -> float:
+def converged_at_demo_rate(field, shape, seed: int) -> float:
     """tools/lasa.py's conv. @dt: the share of its starts whose fixed-step rollout at the demo's
-    dt ends within RADIUS_SHARE of the extent from the goal."""
-    p = field.policy
+    dt ends within RADIUS_SHARE of the extent from the goal (field: a Policy or a WarpedField)."""
+    p = getattr(field, "policy", field)
     final = field_fixed_step_distances(field, convergence_starts(shape, seed), shape.demo.dt, p.duration, p.length)
     return float(np.mean(final <= RADIUS_SHARE * shape.extent))
 
@@ -108,11 +116,8 @@ def run(names=SHAPES, delta: float = 0.2, cfg: TrainConfig = TrainConfig()) -> d
     shapes = [load_shape(n) for n in names]
     sets = [training_set(s.demo.positions, s.demo.dt, replace(cfg, eta=ETA_SHARE * s.extent)) for s in shapes]
     warps = [StarWarp(t.demo, delta) for t in sets]
-    warped = [replace(t, z=w.psi(t.z), v=w.jacobian_times(t.z, t.v),
-                      rollout=w.psi(t.rollout.reshape(-1, t.z.shape[1])).reshape(t.rollout.shape))
-              for t, w in zip(sets, warps)]
     structure = structure_for(cfg, 2)
-    result = fit(warped, structure, cfg)
+    result = fit([warped_set(t, w) for t, w in zip(sets, warps)], structure, cfg)
     out = {}
     for k, (t, w, shape) in enumerate(zip(sets, warps, shapes)):
         policy = Policy(structure, {n: a[k:k + 1] for n, a in result.params.items()}, t.goal, t.length, t.duration)
