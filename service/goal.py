@@ -1,5 +1,6 @@
 """A goal as the service runs it, and the pure helpers on it: the observation a state gives the
-executor, whether two states are one observation published twice, how far a segment has come."""
+executor, whether two states are one observation published twice, how far a segment has come,
+and the messages that report it (its status, the trace of one step)."""
 
 import math
 from dataclasses import dataclass
@@ -7,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robots.protocol import messages as m
-from service.executor import Executor, Observation
+from service.executor import Command, Executor, Observation
 
 
 @dataclass
@@ -48,3 +49,17 @@ def progress(executor: Executor) -> float:
     segment = plan.cascade.segments[min(state.segment, len(plan.cascade.segments) - 1)]
     left = float(np.linalg.norm(state.estimate.position - segment.subgoal)) / state.start_distance
     return float(min(max(1.0 - left, 0.0), 1.0))
+
+
+def goal_status(goal: Goal, robot: str, seq: int, t: float) -> m.GoalStatus:
+    return m.GoalStatus(timestamp=m.now(), seq=seq, robot=robot, goal_id=goal.id, skill=goal.skill,
+                        version=goal.version, state=goal.state, segment=goal.segment, segments=goal.segments,
+                        phase=goal.phase, progress=goal.progress, reason=goal.reason, steps=list(goal.steps), t=t)
+
+
+def executor_trace(goal: Goal, state: m.RobotState, command: Command, seq: int) -> m.ExecutorTrace:
+    """What the executor made of one state: logged, never published."""
+    return m.ExecutorTrace(
+        timestamp=m.now(), seq=seq, goal_id=goal.id, state_seq=state.seq, t=state.t, segment=command.segment,
+        phase=command.phase, estimate=command.estimate.tolist(), ee_velocity=command.ee_velocity.tolist(),
+        qdot=command.qdot.tolist(), gripper=command.gripper, clipped=list(command.clipped), abort=command.abort)

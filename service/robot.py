@@ -32,7 +32,7 @@ from robots.protocol.session import json_encoding, reply, reply_error
 from service.config import ServiceConfig
 from service.driver_settings import executor_config, state_timeout
 from service.executor import DONE, Executor, resumed_state
-from service.goal import Goal, observation, progress, same_observation
+from service.goal import Goal, executor_trace, goal_status, observation, progress, same_observation
 from service.inbox import Received
 from service.plausibility import Throttle, arm_model, check as check_state
 from skills.errors import ArtifactCorrupt, NotFound, SkillError
@@ -350,13 +350,9 @@ class RobotLoop:
             sender=self.sender)
         self._publish(keys.CMD_JOINT_VELOCITY, answer, records)
         goal.answered = (state, answer)
-        trace = m.ExecutorTrace(
-            timestamp=m.now(), seq=self._next_seq(), goal_id=goal.id, state_seq=state.seq, t=state.t,
-            segment=command.segment, phase=command.phase, estimate=command.estimate.tolist(),
-            ee_velocity=command.ee_velocity.tolist(), qdot=command.qdot.tolist(), gripper=command.gripper,
-            clipped=list(command.clipped), abort=command.abort)
+        trace = executor_trace(goal, state, command, self._next_seq())
         records.append((keys.robot_key(self.robot, keys.EXECUTOR_TRACE), m.schema_name(m.ExecutorTrace),
-                        m.encode(trace), time.time_ns()))     # logged, never published
+                        m.encode(trace), time.time_ns()))
         goal.state, goal.progress = "running", progress(goal.executor)
         if command.phase != goal.phase or state.t - goal.last_status_t >= STATUS_EVERY_S:
             goal.phase, goal.last_status_t = command.phase, state.t
@@ -383,11 +379,8 @@ class RobotLoop:
         self.journal.goal_ended(self.robot, goal)
 
     def _publish_status(self, goal: Goal, records: list | None = None) -> None:
-        self._publish(keys.goal_status(self.robot, goal.id), m.GoalStatus(
-            timestamp=m.now(), seq=self._next_seq(), robot=self.robot, goal_id=goal.id, skill=goal.skill,
-            version=goal.version, state=goal.state, segment=goal.segment, segments=goal.segments,
-            phase=goal.phase, progress=goal.progress, reason=goal.reason, steps=list(goal.steps),
-            t=self.last_t or 0.0), records)
+        self._publish(keys.goal_status(self.robot, goal.id),
+                      goal_status(goal, self.robot, self._next_seq(), self.last_t or 0.0), records)
 
     def _log(self, level: int, text: str, records: list | None = None) -> None:
         self._publish(keys.robot_key(self.robot, keys.LOG),
