@@ -107,7 +107,9 @@ def malformed(valid: dict, kind: str, rng: random.Random) -> tuple[bytes, str]:
         return rng.randbytes(rng.choice((rng.randrange(0, 64), rng.randrange(64, 2048), 70_000))), ""
     text = json.dumps(valid).encode()
     if kind == "truncated":
-        cut = rng.randrange(len(text))
+        # one draw whatever the length: randrange's draws depend on len(text), which the
+        # clock's timestamp changes, and the sequence would then differ from run to run
+        cut = int(rng.random() * len(text))
         return text[:cut], f"cut at byte {cut} of {len(text)}"
     if kind == "extra_field":
         path = rng.choice([()] + [p for p in _paths(valid) if isinstance(_get(valid, p), dict)])

@@ -69,6 +69,15 @@ def test_the_inputs_are_reproducible_and_cover_every_target_and_kind(valid):
     assert all(isinstance(p, bytes) for _, _, p in first)
 
 
+def test_the_inputs_do_not_depend_on_the_clock(valid, monkeypatch):
+    """Valid messages carry the clock's time, whose printed length varies; the draws must not."""
+    runs = []
+    for clock in (1766064000.5, 1766064000.123456789):
+        monkeypatch.setattr(m, "now", lambda clock=clock: clock)
+        runs.append([(t, k) for t, k, _, _ in fuzz_inputs(valid(7), 600, random.Random(7))])
+    assert runs[0] == runs[1]
+
+
 def test_every_input_is_accepted_or_refused_with_a_protocol_error_by_every_decoder(valid):
     outcomes = collections.Counter()
     for _, _, payload, _ in fuzz_inputs(valid(11), 400, random.Random(11)):

@@ -156,8 +156,9 @@ def main() -> None:
     p.add_argument("--shapes", nargs="+", default=list(SHAPES))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--alpha", type=float, default=TrainConfig.alpha)
+    p.add_argument("--samples", type=int, default=TrainConfig.samples)
     args = p.parse_args()
-    out = run(args.shapes, TrainConfig(seed=args.seed, alpha=args.alpha))
+    out = run(args.shapes, TrainConfig(seed=args.seed, alpha=args.alpha, samples=args.samples))
     for name, r in out.items():
         kept = r[r["chosen"]]
         print(f"{name}: DTW {kept['dtw']:.2f}, conv. @dt {kept['converged_at_demo_rate']:.2f} ({r['chosen']} kept; "
