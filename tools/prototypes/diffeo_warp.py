@@ -23,8 +23,8 @@ length, the whole scaled down to at most LENGTH_CAP times the demo's reach (a sp
 length is 5x its reach, more than bumps of that width can stretch it).
 
 Both the convex V and the warped one are trained in the one batch, and per shape the one whose
-rollout from demo 0's start follows demo 0 better (DTW) is kept: the choice sees only the
-training demo, like the project's snapshot selection.
+rollouts from demo 0's start and from starts beside it follow demo 0 better (DTW) is kept: the
+choice sees only the training demo, like the project's snapshot selection.
 """
 
 import argparse
@@ -48,6 +48,7 @@ WIDTH = 0.3            # normalised units: the least 1 / rho
 MARGIN = 0.9           # rho |v| <= MARGIN sqrt(e / 2)
 LENGTH_CAP = 2.0       # the target ray is at most this many times the demo's reach long
 FIT_SAMPLES = 200      # demo samples the warp is fitted to
+DISPLACED = 0.05       # the choice's displaced starts, as a share of the extent
 INVERTIBLE = np.sqrt(np.e / 2)
 
 
@@ -119,14 +120,18 @@ def _tangent(P, Vb, R, Z, W, inverse):
     return out
 
 
-def own_dtw(field, shape) -> float:
-    """DTW of the rollout from demo 0's start against demo 0: what the choice may look at."""
+def followed(field, shape) -> float:
+    """How well the field follows demo 0, which is all the choice may look at: the mean DTW
+    against demo 0 of rollouts from its start and from four starts DISPLACED x its extent away
+    (+-x, +-y). From the start alone, a dev shape kept a warp that follows demo 0 and diverges
+    a few millimetres beside it (BendedLine with 300 bumps: 112.9 against the convex 10.9)."""
     p0 = shape.positions[0]
-    path = rollout(field, p0[0], shape.demo.dt, ROLLOUT_FACTOR * len(p0), RADIUS_SHARE * shape.extent)
-    return dtw(resample(path), resample(p0))
+    offsets = [np.zeros(2)] + [DISPLACED * shape.extent * np.array(o) for o in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+    return float(np.mean([dtw(resample(rollout(field, p0[0] + o, shape.demo.dt, ROLLOUT_FACTOR * len(p0),
+                                               RADIUS_SHARE * shape.extent)), resample(p0)) for o in offsets]))
 
 
-def run(names=SHAPES, cfg: TrainConfig = TrainConfig()) -> dict:
+def run(names=SHAPES, cfg: TrainConfig = TrainConfig(), bumps: int = BUMPS) -> dict:
     """Per shape: DTW (tools/lasa.py's, over the 7 demos) and conv. @dt of the convex and the
     warped policy, which one the choice keeps, and the warp's residual."""
     shapes = [load_shape(n) for n in names]
@@ -134,7 +139,7 @@ def run(names=SHAPES, cfg: TrainConfig = TrainConfig()) -> dict:
     dense = [training_set(s.demo.positions, s.demo.dt,
                           replace(cfg, eta=ETA_SHARE * s.extent, method="ours-paper", samples=FIT_SAMPLES))
              for s in shapes]
-    warps = [DiffeoWarp(d.demo) for d in dense]
+    warps = [DiffeoWarp(d.demo, bumps) for d in dense]
     structure = structure_for(cfg, 2)
     result = fit(sets + [warped_set(t, w) for t, w in zip(sets, warps)], structure, cfg)
     out = {}
@@ -143,10 +148,10 @@ def run(names=SHAPES, cfg: TrainConfig = TrainConfig()) -> dict:
             return Policy(structure, {n: a[row:row + 1] for n, a in result.params.items()}, t.goal, t.length,
                           t.duration)
         fields = {"convex": policy(k), "warped": WarpedField(policy(len(sets) + k), w)}
-        row = {label: {"dtw": field_metrics(f, shape)["dtw"], "own_dtw": own_dtw(f, shape),
+        row = {label: {"dtw": field_metrics(f, shape)["dtw"], "followed": followed(f, shape),
                        "converged_at_demo_rate": converged_at_demo_rate(f, shape, cfg.seed + k)}
                for label, f in fields.items()}
-        out[shape.name] = row | {"chosen": min(fields, key=lambda label: row[label]["own_dtw"]),
+        out[shape.name] = row | {"chosen": min(fields, key=lambda label: row[label]["followed"]),
                                  "residual": w.residual}
     return out
 
@@ -157,8 +162,9 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--alpha", type=float, default=TrainConfig.alpha)
     p.add_argument("--samples", type=int, default=TrainConfig.samples)
+    p.add_argument("--bumps", type=int, default=BUMPS)
     args = p.parse_args()
-    out = run(args.shapes, TrainConfig(seed=args.seed, alpha=args.alpha, samples=args.samples))
+    out = run(args.shapes, TrainConfig(seed=args.seed, alpha=args.alpha, samples=args.samples), args.bumps)
     for name, r in out.items():
         kept = r[r["chosen"]]
         print(f"{name}: DTW {kept['dtw']:.2f}, conv. @dt {kept['converged_at_demo_rate']:.2f} ({r['chosen']} kept; "
