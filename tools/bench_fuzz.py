@@ -269,8 +269,9 @@ def bench_fuzz(inputs: int = 100_000, wire_n: int = 10_000, wire_rate_hz: float 
         result |= {"wire_inputs": wire_n, "wire_sent": dict(wire["sent"]),
                    "wire_sending_s": round(wire["sending_s"], 1),
                    **{f"wire replies {t}": dict(c) for t, c in wire["replies"].items() if c},
-                   "wire queries unanswered": {t: wire["sent"][t] - sum(c.values())
-                                               for t, c in wire["replies"].items() if c},
+                   # a cancel naming no running goal gets no reply (the client reads it as NOT_FOUND)
+                   "wire queries with no reply": {t: wire["sent"][t] - sum(c.values())
+                                                  for t, c in wire["replies"].items() if c},
                    "service_alive_and_answering": serve.poll() is None and status is not None,
                    "driver_alive_and_answering": driver.poll() is None and driver_status is not None,
                    "service_rejected": status.rejected if status else None,
