@@ -57,7 +57,7 @@ from robots.driver import ACTIVE, UNCONFIGURED, Driver, DriverError, HardwareFau
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
-from robots.protocol.description import driver_info
+from robots.protocol.description import driver_info, robot_state
 from robots.protocol.session import put, reply, reply_error
 
 STATUS_PERIOD = 1.0
@@ -388,15 +388,8 @@ class DriverNode:
                 if self._fault_reported != self.driver.fault:
                     self._hardware_fault()
                 return     # nothing measured: no state (the service's watchdog stops a goal)
-        r, d, stamp = self._reading, self.description, m.now()
         seq, self._state_seq = self._state_seq, self._state_seq + 1
-        x, y, z = r.ee_position.tolist()
-        qx, qy, qz, qw = r.ee_orientation_xyzw.tolist()
-        self._last_state = state = m.RobotState(
-            timestamp=stamp, seq=seq, t=r.t,
-            joints=m.JointStates(list(d.joint_names), r.q.tolist(), r.qd.tolist()),
-            ee_pose=m.PoseInFrame(stamp, "world", m.Pose(m.Vector3(x, y, z), m.Quaternion(qx, qy, qz, qw))),
-            gripper_width=r.gripper_width, mode=self.driver.mode)
+        self._last_state = state = robot_state(self._reading, self.description.joint_names, seq, self.driver.mode)
         put(self._state_pub, state)
 
     def _status(self, ok: bool = True, message: str | None = None) -> m.DriverStatus:

@@ -30,9 +30,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from robots.driver import Reading
 from robots.kinematics import ArmModel
+from robots.mock.config import MockConfig
 from robots.mock.driver import MockDriver
-from robots.protocol.description import declare_info
+from robots.protocol.description import declare_info, robot_state
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, open_session, put
@@ -46,13 +48,11 @@ from tools.cli.lifecycle import tune_for_latency
 from tools.processes import free_endpoint, spawn, wait_for
 
 
-def _resting_state(model: ArmModel, seq: int, t: float) -> m.RobotState:
-    pos, quat = model.fk(model.q_rest)
-    names = [f"panda_joint{i + 1}" for i in range(7)]
-    pose = m.Pose(m.Vector3(*pos.tolist()), m.Quaternion(*quat.tolist()))
-    return m.RobotState(timestamp=m.now(), seq=seq, t=t,
-                        joints=m.JointStates(names, model.q_rest.tolist(), [0.0] * 7),
-                        ee_pose=m.PoseInFrame(m.now(), "world", pose), gripper_width=0.08, mode="active")
+def resting_state(model: ArmModel, seq: int, t: float) -> m.RobotState:
+    """What a driver at rest in `model`'s rest pose, gripper open, publishes: a fake robot's state."""
+    position, quaternion = model.fk(model.q_rest)
+    reading = Reading(t, model.q_rest, np.zeros(model.nq), position, quaternion, MockConfig.gripper_open)
+    return robot_state(reading, model.joint_names, seq, "active")
 
 
 def round_trips(robots: int, rate_hz: float, seconds: float, warmup_s: float = 2.0,
@@ -93,7 +93,7 @@ def _measure(session, client, ids, rate_hz, seconds, warmup_s) -> dict:
     entities += [session.liveliness().declare_token(keys.robot_key(r, keys.DRIVER_ALIVE)) for r in ids]
     entities += [session.declare_subscriber(keys.robot_key(r, keys.CMD_JOINT_VELOCITY), on_command(r)) for r in ids]
     publishers = {r: session.declare_publisher(keys.robot_key(r, keys.STATE), express=True) for r in ids}
-    states = {r: _resting_state(model, 0, 0.0) for r in ids}
+    states = {r: resting_state(model, 0, 0.0) for r in ids}
 
     def publish(r: str, seq: int, t: float) -> None:
         state = states[r]
@@ -175,7 +175,7 @@ def _step_records(model: ArmModel, n: int) -> list:
                             gripper=-1.0)
     now = time.time_ns()
     return [(keys.robot_key(robot, topic), m.schema_name(type(msg)), m.encode(msg), now)
-            for topic, msg in ((keys.STATE, _resting_state(model, n, n * 1e-3)), (keys.CMD_JOINT_VELOCITY, command),
+            for topic, msg in ((keys.STATE, resting_state(model, n, n * 1e-3)), (keys.CMD_JOINT_VELOCITY, command),
                                (keys.EXECUTOR_TRACE, trace))]
 
 

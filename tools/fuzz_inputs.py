@@ -8,7 +8,7 @@ import msgspec
 
 from robots.kinematics import ArmModel
 from robots.protocol import messages as m
-from tools.bench_service import _resting_state
+from tools.bench_service import resting_state
 
 ROBOT = "fuzz0"
 SENDER = "fuzzer"
@@ -138,7 +138,7 @@ class Valid:
         self.n += 1
         rng, n = self.rng, self.n
         if target == "state":
-            return _resting_state(self.model, n, n * 0.05)
+            return resting_state(self.model, n, n * 0.05)
         if target == "velocity":
             return m.JointVelocityCommand(timestamp=m.now(), seq=n, velocity=[rng.uniform(-0.2, 0.2) for _ in range(7)],
                                           ttl_s=0.2, gripper=rng.choice((None, -1.0, 1.0)), sender=SENDER,

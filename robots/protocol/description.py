@@ -1,7 +1,8 @@
-"""A driver's `Description` as the `driver/info` message, and a queryable that serves one for a
-program that plays a driver itself (a benchmark's or a test's fake robots)."""
+"""A driver's `Description` as the `driver/info` message, its `Reading` as the `state` message,
+and a queryable that serves the description for a program that plays a driver itself (a
+benchmark's or a test's fake robots)."""
 
-from robots.driver import Description
+from robots.driver import Description, Reading
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import reply
@@ -14,6 +15,16 @@ def driver_info(d: Description, robot: str, seq: int = 0, mode: str = "inactive"
                         stepping=d.stepping, urdf=d.urdf, urdf_sha256=d.urdf_sha256, ee_frame=d.ee_frame, mode=mode,
                         position_sigma=d.position_sigma, a_max=list(d.a_max), j_max=list(d.j_max),
                         q_rest=list(d.q_rest), fault=fault[:4096])
+
+
+def robot_state(r: Reading, joint_names, seq: int, mode: str) -> m.RobotState:
+    """A reading as the `state` message, stamped now."""
+    stamp = m.now()
+    x, y, z = r.ee_position.tolist()
+    qx, qy, qz, qw = r.ee_orientation_xyzw.tolist()
+    return m.RobotState(timestamp=stamp, seq=seq, t=r.t, joints=m.JointStates(list(joint_names), r.q.tolist(), r.qd.tolist()),
+                        ee_pose=m.PoseInFrame(stamp, "world", m.Pose(m.Vector3(x, y, z), m.Quaternion(qx, qy, qz, qw))),
+                        gripper_width=r.gripper_width, mode=mode)
 
 
 def declare_info(session, robot: str, description: Description, mode: str = "active"):

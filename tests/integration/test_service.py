@@ -233,7 +233,7 @@ def test_a_republished_observation_gets_the_same_answer_without_a_second_step(st
     from robots.mock.driver import MockDriver
     from robots.protocol.description import declare_info
     from robots.protocol.session import open_session
-    from tools.bench_service import _resting_state
+    from tools.bench_service import resting_state
 
     endpoint, answers = free_endpoint(), {}
     with spawn("serve", "--robot", LIVE, "--store", str(store), "--log-dir", str(tmp_path / "logs"),
@@ -246,7 +246,7 @@ def test_a_republished_observation_gets_the_same_answer_without_a_second_step(st
         state, model = driver.declare_publisher(keys.robot_key(LIVE, keys.STATE)), ArmModel.panda()
 
         def publish(seq, t):
-            state.put(m.encode(_resting_state(model, seq, t)), encoding="application/json;cascade.RobotState")
+            state.put(m.encode(resting_state(model, seq, t)), encoding="application/json;cascade.RobotState")
 
         def ready():
             publish(0, 0.0)

@@ -19,7 +19,7 @@ from service.logfile import info
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
 from tests.reliability.profiles import edited, role
 from tests.wire import ROBOT, Peer
-from tools.bench_service import _resting_state
+from tools.bench_service import resting_state
 from tools.cli import main
 
 NO_DRIVER = "panda1"
@@ -35,7 +35,7 @@ def service_status(client, robot: str = ROBOT) -> m.ServiceStatus | None:
 
 def forged_state(model, seq: int) -> m.RobotState:
     """A state the service refuses and counts (STATE_QUATERNION), if it ever gets it."""
-    true = _resting_state(model, seq, 1.0)
+    true = resting_state(model, seq, 1.0)
     pose = msgspec.structs.replace(true.ee_pose.pose, orientation=m.Quaternion(1.0, 1.0, 1.0, 1.0))
     return msgspec.structs.replace(true, ee_pose=msgspec.structs.replace(true.ee_pose, pose=pose))
 

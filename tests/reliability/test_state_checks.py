@@ -16,7 +16,7 @@ from robots.protocol import messages as m
 from robots.protocol.session import open_session
 from service.client import Client
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
-from tools.bench_service import _resting_state
+from tools.bench_service import resting_state
 
 ROBOT = "panda0"
 STATE_SCHEMA = "application/json;cascade.RobotState"
@@ -52,14 +52,14 @@ def test_a_forged_state_aborts_the_goal_and_a_flood_of_them_is_counted_not_logge
             publisher.put(m.encode(state), encoding=STATE_SCHEMA)
 
         def ready():
-            publish(_resting_state(model, 0, 0.0))
+            publish(resting_state(model, 0, 0.0))
             return driver_active(client)
 
         wait_for(ready, 60, 0.1, "the service to see the driver")
         goal = client.invoke("pick", ROBOT)
-        publish(_resting_state(model, 10, 1.0))
+        publish(resting_state(model, 10, 1.0))
         wait_for(lambda: 10 in answers, 10, 0.01, "the answer to a true state")
-        true = _resting_state(model, 11, 1.05)
+        true = resting_state(model, 11, 1.05)
         forged = msgspec.structs.replace(true, ee_pose=msgspec.structs.replace(
             true.ee_pose, pose=msgspec.structs.replace(true.ee_pose.pose, orientation=m.Quaternion(1.0, 1.0, 1.0, 1.0))))
         publish(forged)
@@ -70,7 +70,7 @@ def test_a_forged_state_aborts_the_goal_and_a_flood_of_them_is_counted_not_logge
         assert not any(answers[11].velocity), "the forged state must get only the stopping command"
 
         before = len(logs)
-        far = _resting_state(model, 0, 2.0)
+        far = resting_state(model, 0, 2.0)
         far = msgspec.structs.replace(far, ee_pose=msgspec.structs.replace(
             far.ee_pose, pose=msgspec.structs.replace(far.ee_pose.pose, position=m.Vector3(100.0, 0.0, 0.5))))
         sent, started = 2000, time.monotonic()
