@@ -44,7 +44,6 @@ MOVING, GRIPPING, DONE = "moving", "gripping", "done"
 SEGMENT_TIMEOUT, POLICY_NONFINITE, POLICY_DIVERGED, SINGULAR = (
     "SEGMENT_TIMEOUT", "POLICY_NONFINITE", "POLICY_DIVERGED", "SINGULARITY")
 VERDICTS = (SEGMENT_TIMEOUT, POLICY_NONFINITE, POLICY_DIVERGED, SINGULAR)
-_SHAPES = {"q": (7,), "qd": (7,), "ee_position": (3,), "ee_orientation": (4,)}
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False
 _TIME_ROUNDING = 1e-6    # s: robot times are sums of periods; far below any period
@@ -76,8 +75,8 @@ class ExecutorConfig:
 @dataclass(frozen=True)
 class Observation:
     t: float
-    q: np.ndarray                # (7,) joint positions
-    qd: np.ndarray               # (7,) joint velocities
+    q: np.ndarray                # (nq,) joint positions, nq the arm model's
+    qd: np.ndarray               # (nq,) joint velocities
     ee_position: np.ndarray      # (3,) as the controller receives it (may be noisy)
     ee_orientation: np.ndarray   # (4,) xyzw
     gripper_width: float         # m
@@ -85,7 +84,7 @@ class Observation:
 
 @dataclass(frozen=True)
 class Command:
-    qdot: np.ndarray             # (7,) rad/s, finite and within limits
+    qdot: np.ndarray             # (nq,) rad/s, finite and within limits
     gripper: float               # -1 open, +1 close
     segment: int
     phase: str
@@ -134,25 +133,26 @@ class Plan:
         object.__setattr__(self, "_watched", cfg.divergence.windows > 0)
 
 
-def check_observation(obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """q, qd, ee_position, ee_orientation as float arrays, or InvalidArgument naming the field."""
+def check_observation(obs: Observation, nq: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """q, qd (nq joints each), ee_position, ee_orientation as float arrays, or InvalidArgument
+    naming the field."""
     try:
         q, qd = np.asarray(obs.q, dtype=float), np.asarray(obs.qd, dtype=float)
         p, o = np.asarray(obs.ee_position, dtype=float), np.asarray(obs.ee_orientation, dtype=float)
         # One finite sum proves every entry finite; anything else (a bad shape, a NaN, an
         # overflowing sum of finite values) goes to the field-by-field check below.
-        if (q.shape == (7,) and qd.shape == (7,) and p.shape == (3,) and o.shape == (4,)
+        if (q.shape == (nq,) and qd.shape == (nq,) and p.shape == (3,) and o.shape == (4,)
                 and math.isfinite(sum(q.tolist()) + sum(qd.tolist()) + sum(p.tolist()) + sum(o.tolist())
                                   + obs.t + obs.gripper_width)):
             return q, qd, p, o
     except (TypeError, ValueError):
         pass
-    return _check_each_field(obs)
+    return _check_each_field(obs, nq)
 
 
-def _check_each_field(obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _check_each_field(obs: Observation, nq: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     arrays = []
-    for name, (size,) in _SHAPES.items():
+    for name, size in (("q", nq), ("qd", nq), ("ee_position", 3), ("ee_orientation", 4)):
         try:
             value = np.asarray(getattr(obs, name), dtype=float)
         except (TypeError, ValueError):
@@ -168,7 +168,7 @@ def _check_each_field(obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 
 def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorState, Command]:
-    q, qd, measured, quat = check_observation(obs)
+    q, qd, measured, quat = check_observation(obs, plan.model.nq)
     cfg, segments = plan.config, plan.cascade.segments
     # One Jacobian per tick: the estimator's motion model and the IK both use it.
     J = plan.model.jacobian_unchecked(q)

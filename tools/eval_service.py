@@ -64,8 +64,9 @@ class SimHandle:
             if state.t >= judge_at:   # the driver waits for this state's answer: the scene is still
                 return self._query(keys.SIM_TASK, m.TaskReport).success
             answered = state.seq
-            put(self._velocity, m.JointVelocityCommand(timestamp=m.now(), seq=state.seq, velocity=[0.0] * 7,
-                                                       ttl_s=0.2, state_seq=state.seq))
+            rest = [0.0] * len(state.joints.position)
+            put(self._velocity, m.JointVelocityCommand(timestamp=m.now(), seq=state.seq, velocity=rest, ttl_s=0.2,
+                                                       state_seq=state.seq))
 
     def close(self) -> None:
         self._state.undeclare()

@@ -34,7 +34,7 @@ class KinematicArm:
 
     def __init__(self, model, q, noise=0.0, seed=0):
         self.model, self.q, self.noise = model, np.array(q, float), noise
-        self.qd, self.width, self.t = np.zeros(7), 0.08, 0.0
+        self.qd, self.width, self.t = np.zeros(model.nq), 0.08, 0.0
         self.rng = np.random.default_rng(seed)
 
     def observe(self):
@@ -60,6 +60,19 @@ def run(executor, arm, steps):
         if command.phase == DONE and np.linalg.norm(true_pos - executor.plan.cascade.segments[-1].subgoal) < 0.004:
             break
     return log
+
+
+def test_an_arm_of_six_joints_runs_the_same_cascade(cascade):
+    """The joint count is the arm model's (the driver's description), not the Panda's 7: the
+    Panda with its redundant elbow joint (panda_joint3) locked is a 6-joint arm."""
+    arm, keep = PandaConfig(), [0, 1, 3, 4, 5, 6]
+    six = ArmModel(arm.urdf_text(), [arm.joint_names[i] for i in keep], arm.ee_frame,
+                   *(np.asarray(values)[keep] for values in (arm.q_min, arm.q_max, arm.v_max, arm.q_rest)))
+    executor = Executor(cascade, six)
+    log = run(executor, KinematicArm(six, six.q_rest), 3000)
+    assert all(c.qdot.shape == (6,) and np.all(np.abs(c.qdot) <= six.v_max) for c, _ in log)
+    assert log[-1][0].phase == DONE
+    assert np.linalg.norm(log[-1][1] - cascade.segments[-1].subgoal) < 0.004
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.01])
