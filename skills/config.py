@@ -52,6 +52,7 @@ class TrainConfig:
     certificate_points: int = 10_000
     certificate_starts: int = 100
     fidelity_tolerance: float = 0.02  # m: a segment whose rollout strays farther from the demo is flagged
+    fidelity_splits: int = 2     # ... and split where it strayed most, then trained again, at most this often (ours)
 
     def __post_init__(self):
         _validate(self)
@@ -89,7 +90,7 @@ def _validate(c: TrainConfig) -> None:
             raise ConfigError(f"{name}: must be a positive integer, got {v!r}")
     if isinstance(c.samples, bool) or not isinstance(c.samples, int) or c.samples < 4:
         raise ConfigError(f"samples: must be an integer >= 4, got {c.samples!r}")
-    for name in ("seed", "tube_samples"):
+    for name in ("seed", "tube_samples", "fidelity_splits"):
         v = getattr(c, name)
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
             raise ConfigError(f"{name}: must be a non-negative integer, got {v!r}")

@@ -13,7 +13,7 @@ from skills.certificate import certify
 from skills.config import TrainConfig
 from skills.demo import Demo
 from skills.fidelity import Fidelity, fidelity
-from skills.loops import split_loops
+from skills.loops import split_loops, split_strayed
 from skills.policy import Policy
 from skills.segment import Segment, segment, summary
 from skills.store import publish
@@ -54,31 +54,58 @@ def train(demo: Demo, cfg: TrainConfig, progress=None) -> Trained:
 def train_many(demo: Demo, configs: list[TrainConfig], progress=None) -> list[Trained]:
     """One cascade per configuration (settings that differ in the seed alone, e.g. an
     evaluation's training seeds), trained in one batch (train.fit_many); each is what
-    train() gives it alone. `seconds` is the whole batch's training time."""
+    train() gives it alone. A cascade of `ours` with a segment its flow did not follow is split
+    there and trained again (skills/loops.py split_strayed), up to `fidelity_splits` times.
+    `seconds` is the whole batch's training time."""
     start = time.perf_counter()
     cfg = configs[0]
     found = segment(demo, cfg.min_hold)
     segments = split_loops(demo.positions, demo.orientations, found, cfg.loop_margin) \
         if cfg.segmented and cfg.loop_margin > 0 else found
-    parts = pieces(demo, segments, cfg)
-    groups = [([training_set(p, demo.dt, c) for p in parts], c) for c in configs]
     structure = structure_for(cfg, demo.dim)
-    results = fit_many(groups, structure, progress)
-    trained_seconds = time.perf_counter() - start
+    plans, fitted, strayed = [segments] * len(configs), [None] * len(configs), [[] for _ in configs]
+    todo, rounds = list(range(len(configs))), cfg.fidelity_splits if cfg.segmented and cfg.stable else 0
+    for round_ in range(rounds + 1):
+        groups = [([training_set(p, demo.dt, configs[i]) for p in pieces(demo, plans[i], cfg)], configs[i])
+                  for i in todo]
+        for i, (sets, _), result in zip(todo, groups, fit_many(groups, structure, progress)):
+            fitted[i] = (sets, result, _fidelities(demo, plans[i], _policies(structure, sets, result), cfg))
+        if round_ == rounds:
+            break
+        for i in list(todo):
+            split = split_strayed(demo.positions, demo.orientations, plans[i], fitted[i][2], cfg.fidelity_tolerance,
+                                  cfg.switch_radius)
+            if len(split) == len(plans[i]):
+                todo.remove(i)
+                continue
+            ends = {s.end for s in plans[i]}
+            strayed[i] += [(t.end, f.max_deviation_m) for s, f in zip(plans[i], fitted[i][2])
+                           for t in split if t.end not in ends and s.start < t.end < s.end]
+            plans[i] = split
+        if not todo:
+            break
+    seconds = time.perf_counter() - start
+    return [_trained(demo, plan, sets, c, result, fidelities, seconds,
+                     summary(demo, plan) + _splits(found, segments) + _strays(extra))
+            for plan, (sets, result, fidelities), c, extra in zip(plans, fitted, configs, strayed)]
+
+
+def _policies(structure: snds.Structure, sets, result: FitResult) -> list[Policy]:
+    return [Policy(structure, {n: a[k:k + 1] for n, a in result.params.items()}, t.goal, t.length, t.duration)
+            for k, t in enumerate(sets)]
+
+
+def _fidelities(demo: Demo, segments: list[Segment], policies: list[Policy], cfg: TrainConfig) -> list[Fidelity]:
     starts = [s.start for s in segments] if cfg.segmented else [0]
-    return [_trained(demo, segments, parts, starts, sets, c, result, structure, trained_seconds,
-                     summary(demo, segments) + _splits(found, segments))
-            for (sets, c), result in zip(groups, results)]
+    return [fidelity(p, part, demo.dt, cfg.switch_radius, start * demo.dt)
+            for p, part, start in zip(policies, pieces(demo, segments, cfg), starts)]
 
 
-def _trained(demo, segments, parts, starts, sets, cfg, result, structure, seconds, text) -> Trained:
-    """Policies, certificates and demo fidelity of one fitted cascade."""
-    policies = [Policy(structure, {n: a[k:k + 1] for n, a in result.params.items()},
-                       t.goal, t.length, t.duration) for k, t in enumerate(sets)]
+def _trained(demo, segments, sets, cfg, result, fidelities, seconds, text) -> Trained:
+    """Policies and certificates of one fitted cascade."""
+    policies = _policies(structure_for(cfg, demo.dim), sets, result)
     certificates = [certify(p, part, cfg.certificate_points, cfg.certificate_starts, cfg.seed + k, demo.dt)
-                    for k, (p, part) in enumerate(zip(policies, parts))]
-    fidelities = [fidelity(p, part, demo.dt, cfg.switch_radius, start * demo.dt)
-                  for p, part, start in zip(policies, parts, starts)]
+                    for k, (p, part) in enumerate(zip(policies, pieces(demo, segments, cfg)))]
     return Trained(cfg, demo, segments, policies, result, [t.waypoints for t in sets], certificates,
                    seconds, text, fidelity=fidelities)
 
@@ -91,6 +118,15 @@ def _splits(found: list[Segment], segments: list[Segment]) -> str:
         return ""
     return (f"; extra subgoals at frames {extra}: the demo loops there, which no convex Lyapunov "
             "function can follow as a decreasing path (skills/loops.py)")
+
+
+def _strays(extra: list[tuple[int, float]]) -> str:
+    """What split_strayed added, said in the segmentation summary."""
+    if not extra:
+        return ""
+    where = ", ".join(f"{frame} ({deviation * 100:.1f} cm)" for frame, deviation in extra)
+    return (f"; extra subgoals at frames {where}: the flow trained first strayed that far from the demo "
+            "there, so the segment was split and trained again (skills/loops.py)")
 
 
 def manifest_of(t: Trained, name: str, version: int, demo_file: Path | None, demo_index: int) -> dict:

@@ -1,4 +1,4 @@
-"""Extra subgoals where a demo segment cannot be a V-decreasing path.
+"""Extra subgoals where a demo segment cannot be a V-decreasing path, or was not followed.
 
 V is convex (skills/snds.py), so its sublevel sets are convex and nested: a path along which V
 decreases has every point on the boundary of a convex set that holds all of the path after it.
@@ -8,9 +8,12 @@ there, away from the demo. Such a segment is split at extra subgoals (gripper ac
 executor passes them without stopping) so that every piece is hull-monotone: no point lies
 deeper than `margin` inside the hull of the points after it.
 
-The test is a necessary condition for a V-decreasing path, not a sufficient one (V's roundness
-bound can still bend a path it allows); the demo-fidelity report (skills/fidelity.py) measures
-what training achieved.
+The test is a necessary condition for a V-decreasing path, not a sufficient one: V's roundness
+bound and decay rate can still bend a path it allows (a demo that swings out before it turns in
+to its subgoal). So after training, `split_strayed` splits each segment whose flow strayed beyond
+the fidelity tolerance (skills/fidelity.py) at the demo frame where it strayed most, and the
+pieces are trained again (skills/learn.py): a piece ending at that frame approaches it, and so
+does the piece after it.
 """
 
 import numpy as np
@@ -19,6 +22,7 @@ from scipy.spatial import ConvexHull, QhullError
 from skills.segment import Segment
 
 POINTS = 40          # a piece is checked on this many frames at most, evenly spaced, its last kept
+END_SHARE = 0.1      # split_strayed: each part keeps at least this share of its segment's frames
 
 
 def hull_depth(point: np.ndarray, later: np.ndarray, flat: float) -> float:
@@ -68,4 +72,25 @@ def split_loops(positions: np.ndarray, orientations, segments: list[Segment], ma
             out.append(Segment(start, end, positions[end].copy(), q, 0.0))
             start = end
         out.append(Segment(start, seg.end, seg.subgoal, seg.orientation, seg.gripper))
+    return out
+
+
+def split_strayed(positions: np.ndarray, orientations, segments: list[Segment], fidelities, tolerance: float,
+                  switch_radius: float) -> list[Segment]:
+    """`segments` with each one whose fidelity is not within `tolerance` split at the frame of its
+    largest deviation. A split that would leave a part shorter than END_SHARE of the segment, or
+    a subgoal within `switch_radius` of the part's start (the executor would switch at once), is
+    not made."""
+    out = []
+    for seg, found in zip(segments, fidelities):
+        cut = seg.start + int(round(found.at_fraction * (seg.end - seg.start)))
+        shortest = max(2, int(np.ceil(END_SHARE * (seg.end - seg.start))))
+        if (found.within(tolerance) or not seg.start + shortest <= cut <= seg.end - shortest
+                or np.linalg.norm(positions[cut] - positions[seg.start]) <= switch_radius
+                or np.linalg.norm(positions[cut] - seg.subgoal) <= switch_radius):
+            out.append(seg)
+            continue
+        q = None if orientations is None else orientations[cut].copy()
+        out += [Segment(seg.start, cut, positions[cut].copy(), q, 0.0),
+                Segment(cut, seg.end, seg.subgoal, seg.orientation, seg.gripper)]
     return out

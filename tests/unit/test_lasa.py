@@ -10,7 +10,7 @@ from skills.errors import InvalidArgument
 from tools.cli import main
 from skills import snds
 from skills.policy import Policy
-from tools.lasa import METRICS, Shape, benchmark, demo_uphill, dtw, load_shape, resample, table
+from tools.lasa import METRICS, benchmark, demo_uphill, dtw, load_shape, resample, table
 
 SHAPES = ("GShape", "Worm")
 EPOCHS = 200
@@ -19,8 +19,6 @@ EPOCHS = 200
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     out = tmp_path_factory.mktemp("lasa")
-    # 2 snapshots: LASA's rollouts never reach the metre-valued switch radius, so each of the
-    # default 20 selection rollouts runs its full 3 durations (BENCHMARKS.md, LASA)
     return benchmark(SHAPES, TrainConfig(epochs=EPOCHS, select_snapshots=2), ablation=True, out=out), out
 
 
@@ -105,8 +103,7 @@ def test_uphill_counts_the_demo_frames_that_v_forbids():
     structure = snds.Structure(dim=2, hidden=8, stable=True)
     params = snds.init_params(structure, 1, np.random.default_rng(3))
     policy = Policy(structure, params, goal=[1.0, 2.0], length=5.0, duration=2.0)
-    t = np.linspace(0.0, 2.0, 50)
     ray = np.array([1.0, 2.0]) + np.outer(np.linspace(4.0, 1.0, 50), [0.6, 0.8])
     inward = -2.0 * structure.alpha / policy.duration * (ray - policy.goal)
-    assert demo_uphill(policy, Shape("in", [ray], [t], [inward], 4.0)) == 0.0
-    assert demo_uphill(policy, Shape("out", [ray], [t], [-inward], 4.0)) == 1.0
+    assert demo_uphill(policy, ray, inward) == 0.0
+    assert demo_uphill(policy, ray, -inward) == 1.0

@@ -1,9 +1,12 @@
 """Extra subgoals where a segment loops (skills/loops.py)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from skills.loops import hull_depth, monotone, split_loops
+from skills.fidelity import Fidelity
+from skills.loops import hull_depth, monotone, split_loops, split_strayed
 from skills.segment import Segment
 
 
@@ -62,5 +65,49 @@ def test_training_says_where_it_split():
     trained = learn.train(demo, TrainConfig(epochs=30, certificate_points=10_000, select_snapshots=2))
     assert len(trained.segments) >= 2
     assert "extra subgoals at frames" in trained.summary and "loops" in trained.summary
-    off = learn.train(demo, TrainConfig(epochs=30, select_snapshots=2, loop_margin=0.0))
+    off = learn.train(demo, TrainConfig(epochs=30, select_snapshots=2, loop_margin=0.0, fidelity_splits=0))
     assert len(off.segments) == 1
+
+
+def swing_out(n=120):
+    """2-D: starts 10 cm from its goal, swings out to ~20 cm while turning 216 degrees, then
+    turns in. No loop (hull-monotone), but V's roundness and rate bend the flow off it."""
+    s = np.linspace(0, 1, n)
+    r = (0.1 + 0.2 * np.sin(np.pi * s)) * (1 - s)
+    return np.stack([r * np.cos(1.2 * np.pi * s), r * np.sin(1.2 * np.pi * s)], axis=1)
+
+
+def strayed(at_fraction, deviation=0.05, reached=True):
+    return Fidelity(deviation, deviation / 2, (0.0, 0.0), 0.0, at_fraction, reached, 0.0)
+
+
+def test_a_segment_that_strayed_is_split_where_it_strayed_most():
+    x = swing_out()
+    seg = whole(x)
+    (a, b) = split_strayed(x, None, seg, [strayed(0.5)], 0.02, 0.008)
+    assert (a.start, a.end, b.start, b.end) == (0, 60, 60, 119)    # round(0.5 * 119)
+    np.testing.assert_array_equal(a.subgoal, x[60])
+    assert a.gripper == 0.0 and b.gripper == seg[0].gripper
+    assert split_strayed(x, None, seg, [strayed(0.5, reached=False, deviation=0.01)], 0.02, 0.008) != seg
+    for kept in (strayed(0.5, deviation=0.01),    # within tolerance
+                 strayed(0.05),                   # a part shorter than END_SHARE of the segment
+                 strayed(0.97)):
+        assert split_strayed(x, None, seg, [kept], 0.02, 0.008) == seg
+    assert split_strayed(x, None, seg, [strayed(0.5)], 0.02, 1.0) == seg    # the executor would switch at once
+
+
+def test_training_splits_a_segment_its_flow_did_not_follow_and_says_so():
+    from skills import TrainConfig, learn
+    from skills.demo import Demo
+
+    x = swing_out()
+    demo = Demo(positions=x, orientations=None, gripper=np.full(len(x), -1.0), dt=0.05, source="swing")
+    cfg = TrainConfig(epochs=1000)
+    once = learn.train(demo, replace(cfg, fidelity_splits=0))
+    assert len(once.segments) == 1 and once.fidelity[0].max_deviation_m > cfg.fidelity_tolerance
+    split = learn.train(demo, cfg)
+    assert len(split.segments) == 2 and "strayed" in split.summary
+    assert all(f.within(cfg.fidelity_tolerance) for f in split.fidelity)
+    assert [s.end for s in split.segments] == [split.segments[0].end, len(x) - 1]
+    bc = learn.train(demo, replace(cfg, method="bc-seg", epochs=200))      # no projection: nothing to split for
+    assert len(bc.segments) == 1

@@ -135,8 +135,8 @@ def run(names=SHAPES, cfg: TrainConfig = TrainConfig(), bumps: int = BUMPS) -> d
     """Per shape: DTW (tools/lasa.py's, over the 7 demos) and conv. @dt of the convex and the
     warped policy, which one the choice keeps, and the warp's residual."""
     shapes = [load_shape(n) for n in names]
-    sets = [training_set(s.demo.positions, s.demo.dt, replace(cfg, eta=ETA_SHARE * s.extent)) for s in shapes]
-    dense = [training_set(s.demo.positions, s.demo.dt,
+    sets = [training_set(s.positions[0], s.demo.dt, replace(cfg, eta=ETA_SHARE * s.extent)) for s in shapes]
+    dense = [training_set(s.positions[0], s.demo.dt,
                           replace(cfg, eta=ETA_SHARE * s.extent, method="ours-paper", samples=FIT_SAMPLES))
              for s in shapes]
     warps = [DiffeoWarp(d.demo, bumps) for d in dense]

@@ -114,7 +114,7 @@ def run(names=SHAPES, delta: float = 0.2, cfg: TrainConfig = TrainConfig()) -> d
     """Per shape: DTW and conv. @dt of the warped policy (tools/lasa.py's metrics, the starts of
     shape k drawn with seed + k as there) and the warp's largest slack."""
     shapes = [load_shape(n) for n in names]
-    sets = [training_set(s.demo.positions, s.demo.dt, replace(cfg, eta=ETA_SHARE * s.extent)) for s in shapes]
+    sets = [training_set(s.positions[0], s.demo.dt, replace(cfg, eta=ETA_SHARE * s.extent)) for s in shapes]
     warps = [StarWarp(t.demo, delta) for t in sets]
     structure = structure_for(cfg, 2)
     result = fit([warped_set(t, w) for t, w in zip(sets, warps)], structure, cfg)
