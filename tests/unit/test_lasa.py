@@ -19,7 +19,9 @@ EPOCHS = 200
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     out = tmp_path_factory.mktemp("lasa")
-    return benchmark(SHAPES, TrainConfig(epochs=EPOCHS, select_snapshots=2), ablation=True, out=out), out
+    # one round of fidelity splits at most: undertrained, every shape's flow strays
+    cfg = TrainConfig(epochs=EPOCHS, select_snapshots=2, fidelity_splits=1)
+    return benchmark(SHAPES, cfg, ablation=True, out=out), out
 
 
 def test_table_has_a_row_per_shape_and_finite_numbers(results):
@@ -37,6 +39,7 @@ def test_table_has_a_row_per_shape_and_finite_numbers(results):
         assert set(variant["per_shape"]) == set(SHAPES)
         for m in variant["per_shape"].values():
             assert m["vel_rmse"] > 0 and m["dtw"] > 0 and len(m["dtw_per_demo"]) == 7
+            assert m["pieces"] in (1, 2) and ("strayed" in m["summary"]) == (m["pieces"] == 2)
     for name in SHAPES:
         assert (out / f"lasa_{name}.png").stat().st_size > 10_000
 

@@ -44,6 +44,8 @@ def run(args) -> int:
     def progress(label, epoch, losses):
         if label not in bars:
             bars[label] = tqdm(total=cfg.epochs, desc=f"LASA {label}", unit="epoch", disable=args.quiet)
+        if epoch < bars[label].n:    # the next shape, or training again after a split
+            bars[label].reset()
         bars[label].update(epoch - bars[label].n)
         bars[label].set_postfix(loss=f"{losses.max():.4f}")
 

@@ -107,6 +107,8 @@ def run(args) -> int:
     print(f"demo: {demo.source}, {demo.frames} frames at {1 / demo.dt:g} Hz")
     with tqdm(total=cfg.epochs, desc=f"train {cfg.method}", unit="epoch", disable=args.quiet) as bar:
         def progress(epoch, losses):
+            if epoch < bar.n:    # training again: a segment was split where its flow strayed
+                bar.reset()
             bar.update(epoch - bar.n)
             bar.set_postfix(loss=f"{losses.max():.4f}")
 
