@@ -102,7 +102,7 @@ def test_training_splits_a_segment_its_flow_did_not_follow_and_says_so():
 
     x = swing_out()
     demo = Demo(positions=x, orientations=None, gripper=np.full(len(x), -1.0), dt=0.05, source="swing")
-    cfg = TrainConfig(epochs=1000)
+    cfg = TrainConfig(epochs=1000, fidelity_splits=2)
     once = learn.train(demo, replace(cfg, fidelity_splits=0))
     assert len(once.segments) == 1 and once.fidelity[0].max_deviation_m > cfg.fidelity_tolerance
     split = learn.train(demo, cfg)
