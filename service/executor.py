@@ -198,7 +198,12 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
             state = replace(state, phase=GRIPPING, gripper=seg.gripper, grip_since=obs.t,
                             last_width=obs.gripper_width)
             return _hold(plan, state, x, obs.t, dt)
-        state = replace(state, phase=DONE)
+        if state.segment + 1 == len(segments):
+            state = replace(state, phase=DONE)
+        else:   # a subgoal with no gripper action (a split, skills/loops.py): switch at once
+            state = _begin(plan, replace(state, segment=state.segment + 1), x, quat, obs.t + cfg.ik.dt)
+            seg = segments[state.segment]
+            distance = _distance(x, seg.subgoal)
     if state.phase != DONE:
         reason = _timeout(plan, state, obs.t)
         if reason:
@@ -335,8 +340,9 @@ def stopping(plan: Plan, state: ExecutorState) -> list[np.ndarray]:
 
 def resumed_state(cascade: Cascade, k: int) -> ExecutorState:
     """Where an executor resumes at segment k >= 1 (an evaluation reset): segment k-1 ended,
-    its gripper action done, no estimate yet."""
-    return ExecutorState(segment=k, gripper=cascade.segments[k - 1].gripper)
+    the gripper as the last action before k left it, no estimate yet."""
+    actions = [s.gripper for s in cascade.segments[:k] if s.gripper != 0.0]
+    return ExecutorState(segment=k, gripper=actions[-1] if actions else ExecutorState.gripper)
 
 
 class Executor:

@@ -6,9 +6,9 @@ processes: the same training (same demo, same seed: the same weights), a fresh `
 in-process unit does), `cascade serve`, and the episode loop
 driven over Zenoh:
   sim/reset to the demo's start, invoke; when the service aborts a segment on the executor's
-  verdict (its timeout, as in-process), sim/reset to the demo's state after that subgoal and
-  invoke again from the next segment; after the last, this process answers 20 states with zero
-  velocity (the in-process evaluator's 1 s of holding still) and asks sim/task.
+  verdict (its timeout, as in-process), sim/reset to the demo's state at the next stage's start
+  (evaluate.stages) and invoke again from its first segment; after the last, this process answers
+  20 states with zero velocity (the in-process evaluator's 1 s of holding still) and asks sim/task.
 The lockstep driver waits for each state's answer (its timeout is raised so that a slow moment
 never turns into an unanswered, zero-velocity step), so the whole run is a deterministic function
 of the same inputs as in-process. `compare` lists every episode whose per-subgoal outcome, step
@@ -26,7 +26,9 @@ from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, put
 from service.client import Client
 from service.executor import VERDICTS
-from tools.evaluate import SETTLE_S, EvalConfig, Episode, evaluate_unit, skill_name, units_of
+from skills.cascade import Cascade
+from tools.evaluate import (SETTLE_S, EvalConfig, Episode, by_stage, evaluate_unit, skill_name, stages,
+                            units_of)
 from tools.processes import free_endpoint, spawn, wait_for
 
 ROBOT = "eval0"
@@ -73,7 +75,9 @@ class SimHandle:
         self._velocity.undeclare()
 
 
-def run_episode(client: Client, sim: SimHandle, skill: str, segments: int) -> tuple:
+def run_episode(client: Client, sim: SimHandle, skill: str, stage: list[int]) -> tuple:
+    """As tools/evaluate.run_episode: `stage` is each segment's stage (evaluate.stages)."""
+    segments = len(stage)
     success, steps, resets, k = [False] * segments, [0] * segments, 0, 0
     sim.reset(0)
     while k < segments:
@@ -88,10 +92,11 @@ def run_episode(client: Client, sim: SimHandle, skill: str, segments: int) -> tu
             raise RuntimeError(f"{skill}: goal ended {final.state} ({final.reason}), not by the executor's verdict")
         success[k:timed_out] = [True] * (timed_out - k)
         resets += 1
-        k = timed_out + 1
+        k = next((j for j in range(timed_out + 1, segments) if stage[j] > stage[timed_out]), segments)
         if k < segments:
-            sim.reset(k)
-    return success, steps, resets, bool(all(success) and resets == 0 and sim.settle_and_judge(final.t))
+            sim.reset(stage[k])
+    return (by_stage(success, stage, all), by_stage(steps, stage, sum), resets,
+            bool(all(success) and resets == 0 and sim.settle_and_judge(final.t)))
 
 
 def evaluate_unit_through_service(cfg: EvalConfig, unit: tuple, out: Path) -> list[Episode]:
@@ -118,12 +123,12 @@ def evaluate_unit_through_service(cfg: EvalConfig, unit: tuple, out: Path) -> li
                  "the service and the sim")
         handle = SimHandle(client)
         try:
-            segments = next(s.segments for s in client.skills(ROBOT) if s.name == skill)
+            stage = stages(Cascade.load(store / skill))
             episodes = []
             for e in range(1):   # deterministic: one episode stands for all (see episodes_of)
-                success, steps, resets, task_ok = run_episode(client, handle, skill, segments)
+                success, steps, resets, task_ok = run_episode(client, handle, skill, stage)
                 episodes.append(Episode(task, method, CONDITION, seed, demo_seed, e, success, steps,
-                                        [False] * segments, resets, task_ok, []))
+                                        [False] * len(success), resets, task_ok, []))
             return episodes
         finally:
             handle.close()

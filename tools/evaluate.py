@@ -7,7 +7,10 @@ when the executor completes its segment (arrives within eps_k on its own estimat
 the gripper action) before the executor aborts it (Command.abort: the segment's timeout of
 max(10 x its demo duration, 50 s), i.e. at 20 Hz at least the paper's MAX_STEPS control steps,
 or a diverging or non-finite policy, a singularity); on an abort the world is reset to the
-demo's state at that subgoal and the episode goes on with the next segment. The whole task
+demo's state at that subgoal and the episode goes on with the next segment. A subgoal here is
+a stage, the segments up to a gripper action (`stages`): where training split a segment (a loop
+or a stray, skills/loops.py), a stage succeeds when all its pieces do, and an abort in any of
+them resets to the next stage's start, the only states the expert saved. The whole task
 counts only when every subgoal succeeded with no reset and the task predicate (physics state,
 after the arm has held still for a second) holds at the end.
 
@@ -97,7 +100,7 @@ class Episode:
     seed: int
     demo_seed: int
     episode: int
-    subgoal_success: list
+    subgoal_success: list       # per stage (the paper's subgoals: see `stages`)
     subgoal_steps: list
     subgoal_stalled: list       # timed out early: stalled (see Stall), steps = those actually run
     resets: int
@@ -143,17 +146,33 @@ def observation(state: dict, measured: np.ndarray) -> Observation:
     return Observation(state["t"], state["q"], state["qd"], measured, state["ee_quat"], state["gripper_width"])
 
 
+def stages(cascade) -> list[int]:
+    """Each segment's stage: how many gripper actions the cascade has done before it starts. The
+    expert saves a physics state at each stage's start, so that is where a reset can go; a
+    segment split where the demo looped or strayed (skills/loops.py) shares its stage."""
+    out = [0]
+    for segment in cascade.segments[:-1]:
+        out.append(out[-1] + (segment.gripper != 0))
+    return out
+
+
+def by_stage(values: list, stage: list[int], combine) -> list:
+    """Per-segment values combined over each stage's segments (e.g. `all` of their successes)."""
+    return [combine(v for v, s in zip(values, stage) if s == k) for k in range(stage[-1] + 1)]
+
+
 def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg, stop_stalled=True) -> tuple:
     """One episode from the demo's initial state (or, for a condition with a start box, from a
-    start drawn around it): per-subgoal success, steps and stalls, the resets, the task's
-    success, the path."""
+    start drawn around it): per-stage success, steps and stalls (a stage: the segments up to a
+    gripper action, the paper's subgoal), the resets, the task's success, the path. A segment
+    that aborts resets the scene to the expert's state at the next stage's start."""
     world.restore_state(expert.states[0])
     cond = CONDITIONS[condition]
     place_start(world, cond, rng)
     cfg = replace(executor_cfg, estimator=EstimatorConfig.for_sensor(cond.noise))
     executor = Executor(cascade, model, cfg)
     disturbance = Disturbance(cond, rng, world.config.control_rate)
-    k_total = len(cascade.segments)
+    stage, k_total = stages(cascade), len(cascade.segments)
     success, steps, path, resets = [False] * k_total, [0] * k_total, [], 0
     stalled, stall = [False] * k_total, Stall(cond.noise)
     k = 0
@@ -176,15 +195,16 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
         elif command.abort or stalled[k]:
             resets += 1
             stall.restart()
-            if k + 1 < k_total:
-                world.restore_state(expert.states[k + 1])
-                executor.state = resumed_state(cascade, k + 1)
-            k += 1
+            k = next((j for j in range(k + 1, k_total) if stage[j] > stage[k]), k_total)
+            if k < k_total:
+                world.restore_state(expert.states[stage[k]])
+                executor.state = resumed_state(cascade, k)
     task_ok = all(success) and resets == 0
     if task_ok:          # a reset fails the task whatever the scene: then there is nothing to judge
         world.settle(SETTLE_S)
         task_ok = world.success()
-    return success, steps, stalled, resets, bool(task_ok), path
+    return (by_stage(success, stage, all), by_stage(steps, stage, sum), by_stage(stalled, stage, any), resets,
+            bool(task_ok), path)
 
 
 def episodes_of(cfg: EvalConfig, condition: str) -> int:
@@ -250,10 +270,9 @@ def _episodes(cfg: EvalConfig, unit: tuple[int, int, int, int], world, cascade, 
     """Every condition's episodes of one trained cascade (unit: task, method, seed, demo seed)."""
     t_i, m_i, seed, demo_seed = unit
     task, method = cfg.tasks[t_i], cfg.methods[m_i]
-    if len(cascade.segments) != len(expert.states):
-        # a loop split (skills/loops.py) adds subgoals where the expert saved no physics state
-        raise RuntimeError(f"{task} (demo seed {demo_seed}): {len(cascade.segments)} subgoals but "
-                           f"{len(expert.states)} saved states; the evaluator resets only at gripper events")
+    if stages(cascade)[-1] + 1 != len(expert.states):
+        raise RuntimeError(f"{task} (demo seed {demo_seed}): {stages(cascade)[-1] + 1} gripper stages but "
+                           f"{len(expert.states)} saved states; the cascade was not trained on this demo")
     model, episodes = ArmModel.panda(), []
     # The world's Panda: the limits the sim driver describes.
     arm = PandaConfig()

@@ -147,3 +147,32 @@ def test_a_strong_push_drives_the_end_effector_twenty_centimetres_in_the_world(t
                 world.apply(np.zeros(7) if push is None else solve(model, state["q"], push, np.zeros(3), ik).qdot, -1)
             travel = np.linalg.norm(world.observe()["ee_pos"] - before)
             assert pushed == 10 and 0.19 < travel < 0.21, travel
+
+
+def test_a_split_stage_is_one_subgoal_and_an_abort_in_it_resets_to_the_next_stage(tmp_path):
+    """A cascade whose segments were split (here by a tight fidelity tolerance) is scored per
+    gripper stage, the paper's subgoals; an abort in any piece resets the scene to the next
+    stage's start, the only states the expert saved."""
+    import numpy as np
+
+    from robots.kinematics import ArmModel
+    from robots.pybullet_panda.config import SimConfig
+    from robots.pybullet_panda.world import PandaWorld
+    from service.executor import ExecutorConfig
+    from tools.evaluate import EvalConfig, record, run_episode, stages, train_cascades
+
+    model, cfg = ArmModel.panda(), EvalConfig(epochs=1500, train={"fidelity_splits": 1, "fidelity_tolerance": 0.006})
+    with PandaWorld(SimConfig()) as world:
+        expert = record(world, "square", 0, None)
+        cascade, = train_cascades("square", expert.demo, "ours", [0], cfg, tmp_path)
+        stage = stages(cascade)
+        assert len(stage) > len(expert.states) and stage[-1] + 1 == len(expert.states)
+        ok = run_episode(world, model, cascade, expert, "deterministic", np.random.default_rng(0), ExecutorConfig())
+        hasty = ExecutorConfig(segment_timeout_factor=0.05, segment_timeout_min_s=0.5)
+        aborted = run_episode(world, model, cascade, expert, "deterministic", np.random.default_rng(0), hasty)
+    success, steps, _, resets, task_ok, _ = ok
+    assert success == [True] * len(expert.states) and resets == 0 and task_ok
+    assert len(steps) == len(expert.states) and all(s > 0 for s in steps)
+    success, steps, _, resets, task_ok, _ = aborted
+    assert success == [False] * len(expert.states) and resets == len(expert.states) and not task_ok
+    assert all(0 < s <= 10 for s in steps), "each stage ran only its first piece, for its half-second timeout"

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from robots.kinematics import ArmModel
 from robots.ik import IKConfig
 from robots.panda.config import PandaConfig
-from service.executor import DONE, GRIPPING, Executor, ExecutorConfig, Observation, step
+from service.executor import DONE, GRIPPING, Executor, ExecutorConfig, Observation, resumed_state, step
 from service.limits import JointLimits
 from skills import InvalidArgument, TrainConfig, learn
 
@@ -91,6 +91,26 @@ def test_cascade_reaches_every_subgoal_in_order_with_gripper_actions(model, casc
         lag = max(1e-3, float(np.linalg.norm(log[i][1] - log[i - 1][1])))
         assert np.linalg.norm(log[i][1] - seg.subgoal) < seg.epsilon + 3 * noise / 2 + lag
     assert log[-1][0].phase == DONE
+
+
+def test_a_split_subgoal_is_passed_through_to_the_next_segment(model, example_demo, tmp_path):
+    """A subgoal with no gripper action (a stray split, skills/loops.py) switches to the next
+    segment at eps: the cascade ends only at its last subgoal, gripping only at the demo's events."""
+    trained = learn.train(example_demo, TrainConfig(epochs=1500, fidelity_splits=1, fidelity_tolerance=0.006))
+    split = learn.save(trained, tmp_path, "split")
+    actions = [s.gripper for s in split.segments]
+    assert len(actions) > 3 and 0.0 in actions[:-1], "the tight tolerance splits a segment of the demo"
+    executor = Executor(split, model)
+    log = run(executor, KinematicArm(model, model.q_rest), 4000)
+    segments_seen = [c.segment for c, _ in log]
+    assert segments_seen == sorted(segments_seen) and set(segments_seen) == set(range(len(actions)))
+    assert [c.phase for c, _ in log].index(DONE) > segments_seen.index(len(actions) - 1)
+    grips = [c.gripper for c, _ in log]
+    assert [g for a, g in zip(grips, grips[1:]) if g != a] == [1.0, -1.0]
+    assert np.linalg.norm(log[-1][1] - split.segments[-1].subgoal) < 0.004
+    resumed = [resumed_state(split, k).gripper for k in range(1, len(actions))]
+    assert resumed == [next(g for g in reversed(actions[:k]) if g != 0.0) if any(actions[:k]) else -1.0
+                       for k in range(1, len(actions))]
 
 
 def test_the_arm_holds_still_while_the_fingers_settle(model, cascade):
