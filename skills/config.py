@@ -52,7 +52,7 @@ class TrainConfig:
     certificate_points: int = 10_000
     certificate_starts: int = 100
     fidelity_tolerance: float = 0.02  # m: a segment whose rollout strays farther from the demo is flagged
-    fidelity_splits: int = 0     # ... and split where it strayed most, then trained again, at most this often (ours)
+    fidelity_splits: int = 2     # ... and split where it strayed most, then trained again, at most this often (ours)
 
     def __post_init__(self):
         _validate(self)

@@ -9,11 +9,9 @@ on the robot (switch radius, tube, fidelity tolerance) then mean on a shape what
 segment. Metrics are taken back in the data's units.
 
 Training: method `ours`, through the product's own pipeline (skills.learn.train, one shape at a
-time): one segment, split where no convex V can follow it (skills/loops.py) or, with
-FIDELITY_SPLITS rounds (`fidelity_splits`, off by default on the robot: the evaluator cannot
-reset within a split stage yet), where the flow trained first strayed beyond the fidelity
-tolerance, each piece its own policy; the pieces are
-run by the executor's switching rule (`Cascade`). eta (the AWE tolerance) is ETA_SHARE of the
+time, the robot's defaults): one segment, split where no convex V can follow it or where the
+flow trained first strayed beyond the fidelity tolerance (skills/loops.py), each piece its own
+policy; the pieces are run by the executor's switching rule (`ShapeCascade`). eta (the AWE tolerance) is ETA_SHARE of the
 extent. The training time is the sum of the shapes' (`train_share_s` each). The ablation trains
 the same with gamma = 1 (velocity loss only) next to the default gamma.
 
@@ -64,7 +62,6 @@ from tools.plots import draw_field, new_figure, plane_box
 
 SHAPES = ("GShape", "PShape", "Sine", "Worm", "Angle", "CShape", "NShape", "DoubleBendedLine")
 SCALE_EXTENT = 0.3     # m: a shape's extent as trained (module docstring)
-FIDELITY_SPLITS = 2    # rounds of stray splits (skills/loops.py): on here, off on the robot for now
 ETA_SHARE = 0.01
 RADIUS_SHARE = 0.01
 STARTS = 100
@@ -258,7 +255,7 @@ def variants(cfg: TrainConfig, ablation: bool) -> dict[str, TrainConfig]:
     return chosen
 
 
-def benchmark(names=SHAPES, cfg: TrainConfig = TrainConfig(fidelity_splits=FIDELITY_SPLITS), ablation: bool = True, out=None,
+def benchmark(names=SHAPES, cfg: TrainConfig = TrainConfig(), ablation: bool = True, out=None,
               progress=None) -> dict:
     """Train and evaluate every variant on `names`; with `out`, write lasa.md, lasa.json and
     lasa_<shape>.png there. `progress(label, epoch, losses)` follows each fit."""

@@ -25,14 +25,15 @@ def cascade(*args, check=True):
 def store(tmp_path_factory):
     store = tmp_path_factory.mktemp("store")
     config = store / "train.yaml"
-    config.write_text("epochs: 400\ngamma: 0.5\n")
+    config.write_text("epochs: 400\ngamma: 0.5\nfidelity_splits: 0\n")   # one policy per gripper segment
     cascade("train", example_demo_path(), "--name", "pick", "--store", store, "--config", config,
             "--epochs", 300, "--seed", 1, "--quiet")
     return store
 
 
 def test_train_prints_a_per_segment_summary_and_the_artifact_path(tmp_path):
-    proc = cascade("train", example_demo_path(), "--name", "pick", "--store", tmp_path, "--epochs", 200, "--quiet")
+    proc = cascade("train", example_demo_path(), "--name", "pick", "--store", tmp_path, "--epochs", 200,
+                   "--fidelity-splits", 0, "--quiet")    # 200 epochs stray; unsplit, one row per gripper segment
     out = proc.stdout
     assert "3 segments" in out and f"artifact: {tmp_path / 'pick' / '1'}" in out
     rows = [line for line in out.splitlines() if line.strip()[:1].isdigit()]

@@ -103,7 +103,8 @@ def test_a_lockstep_sim_taught_by_script_records_and_trains_at_its_gripper_actio
     assert info.robot == "sim1" and info.stepping == "lockstep" and info.urdf
 
     store = tmp_path / "store"
-    assert main(["train", str(out), "--name", "taught", "--store", str(store), "--epochs", "200", "--quiet"]) == 0
+    assert main(["train", str(out), "--name", "taught", "--store", str(store), "--epochs", "200",
+                 "--fidelity-splits", "0", "--quiet"]) == 0   # 200 epochs stray: unsplit, the script's segments
     assert "3 segments" in capsys.readouterr().out
     cascade = Cascade.load(store / "taught")
     assert_segments_match_the_script(cascade.segments)

@@ -14,7 +14,7 @@ from robots.protocol import messages as m
 from service.client import Client, ServiceError
 from service.logfile import info, read_messages
 from service.rerun import rerun
-from skills import TrainConfig, learn, read_demo
+from skills import Cascade, TrainConfig, learn, read_demo
 from skills.demo_io import example_demo_path
 from tools.cli import main
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
@@ -57,7 +57,9 @@ def test_invoke_runs_the_cascade_to_success_and_logs_every_topic(system, capsys)
     final = client.wait(goal, 120, on_status=seen.append)
     assert final.state == "succeeded", final.reason
     assert [s.segment for s in seen] == sorted(s.segment for s in seen)
-    assert {s.segment for s in seen} == {0, 1, 2}
+    # 300 epochs stray, so the cascade may be split (a subgoal with no gripper action): every
+    # segment is run, the extra subgoal passed through
+    assert {s.segment for s in seen} == set(range(len(Cascade.load(system["store"] / "pick").segments)))
 
     log = wait_for(lambda: next(iter(system["logs"].glob(f"*{goal.goal_id}.mcap")), None), 10, 0.1, "the log")
     wait_for(lambda: info(log).complete, 10, 0.1, "the log to be closed")

@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from skills.config import TrainConfig
 from skills.errors import InvalidArgument
-from tools.lasa import FIDELITY_SPLITS, SHAPES, benchmark, table
+from tools.lasa import SHAPES, benchmark, table
 from tools.lasa_reference import (REFERENCE_EPOCHS, checked_reference, compare, comparison_table,
                                   load_reference_results, reference_benchmark, write_comparison)
 
@@ -38,7 +38,7 @@ def add_arguments(p):
 
 def run(args) -> int:
     overrides = {k: getattr(args, k) for k in ("epochs", "seed") if getattr(args, k) is not None}
-    cfg = replace(TrainConfig(fidelity_splits=FIDELITY_SPLITS), **overrides)
+    cfg = replace(TrainConfig(), **overrides)
     bars = {}
 
     def progress(label, epoch, losses):

@@ -21,7 +21,7 @@ from skills.errors import FidelityError, InvalidArgument
 from skills.fidelity import Fidelity
 from skills.signature import key_id, load_private_key
 
-FLAGS = ("method", "eta", "epochs", "gamma", "seed", "fidelity_tolerance")
+FLAGS = ("method", "eta", "epochs", "gamma", "seed", "fidelity_tolerance", "fidelity_splits")
 FIELDS = tuple(f.name for f in fields(FieldMap))
 
 
@@ -56,6 +56,9 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, help="training seed (default 0)")
     p.add_argument("--fidelity-tolerance", type=float, metavar="M",
                    help="metres a segment's rollout may stray from the demo before it is flagged (default 0.02)")
+    p.add_argument("--fidelity-splits", type=int, metavar="N",
+                   help="split a segment beyond the tolerance where it strayed most and train again, at "
+                        "most N times (default 2; 0: never)")
     p.add_argument("--strict", action="store_true",
                    help="store nothing, and exit 8, if a segment is beyond the fidelity tolerance")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
