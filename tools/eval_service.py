@@ -27,8 +27,8 @@ from robots.protocol.session import ZenohSettings, put
 from service.client import Client
 from service.executor import VERDICTS
 from skills.cascade import Cascade
-from tools.evaluate import (SETTLE_S, EvalConfig, Episode, by_stage, evaluate_unit, skill_name, stages,
-                            units_of)
+from tools.evaluate import (SETTLE_S, EvalConfig, Episode, by_stage, evaluate_unit, next_stage, skill_name,
+                            stages, units_of)
 from tools.processes import free_endpoint, spawn, wait_for
 
 ROBOT = "eval0"
@@ -92,7 +92,7 @@ def run_episode(client: Client, sim: SimHandle, skill: str, stage: list[int]) ->
             raise RuntimeError(f"{skill}: goal ended {final.state} ({final.reason}), not by the executor's verdict")
         success[k:timed_out] = [True] * (timed_out - k)
         resets += 1
-        k = next((j for j in range(timed_out + 1, segments) if stage[j] > stage[timed_out]), segments)
+        k = next_stage(stage, timed_out)
         if k < segments:
             sim.reset(stage[k])
     return (by_stage(success, stage, all), by_stage(steps, stage, sum), resets,

@@ -156,6 +156,11 @@ def stages(cascade) -> list[int]:
     return out
 
 
+def next_stage(stage: list[int], k: int) -> int:
+    """The first segment after k in a later stage (len(stage) if none): where a reset resumes."""
+    return next((j for j in range(k + 1, len(stage)) if stage[j] > stage[k]), len(stage))
+
+
 def by_stage(values: list, stage: list[int], combine) -> list:
     """Per-segment values combined over each stage's segments (e.g. `all` of their successes)."""
     return [combine(v for v, s in zip(values, stage) if s == k) for k in range(stage[-1] + 1)]
@@ -195,7 +200,7 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
         elif command.abort or stalled[k]:
             resets += 1
             stall.restart()
-            k = next((j for j in range(k + 1, k_total) if stage[j] > stage[k]), k_total)
+            k = next_stage(stage, k)
             if k < k_total:
                 world.restore_state(expert.states[stage[k]])
                 executor.state = resumed_state(cascade, k)
@@ -270,8 +275,9 @@ def _episodes(cfg: EvalConfig, unit: tuple[int, int, int, int], world, cascade, 
     """Every condition's episodes of one trained cascade (unit: task, method, seed, demo seed)."""
     t_i, m_i, seed, demo_seed = unit
     task, method = cfg.tasks[t_i], cfg.methods[m_i]
-    if stages(cascade)[-1] + 1 != len(expert.states):
-        raise RuntimeError(f"{task} (demo seed {demo_seed}): {stages(cascade)[-1] + 1} gripper stages but "
+    count = stages(cascade)[-1] + 1
+    if count != len(expert.states):
+        raise RuntimeError(f"{task} (demo seed {demo_seed}): {count} gripper stages but "
                            f"{len(expert.states)} saved states; the cascade was not trained on this demo")
     model, episodes = ArmModel.panda(), []
     # The world's Panda: the limits the sim driver describes.

@@ -11,9 +11,10 @@ segment. Metrics are taken back in the data's units.
 Training: method `ours`, through the product's own pipeline (skills.learn.train, one shape at a
 time, the robot's defaults): one segment, split where no convex V can follow it or where the
 flow trained first strayed beyond the fidelity tolerance (skills/loops.py), each piece its own
-policy; the pieces are run by the executor's switching rule (`ShapeCascade`). eta (the AWE tolerance) is ETA_SHARE of the
-extent. The training time is the sum of the shapes' (`train_share_s` each). The ablation trains
-the same with gamma = 1 (velocity loss only) next to the default gamma.
+policy; the pieces are run by the executor's switching rule (`ShapeCascade`). eta (the AWE
+tolerance) is ETA_SHARE of the extent. The training time is the sum of the shapes'
+(`train_share_s` each). The ablation trains the same with gamma = 1 (velocity loss only) next
+to the default gamma.
 
 Metrics, per shape:
   vel_rmse:  sqrt(mean |pi(x) - xdot|^2) over all points of all 7 demos, xdot the central
