@@ -10,6 +10,8 @@ import threading
 import time
 from pathlib import Path
 
+import zenoh
+
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, open_session, put
@@ -56,9 +58,12 @@ class Peer:
 
     def command(self, velocity, seq: int, sender: str = "", offset_s: float = 0.0, ttl_s: float = 0.3,
                 state_seq: int = -1, release: bool = False) -> None:
+        # BLOCK: a flood of commands (test_command_admission) is delivered in full, never dropped
+        # by Zenoh's default congestion control when the machine is busy
         put(self.session, keys.robot_key(ROBOT, keys.CMD_JOINT_VELOCITY),
             m.JointVelocityCommand(timestamp=stamp(offset_s), seq=seq, velocity=[float(v) for v in velocity],
-                                   ttl_s=ttl_s, state_seq=state_seq, sender=sender, release=release))
+                                   ttl_s=ttl_s, state_seq=state_seq, sender=sender, release=release),
+            congestion_control=zenoh.CongestionControl.BLOCK)
 
     def gripper(self, command: float, seq: int, sender: str = "") -> None:
         put(self.session, keys.robot_key(ROBOT, keys.CMD_GRIPPER),

@@ -39,6 +39,14 @@ Metrics, per shape:
   rollouts switch pieces as the executor does (`ShapeCascade.rollout`).
 vel RMSE and DTW take any VelocityField (`field_metrics`): tools/lasa_reference.py scores the
 authors' SNDS with the same code.
+
+Copies (`copies`, no model): the DTW that three fixed rules of generalising demo 0 to another
+start would score, the yardstick for what "following the demos it has never seen" can mean when
+the only data is demo 0. `demo 0`: every start traces demo 0 itself (what a flow that pulls
+every start onto the demo does, once it has); `translated`: demo 0 shifted by the start's
+offset, the shift shrinking in proportion to the time left; `parallel`: the same for the
+offset's component normal to demo 0, carried along demo 0's normal (a flow whose speed beside
+the demo is the demo's own).
 """
 
 import contextlib
@@ -205,6 +213,22 @@ def field_metrics(field: VelocityField, shape: Shape) -> dict:
     return {"vel_rmse": vel_rmse, "dtw": float(np.mean(dtws)), "dtw_per_demo": dtws}
 
 
+def copies(shape: Shape) -> dict[str, float]:
+    """Mean DTW over the 7 demos of the copy rules of the module docstring (data units)."""
+    p0 = shape.positions[0]
+    left = np.linspace(1.0, 0.0, len(p0))[:, None]          # the share of demo 0's time still to go
+    tangent = np.gradient(p0, axis=0)
+    moving = np.linalg.norm(tangent, axis=1) > 1e-12
+    tangent = tangent[np.maximum.accumulate(np.where(moving, np.arange(len(p0)), 0))]  # held where it stops
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    rules = {"demo 0": lambda offset: p0,
+             "translated": lambda offset: p0 + left * offset,
+             "parallel": lambda offset: p0 + left * (offset @ normal[0]) * normal}
+    return {name: float(np.mean([dtw(resample(rule(p[0] - p0[0])), resample(p)) for p in shape.positions]))
+            for name, rule in rules.items()}
+
+
 def convergence_starts(shape: Shape, seed: int) -> np.ndarray:
     lo, hi = certificate_box(np.vstack(shape.positions))
     return np.random.default_rng(seed).uniform(lo, hi, size=(STARTS, 2))
@@ -264,7 +288,8 @@ def benchmark(names=SHAPES, cfg: TrainConfig = TrainConfig(), ablation: bool = T
         raise InvalidArgument(f"the LASA benchmark trains method 'ours', not {cfg.method!r}")
     shapes = [load_shape(n) for n in names]
     results = {"shapes": list(names), "epochs": cfg.epochs, "eta_share": ETA_SHARE,
-               "radius_share": RADIUS_SHARE, "starts": STARTS, "dtw_points": DTW_POINTS, "variants": {}}
+               "radius_share": RADIUS_SHARE, "starts": STARTS, "dtw_points": DTW_POINTS,
+               "copies": {shape.name: copies(shape) for shape in shapes}, "variants": {}}
     policies = {}
     for label, vcfg in variants(cfg, ablation).items():
         hook = None if progress is None else (lambda epoch, losses, label=label: progress(label, epoch, losses))
@@ -302,7 +327,20 @@ def table(results: dict) -> str:
              f"V-guarded integration) ends within {results['radius_share']:.0%} of the shape's extent of the goal; "
              "conv. @dt: the same with fixed Euler steps at the demo's dt; "
              f"eta = {results['eta_share']:.0%} of the extent."]
-    return "\n".join(lines + [""] + notes)
+    return "\n".join(lines + [""] + notes + [""] + copies_table(results))
+
+
+def copies_table(results: dict) -> list[str]:
+    """DTW of the copy rules (module docstring) next to each variant's, per shape."""
+    rules, labels = list(next(iter(results["copies"].values()))), list(results["variants"])
+    lines = ["| shape | " + " | ".join([f"DTW {label}" for label in labels] + [f"copy: {r}" for r in rules]) + " |",
+             "|" + "---|" * (1 + len(labels) + len(rules))]
+    for name in results["shapes"]:
+        ours = [results["variants"][label]["per_shape"][name]["dtw"] for label in labels]
+        lines.append(f"| {name} | " + " | ".join(f"{x:.2f}" for x in ours + list(results["copies"][name].values()))
+                     + " |")
+    return lines + ["", "copy: the DTW of demo 0 itself, and of demo 0 moved to each start (translated, or along "
+                        "its normal), the offset shrinking with the time left; no model."]
 
 
 def write_outputs(results: dict, shapes: list[Shape], policies: dict, out: Path) -> list[Path]:

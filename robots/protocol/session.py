@@ -111,12 +111,13 @@ def schema_of(sample) -> str:
     return schema or "unknown"
 
 
-def put(session_or_publisher, key_or_message, message=None) -> None:
-    """`put(publisher, msg)` or `put(session, key, msg)`: encoded, validated, schema named."""
+def put(session_or_publisher, key_or_message, message=None, **options) -> None:
+    """`put(publisher, msg)` or `put(session, key, msg)`: encoded, validated, schema named;
+    `options` go to Zenoh's put (e.g. congestion_control)."""
     if message is None:
-        session_or_publisher.put(encode(key_or_message), encoding=json_encoding(type(key_or_message)))
+        session_or_publisher.put(encode(key_or_message), encoding=json_encoding(type(key_or_message)), **options)
     else:
-        session_or_publisher.put(key_or_message, encode(message), encoding=json_encoding(type(message)))
+        session_or_publisher.put(key_or_message, encode(message), encoding=json_encoding(type(message)), **options)
 
 
 def reply(query, message, key=None) -> None:

@@ -82,7 +82,7 @@ def test_a_flood_of_refusals_is_counted_in_full_and_reported_a_few_a_second(tmp_
     with driver(log=tmp_path / "driver.log") as (_, _, peer):
         for seq in range(500):
             peer.command(ELSEWHERE, seq=seq, offset_s=-3600.0)
-        status = wait_for(lambda: (s := peer.status()).refused.get("STALE_COMMAND") == 500 and s, 10,
+        status = wait_for(lambda: (s := peer.status()).refused.get("STALE_COMMAND") == 500 and s, 30,
                           what="all 500 refusals counted")
         assert status.holder is None and not any(peer.last_state().joints.velocity)
         summary = wait_for(lambda: [f for f in peer.faults() if "held back in" in f.message], 5,

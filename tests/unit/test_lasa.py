@@ -10,7 +10,7 @@ from skills.errors import InvalidArgument
 from tools.cli import main
 from skills import snds
 from skills.policy import Policy
-from tools.lasa import METRICS, benchmark, demo_uphill, dtw, load_shape, resample, table
+from tools.lasa import METRICS, Shape, benchmark, copies, demo_uphill, dtw, load_shape, resample, table
 
 SHAPES = ("GShape", "Worm")
 EPOCHS = 200
@@ -27,7 +27,8 @@ def results(tmp_path_factory):
 def test_table_has_a_row_per_shape_and_finite_numbers(results):
     res, out = results
     text = table(res)
-    rows = [line for line in text.splitlines() if line.startswith("| ") and not line.startswith("| shape")]
+    first = text.split("\n\n")[0]
+    rows = [line for line in first.splitlines() if line.startswith("| ") and not line.startswith("| shape")]
     assert [r.split("|")[1].strip() for r in rows] == list(SHAPES) + ["mean"]
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")[1:]]
@@ -42,6 +43,26 @@ def test_table_has_a_row_per_shape_and_finite_numbers(results):
             assert m["pieces"] in (1, 2) and ("strayed" in m["summary"]) == (m["pieces"] == 2)
     for name in SHAPES:
         assert (out / f"lasa_{name}.png").stat().st_size > 10_000
+    assert set(stored["copies"]) == set(SHAPES)
+    for name in SHAPES:
+        assert f"| {name} | " + " | ".join(f"{stored['variants'][v]['per_shape'][name]['dtw']:.2f}"
+                                         for v in stored["variants"]) in text
+
+
+def _shape(positions) -> Shape:
+    t = np.linspace(0.0, 1.0, len(positions[0]))
+    return Shape("synthetic", positions, [t] * len(positions), [np.gradient(p, t, axis=0) for p in positions], 1.0)
+
+
+def test_copies_score_zero_where_the_demos_are_what_their_rule_makes_of_demo_0():
+    s = np.linspace(0.0, 1.0, 120)[:, None]
+    arc = np.concatenate([np.cos(3 * s), np.sin(3 * s)], axis=1) * (1.0 - s)   # an inward spiral
+    offsets = [np.zeros(2), np.array([0.2, -0.1]), np.array([-0.15, 0.05])]
+    translated = _shape([arc + (1.0 - s) * o for o in offsets])
+    scores = copies(translated)
+    assert scores["translated"] == pytest.approx(0.0, abs=1e-12)
+    assert scores["demo 0"] > 0.03 and scores["parallel"] > 0.01
+    assert copies(_shape([arc] * 3)) == {"demo 0": 0.0, "translated": 0.0, "parallel": 0.0}
 
 
 def test_stable_models_converge_from_random_starts_even_undertrained(results):
