@@ -46,7 +46,8 @@ the only data is demo 0. `demo 0`: every start traces demo 0 itself (what a flow
 every start onto the demo does, once it has); `translated`: demo 0 shifted by the start's
 offset, the shift shrinking in proportion to the time left; `parallel`: the same for the
 offset's component normal to demo 0, carried along demo 0's normal (a flow whose speed beside
-the demo is the demo's own).
+the demo is the demo's own); `similar`: demo 0 rotated and scaled about the goal so that its
+start lands on the other (a flow that scales with the distance to the goal).
 """
 
 import contextlib
@@ -215,7 +216,7 @@ def field_metrics(field: VelocityField, shape: Shape) -> dict:
 
 def copies(shape: Shape) -> dict[str, float]:
     """Mean DTW over the 7 demos of the copy rules of the module docstring (data units)."""
-    p0 = shape.positions[0]
+    p0, goal = shape.positions[0], shape.positions[0][-1]
     left = np.linspace(1.0, 0.0, len(p0))[:, None]          # the share of demo 0's time still to go
     tangent = np.gradient(p0, axis=0)
     moving = np.linalg.norm(tangent, axis=1) > 1e-12
@@ -224,9 +225,16 @@ def copies(shape: Shape) -> dict[str, float]:
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
     rules = {"demo 0": lambda offset: p0,
              "translated": lambda offset: p0 + left * offset,
-             "parallel": lambda offset: p0 + left * (offset @ normal[0]) * normal}
+             "parallel": lambda offset: p0 + left * (offset @ normal[0]) * normal,
+             "similar": lambda offset: goal + (p0 - goal) @ similarity(p0[0] - goal, p0[0] + offset - goal).T}
     return {name: float(np.mean([dtw(resample(rule(p[0] - p0[0])), resample(p)) for p in shape.positions]))
             for name, rule in rules.items()}
+
+
+def similarity(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The 2-D rotation-and-scale matrix that takes vector a to vector b."""
+    c, s = (a @ b) / (a @ a), (a[0] * b[1] - a[1] * b[0]) / (a @ a)
+    return np.array([[c, -s], [s, c]])
 
 
 def convergence_starts(shape: Shape, seed: int) -> np.ndarray:
@@ -340,7 +348,8 @@ def copies_table(results: dict) -> list[str]:
         lines.append(f"| {name} | " + " | ".join(f"{x:.2f}" for x in ours + list(results["copies"][name].values()))
                      + " |")
     return lines + ["", "copy: the DTW of demo 0 itself, and of demo 0 moved to each start (translated, or along "
-                        "its normal), the offset shrinking with the time left; no model."]
+                        "its normal, the offset shrinking with the time left; or rotated and scaled about the goal); "
+                        "no model."]
 
 
 def write_outputs(results: dict, shapes: list[Shape], policies: dict, out: Path) -> list[Path]:

@@ -61,8 +61,10 @@ def test_copies_score_zero_where_the_demos_are_what_their_rule_makes_of_demo_0()
     translated = _shape([arc + (1.0 - s) * o for o in offsets])
     scores = copies(translated)
     assert scores["translated"] == pytest.approx(0.0, abs=1e-12)
-    assert scores["demo 0"] > 0.03 and scores["parallel"] > 0.01
-    assert copies(_shape([arc] * 3)) == {"demo 0": 0.0, "translated": 0.0, "parallel": 0.0}
+    assert scores["demo 0"] > 0.03 and scores["parallel"] > 0.01 and scores["similar"] > 0.01
+    assert copies(_shape([arc] * 3)) == {"demo 0": 0.0, "translated": 0.0, "parallel": 0.0, "similar": 0.0}
+    turned = np.array([[0.0, -1.5], [1.5, 0.0]])                 # a quarter turn, 1.5 times as large
+    assert copies(_shape([arc, arc @ turned.T]))["similar"] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_stable_models_converge_from_random_starts_even_undertrained(results):
