@@ -7,10 +7,22 @@ import threading
 
 
 def stop_on_signals() -> threading.Event:
-    """An event that SIGINT / SIGTERM set, so the verb can shut down in order."""
+    """An event that SIGINT / SIGTERM set, so the verb can shut down in order.
+
+    A handler runs in the main thread, between two bytecodes of whatever it interrupted. If
+    that is the event's own wait(), which holds the event's lock (not reentrant) while it
+    checks the flag, then set() from the handler deadlocks: 2 of 200 SIGINTs hung a
+    process looping on wait(1e-5). The service waits 50 times a second, so a Ctrl-C could hang
+    it, and the SIGKILL that follows leaves its log unfinished (the likely cause of a test that
+    once found the log of a cleanly stopped service incomplete). So the handler only starts a
+    thread, which sets the event once the main thread lets go of the lock."""
     stop = threading.Event()
+
+    def handler(*_):
+        threading.Thread(target=stop.set, name="stop-on-signal", daemon=True).start()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, handler)
     return stop
 
 
