@@ -33,8 +33,9 @@ Stepping (the driver's `description.stepping`):
     lockstep  publish state seq n, wait up to `lockstep_timeout` s of wall time for a command with
               state_seq == n, write it (or zero when none came) and advance exactly one period.
               Time moves only while active: an inactive driver is paused and republishes its
-              state every `lockstep_timeout`; so does an active one after a sim/reset, until a
-              command answers (the restored scene is the episode's first observation). A
+              state every `lockstep_timeout`; so does an active one after a sim/reset (from the
+              moment it is served, whatever the node was waiting for), until a command answers
+              (the restored scene is the episode's first observation). A
               gripper action that belongs to state n goes in the `gripper` of the command
               answering n: a separate cmd/gripper may arrive after it (different keys are
               delivered on different Zenoh threads).
@@ -94,6 +95,7 @@ class DriverNode:
         # how long it sat paused (which would break reproducibility).
         self._reading = None
         self._hold = False                       # lockstep after a sim/reset: no step until commanded
+        self._resets = 0                         # sim/resets so far: a reset ends the wait it came in
         self._last_state: m.RobotState | None = None   # sent with a hardware fault
         self._fault_reported = ""                # a read fault reported once, not every period
         self._stop = threading.Event()
@@ -280,8 +282,11 @@ class DriverNode:
 
     def _wait(self, deadline: float, until_transition: bool = False, answer: bool = False):
         """Serve mode requests and faults until `deadline` or `stop()`; return early on a mode
-        change if `until_transition`, and with the lockstep answer (returned) if `answer`."""
-        mode = self.driver.mode
+        change or a sim/reset if `until_transition`, and with the lockstep answer (returned) if
+        `answer`. A reset ends a lockstep wait because the answer it waited for belongs to a scene
+        that is gone, and the restored one must be published at once (else a lockstep driver sat
+        out its whole timeout, and the service answered a stale state or none)."""
+        mode, resets = self.driver.mode, self._resets
         while True:
             with self._wake:
                 if answer and self._answer is not None:
@@ -293,7 +298,7 @@ class DriverNode:
                 if not (self._requests or self._gate.pending()):
                     self._wake.wait(min(remaining, _MAX_WAIT))
             self._service()
-            if until_transition and self.driver.mode != mode:
+            if until_transition and (self.driver.mode != mode or self._resets != resets):
                 return None
 
     def _service(self) -> None:
@@ -325,6 +330,7 @@ class DriverNode:
         # Lockstep: time stands still after a reset until a controller answers a state, so the
         # first observation of an episode is the restored scene itself (as in `cascade eval`).
         self._reading, self._hold = None, True
+        self._resets += 1
         reply(query, self._status(True, f"reset to demo state {request.demo_state}"), self._key(keys.SIM_RESET))
 
     def _answer_task(self, query) -> None:
