@@ -285,7 +285,7 @@ class DriverNode:
         change or a sim/reset if `until_transition`, and with the lockstep answer (returned) if
         `answer`. A reset ends a lockstep wait because the answer it waited for belongs to a scene
         that is gone, and the restored one must be published at once (else a lockstep driver sat
-        out its whole timeout, and the service answered a stale state or none)."""
+        out the rest of its timeout, and a goal started meanwhile got no state)."""
         mode, resets = self.driver.mode, self._resets
         while True:
             with self._wake:
