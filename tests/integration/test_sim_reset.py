@@ -22,9 +22,11 @@ def test_a_reset_publishes_the_restored_scene_at_once_and_holds_it(tmp_path):
             replies = list(session.get(keys.robot_key(ROBOT, keys.SIM_RESET),
                                        payload=m.encode(m.SimReset(demo_state=1)), timeout=20.0))
             assert len(replies) == 1 and replies[0].ok is not None
+            def restored():
+                after = [s for s in peer.states() if s.seq > first.seq]
+                return after if len(after) >= 3 else None
+
             # Well inside LONG_WAIT_S: held, the restored scene goes out again and again.
-            held = wait_for(lambda: [s for s in peer.states() if s.seq > first.seq] if
-                            len([s for s in peer.states() if s.seq > first.seq]) >= 3 else None,
-                            LONG_WAIT_S / 4, what="the restored scene, republished")
+            held = wait_for(restored, LONG_WAIT_S / 4, what="the restored scene, republished")
             assert len({s.t for s in held}) == 1            # time stands still until a controller answers
             assert held[0].joints.position != first.joints.position   # demo state 1 is not the start
