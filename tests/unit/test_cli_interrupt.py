@@ -43,3 +43,12 @@ def test_cascade_raises_a_dropped_interrupt_again_until_it_is_caught():
     done = run("from tools.cli.errors import install_interrupt; install_interrupt()",
                "from tools.cli.errors import interrupt_caught; interrupt_caught()")
     assert done.returncode == 0 and done.stdout.split() == ["interrupted"], done
+    assert "KeyboardInterrupt" not in done.stderr and "Traceback" not in done.stderr, done.stderr
+
+
+def test_other_errors_in_callbacks_are_still_printed():
+    done = run("from tools.cli.errors import install_interrupt; install_interrupt()\n"
+               "other = type('Other', (), {})()\n"
+               "keep_other = weakref.ref(other, lambda ref: 1 / 0)\n"
+               "del other", "pass")
+    assert "Exception ignored" in done.stderr and "ZeroDivisionError" in done.stderr, done

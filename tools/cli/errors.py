@@ -12,6 +12,7 @@ so that even an early Ctrl-C ends in one line.
 """
 
 import signal
+import sys
 
 from skills.errors import SkillError
 
@@ -93,12 +94,25 @@ def interrupt_caught() -> None:
     signal.setitimer(signal.ITIMER_REAL, 0)
 
 
+def drop_lost_interrupts(unraisable) -> None:
+    """sys.unraisablehook while a verb runs: a KeyboardInterrupt that Python had to drop (see
+    raise_interrupt; a ctypes callback of llvmlite's, while numba compiles, is another such
+    place) is raised again by the timer, so it is not printed as an ignored traceback; every
+    other unraisable error is."""
+    if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+        sys.__unraisablehook__(unraisable)
+
+
 def install_interrupt() -> tuple:
-    """raise_interrupt as the handler of SIGINT and SIGALRM; returns the previous handlers."""
-    return tuple(signal.signal(sig, raise_interrupt) for sig in (signal.SIGINT, signal.SIGALRM))
+    """raise_interrupt as the handler of SIGINT and SIGALRM, drop_lost_interrupts as the
+    unraisable hook; returns what they replaced."""
+    handlers = tuple(signal.signal(sig, raise_interrupt) for sig in (signal.SIGINT, signal.SIGALRM))
+    previous, sys.unraisablehook = (*handlers, sys.unraisablehook), drop_lost_interrupts
+    return previous
 
 
 def restore_interrupt(previous: tuple) -> None:
     interrupt_caught()
-    for sig, handler in zip((signal.SIGINT, signal.SIGALRM), previous):
+    *handlers, sys.unraisablehook = previous
+    for sig, handler in zip((signal.SIGINT, signal.SIGALRM), handlers):
         signal.signal(sig, handler)
