@@ -94,21 +94,21 @@ def interrupt_caught() -> None:
     signal.setitimer(signal.ITIMER_REAL, 0)
 
 
-def drop_lost_interrupts(unraisable) -> None:
-    """sys.unraisablehook while a verb runs: a KeyboardInterrupt that Python had to drop (see
-    raise_interrupt; a ctypes callback of llvmlite's, while numba compiles, is another such
-    place) is raised again by the timer, so it is not printed as an ignored traceback; every
-    other unraisable error is."""
-    if not isinstance(unraisable.exc_value, KeyboardInterrupt):
-        sys.__unraisablehook__(unraisable)
-
-
 def install_interrupt() -> tuple:
-    """raise_interrupt as the handler of SIGINT and SIGALRM, drop_lost_interrupts as the
-    unraisable hook; returns what they replaced."""
+    """raise_interrupt as the handler of SIGINT and SIGALRM, and an unraisable hook that drops
+    a KeyboardInterrupt Python could not raise (see raise_interrupt; a ctypes callback of
+    llvmlite's, while numba compiles, is another such place): the timer raises it again, so
+    it is not printed as an ignored traceback. Every other unraisable error goes to the hook
+    that was there before. Returns what was replaced."""
     handlers = tuple(signal.signal(sig, raise_interrupt) for sig in (signal.SIGINT, signal.SIGALRM))
-    previous, sys.unraisablehook = (*handlers, sys.unraisablehook), drop_lost_interrupts
-    return previous
+    hook = sys.unraisablehook
+
+    def drop_lost_interrupts(unraisable) -> None:
+        if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+            hook(unraisable)
+
+    sys.unraisablehook = drop_lost_interrupts
+    return (*handlers, hook)
 
 
 def restore_interrupt(previous: tuple) -> None:
