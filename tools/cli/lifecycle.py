@@ -10,12 +10,10 @@ def stop_on_signals() -> threading.Event:
     """An event that SIGINT / SIGTERM set, so the verb can shut down in order.
 
     A handler runs in the main thread, between two bytecodes of whatever it interrupted. If
-    that is the event's own wait(), which holds the event's lock (not reentrant) while it
-    checks the flag, then set() from the handler deadlocks: 2 of 200 SIGINTs hung a
-    process looping on wait(1e-5). The service waits 50 times a second, so a Ctrl-C could hang
-    it, and the SIGKILL that follows leaves its log unfinished (the likely cause of a test that
-    once found the log of a cleanly stopped service incomplete). So the handler only starts a
-    thread, which sets the event once the main thread lets go of the lock."""
+    that is the event's own wait(), which holds the event's lock (not reentrant), set() from
+    the handler deadlocks, and the service, which waits 50 times a second, would hang on
+    Ctrl-C until killed with its log unfinished. So the handler only starts a thread, which
+    sets the event once the main thread lets go of the lock."""
     stop = threading.Event()
 
     def handler(*_):
