@@ -47,7 +47,9 @@ every start onto the demo does, once it has); `translated`: demo 0 shifted by th
 offset, the shift shrinking in proportion to the time left; `parallel`: the same for the
 offset's component normal to demo 0, carried along demo 0's normal (a flow whose speed beside
 the demo is the demo's own); `similar`: demo 0 rotated and scaled about the goal so that its
-start lands on the other (a flow that scales with the distance to the goal).
+start lands on the other (a flow that scales with the distance to the goal); `frame`: the whole
+offset carried in demo 0's moving frame (tangent, normal), shrinking only as demo 0 closes in on
+the goal (a flow that runs beside the demo at its offset, as the reference's does on GShape).
 """
 
 import contextlib
@@ -223,10 +225,13 @@ def copies(shape: Shape) -> dict[str, float]:
     tangent = tangent[np.maximum.accumulate(np.where(moving, np.arange(len(p0)), 0))]  # held where it stops
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    reach = np.linalg.norm(p0 - goal, axis=1)
+    closing = np.minimum(reach / max(reach[0], 1e-12), 1.0)[:, None]   # demo 0's distance to go, share of its start's
     rules = {"demo 0": lambda offset: p0,
              "translated": lambda offset: p0 + left * offset,
              "parallel": lambda offset: p0 + left * (offset @ normal[0]) * normal,
-             "similar": lambda offset: goal + (p0 - goal) @ similarity(p0[0] - goal, p0[0] + offset - goal).T}
+             "similar": lambda offset: goal + (p0 - goal) @ similarity(p0[0] - goal, p0[0] + offset - goal).T,
+             "frame": lambda offset: p0 + closing * ((offset @ tangent[0]) * tangent + (offset @ normal[0]) * normal)}
     return {name: float(np.mean([dtw(resample(rule(p[0] - p0[0])), resample(p)) for p in shape.positions]))
             for name, rule in rules.items()}
 
@@ -348,8 +353,8 @@ def copies_table(results: dict) -> list[str]:
         lines.append(f"| {name} | " + " | ".join(f"{x:.2f}" for x in ours + list(results["copies"][name].values()))
                      + " |")
     return lines + ["", "copy: the DTW of demo 0 itself, and of demo 0 moved to each start (translated, or along "
-                        "its normal, the offset shrinking with the time left; or rotated and scaled about the goal); "
-                        "no model."]
+                        "its normal, the offset shrinking with the time left; or rotated and scaled about the goal; or "
+                        "carried in its moving frame, shrinking as it closes in on the goal); no model."]
 
 
 def write_outputs(results: dict, shapes: list[Shape], policies: dict, out: Path) -> list[Path]:

@@ -62,9 +62,16 @@ def test_copies_score_zero_where_the_demos_are_what_their_rule_makes_of_demo_0()
     scores = copies(translated)
     assert scores["translated"] == pytest.approx(0.0, abs=1e-12)
     assert scores["demo 0"] > 0.03 and scores["parallel"] > 0.01 and scores["similar"] > 0.01
-    assert copies(_shape([arc] * 3)) == {"demo 0": 0.0, "translated": 0.0, "parallel": 0.0, "similar": 0.0}
+    assert copies(_shape([arc] * 3)) == dict.fromkeys(["demo 0", "translated", "parallel", "similar", "frame"], 0.0)
     turned = np.array([[0.0, -1.5], [1.5, 0.0]])                 # a quarter turn, 1.5 times as large
     assert copies(_shape([arc, arc @ turned.T]))["similar"] == pytest.approx(0.0, abs=1e-12)
+    tangent = np.gradient(arc, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    closing = np.minimum(np.linalg.norm(arc, axis=1) / np.linalg.norm(arc[0]), 1.0)[:, None]
+    beside = [arc + closing * (a * tangent + b * normal) for a, b in [(0.0, 0.0), (0.05, 0.1), (-0.1, -0.05)]]
+    scores = copies(_shape(beside))
+    assert scores["frame"] == pytest.approx(0.0, abs=1e-12) and scores["translated"] > 0.01
 
 
 def test_stable_models_converge_from_random_starts_even_undertrained(results):
