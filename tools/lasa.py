@@ -40,7 +40,7 @@ Metrics, per shape:
 vel RMSE and DTW take any VelocityField (`field_metrics`): tools/lasa_reference.py scores the
 authors' SNDS with the same code.
 
-Copies (`copies`, no model): the DTW that four fixed rules of generalising demo 0 to another
+Copies (`copies`, no model): the DTW that five fixed rules of generalising demo 0 to another
 start would score, the yardstick for what "following the demos it has never seen" can mean when
 the only data is demo 0. `demo 0`: every start traces demo 0 itself (what a flow that pulls
 every start onto the demo does, once it has); `translated`: demo 0 shifted by the start's
