@@ -30,3 +30,15 @@ class ProtocolError(ValueError):
     Decoding raises it before anything is applied: a message is taken whole or not at all."""
 
     code = "InvalidArgument"
+
+
+class Unreachable(ConnectionError):
+    """Nothing answered at the endpoints a Zenoh session connects to."""
+
+    code = "Unavailable"
+
+
+class CannotListen(OSError):
+    """A Zenoh session cannot listen on its endpoint (the port is held, the address is not this host's)."""
+
+    code = "IOError"

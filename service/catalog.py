@@ -18,12 +18,12 @@ from skills.artifact import fingerprint, read_manifest
 from skills.cascade import Cascade
 from skills.errors import ArtifactCorrupt, NotFound
 from skills.signature import check, trusted_keys
-from skills.store import check_name, list_skills, versions
+from skills.store import check_name, check_store, list_skills, versions
 
 
 class Catalog:
     def __init__(self, store, skills: SkillPolicy | None = None):
-        self.store = Path(store)
+        self.store = check_store(store)
         self._trusted = trusted_keys(skills.trusted_keys) if skills is not None and skills.require_signature else None
         self._loaded: dict[Path, tuple[tuple, Cascade]] = {}
         self._lock = threading.Lock()

@@ -44,7 +44,7 @@ class GoalHandle:
 class Client:
     def __init__(self, settings: ZenohSettings | None = None, timeout: float = 5.0, connect_timeout: float = 30.0):
         """`timeout`: per query (s); `connect_timeout`: how long to wait for the service to be
-        reachable before ProtocolError (unless `settings.wait_s` says otherwise)."""
+        reachable before Unreachable (unless `settings.wait_s` says otherwise)."""
         self.timeout = timeout
         settings = settings or ZenohSettings.for_role("connector")
         if settings.wait_s is None:
@@ -95,6 +95,12 @@ class Client:
         """What every robot of every reachable service is doing."""
         return sorted(self._get(keys.all_robots(keys.SERVICE_STATUS), m.ServiceStatus, first_only=False),
                       key=lambda s: s.robot)
+
+    def ready(self, robot: str | None = None) -> bool:
+        """Whether `robot` (with None: any robot) has a driver that is alive, described and active,
+        so that a goal can start. A driver's mode says `active` before its description reaches
+        the service (a query of its own), and until then an invoke is refused."""
+        return any(s.ready for s in self.status() if robot is None or s.robot == robot)
 
     def invoke(self, skill: str, robot: str, version: int = 0, start_segment: int = 0) -> GoalHandle:
         # Subscribe first: a short goal may end before invoke() returns.

@@ -23,6 +23,7 @@ from mcap.writer import Writer
 from robots.errors import ProtocolError
 from robots.protocol import keys, messages
 from skills.errors import InvalidArgument, NotFound
+from skills.files import whole
 from skills.mcap_file import LogCorrupt, LogMessage, McapFile, read_messages
 from skills.mcap_file import message as _message
 
@@ -127,14 +128,8 @@ def export(path, topic: str, out, fmt: str = "csv") -> int:
     if not isinstance(out, (str, os.PathLike)):
         write(out, rows)
         return len(rows)
-    out = Path(out)
-    partial = out.with_name(f".{out.name}.{os.getpid()}.partial")
-    try:
-        with open(partial, "w", newline="") as f:
-            write(f, rows)
-        os.replace(partial, out)
-    finally:
-        partial.unlink(missing_ok=True)
+    with whole(out) as partial, open(partial, "w", newline="") as f:
+        write(f, rows)
     return len(rows)
 
 
@@ -216,27 +211,22 @@ def recover(path, out) -> int:
         raise InvalidArgument(f"recover {log.path}: the output must be another file (e.g. --out "
                               f"{log.path.with_suffix('.recovered.mcap')})")
     header, metadata = log.header(), log.metadata()
-    partial = out.with_name(out.name + ".partial")
     count = 0
-    try:
-        with open(partial, "wb") as f:
-            writer = Writer(f)
-            writer.start(header.profile, header.library)
-            for name, data in metadata.items():
-                writer.add_metadata(name, data)
-            schema_ids, channel_ids = {0: 0}, {}
-            for schema, channel, msg in log.records():
-                if schema is not None and schema.id not in schema_ids:
-                    schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-                if channel.id not in channel_ids:
-                    channel_ids[channel.id] = writer.register_channel(
-                        channel.topic, channel.message_encoding, schema_ids[channel.schema_id],
-                        dict(channel.metadata))
-                writer.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time,
-                                   msg.sequence)
-                count += 1
-            writer.finish()
-        os.replace(partial, out)
-    finally:
-        partial.unlink(missing_ok=True)
+    with whole(out) as partial, open(partial, "wb") as f:
+        writer = Writer(f)
+        writer.start(header.profile, header.library)
+        for name, data in metadata.items():
+            writer.add_metadata(name, data)
+        schema_ids, channel_ids = {0: 0}, {}
+        for schema, channel, msg in log.records():
+            if schema is not None and schema.id not in schema_ids:
+                schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channel_ids:
+                channel_ids[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, schema_ids[channel.schema_id],
+                    dict(channel.metadata))
+            writer.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time,
+                               msg.sequence)
+            count += 1
+        writer.finish()
     return count

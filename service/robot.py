@@ -306,7 +306,9 @@ class RobotLoop:
                                      tick_us_p99=float(np.percentile(ticks, 99)),
                                      dropped=self.inbox.dropped[self.robot], rejected=self.rejected,
                                      rejected_reasons=dict(self.rejected_reasons), clipped=dict(self.clipped),
-                                     driver_refused=self.driver_info_error[:4096])
+                                     driver_refused=self.driver_info_error[:4096],
+                                     ready=self.driver_alive and self.driver_info is not None
+                                     and self.driver_mode == "active")
             if self.driver_info is not None:
                 status.driver = self.driver_info.driver
                 status.arm = f"{self.model.nq} joints, ee {self.model.ee_frame}"[:64]

@@ -32,6 +32,7 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
 from skills.errors import InvalidArgument, SignatureRefused
+from skills.files import whole
 
 SCHEMA = "skill-cascade/signature/1"
 SIGNATURE = "signature.json"
@@ -144,9 +145,8 @@ def sign(directory: Path, manifest: dict, private: Ed25519PrivateKey) -> str:
     record = {"schema": SCHEMA, "algorithm": "ed25519", "manifest_sha256": digest,
               "public_key": encode(public), "key_id": key_id(public),
               "signature": base64.b64encode(private.sign(PREFIX + digest.encode())).decode()}
-    tmp = directory / f".{SIGNATURE}.{os.getpid()}"
-    tmp.write_text(json.dumps(record, indent=2) + "\n")
-    os.replace(tmp, directory / SIGNATURE)
+    with whole(directory / SIGNATURE) as partial:
+        partial.write_text(json.dumps(record, indent=2) + "\n")
     return record["key_id"]
 
 

@@ -13,6 +13,10 @@ snds.forward. The rational tanh is within 3e-7 of tanh, below float32's own roun
 training's sums.
 """
 
+import signal
+import threading
+from contextlib import contextmanager
+
 import numpy as np
 from numba import njit
 
@@ -196,6 +200,43 @@ def _backward_stable(z, A0, A2t, W, u, J0, eps, alpha, m, sa, sp, ir, f, gV, q, 
             _backward_mlp(z, A0, A2t, m, g_f, GA0, Gc0, GA2t, gp0, g_z, k, i)
 
 
+_COMPILED: set = set()       # kernels called once in this process
+
+
+def _run(kernel, *args) -> None:
+    """kernel(*args). Its first call in a process compiles it (or loads it from numba's cache),
+    with Ctrl-C held until the call returns and then handed to the handler that was there: an
+    interrupt raised inside numba's compiler can leave the kernel half-built, and every later
+    call fails with "no compiled object yet". Held, it waits at most the compile's seconds.
+    (A set, not the dispatcher's `signatures`, which costs 12 us a call, half a small pass.)"""
+    if kernel in _COMPILED:
+        kernel(*args)
+        return
+    with _interrupts_held():
+        kernel(*args)
+    _COMPILED.add(kernel)
+
+
+@contextmanager
+def _interrupts_held():
+    """SIGINT and SIGALRM (tools/cli/errors.py raises a lost Ctrl-C again on it) are noted, not
+    handled, in the block; the first one noted is handed on after it. Signals are handled in
+    the main thread only: elsewhere nothing is held."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = []
+    signals = (signal.SIGINT, signal.SIGALRM)
+    previous = {sig: signal.signal(sig, lambda signum, frame: held.append(signum)) for sig in signals}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if held and callable(previous[held[0]]):
+        previous[held[0]](held[0], None)
+
+
 def _t(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a.transpose(0, 2, 1))
 
@@ -211,14 +252,14 @@ def forward(P: dict, C: dict, s: snds.Structure, z: np.ndarray) -> tuple[np.ndar
     tape = dict(z=z, m=hidden(), A2t=_t(P["A2"]))
     pi = np.empty((K, N, d), F32)
     if not s.stable:
-        _forward_plain(z, P["A0"], P["c0"], tape["A2t"], tape["m"], pi)
+        _run(_forward_plain, z, P["A0"], P["c0"], tape["A2t"], tape["m"], pi)
         return pi, tape
     tape.update(sa=hidden(), sp=hidden(), ir=hidden(), f=np.empty_like(pi), gV=np.empty_like(pi),
                 V=np.empty((K, N), F32), q=np.empty((K, N), F32), c=np.empty((K, N), F32),
                 n=np.empty((K, N), F32))
-    _forward_stable(z, P["A0"], P["c0"], tape["A2t"], P["W"], P["b"], C["u"], C["J0"], C["I0"], C["f0"],
-                    F32(s.eps), F32(s.alpha), F32(snds.floor(z)), tape["m"], tape["sa"], tape["sp"],
-                    tape["ir"], tape["f"], tape["V"], tape["gV"], tape["q"], tape["c"], tape["n"], pi)
+    _run(_forward_stable, z, P["A0"], P["c0"], tape["A2t"], P["W"], P["b"], C["u"], C["J0"], C["I0"], C["f0"],
+         F32(s.eps), F32(s.alpha), F32(snds.floor(z)), tape["m"], tape["sa"], tape["sp"], tape["ir"], tape["f"],
+         tape["V"], tape["gV"], tape["q"], tape["c"], tape["n"], pi)
     return pi, tape
 
 
@@ -233,13 +274,12 @@ def backward(P: dict, C: dict, s: snds.Structure, tape: dict, g_pi: np.ndarray, 
     g_z = np.empty_like(z)
     GA2t = np.zeros_like(tape["A2t"])
     if not s.stable:
-        _backward_plain(z, P["A0"], tape["A2t"], m, g_pi, G["A0"], G["c0"], GA2t, g_z)
+        _run(_backward_plain, z, P["A0"], tape["A2t"], m, g_pi, G["A0"], G["c0"], GA2t, g_z)
     else:
         g_V = np.zeros(z.shape[:2], F32) if g_V is None else np.ascontiguousarray(g_V, F32)
         g_gV = np.zeros_like(z) if g_gV is None else np.ascontiguousarray(g_gV, F32)
-        _backward_stable(z, P["A0"], tape["A2t"], P["W"], C["u"], C["J0"], F32(s.eps), F32(s.alpha), m,
-                         tape["sa"], tape["sp"], tape["ir"], tape["f"], tape["gV"], tape["q"], tape["c"],
-                         tape["n"], g_pi, g_V, g_gV, G["A0"], G["c0"], GA2t, G["W"], G["b"], GC["u"],
-                         GC["J0"], GC["I0"], GC["f0"], g_z)
+        _run(_backward_stable, z, P["A0"], tape["A2t"], P["W"], C["u"], C["J0"], F32(s.eps), F32(s.alpha), m,
+             tape["sa"], tape["sp"], tape["ir"], tape["f"], tape["gV"], tape["q"], tape["c"], tape["n"], g_pi, g_V,
+             g_gV, G["A0"], G["c0"], GA2t, G["W"], G["b"], GC["u"], GC["J0"], GC["I0"], GC["f0"], g_z)
     G["A2"] += GA2t.transpose(0, 2, 1)
     return g_z

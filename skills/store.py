@@ -21,6 +21,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from skills.errors import InvalidArgument, NotFound
+from skills.files import whole
 
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 INCOMING = ".incoming-"
@@ -33,6 +34,14 @@ def check_name(name: str) -> str:
         raise InvalidArgument(f"skill name {name!r}: use 1-64 letters, digits, '_', '-', '.', "
                               "starting with a letter or digit, not all digits")
     return name
+
+
+def check_store(store: Path) -> Path:
+    """A store is a directory; one that does not exist yet is made when the first skill is saved."""
+    store = Path(store)
+    if store.exists() and not store.is_dir():
+        raise InvalidArgument(f"store {store}: not a directory")
+    return store
 
 
 def numbered(skill_dir: Path) -> list[int]:
@@ -159,9 +168,8 @@ def _stored(skill_dir: Path) -> int:
 
 def _record(skill_dir: Path, number: int) -> None:
     """Replaced whole, so a writer killed half-way leaves the previous count, never a torn one."""
-    tmp = skill_dir / f"{LAST}.{os.getpid()}"
-    tmp.write_text(f"{number}\n")
-    os.replace(tmp, skill_dir / LAST)
+    with whole(skill_dir / LAST) as partial:
+        partial.write_text(f"{number}\n")
 
 
 @contextmanager

@@ -84,7 +84,7 @@ def bench_executor(steps: int = 5000) -> dict:
     model = ArmModel.panda()
     executor = Executor(cascade, model)
     pos, quat = model.fk(model.q_rest)
-    obs = Observation(0.0, model.q_rest.copy(), np.zeros(7), pos, quat, 0.08)
+    obs = Observation(0.0, model.q_rest.copy(), np.zeros(model.nq), pos, quat, 0.08)
     executor.step(obs)
     ticks = [timeit.timeit(lambda: executor.step(obs), number=steps) / steps * 1e6 for _ in range(5)]
     return {"tick_us_median": float(np.median(ticks))}

@@ -135,11 +135,11 @@ class Rig:
             return [(t, s) for t, s in self.states[robot] if t > since]
 
     def wait_ready(self, robot: str, since: float) -> None:
-        """The service sees the driver alive and active, and the driver has published since `since`
-        (a status from before a restart still says `active`)."""
+        """The service sees the driver ready (alive, described, active), and the driver has
+        published since `since` (a status from before a restart still says `ready`)."""
         def ready():
             s = self.status(robot)
-            return s is not None and s.driver_alive and s.driver_mode == "active" and s.state == "idle" \
+            return s is not None and s.ready and s.state == "idle" \
                 and self.last_state(robot)[0] > since
         wait_for(ready, READY_S, 0.05, f"the service and the driver of {robot}")
 

@@ -108,7 +108,7 @@ def _measure(session, client, ids, rate_hz, seconds, warmup_s) -> dict:
 
     def ready() -> bool:
         publish_all(0, 0.0)        # the service learns the drivers' mode from their states
-        return sum(s.driver_alive and s.driver_mode == "active" for s in client.status()) == len(ids)
+        return sum(s.ready for s in client.status()) == len(ids)
 
     wait_for(ready, 60, 0.1, "the service to see the emulated drivers")
     for r in ids:

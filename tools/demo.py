@@ -14,7 +14,6 @@ demonstration is recorded removes the folder it created.
 """
 
 import math
-import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ from robots.pybullet_panda.tasks import TASKS
 from service.client import Client
 from skills import Cascade, TrainConfig, learn, read_demo
 from skills.errors import InvalidArgument
+from skills.files import check_writable, whole
 from tools.cli.errors import ExpertFailed, Unavailable
 from tools.plot_run import read_goal
 from tools.plots import plot_paths
@@ -57,8 +57,7 @@ class DemoSettings:
             raise InvalidArgument(f"--task {self.task}: no such task; one of {', '.join(TASKS)}")
         if not (math.isfinite(self.noise) and self.noise >= 0):
             raise InvalidArgument(f"--noise {self.noise}: must be a finite number of metres >= 0")
-        if self.out.exists() and not self.out.is_dir():
-            raise InvalidArgument(f"--out {self.out}: a file is in the way; choose another folder")
+        check_writable(self.out, folder=True)
         self.train_config()
 
 
@@ -85,20 +84,9 @@ def record_if_missing(settings: DemoSettings, say) -> Path:
         raise ExpertFailed(f"task {settings.task} seed {settings.seed}: the scripted expert's demonstration "
                            "did not satisfy the task's success predicate; nothing written")
     path.parent.mkdir(parents=True, exist_ok=True)
-    whole(path, result.save)
+    with whole(path) as partial:
+        result.save(partial)
     say(f"demo        {path} recorded ({len(result.demo.positions)} frames)")
-    return path
-
-
-def whole(path: Path, write) -> Path:
-    """`write(temporary)` then rename onto `path`: `path` never holds half a file. The temporary
-    name keeps the suffix, which the writers go by."""
-    partial = path.with_name(f".{path.stem}.{os.getpid()}.partial{path.suffix}")
-    try:
-        write(partial)
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
     return path
 
 
@@ -160,8 +148,7 @@ def run_demo(settings: DemoSettings, say=print) -> DemoResult:
     with spawn(*serve, log=out / "serve.log"), spawn(*sim, log=out / "sim.log"), \
             Client(ZenohSettings(connect=(endpoint,))) as client:
         try:
-            wait_for(lambda: any(s.driver_alive and s.driver_mode == "active" for s in client.status()),
-                     READY_S, 0.2, "the service and the sim driver")
+            wait_for(lambda: client.ready(ROBOT), READY_S, 0.2, "the service and the sim driver")
         except TimeoutError:
             raise Unavailable(f"the service and the sim driver did not come up within {READY_S:g} s; "
                               f"their output is in {out / 'serve.log'} and {out / 'sim.log'}") from None
@@ -186,9 +173,10 @@ def run_demo(settings: DemoSettings, say=print) -> DemoResult:
     if log is not None:
         demo, run = read_demo(demo_file), read_goal(log, goal.goal_id)
         subgoals = np.array([s.subgoal for s in Cascade.load(store / settings.task).segments])
-        plot = whole(out / "executed.png", lambda file: plot_paths(
-            demo.positions, [np.array(run.estimate)], subgoals, f"{settings.task}: demo vs executed", file,
-            label="executed (filtered estimate)", faint=np.array(run.measured)))
+        plot = out / "executed.png"
+        with whole(plot) as partial:
+            plot_paths(demo.positions, [np.array(run.estimate)], subgoals, f"{settings.task}: demo vs executed",
+                       partial, label="executed (filtered estimate)", faint=np.array(run.measured))
     return DemoResult(final.state, final.reason, reached, report.success, log, plot,
                       time.monotonic() - started)
 

@@ -131,8 +131,7 @@ def franka_rig(out: Path, say=print):
             Client(ZenohSettings(connect=(endpoint,))) as client:
         wait_for(lambda: "ready" in sim_log.read_text(), READY_S, 0.1, f"franky-sim on {host}")
         with spawn(*driver, log=out / "driver.log"):
-            wait_for(lambda: any(s.driver == "franka" and s.driver_mode == "active" for s in client.status()),
-                     READY_S, 0.2, "the Franka driver")
+            wait_for(lambda: client.ready(ROBOT), READY_S, 0.2, "the Franka driver")
             say(f"running     service + Franka driver ({ROBOT}) on franky-sim's FR3 at {host}, zenoh {endpoint}")
             yield client, endpoint, store, logs
 

@@ -119,8 +119,7 @@ def evaluate_unit_through_service(cfg: EvalConfig, unit: tuple, out: Path) -> li
     logs.mkdir(parents=True, exist_ok=True)
     with spawn(*serve, log=logs / f"{skill}-serve.log"), spawn(*sim, log=logs / f"{skill}-sim.log"), \
             Client(ZenohSettings(connect=(endpoint,)), timeout=60) as client:
-        wait_for(lambda: any(s.driver_alive and s.driver_mode == "active" for s in client.status()), 120, 0.1,
-                 "the service and the sim")
+        wait_for(client.ready, 120, 0.1, "the service and the sim")
         handle = SimHandle(client)
         try:
             stage = stages(Cascade.load(store / skill))

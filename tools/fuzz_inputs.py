@@ -140,7 +140,8 @@ class Valid:
         if target == "state":
             return resting_state(self.model, n, n * 0.05)
         if target == "velocity":
-            return m.JointVelocityCommand(timestamp=m.now(), seq=n, velocity=[rng.uniform(-0.2, 0.2) for _ in range(7)],
+            velocity = [rng.uniform(-0.2, 0.2) for _ in range(self.model.nq)]
+            return m.JointVelocityCommand(timestamp=m.now(), seq=n, velocity=velocity,
                                           ttl_s=0.2, gripper=rng.choice((None, -1.0, 1.0)), sender=SENDER,
                                           release=rng.random() < 0.05)
         if target == "gripper":

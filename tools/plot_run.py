@@ -7,8 +7,9 @@ signals.png  against robot time: the estimate per axis with the current subgoal'
              the distance to the current subgoal, the segment and phase, the gripper command
              and the measured finger width.
 
-Without `--store` the subgoals shown are where the executor found each one reached (its estimate
-at the first gripping or done tick of the segment).
+Both are titled with the goal's outcome as the log last recorded it (", aborted: <reason>"), so
+the plot of a failed run says how it ended. Without `--store` the subgoals shown are where the
+executor found each one reached (its estimate at the first gripping or done tick of the segment).
 """
 
 from dataclasses import dataclass, field
@@ -18,7 +19,7 @@ import numpy as np
 
 from robots.protocol import keys
 from robots.protocol import messages as m
-from service.logfile import read_messages
+from service.logfile import info, read_messages
 from skills.cascade import Cascade
 from skills.errors import NotFound
 from tools.plots import AXES, DEMO, ROLLOUT, SUBGOAL, _save, new_figure, plot_paths
@@ -85,10 +86,18 @@ def plot_run(log: Path, out: Path, store: Path | None = None, goal_id: str | Non
     subgoals = _subgoals(run, cascade)
     estimate, measured = np.array(run.estimate), np.array(run.measured)
     demo = cascade.demo_positions if cascade is not None else None
-    title = f"{c.robot}: {c.skill} v{c.version}, goal {c.goal_id}"
+    title = f"{c.robot}: {c.skill} v{c.version}, goal {c.goal_id}{outcome(log, c.goal_id)}"
     path = plot_paths(demo, [estimate], subgoals, f"{title}: executed (filtered estimate)", out / "path.png",
                       label="executed (estimate)", faint=measured)
     return [path, _plot_signals(run, estimate, subgoals if cascade is not None else None, title, out / "signals.png")]
+
+
+def outcome(log: Path, goal_id: str) -> str:
+    """", aborted: <reason>" (the last status the log holds for the goal), so a failed run says so."""
+    goal = next((g for g in info(log).goals if g.goal_id == goal_id), None)
+    if goal is None:
+        return ""
+    return f", {goal.state}" + (f": {goal.reason}" if goal.reason else "")
 
 
 def _plot_signals(run: GoalRun, estimate: np.ndarray, subgoals, title: str, file: Path) -> Path:
@@ -121,7 +130,9 @@ def _plot_signals(run: GoalRun, estimate: np.ndarray, subgoals, title: str, file
     ax = fig.add_subplot(rows, 1, 4)
     ax.step(t, run.gripper, where="post", color=SUBGOAL, label="gripper command (+1 close)")
     ax2 = ax.twinx()
-    ax2.plot(t, 1e3 * np.array(run.width), color=DEMO, label="finger width (mm)")
+    width = 1e3 * np.array(run.width)
+    ax2.plot(t, width, color=DEMO, label="finger width (mm)")
+    ax2.set_ylim(0.0, 1.1 * max(float(width.max()), 1.0))   # from closed: a steady hand looks steady
     ax.set_ylabel("command")
     ax2.set_ylabel("width (mm)")
     ax.set_xlabel("robot time (s)")

@@ -25,10 +25,15 @@ def free_endpoint() -> str:
 
 @contextlib.contextmanager
 def spawn(*args: str, log: Path | None = None, env: dict | None = None, grace_s: float = 5.0):
-    """`cascade *args` as a child process; yields the Popen, stops it on exit."""
+    """`cascade *args` as a child process; yields the Popen, stops it on exit.
+
+    The child runs in the caller's directory, so relative paths among `args` mean what they
+    mean to the caller; the project goes on its import path instead, and `-P` keeps the
+    caller's directory off it (a `tools/` or `service/` folder of the user's would shadow ours)."""
     out = open(log, "wb") if log else subprocess.DEVNULL
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, stdout=out,
-                            stderr=subprocess.STDOUT, env={**os.environ, **(env or {})})
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
+    proc = subprocess.Popen([sys.executable, "-P", "-m", "tools.cli", *args], stdout=out, stderr=subprocess.STDOUT,
+                            env={**os.environ, "PYTHONPATH": path, **(env or {})})
     try:
         yield proc
     finally:

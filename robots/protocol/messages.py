@@ -243,6 +243,7 @@ class ServiceStatus(_Message):
     driver: _Name = ""              # the driver's kind and arm, from its description ("" until it arrives)
     arm: _Name = ""                 # e.g. "7 joints, ee fr3_ee"
     driver_refused: _Text = ""      # why the service refused the driver's description, "" if it did not
+    ready: bool = False             # the driver is alive, described and active: a goal can start (if none runs)
 
 
 class ExecutorTrace(_Message):

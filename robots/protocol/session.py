@@ -15,12 +15,13 @@ these flags with `add_arguments`.
 
 import argparse
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
-from robots.errors import ProtocolError
+from robots.errors import CannotListen, ProtocolError, Unreachable
 from robots.protocol.messages import ErrorReply, encode, schema_name
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -78,11 +79,23 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
         return zenoh.open(build_config(settings))
     except zenoh.ZError as e:
         if "Timeout" in str(e):
-            raise ProtocolError(f"nothing answered at {', '.join(settings.connect) or settings.config_file} within "
-                                f"{settings.wait_s:g} s: is `cascade serve` (or `cascade router`) running "
-                                "there? (--connect chooses another endpoint; a router refusing this "
-                                "session's password or certificate looks the same, docs/security.md)") from None
+            raise Unreachable(f"nothing answered at {', '.join(settings.connect) or settings.config_file} within "
+                              f"{settings.wait_s:g} s: is `cascade serve` (or `cascade router`) running "
+                              "there? (--connect chooses another endpoint; a router refusing this "
+                              "session's password or certificate looks the same, docs/security.md)") from None
+        if "listener" in str(e):
+            raise CannotListen(_listen_failure(str(e), settings)) from None
         raise ProtocolError(f"cannot open a Zenoh session ({settings}): {e}") from None
+
+
+def _listen_failure(error: str, settings: ZenohSettings) -> str:
+    """The system's reason out of Zenoh's text ("...: Address already in use (os error 98) at ...")."""
+    found = re.search(r"([\w ]+) \(os error \d+\)", error)
+    reason = found.group(1).strip() if found else error
+    message = f"cannot listen on {', '.join(settings.listen) or settings.config_file}: {reason}"
+    if "in use" in reason:
+        message += " (a service or router there already? --connect joins it, --listen chooses another endpoint)"
+    return message
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

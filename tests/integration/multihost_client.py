@@ -14,7 +14,7 @@ import argparse
 import json
 from dataclasses import replace
 
-from robots.errors import ProtocolError
+from robots.errors import Unreachable
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, open_session
@@ -23,8 +23,8 @@ from tools.processes import wait_for
 
 
 def ready(client: Client, robot: str) -> dict:
-    status = wait_for(lambda: next((s for s in client.status() if s.robot == robot and s.driver_mode == "active"),
-                                   None), 60, 0.1, f"the service to report {robot}'s driver active")
+    status = wait_for(lambda: next((s for s in client.status() if s.robot == robot and s.ready),
+                                   None), 60, 0.1, f"the service to report {robot}'s driver ready")
     return {"robot": status.robot, "driver_mode": status.driver_mode}
 
 
@@ -59,7 +59,7 @@ def main() -> None:
         try:
             with open_session(replace(settings, wait_s=2.0)):
                 result = {"refused": False}
-        except ProtocolError as e:
+        except Unreachable as e:
             result = {"refused": True, "error": str(e)}
     else:
         with Client(settings, timeout=2.0 if args.action == "denied" else 5.0) as client:

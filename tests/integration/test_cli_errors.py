@@ -1,7 +1,9 @@
 """The command line's errors and Ctrl-C across real processes: one line on stderr, the documented
 exit status, nothing half-written left behind; Ctrl-C during `invoke --wait` cancels the goal."""
 
+import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -22,9 +24,10 @@ class Child:
     """`cascade *args` with its stdout and stderr collected by threads, so a test can wait for a
     word and then send a signal."""
 
-    def __init__(self, *args: str):
+    def __init__(self, *args: str, env: dict | None = None):
         self.proc = subprocess.Popen([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, text=True,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     env=None if env is None else {**os.environ, **env})
         self.out, self.err = [], []
         self._threads = [threading.Thread(target=self._pump, args=(s, into), daemon=True)
                          for s, into in ((self.proc.stdout, self.out), (self.proc.stderr, self.err))]
@@ -84,6 +87,22 @@ def test_ctrl_c_during_train_is_one_line_exit_130_and_stores_nothing(tmp_path):
     assert not (store / "pick" / "1").exists() and leftovers(tmp_path) == []
 
 
+@pytest.mark.parametrize("after_s", [1.0, 2.0])
+def test_ctrl_c_while_numba_compiles_the_training_kernels_is_one_line_exit_130(tmp_path, after_s):
+    """A fresh machine has no numba cache: the first epoch compiles the kernels for seconds, and
+    an interrupt inside numba's compiler would break them (skills/snds_kernels.py _run)."""
+    store = tmp_path / "store"
+    child = Child("train", str(example_demo_path()), "--name", "pick", "--store", str(store), "--epochs", "1000000",
+                  env={"NUMBA_CACHE_DIR": str(tmp_path / "numba")})
+    try:
+        child.wait_for("train ours", stream="stderr")
+        time.sleep(after_s)
+        assert_interrupted(child, child.interrupt())
+    finally:
+        child.kill()
+    assert not (store / "pick" / "1").exists() and leftovers(tmp_path) == []
+
+
 def test_ctrl_c_during_the_demo_keeps_the_recorded_demo_whole_and_nothing_half_written(tmp_path):
     out = tmp_path / "demo"
     child = Child("demo", "--out", str(out))
@@ -107,7 +126,7 @@ def service(pick_store, tmp_path_factory):
             spawn("driver", "--kind", "mock", "--robot", ROBOT, "--lockstep", "--rate", "20", "--connect", endpoint,
                   log=tmp / "driver.log"), \
             Client(client_settings(endpoint)) as client:
-        wait_for(lambda: any(s.driver_mode == "active" for s in client.status()), 60, 0.1, "service and driver")
+        wait_for(lambda: client.ready(), 60, 0.1, "service and driver")
         yield {"endpoint": endpoint, "client": client, "logs": tmp / "logs"}
 
 
@@ -139,3 +158,42 @@ def test_invoke_of_no_such_skill_is_the_services_not_found_with_exit_3(service):
                            "--connect", service["endpoint"]],
                           cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
     assert done.returncode == 3 and done.stderr.startswith("error [NOT_FOUND]: "), done.stdout + done.stderr
+
+
+def test_nothing_listening_is_unavailable_with_exit_9():
+    for verb in (("status",), ("invoke", "pick", "--robot", ROBOT)):
+        done = subprocess.run([sys.executable, "-m", "tools.cli", *verb, "--connect", free_endpoint()],
+                              cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
+        assert done.returncode == 9, done.stdout + done.stderr
+        assert done.stderr.startswith("error [Unavailable]: nothing answered at tcp/127.0.0.1:")
+        assert done.stderr.count("\n") == 1
+
+
+def listening(endpoint: str) -> bool:
+    host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
+    try:
+        socket.create_connection((host, int(port)), timeout=1).close()
+        return True
+    except OSError:
+        return False
+
+
+def test_a_port_in_use_is_an_io_error_with_exit_11_that_names_it(tmp_path):
+    endpoint = free_endpoint()
+    with spawn("router", "--listen", endpoint, log=tmp_path / "router.log"):
+        wait_for(lambda: listening(endpoint), 20, 0.1, "the router")
+        done = subprocess.run([sys.executable, "-m", "tools.cli", "router", "--listen", endpoint],
+                              cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
+    assert done.returncode == 11, done.stdout + done.stderr
+    assert done.stderr.startswith(f"error [IOError]: cannot listen on {endpoint}: Address already in use")
+    assert done.stderr.count("\n") == 1
+
+
+def test_a_store_that_is_a_file_is_refused_at_start_with_exit_2(tmp_path):
+    (tmp_path / "store").write_text("not a store")
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "serve", "--robot", ROBOT, "--store", str(tmp_path / "store"),
+                           "--log-dir", str(tmp_path / "logs"), "--listen", free_endpoint()],
+                          cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert done.stderr == f"error [InvalidArgument]: store {tmp_path / 'store'}: not a directory\n"
+    assert (tmp_path / "store").read_text() == "not a store" and not (tmp_path / "logs").exists()

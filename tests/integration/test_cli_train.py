@@ -80,6 +80,15 @@ def test_bad_input_gets_a_typed_error_and_stores_nothing(tmp_path):
     assert not (tmp_path / "s" / "x").exists()
 
 
+def test_a_name_or_store_that_cannot_be_published_is_refused_before_training(tmp_path):
+    proc = cascade("train", example_demo_path(), "--name", "../up", "--store", tmp_path / "s", check=False)
+    assert proc.returncode == 2 and "skill name '../up'" in proc.stderr
+    assert "demo:" not in proc.stdout and not (tmp_path / "s").exists()     # not even read
+    (tmp_path / "file").write_text("")
+    proc = cascade("train", example_demo_path(), "--name", "x", "--store", tmp_path / "file", check=False)
+    assert proc.returncode == 2 and "not a directory" in proc.stderr and "demo:" not in proc.stdout
+
+
 def tree(directory: Path) -> dict:
     """Every path under `directory` with its size and mtime: what "untouched" means."""
     return {str(p.relative_to(directory)): (p.stat().st_size, p.stat().st_mtime_ns) for p in directory.rglob("*")}

@@ -3,19 +3,26 @@ real Zenoh on loopback, PyBullet in lockstep with 1 cm sensor noise, MCAP log re
 
 import subprocess
 import sys
+from pathlib import Path
 
 from service.logfile import info
 from tests.processes import ROOT
 
 
 def test_cascade_demo_trains_serves_executes_and_logs(tmp_path):
+    """Run from a directory of the user's, not the checkout, with a relative --out: the
+    service and the driver must find the store and log where the user means, and a package of
+    the user's named like one of ours must not shadow it."""
     out = tmp_path / "demo"
-    run = subprocess.run([sys.executable, "-m", "tools.cli", "demo", "--out", str(out)], cwd=ROOT,
+    (tmp_path / "service").mkdir()
+    (tmp_path / "service" / "__init__.py").write_text("raise ImportError('the user service package')\n")
+    cascade = Path(sys.executable).with_name("cascade")        # the console script, as the user runs it
+    run = subprocess.run([str(cascade), "demo", "--out", "demo"], cwd=tmp_path,
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout + run.stderr
     assert "sg1 ok sg2 ok sg3 ok" in run.stdout and "task        SUCCESS" in run.stdout
     logs = list((out / "logs").glob("*_panda0_ketchup_*.mcap"))
-    assert len(logs) == 1 and str(logs[0]) in run.stdout
+    assert len(logs) == 1 and str(logs[0].relative_to(tmp_path)) in run.stdout
     summary = info(logs[0])
     assert summary.complete and [g.state for g in summary.goals] == ["succeeded"]
     assert (out / "executed.png").stat().st_size > 10_000

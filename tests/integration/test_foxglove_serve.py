@@ -36,7 +36,7 @@ def test_serve_streams_the_live_view_during_a_goal_and_logs_it_indexed_at_robot_
             spawn("driver", "--kind", "mock", "--robot", ROBOT, "--lockstep", "--rate", "20", "--connect", endpoint,
                   log=tmp_path / "driver.log"), \
             Client(client_settings(endpoint)) as client:
-        wait_for(lambda: status(client) and status(client).driver_mode == "active", 60, 0.1, "the service and driver")
+        wait_for(lambda: status(client) and status(client).ready, 60, 0.1, "the service and driver")
         assert f"Foxglove live view on ws://127.0.0.1:{port}" in (tmp_path / "serve.log").read_text()
         with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
             receive_json(ws, "serverInfo")

@@ -56,7 +56,7 @@ def service(workdir):
             spawn("sim", "--robot", "panda0", "--task", "ketchup", "--lockstep", "--connect", endpoint,
                   log=workdir / "sim.log"), \
             Client(client_settings(endpoint)) as client:
-        wait_for(lambda: any(s.driver_mode == "active" for s in client.status()), 60, 0.2, "service and sim")
+        wait_for(lambda: client.ready(), 60, 0.2, "service and sim")
         yield endpoint
 
 

@@ -17,6 +17,7 @@ from service.rerun import rerun
 from skills import Cascade, TrainConfig, learn, read_demo
 from skills.demo_io import example_demo_path
 from tools.cli import main
+from tools.plot_run import outcome
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
 
 LIVE, SPARE, NO_DRIVER, INACTIVE = "panda0", "panda1", "panda2", "panda3"
@@ -44,7 +45,7 @@ def system(store, tmp_path_factory):
             Client(client_settings(endpoint)) as client:
         def ready():
             found = {s.robot: s for s in client.status()}
-            return len(found) == 4 and found[LIVE].driver_mode == "active" and found[INACTIVE].driver_alive
+            return len(found) == 4 and found[LIVE].ready and found[INACTIVE].driver_alive
 
         wait_for(ready, 60, 0.1, "the service and its drivers")
         yield {"client": client, "endpoint": endpoint, "logs": tmp / "logs", "store": store, "tmp": tmp}
@@ -135,7 +136,7 @@ def test_a_killed_driver_aborts_its_goal(system):
     client = system["client"]
     with spawn("driver", "--kind", "mock", "--robot", SPARE, "--connect", system["endpoint"],
                log=system["tmp"] / "spare.log") as driver:
-        wait_for(lambda: any(s.robot == SPARE and s.driver_mode == "active" for s in client.status()),
+        wait_for(lambda: client.ready(SPARE),
                  30, 0.1, "the spare driver")
         goal = client.invoke("pick", SPARE)
         wait_for(lambda: next(s for s in client.status() if s.robot == SPARE).state == "running", 10, 0.05,
@@ -143,6 +144,10 @@ def test_a_killed_driver_aborts_its_goal(system):
         os.kill(driver.pid, signal.SIGKILL)
         final = client.wait(goal, 20)
     assert final.state == "aborted" and "DRIVER_UNAVAILABLE" in final.reason
+    # The log says so too, and `cascade plot LOG` titles the run with it.
+    log = wait_for(lambda: next(iter(system["logs"].glob(f"*{goal.goal_id}.mcap")), None), 10, 0.1, "the log")
+    wait_for(lambda: outcome(log, goal.goal_id).startswith(", aborted: DRIVER_UNAVAILABLE"), 10, 0.1,
+             "the abort in the log")
 
 
 def test_print_config_shows_the_effective_configuration(tmp_path):
@@ -185,7 +190,7 @@ def test_a_busy_polling_service_runs_goals_and_logs_every_state(store, tmp_path)
             spawn("driver", "--kind", "mock", "--robot", LIVE, "--lockstep", "--rate", "20", "--connect", endpoint,
                   log=tmp_path / "driver.log"), \
             Client(client_settings(endpoint)) as client:
-        wait_for(lambda: any(s.driver_mode == "active" for s in client.status()), 60, 0.1, "the driver")
+        wait_for(lambda: client.ready(), 60, 0.1, "the driver")
         goal = client.invoke("pick", LIVE)
         assert client.wait(goal, 120).state == "succeeded"
     [log] = (tmp_path / "logs").glob("*.mcap")
@@ -202,7 +207,7 @@ def test_one_log_per_run_holds_every_goal(store, tmp_path):
             spawn("driver", "--kind", "mock", "--robot", LIVE, "--lockstep", "--rate", "20", "--connect", endpoint,
                   log=tmp_path / "driver.log"), \
             Client(client_settings(endpoint)) as client:
-        wait_for(lambda: any(s.driver_mode == "active" for s in client.status()), 60, 0.1, "the driver")
+        wait_for(lambda: client.ready(), 60, 0.1, "the driver")
         goals = []
         for _ in range(2):
             goals.append(client.invoke("pick", LIVE))
@@ -224,8 +229,43 @@ def test_a_router_joins_service_driver_and_client_that_never_meet(store, tmp_pat
             spawn("driver", "--kind", "mock", "--robot", LIVE, "--lockstep", "--rate", "20", "--connect", router,
                   log=tmp_path / "driver.log"), \
             Client(client_settings(router)) as client:
-        wait_for(lambda: any(s.driver_mode == "active" for s in client.status()), 60, 0.1, "service and driver")
+        wait_for(lambda: client.ready(), 60, 0.1, "service and driver")
         assert client.wait(client.invoke("pick", LIVE), 120).state == "succeeded"
+
+
+def test_an_active_driver_is_ready_only_once_it_has_described_itself(store, tmp_path):
+    """Its mode comes with its states, its description from a query of the service's own: until
+    that is answered, status says active but not ready, and an invoke is refused, not run on an
+    unknown arm."""
+    from robots.kinematics import ArmModel
+    from robots.mock.driver import MockDriver
+    from robots.protocol.description import declare_info
+    from robots.protocol.session import open_session
+    from tools.bench_service import resting_state
+
+    endpoint = free_endpoint()
+    with spawn("serve", "--robot", LIVE, "--store", str(store), "--log-dir", str(tmp_path / "logs"),
+               "--listen", endpoint, log=tmp_path / "serve.log"), \
+            open_session(client_settings(endpoint)) as driver, Client(client_settings(endpoint)) as client:
+        token = driver.liveliness().declare_token(keys.robot_key(LIVE, keys.DRIVER_ALIVE))
+        state, model = driver.declare_publisher(keys.robot_key(LIVE, keys.STATE)), ArmModel.panda()
+        seq = iter(range(1, 10**6))
+
+        def status():
+            n = next(seq)
+            state.put(m.encode(resting_state(model, n, 0.05 * n)), encoding="application/json;cascade.RobotState")
+            return next((s for s in client.status() if s.robot == LIVE), None)
+
+        undescribed = wait_for(lambda: (s := status()) and s.driver_mode == "active" and s, 60, 0.1, "an active driver")
+        assert undescribed.driver_alive and not undescribed.ready and undescribed.driver == ""
+        with pytest.raises(ServiceError) as refused:
+            client.invoke("pick", LIVE)
+        assert refused.value.code == "INVALID_STATE" and "described itself" in str(refused.value)
+        description = declare_info(driver, LIVE, MockDriver().description)
+        described = wait_for(lambda: (s := status()) and s.ready and s, 30, 0.1, "the description to be fetched")
+        assert described.driver_mode == "active" and described.driver == MockDriver().description.driver
+        description.undeclare()
+        token.undeclare()
 
 
 def test_a_republished_observation_gets_the_same_answer_without_a_second_step(store, tmp_path):
@@ -252,7 +292,7 @@ def test_a_republished_observation_gets_the_same_answer_without_a_second_step(st
 
         def ready():
             publish(0, 0.0)
-            return any(s.driver_mode == "active" for s in client.status())
+            return client.ready()
 
         wait_for(ready, 60, 0.1, "the service to see the driver")
         goal = client.invoke("pick", LIVE)

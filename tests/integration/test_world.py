@@ -175,6 +175,13 @@ def test_cli_record_writes_a_demo_that_reads_back(tmp_path):
     assert again.returncode == 2 and "--force" in again.stderr and out.read_bytes() == before
 
 
+def test_cli_record_refuses_an_unwritable_out_before_recording(tmp_path):
+    (tmp_path / "a-file").write_text("")
+    proc = cascade("record", "--task", "cheese", "--out", tmp_path / "a-file" / "cheese.hdf5")
+    assert proc.returncode == 2 and "InvalidArgument" in proc.stderr and "is a file, not a folder" in proc.stderr
+    assert "pybullet build time" not in proc.stdout + proc.stderr       # refused before the world was made
+
+
 def test_cli_record_writes_nothing_when_the_expert_fails(tmp_path):
     out = tmp_path / "dropped.hdf5"
     proc = cascade("record", "--task", "ketchup", "--out", out, "--fault", "drop")

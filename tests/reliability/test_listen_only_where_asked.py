@@ -7,7 +7,7 @@ import socket
 import pytest
 import yaml
 
-from robots.errors import ProtocolError
+from robots.errors import Unreachable
 from robots.protocol import keys
 from robots.protocol.session import DEFAULT_ENDPOINT, ZenohSettings, open_session
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
@@ -48,7 +48,7 @@ def test_serve_connected_to_a_router_listens_nowhere(tmp_path):
         wait_for(lambda: service_answers(session), 60, 0.1, "the service, through the router")
         assert listening_ports(proc.pid) == set()
         if default_port_is_free():        # another process on this machine may hold 7447 legitimately
-            with pytest.raises(ProtocolError, match="nothing answered"):
+            with pytest.raises(Unreachable, match="nothing answered"):
                 open_session(ZenohSettings(connect=(DEFAULT_ENDPOINT,), wait_s=1.0))
 
 

@@ -113,7 +113,7 @@ def service(store, tmp_path, log: dict, driver: tuple = ("--lockstep", "--rate",
                 spawn("driver", "--kind", "mock", "--robot", ROBOT, *driver, "--connect", endpoint,
                       log=tmp_path / "driver.log"), \
                 Client(client_settings(endpoint)) as client:
-            wait_for(lambda: status(client) and status(client).driver_mode == "active", 60, 0.1,
+            wait_for(lambda: status(client) and status(client).ready, 60, 0.1,
                      "the service and its driver")
             yield Running(serve, client, listener, output, endpoint)
 

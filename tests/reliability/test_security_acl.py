@@ -9,7 +9,7 @@ from dataclasses import replace
 import msgspec
 import pytest
 
-from robots.errors import ProtocolError
+from robots.errors import Unreachable
 from robots.kinematics import ArmModel
 from robots.protocol import keys
 from robots.protocol import messages as m
@@ -55,7 +55,7 @@ def system(store, tmp_path_factory):
             spawn("driver", "--kind", "mock", "--robot", ROBOT, "--lockstep", "--rate", "20",
                   "--zenoh-config", str(profile / "driver.json5"), log=tmp / "driver.log"), \
             Client(role(profile, "operator")) as operator:
-        wait_for(lambda: getattr(service_status(operator), "driver_mode", "") == "active", 60, 0.1,
+        wait_for(lambda: getattr(service_status(operator), "ready", False), 60, 0.1,
                  "the secured service and its driver")
         yield {"operator": operator, "profile": profile, "endpoint": endpoint, "tmp": tmp}
 
@@ -67,7 +67,7 @@ def test_a_session_without_a_known_user_and_password_cannot_open(system, who):
     settings = {"no credentials": client_settings(system["endpoint"]),
                 "wrong password": edited(profile, "operator", out, credentials(password="guessed")),
                 "unknown user": edited(profile, "operator", out, credentials(user="mallory"))}[who]
-    with pytest.raises(ProtocolError, match="nothing answered"):
+    with pytest.raises(Unreachable, match="nothing answered"):
         open_session(replace(settings, wait_s=2.0))
 
 
@@ -148,7 +148,7 @@ def test_behind_a_separate_router_the_roles_hold_the_same(store, tmp_path):
             spawn("driver", "--kind", "mock", "--robot", ROBOT, "--lockstep", "--rate", "20",
                   "--zenoh-config", str(profile / "driver.json5"), log=tmp_path / "driver.log"), \
             Client(role(profile, "operator")) as operator:
-        wait_for(lambda: getattr(service_status(operator), "driver_mode", "") == "active", 60, 0.1,
+        wait_for(lambda: getattr(service_status(operator), "ready", False), 60, 0.1,
                  "the service and its driver through the router")
         final = operator.wait(operator.invoke("pick", ROBOT), 120)
         assert final.state == "succeeded", final.reason

@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import pytest
 
-from robots.errors import ProtocolError
+from robots.errors import Unreachable
 from robots.protocol.session import open_session
 from service.client import Client
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
@@ -19,7 +19,7 @@ from tools.cli import main
 
 
 def driver_active(client) -> bool:
-    return any(s.robot == ROBOT and s.driver_mode == "active" for s in client.status())
+    return client.ready(ROBOT)
 
 
 def _certificate_of(pem_path, key_path):
@@ -73,7 +73,7 @@ def test_a_session_without_a_certificate_of_the_ca_cannot_open(system, who):
             profile, "operator", out, _certificate_of(other / "operator.pem", other / "operator.key")),
         "plain TCP": lambda: client_settings(system["endpoint"].replace("tls/", "tcp/")),
     }[who]()
-    with pytest.raises(ProtocolError, match="nothing answered"):
+    with pytest.raises(Unreachable, match="nothing answered"):
         open_session(replace(settings, wait_s=2.0))
 
 

@@ -32,7 +32,7 @@ def status(client) -> m.ServiceStatus | None:
 
 
 def driver_active(client) -> bool:
-    return getattr(status(client), "driver_mode", "") == "active"
+    return getattr(status(client), "ready", False)
 
 
 def test_a_forged_state_aborts_the_goal_and_a_flood_of_them_is_counted_not_logged(store, tmp_path):

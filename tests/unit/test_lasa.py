@@ -140,3 +140,9 @@ def test_uphill_counts_the_demo_frames_that_v_forbids():
     inward = -2.0 * structure.alpha / policy.duration * (ray - policy.goal)
     assert demo_uphill(policy, ray, inward) == 0.0
     assert demo_uphill(policy, ray, -inward) == 1.0
+
+
+def test_cascade_lasa_refuses_an_out_it_cannot_write_before_training(tmp_path, capsys):
+    (tmp_path / "results").write_text("")
+    assert main(["lasa", "--out", str(tmp_path / "results"), "--shapes", "Angle", "--quiet"]) == 2
+    assert "a file is in the way" in capsys.readouterr().err

@@ -31,7 +31,7 @@ VERBS = {
     "demo": ("demo", "the whole job on embedded defaults: sim driver, service, train, execute, log"),
     "train": ("train", "train a skill cascade from one demonstration"),
     "skills": ("skills_verb", "list, show, verify or sign stored skills; make a signing key"),
-    "plot": ("plot", "plot a stored cascade: demo vs rollouts, policy streamlines and V"),
+    "plot": ("plot", "plot a stored cascade (demo vs rollouts, streamlines, V) or one goal of a session log"),
     "lasa": ("lasa", "the LASA handwriting benchmark, single-shot"),
     "bench": ("bench", "benchmarks: training, inference, waypoints, ik, executor, sim, round-trip, robots; by name: fidelity, faults, fuzz, soak, franka"),
     "record": ("record", "record a demonstration: a scripted expert in PyBullet, or a robot over Zenoh (MCAP)"),

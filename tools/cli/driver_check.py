@@ -11,7 +11,6 @@ give --connect tcp/127.0.0.1:7447.
 import dataclasses
 import sys
 
-from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol.session import CONNECTOR, LISTENER, add_arguments as add_zenoh_arguments, open_session, \
     settings_from_args
@@ -36,14 +35,7 @@ def run(args) -> int:
         return 2
     role = CONNECTOR if (args.connect or args.zenoh_config) and not args.listen else LISTENER
     settings = dataclasses.replace(settings_from_args(args, role), wait_s=args.wait if args.connect else None)
-    try:
-        session = open_session(settings)
-    except ProtocolError as e:
-        where = settings.listen[0] if settings.listen else "the endpoint"
-        hint = f" (a service or router there already? give --connect {where} to join it)" if role == LISTENER else ""
-        print(f"error [{e.code}]: {e}{hint}", file=sys.stderr)
-        return 2
-    with session:
+    with open_session(settings) as session:
         report = check_driver(session, args.robot, duration=args.duration, wait_s=args.wait)
     print(report.json() if args.json else report.text())
     return 0 if report.passed else 1

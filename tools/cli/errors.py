@@ -91,7 +91,12 @@ def raise_interrupt(signum=None, frame=None):
 
 
 def interrupt_caught() -> None:
+    """Stops raise_interrupt's timer. Also clears CPython's note of an unhandled Ctrl-C: a
+    KeyboardInterrupt that left an exec or eval of a string (dataclasses, namedtuple and numba
+    generate code so) sets it even though it is caught later, and `python -m tools.cli` then
+    ends killed by SIGINT (-2) instead of exiting 130. Running a string clears the note."""
     signal.setitimer(signal.ITIMER_REAL, 0)
+    exec("")
 
 
 def install_interrupt() -> tuple:

@@ -11,6 +11,7 @@ from tqdm import tqdm
 
 from skills.config import TrainConfig
 from skills.errors import InvalidArgument
+from skills.files import check_writable
 from tools.lasa import SHAPES, benchmark, table
 from tools.lasa_reference import (REFERENCE_EPOCHS, checked_reference, compare, comparison_table,
                                   load_reference_results, reference_benchmark, write_comparison)
@@ -51,6 +52,7 @@ def run(args) -> int:
 
     if args.reference is not None and args.reference_results:
         raise InvalidArgument("--reference trains the reference, --reference-results reads it: give one")
+    check_writable(args.out, folder=True)
     if args.reference is not None:
         checked_reference(args.reference, args.reference_epochs)
     stored = load_reference_results(args.reference_results, args.shapes) if args.reference_results else None

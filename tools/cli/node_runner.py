@@ -6,7 +6,6 @@ import sys
 
 from robots.admission import COMMAND_WINDOW_S
 from robots.driver import DriverConfigError
-from robots.errors import ProtocolError
 from robots.node import LOCKSTEP_TIMEOUT, DriverNode
 from robots.protocol import keys
 from robots.protocol.session import CONNECTOR, add_arguments, open_session, settings_from_args
@@ -46,7 +45,7 @@ def serve(build_driver, args) -> int:
     driver = build_driver()
     try:
         session = open_session(settings)
-    except ProtocolError:
+    except Exception:
         driver.close()
         raise
     with session:

@@ -17,6 +17,7 @@ from robots.pybullet_panda.tasks import TASKS
 from service.client import CLI_CONNECT_TIMEOUT_S
 from skills.demo_io import HDF5_SUFFIXES, MCAP_SUFFIXES
 from skills.errors import InvalidArgument
+from skills.files import check_writable, whole
 from skills.segment import segment
 from tools.cli.errors import ExpertFailed
 from tools.cli.lifecycle import stop_on_signals
@@ -71,8 +72,7 @@ def _expert(args) -> int:
         raise InvalidArgument(f"{out}: the output must end in {' or '.join(HDF5_SUFFIXES)}")
     if out.exists() and not args.force:
         raise InvalidArgument(f"{out} exists; pass --force to overwrite it, or choose another --out")
-    if out.parent.exists() and not out.parent.is_dir():
-        raise InvalidArgument(f"{out}: {out.parent} is not a directory")
+    check_writable(out)
     from robots.pybullet_panda.expert import record_demo   # pybullet prints a banner on import: only here
 
     result = record_demo(args.task, seed, **FAULTS.get(args.fault, {}))
@@ -81,7 +81,8 @@ def _expert(args) -> int:
         raise ExpertFailed(f"task {args.task} seed {seed}: the expert's demonstration did not satisfy the task's "
                            f"success predicate; nothing written to {out}")
     out.parent.mkdir(parents=True, exist_ok=True)
-    result.save(out)
+    with whole(out) as partial:
+        result.save(partial)
     segs = segment(demo)
     print(f"task {args.task}, seed {seed}: {demo.frames} frames at {1 / demo.dt:.0f} Hz "
           f"({demo.frames * demo.dt:.2f} s), {len(segs)} segments, subgoals at frames {[s.end for s in segs]}, "

@@ -32,6 +32,8 @@ def _health(s) -> list[str]:
     lines = [f"arm: {s.arm}"] if s.arm else []
     if s.driver_refused:
         lines.append(f"DRIVER REFUSED: {s.driver_refused}")
+    elif s.driver_alive and not s.driver:
+        lines.append("the driver's description has not arrived yet: goals are refused until it does")
     if s.rejected:
         reasons = ", ".join(f"{code} {n}" for code, n in sorted(s.rejected_reasons.items()))
         lines.append(f"rejected states: {s.rejected} ({reasons})")

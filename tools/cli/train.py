@@ -20,6 +20,7 @@ from skills.demo_lerobot import FieldMap, is_lerobot_dataset, load_field_map
 from skills.errors import FidelityError, InvalidArgument
 from skills.fidelity import Fidelity
 from skills.signature import key_id, load_private_key
+from skills.store import check_name, check_store
 
 FLAGS = ("method", "eta", "epochs", "gamma", "seed", "fidelity_tolerance", "fidelity_splits")
 FIELDS = tuple(f.name for f in fields(FieldMap))
@@ -105,7 +106,9 @@ def run(args) -> int:
                if value is None]
     if missing:
         raise InvalidArgument(f"cascade train: {', '.join(missing)} required (see cascade train --help)")
-    signing_key = load_private_key(args.sign) if args.sign else None   # a bad key fails before training
+    check_name(args.name)                # a name or store that cannot be published fails before training
+    check_store(args.store)
+    signing_key = load_private_key(args.sign) if args.sign else None
     demo, origin = read_chosen_demo(args)
     print(f"demo: {demo.source}, {demo.frames} frames at {1 / demo.dt:g} Hz")
     with tqdm(total=cfg.epochs, desc=f"train {cfg.method}", unit="epoch", disable=args.quiet) as bar:

@@ -1,0 +1,49 @@
+"""Files that appear whole or not at all, and output paths checked before the work that fills them.
+
+A reader (a user, `cascade train`, the service's store scan, a crash) must never find half a
+file under the name it asked for: everything the project writes goes to a temporary name beside
+the target and is renamed onto it when complete (os.replace: atomic within a filesystem)."""
+
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+from skills.errors import InvalidArgument
+
+
+@contextmanager
+def whole(path):
+    """Yields a temporary path beside `path` to write; renamed onto `path` when the block ends
+    without an error, removed otherwise. The temporary name keeps the suffix, which writers
+    (h5py, matplotlib, the MCAP writer) go by, and contains "partial"."""
+    path = Path(path)
+    partial = path.with_name(f".{path.stem}.{os.getpid()}.partial{path.suffix}")
+    try:
+        yield partial
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
+
+
+def check_writable(path, flag: str = "--out", folder: bool = False) -> None:
+    """InvalidArgument unless a file (or, with `folder`, files in a folder) can be created at
+    `path`: the nearest existing folder on the way is a folder, and a file can be made in it
+    (tried, not guessed from permissions, which root and read-only mounts make unreliable).
+    Checked before a recording or a training, so that minutes of work are not lost to a path
+    that was never writable. Nothing is left behind."""
+    path = Path(path)
+    if path.is_dir() and not folder:
+        raise InvalidArgument(f"{flag} {path}: a folder is in the way; name a file")
+    if path.exists() and not path.is_dir() and folder:
+        raise InvalidArgument(f"{flag} {path}: a file is in the way; name a folder")
+    existing = path if folder else path.parent
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise InvalidArgument(f"{flag} {path}: {existing} is a file, not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as e:
+        raise InvalidArgument(f"{flag} {path}: cannot write in {existing} ({e.strerror or e})") from None
