@@ -83,13 +83,13 @@ def info(path) -> LogInfo:
         counts[(m.topic, m.schema_name)] = counts.get((m.topic, m.schema_name), 0) + 1
         start = m.log_time_ns if n == 0 else min(start, m.log_time_ns)
         end = max(end, m.log_time_ns)
-        _note_goal(goals, m)
+        note_goal(goals, m)
     return LogInfo(log.path, log.complete, log.damage, sum(counts.values()),
                    tuple(TopicInfo(t, s, c) for (t, s), c in counts.items()), start, end,
                    tuple(goals.values()), log.metadata())
 
 
-def _note_goal(goals: dict, m: LogMessage) -> None:
+def note_goal(goals: dict, m: LogMessage) -> None:
     """Fold a `goals/<id>/status` message into the goal's entry; other messages are ignored."""
     try:
         key = keys.parse(m.topic)

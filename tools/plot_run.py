@@ -19,7 +19,7 @@ import numpy as np
 
 from robots.protocol import keys
 from robots.protocol import messages as m
-from service.logfile import info, read_messages
+from service.logfile import GoalInfo, info, note_goal, read_messages
 from skills.cascade import Cascade
 from skills.errors import NotFound
 from tools.plots import AXES, DEMO, ROLLOUT, SUBGOAL, _save, new_figure, plot_paths
@@ -37,12 +37,14 @@ class GoalRun:
     segment: list = field(default_factory=list)
     phase: list = field(default_factory=list)
     gripper: list = field(default_factory=list)
+    status: GoalInfo | None = None     # the goal's last status in the log
 
 
 def read_goal(log: Path, goal_id: str | None = None) -> GoalRun:
     """The (first, or `goal_id`'s) goal of a session log, tick by tick."""
-    runs, states = {}, {}
+    runs, states, goals = {}, {}, {}
     for record in read_messages(log):
+        note_goal(goals, record)
         if record.topic.endswith("/" + keys.EXECUTOR_CONFIG):
             config = m.decode(record.data, m.GoalConfig)
             runs.setdefault(config.goal_id, GoalRun(config))
@@ -66,6 +68,7 @@ def read_goal(log: Path, goal_id: str | None = None) -> GoalRun:
     if chosen is None or not chosen.t:
         found = ", ".join(runs) or "none"
         raise NotFound(f"{log}: no executed goal {goal_id or ''} in this log (goals found: {found})".replace("  ", " "))
+    chosen.status = goals.get((chosen.config.robot, chosen.config.goal_id))
     return chosen
 
 
@@ -86,7 +89,7 @@ def plot_run(log: Path, out: Path, store: Path | None = None, goal_id: str | Non
     subgoals = _subgoals(run, cascade)
     estimate, measured = np.array(run.estimate), np.array(run.measured)
     demo = cascade.demo_positions if cascade is not None else None
-    title = f"{c.robot}: {c.skill} v{c.version}, goal {c.goal_id}{outcome(log, c.goal_id)}"
+    title = f"{c.robot}: {c.skill} v{c.version}, goal {c.goal_id}{_described(run.status)}"
     path = plot_paths(demo, [estimate], subgoals, f"{title}: executed (filtered estimate)", out / "path.png",
                       label="executed (estimate)", faint=measured)
     return [path, _plot_signals(run, estimate, subgoals if cascade is not None else None, title, out / "signals.png")]
@@ -94,10 +97,11 @@ def plot_run(log: Path, out: Path, store: Path | None = None, goal_id: str | Non
 
 def outcome(log: Path, goal_id: str) -> str:
     """", aborted: <reason>" (the last status the log holds for the goal), so a failed run says so."""
-    goal = next((g for g in info(log).goals if g.goal_id == goal_id), None)
-    if goal is None:
-        return ""
-    return f", {goal.state}" + (f": {goal.reason}" if goal.reason else "")
+    return _described(next((g for g in info(log).goals if g.goal_id == goal_id), None))
+
+
+def _described(goal: GoalInfo | None) -> str:
+    return "" if goal is None else f", {goal.state}" + (f": {goal.reason}" if goal.reason else "")
 
 
 def _plot_signals(run: GoalRun, estimate: np.ndarray, subgoals, title: str, file: Path) -> Path:
