@@ -35,11 +35,13 @@ import numpy as np
 
 from robots.ik import solve
 from robots.kinematics import ArmModel
-from robots.panda.config import PandaConfig
-from robots.pybullet_panda.config import SimConfig
+from robots.protocol.description import driver_info
+from robots.pybullet_panda.config import PandaDriverConfig, SimConfig
+from robots.pybullet_panda.driver import describe
+from service.config import Limits
+from service.driver_settings import executor_config
 from service.estimator import EstimatorConfig
-from service.executor import DONE, MOVING, Executor, ExecutorConfig, Observation, resumed_state
-from service.limits import JointLimits
+from service.executor import DONE, MOVING, Executor, Observation, resumed_state
 from skills import learn
 from skills.config import config_from_mapping
 from tools.conditions import CONDITIONS, Disturbance, place_start
@@ -279,10 +281,10 @@ def _episodes(cfg: EvalConfig, unit: tuple[int, int, int, int], world, cascade, 
     if count != len(expert.states):
         raise RuntimeError(f"{task} (demo seed {demo_seed}): {count} gripper stages but "
                            f"{len(expert.states)} saved states; the cascade was not trained on this demo")
-    model, episodes = ArmModel.panda(), []
-    # The world's Panda: the limits the sim driver describes.
-    arm = PandaConfig()
-    executor_cfg = ExecutorConfig(joints=JointLimits(arm.a_max, arm.j_max))
+    # The arm and the executor's settings as `cascade serve` derives them from this world's
+    # driver: its description (driver/info) and the service's default limits.
+    info = driver_info(describe(PandaDriverConfig(task, demo_seed, "lockstep", world.config)), "eval")
+    model, executor_cfg, episodes = ArmModel.of(info), executor_config(Limits(), info), []
     for c_i, condition in enumerate(cfg.conditions):
         for e in range(episodes_of(cfg, condition)):
             rng = np.random.default_rng(episode_seed(unit, c_i, e))

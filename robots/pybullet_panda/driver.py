@@ -15,22 +15,27 @@ from robots.pybullet_panda.config import PandaDriverConfig
 from robots.pybullet_panda.disturbance import Disturbance
 
 
+def describe(config: PandaDriverConfig) -> Description:
+    """What the sim driver of `config` says it is (`driver/info`); also what the in-process
+    evaluator, which runs the same world without a driver, takes the arm's facts from."""
+    arm = PandaConfig()
+    return Description("pybullet-panda", tuple(arm.joint_names), tuple(arm.q_min), tuple(arm.q_max),
+                       tuple(arm.v_max), config.sim.control_rate, config.stepping, arm.urdf_text(), arm.ee_frame,
+                       config.disturbance.noise, tuple(arm.a_max), tuple(arm.j_max), tuple(arm.q_rest))
+
+
 class PandaSimDriver(Driver):
     scores_task = True
     def __init__(self, config: PandaDriverConfig | None = None):
         self.config = config = config or PandaDriverConfig()
-        self.arm = arm = PandaConfig()
-        super().__init__(Description("pybullet-panda", tuple(arm.joint_names), tuple(arm.q_min),
-                                     tuple(arm.q_max), tuple(arm.v_max), config.sim.control_rate,
-                                     config.stepping, arm.urdf_text(), arm.ee_frame, config.disturbance.noise,
-                                     tuple(arm.a_max), tuple(arm.j_max), tuple(arm.q_rest)))
+        super().__init__(describe(config))
         noise_seed, shove_seed = np.random.SeedSequence(config.seed).spawn(2)
         self.disturbance = Disturbance(config.disturbance, np.random.default_rng(noise_seed),
                                        np.random.default_rng(shove_seed))
         self.world = None
         self._demo_states = None                 # saved physics states of the scripted demo, once recorded
         self.model: ArmModel | None = None       # only for converting shoves to joint velocities
-        self._qdot = np.zeros(len(arm.joint_names))
+        self._qdot = np.zeros(self.description.n_joints)
 
     def _on_configure(self) -> None:
         # Imported here: pybullet prints a banner on import, and the config alone needs none of it.
