@@ -14,6 +14,8 @@ far-start      the episode starts with the end effector drawn uniformly in a 20 
                at the demo's start; no noise, no shoves. The demo starts 0.485 m high, so the
                box's floor (0.385 m) is well above every object. Only the first segment's start
                moves: a subgoal after a reset starts from the demo's state there, as always.
+The noise and a shove's direction are the sim driver's own (robots/pybullet_panda/disturbance.py
+`noisy`, `shove_direction`); only the schedule differs: per segment here, in time there.
 A Condition holds only what varies (noise, shove distance, start box); the code reads those, never
 the names. Every draw comes from the episode's own generator, so an episode is reproducible from
 its seed.
@@ -22,6 +24,8 @@ its seed.
 from dataclasses import dataclass
 
 import numpy as np
+
+from robots.pybullet_panda import disturbance as sim_disturbance
 
 NOISE_SIGMA = 0.01
 SHOVE_DISTANCE = 0.10         # perturbed
@@ -33,8 +37,8 @@ START_BOX = 0.10              # far-start: half-width of the box around the demo
 START_TOLERANCE = 0.005       # m: a drawn start the IK reaches no closer than this is drawn again
 START_TRIES = 20              # draws before giving up on an episode's start
 START_IK_ROUNDS = 4           # IK solves from the last one's posture, per draw
-WORKSPACE_LOW = np.array([0.25, -0.40, 0.08])
-WORKSPACE_HIGH = np.array([0.75, 0.40, 0.60])
+WORKSPACE_LOW = np.array(sim_disturbance.WORKSPACE_LOW)    # the sim driver's box, for shoves and starts
+WORKSPACE_HIGH = np.array(sim_disturbance.WORKSPACE_HIGH)
 
 
 @dataclass(frozen=True)
@@ -104,9 +108,7 @@ class Disturbance:
         self.done: set[int] = set()
 
     def measured(self, position: np.ndarray) -> np.ndarray:
-        if self.condition.noise == 0.0:
-            return position.copy()
-        return position + self.rng.normal(0.0, self.condition.noise, 3)
+        return sim_disturbance.noisy(position, self.condition.noise, self.rng)
 
     def shove(self, segment: int, step_in_segment: int, moving: bool, position: np.ndarray):
         """The overriding end-effector velocity for this step, or None."""
@@ -116,7 +118,8 @@ class Disturbance:
             return velocity
         if segment in self.at and segment not in self.done and moving and step_in_segment >= self.at[segment]:
             self.done.add(segment)
-            velocity = self.speed * self._direction(position)
+            velocity = self.speed * sim_disturbance.shove_direction(position, self.condition.shove, WORKSPACE_LOW,
+                                                                    WORKSPACE_HIGH, self.rng)
             self.active = (segment, self.shove_steps - 1, velocity) if self.shove_steps > 1 else None
             return velocity
         return None
@@ -125,11 +128,3 @@ class Disturbance:
         """Whether a shove of `segment` is under way or still to come."""
         return (self.active is not None and self.active[0] == segment) or (segment in self.at
                                                                            and segment not in self.done)
-
-    def _direction(self, position: np.ndarray) -> np.ndarray:
-        d = self.rng.normal(size=3)
-        d /= np.linalg.norm(d)
-        target = position + self.condition.shove * d
-        outside = (target < WORKSPACE_LOW) | (target > WORKSPACE_HIGH)
-        d[outside] *= -1.0
-        return d

@@ -8,8 +8,9 @@ shoves  while the arm is commanded to move, at random times (the first after a r
         the end effector ~10 cm in a random direction, turned back on every axis where it
         would leave the workspace box. The driver converts it to joint velocities with IK.
 
-Like tools/conditions.py's perturbed condition, but scheduled in time rather than per segment:
-a driver does not know the cascade's segments, and the service must not tell it. Draws come from
+Like tools/conditions.py's perturbed condition, whose noise and shove directions are these same
+functions (`noisy`, `shove_direction`), but scheduled in time rather than per segment: a driver
+does not know the cascade's segments, and the service must not tell it. Draws come from
 the generators passed in, so a seeded run is reproducible; noise and shoves draw from separate
 generators, so how often the state is read does not move the shove schedule.
 """
@@ -21,6 +22,27 @@ import numpy as np
 
 from robots.driver import DriverConfigError
 
+# m, world frame: where shoves turn back (and far-start draws stay); the tasks' reach with margin.
+WORKSPACE_LOW = (0.25, -0.40, 0.08)
+WORKSPACE_HIGH = (0.75, 0.40, 0.60)
+
+
+def noisy(position: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """A measured end-effector position: Gaussian noise of `sigma` (m) per axis, none drawn at 0."""
+    if sigma == 0.0:
+        return position.copy()
+    return position + rng.normal(0.0, sigma, 3)
+
+
+def shove_direction(position: np.ndarray, distance: float, low, high, rng: np.random.Generator) -> np.ndarray:
+    """A uniformly random unit direction, turned back on every axis where a shove of `distance`
+    along it would carry the end effector out of the box low .. high."""
+    d = rng.normal(size=3)
+    d /= np.linalg.norm(d)
+    target = position + distance * d
+    d[(target < low) | (target > high)] *= -1.0
+    return d
+
 
 @dataclass(frozen=True)
 class DisturbanceConfig:
@@ -31,8 +53,8 @@ class DisturbanceConfig:
     next_after: tuple[float, float] = (2.0, 5.0)    # s of commanded motion between shoves
     shove_seconds: float = 0.5
     shove_distance: float = 0.10                # m
-    workspace_low: tuple[float, float, float] = (0.25, -0.40, 0.08)
-    workspace_high: tuple[float, float, float] = (0.75, 0.40, 0.60)
+    workspace_low: tuple[float, float, float] = WORKSPACE_LOW
+    workspace_high: tuple[float, float, float] = WORKSPACE_HIGH
 
     def __post_init__(self):
         if not (math.isfinite(self.noise) and self.noise >= 0):
@@ -67,9 +89,7 @@ class Disturbance:
         self.remaining = 0.0                        # s of it left
 
     def measured(self, position: np.ndarray) -> np.ndarray:
-        if self.config.noise == 0.0:
-            return position.copy()
-        return position + self.noise_rng.normal(0.0, self.config.noise, 3)
+        return noisy(position, self.config.noise, self.noise_rng)
 
     def shove(self, dt: float, moving: bool, position: np.ndarray) -> np.ndarray | None:
         """The end-effector velocity (m/s) overriding the commands for the next `dt`, or None.
@@ -79,7 +99,8 @@ class Disturbance:
         if self.velocity is None and self.left and moving:
             self.moving_for += dt
             if self.moving_for >= self.due - 1e-9:
-                self.velocity = self._direction(position) * (self.config.shove_distance / self.config.shove_seconds)
+                direction = shove_direction(position, self.config.shove_distance, self.low, self.high, self.shove_rng)
+                self.velocity = direction * (self.config.shove_distance / self.config.shove_seconds)
                 self.remaining = self.config.shove_seconds
                 self.left -= 1
                 self.moving_for = 0.0
@@ -94,10 +115,3 @@ class Disturbance:
 
     def _draw(self, interval: tuple[float, float]) -> float:
         return float(self.shove_rng.uniform(*interval))
-
-    def _direction(self, position: np.ndarray) -> np.ndarray:
-        d = self.shove_rng.normal(size=3)
-        d /= np.linalg.norm(d)
-        target = position + self.config.shove_distance * d
-        d[(target < self.low) | (target > self.high)] *= -1.0
-        return d
