@@ -17,7 +17,6 @@ effective configuration after the flags.
 
 import math
 import os
-from pathlib import Path
 from typing import Annotated, Literal
 
 import msgspec
@@ -27,6 +26,7 @@ from robots.protocol.keys import check_robot
 from robots.errors import ProtocolError
 from robots.protocol.session import DEFAULT_ENDPOINT, ZenohSettings
 from service.limits import Box
+from skills.config import read_mapping
 from skills.errors import ConfigError, InvalidArgument
 from skills.signature import public_key
 
@@ -161,14 +161,7 @@ def from_mapping(values, where: str = "configuration") -> ServiceConfig:
 
 def load(path) -> dict:
     """The raw mapping of a YAML file (validated once the flags are merged in)."""
-    path = Path(path)
-    try:
-        values = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from None
-    if not isinstance(values, dict):
-        raise ConfigError(f"{path}: expected a mapping of settings")
-    return values
+    return read_mapping(path)
 
 
 def merge(values: dict, overrides: dict) -> dict:

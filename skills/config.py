@@ -125,22 +125,37 @@ def config_from_mapping(values: dict, base: TrainConfig | None = None, where: st
 
 
 def read_yaml(path, error=ConfigError, what: str = "config file"):
-    """A YAML file's content; `error` (a typed error class) names the file when it is missing or
-    not YAML."""
+    """A YAML file's content; `error` (a typed error class) names the file when it is missing,
+    cannot be read or is not YAML."""
     path = Path(path)
     try:
         return yaml.safe_load(path.read_text())
     except FileNotFoundError:
         raise error(f"{path}: {what} does not exist") from None
-    except yaml.YAMLError as e:
+    except OSError as e:
+        raise error(f"{path}: cannot read the {what}: {e.strerror or e}") from None
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
         raise error(f"{path}: not valid YAML: {e}") from None
+
+
+def read_mapping(path, error=ConfigError, what: str = "config file",
+                 expected: str = "a mapping of settings") -> dict:
+    """A YAML file whose top level is a mapping (an empty file: no settings), as every settings
+    file of the project is (train, service, sim, teaching scripts); read_yaml's errors, and
+    `error` saying what was `expected` when the file holds something else."""
+    values = read_yaml(path, error, what)
+    if values is None:
+        return {}
+    if not isinstance(values, dict):
+        raise error(f"{path}: expected {expected}, got {type(values).__name__}")
+    return values
 
 
 def load_settings(path) -> dict:
     """The settings of a YAML file (a mapping at top level), validated as a TrainConfig."""
-    values = read_yaml(path)
-    config_from_mapping(values or {}, where=str(path))
-    return dict(values or {})
+    values = read_mapping(path)
+    config_from_mapping(values, where=str(path))
+    return values
 
 
 def load_config(path) -> TrainConfig:

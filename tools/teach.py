@@ -30,7 +30,6 @@ from typing import Literal
 
 import msgspec
 import numpy as np
-import yaml
 
 from robots.errors import KinematicsError
 from robots.ik import IKConfig, solve
@@ -38,6 +37,7 @@ from robots.kinematics import ArmModel
 from robots.orientation import angular_velocity_toward
 from service.config import key_named
 from service.limits import cap
+from skills.config import read_mapping
 from skills.errors import ConfigError, SkillError
 
 GAIN = 4.0                  # 1/s: the approach slows once the waypoint is nearer than speed / GAIN
@@ -75,15 +75,7 @@ class TeachScript(msgspec.Struct, forbid_unknown_fields=True):
 def load_script(path) -> TeachScript:
     """The script of a teach.yaml; ConfigError naming the file and the key."""
     path = Path(path)
-    try:
-        with open(path) as f:
-            values = yaml.safe_load(f)
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read the teaching script: {e.strerror or e}") from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from None
-    if not isinstance(values, dict):
-        raise ConfigError(f"{path}: expected a mapping with a `waypoints` list")
+    values = read_mapping(path, what="teaching script", expected="a mapping with a `waypoints` list")
     try:
         script = msgspec.convert(values, TeachScript)
     except msgspec.ValidationError as e:

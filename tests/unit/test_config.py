@@ -43,3 +43,33 @@ def test_not_a_mapping_and_bad_yaml(tmp_path):
 def test_integers_are_accepted_for_float_settings():
     assert config_from_mapping({"gamma": 1}).gamma == 1.0
     assert TrainConfig().to_dict()["epochs"] == 10_000
+
+
+def _loaders():
+    """Every settings file the project reads, by the reader of each (skills.config.read_mapping)."""
+    from service.config import load as load_service
+    from tools.cli import parser
+    from tools.cli.sim import settings
+    from tools.teach import load_script
+
+    return {"train": load_config, "service": load_service, "teach": load_script,
+            "sim": lambda path: settings(parser().parse_args(["sim", "--robot", "p", "--config", str(path)]))}
+
+
+@pytest.mark.parametrize("kind", ["train", "service", "teach", "sim"])
+@pytest.mark.parametrize("content, message", [
+    (None, "does not exist"),
+    (b"epochs: [1\n", "not valid YAML"),
+    (b"\xff\xfe\x00binary", "not valid YAML"),
+    (b"- 1\n- 2\n", "expected a mapping"),
+    ("directory", "cannot read"),
+])
+def test_every_settings_file_fails_alike_with_a_typed_error_naming_it(tmp_path, kind, content, message):
+    f = tmp_path / f"{kind}.yaml"
+    if content == "directory":
+        f.mkdir()
+    elif content is not None:
+        f.write_bytes(content)
+    with pytest.raises(ConfigError, match=message) as caught:
+        _loaders()[kind](f)
+    assert str(f) in str(caught.value)

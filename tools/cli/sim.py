@@ -17,6 +17,7 @@ from robots.pybullet_panda.config import PandaDriverConfig, SimConfig
 from robots.pybullet_panda.disturbance import DisturbanceConfig
 from robots.pybullet_panda.tasks import TASKS
 from service.config import key_named
+from skills.config import read_mapping
 from skills.errors import ConfigError
 from tools.cli.node_runner import add_node_arguments, serve
 
@@ -60,15 +61,7 @@ def add_arguments(p):
 
 
 def settings(args) -> SimSettings:
-    values = {}
-    if args.config:
-        try:
-            with open(args.config) as f:
-                values = yaml.safe_load(f) or {}
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{args.config}: not valid YAML: {e}") from None
-        if not isinstance(values, dict):
-            raise ConfigError(f"{args.config}: expected a mapping of settings")
+    values = read_mapping(args.config) if args.config else {}
     values.update({k: getattr(args, k) for k in FLAGS if getattr(args, k) is not None})
     try:
         return msgspec.convert(values, SimSettings)
