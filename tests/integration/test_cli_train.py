@@ -87,6 +87,9 @@ def test_a_name_or_store_that_cannot_be_published_is_refused_before_training(tmp
     (tmp_path / "file").write_text("")
     proc = cascade("train", example_demo_path(), "--name", "x", "--store", tmp_path / "file", check=False)
     assert proc.returncode == 2 and "not a directory" in proc.stderr and "demo:" not in proc.stdout
+    proc = cascade("train", example_demo_path(), "--name", "x", "--store", "/proc/skill-store", check=False)
+    assert proc.returncode == 2 and "--store /proc/skill-store: cannot write in /proc" in proc.stderr
+    assert "demo:" not in proc.stdout    # refused before the demo is read, let alone trained on
 
 
 def tree(directory: Path) -> dict:

@@ -26,3 +26,12 @@ def test_the_command_exits_2_on_a_reversed_range(tmp_path, capsys):
     assert main(["eval", "--demo-seeds", "5-3", "--out", str(tmp_path)]) == 2
     assert "--demo-seeds" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())      # refused before anything ran
+
+
+def test_an_out_folder_that_cannot_be_written_is_refused_before_anything_runs(tmp_path, capsys):
+    (tmp_path / "a-file").write_text("")
+    assert main(["eval", "--tasks", "ketchup", "--methods", "ours", "--out", str(tmp_path / "a-file")]) == 2
+    assert "a file is in the way" in capsys.readouterr().err
+    assert main(["eval", "--tasks", "ketchup", "--methods", "ours", "--out", "/proc/cascade-eval"]) == 2
+    assert "--out /proc/cascade-eval: cannot write in /proc" in capsys.readouterr().err
+    assert [p.name for p in tmp_path.iterdir()] == ["a-file"]

@@ -12,6 +12,7 @@ from tqdm import tqdm
 
 from skills.config import METHODS, load_settings
 from skills.errors import InvalidArgument
+from skills.files import check_writable
 from tools.conditions import CONDITIONS
 from tools.evaluate import EvalConfig, episodes_of, evaluate, units_of
 
@@ -81,6 +82,7 @@ def run(args) -> int:
                      _choices(args.conditions, tuple(CONDITIONS), "conditions"), args.seeds, args.episodes,
                      args.epochs, args.eta, demo_seeds=parse_seeds(args.demo_seeds, "--demo-seeds"),
                      stop_stalled=not args.full_timeouts, train=load_settings(args.config) if args.config else {})
+    check_writable(args.out, folder=True)     # before minutes of training and episodes
     if args.through_service:
         return _through_service(cfg, args.out)
     total = len(units_of(cfg)) * cfg.seeds * sum(episodes_of(cfg, c) for c in cfg.conditions)

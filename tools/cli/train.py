@@ -19,6 +19,7 @@ from skills.demo_io import GRIPPER_SIGNS, read_demo_with_origin
 from skills.demo_lerobot import FieldMap, is_lerobot_dataset, load_field_map
 from skills.errors import FidelityError, InvalidArgument
 from skills.fidelity import Fidelity
+from skills.files import check_writable
 from skills.signature import key_id, load_private_key
 from skills.store import check_name, check_store
 
@@ -108,6 +109,7 @@ def run(args) -> int:
         raise InvalidArgument(f"cascade train: {', '.join(missing)} required (see cascade train --help)")
     check_name(args.name)                # a name or store that cannot be published fails before training
     check_store(args.store)
+    check_writable(args.store, "--store", folder=True)   # not minutes of training lost to a read-only store
     signing_key = load_private_key(args.sign) if args.sign else None
     demo, origin = read_chosen_demo(args)
     print(f"demo: {demo.source}, {demo.frames} frames at {1 / demo.dt:g} Hz")
