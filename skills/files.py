@@ -26,6 +26,14 @@ def whole(path):
         partial.unlink(missing_ok=True)
 
 
+def write_whole(path, text: str) -> Path:
+    """`text` written to `path` through whole(): a reader finds the old file or the new one."""
+    path = Path(path)
+    with whole(path) as partial:
+        partial.write_text(text)
+    return path
+
+
 def check_writable(path, flag: str = "--out", folder: bool = False) -> None:
     """InvalidArgument unless a file (or, with `folder`, files in a folder) can be created at
     `path`: the nearest existing folder on the way is a folder, and a file can be made in it

@@ -27,6 +27,7 @@ from robots.protocol.session import ZenohSettings, put
 from service.client import Client
 from service.executor import VERDICTS
 from skills.cascade import Cascade
+from skills.files import write_whole
 from tools.evaluate import (SETTLE_S, EvalConfig, Episode, by_stage, evaluate_unit, next_stage, skill_name,
                             stages, units_of)
 from tools.processes import free_endpoint, spawn, wait_for
@@ -145,7 +146,7 @@ def compare(cfg: EvalConfig, out: Path) -> dict:
             rows += _compared(local, remote)
     differ = [row for row in rows if not row["same"]]
     report = {"config": asdict(cfg), "episodes": rows, "different": len(differ)}
-    (out / "service_comparison.json").write_text(json.dumps(report, indent=1) + "\n")
+    write_whole(out / "service_comparison.json", json.dumps(report, indent=1) + "\n")
     return report
 
 

@@ -44,7 +44,7 @@ from service.estimator import EstimatorConfig
 from service.executor import DONE, MOVING, Executor, Observation, resumed_state
 from skills import learn
 from skills.config import config_from_mapping
-from skills.files import whole
+from skills.files import write_whole
 from tools.conditions import CONDITIONS, Disturbance, place_start
 from tools.eval_report import plot_episodes, table
 
@@ -329,7 +329,5 @@ def _evaluate_unit(args):
 
 def write_results(episodes: list[Episode], cfg: EvalConfig, out: Path) -> None:
     records = [{k: v for k, v in asdict(e).items() if k != "path"} for e in episodes]
-    for name, text in (("results.json", json.dumps({"config": asdict(cfg), "episodes": records}, indent=1)),
-                       ("table.md", table(episodes, cfg))):
-        with whole(out / name) as partial:
-            partial.write_text(text + "\n")
+    write_whole(out / "results.json", json.dumps({"config": asdict(cfg), "episodes": records}, indent=1) + "\n")
+    write_whole(out / "table.md", table(episodes, cfg) + "\n")

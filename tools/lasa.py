@@ -67,6 +67,7 @@ from skills.certificate import (CONVERGED_M, MAX_DURATIONS, MAX_STEPS, certifica
 from skills.config import TrainConfig
 from skills.demo import OPEN, Demo
 from skills.errors import InvalidArgument
+from skills.files import write_whole
 from skills.learn import Trained, train
 from skills.policy import Policy
 from skills.rollout import rollout
@@ -359,9 +360,9 @@ def copies_table(results: dict) -> list[str]:
 
 def write_outputs(results: dict, shapes: list[Shape], policies: dict, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
-    (out / "lasa.md").write_text(table(results) + "\n")
-    (out / "lasa.json").write_text(json.dumps(results, indent=2) + "\n")
-    return [out / "lasa.md", out / "lasa.json"] + [plot_shape(shape, {label: p[k] for label, p in policies.items()}, out)
+    written = [write_whole(out / "lasa.md", table(results) + "\n"),
+               write_whole(out / "lasa.json", json.dumps(results, indent=2) + "\n")]
+    return written + [plot_shape(shape, {label: p[k] for label, p in policies.items()}, out)
                                                    for k, shape in enumerate(shapes)]
 
 

@@ -42,8 +42,9 @@ from pathlib import Path
 
 import numpy as np
 
-from skills.errors import InvalidArgument
 from skills.certificate import certificate_box
+from skills.errors import InvalidArgument
+from skills.files import write_whole
 from tools.lasa import (RADIUS_SHARE, SHAPES, Shape, convergence_starts, field_fixed_step_distances,
                         field_metrics, load_shape)
 
@@ -250,7 +251,6 @@ def comparison_table(comparison: dict) -> str:
 
 def write_comparison(reference: dict, comparison: dict, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
-    (out / "lasa_reference.md").write_text(comparison_table(comparison) + "\n")
-    (out / "lasa_reference.json").write_text(json.dumps({"reference": reference, "comparison": comparison},
-                                                        indent=2) + "\n")
-    return [out / "lasa_reference.md", out / "lasa_reference.json"]
+    return [write_whole(out / "lasa_reference.md", comparison_table(comparison) + "\n"),
+            write_whole(out / "lasa_reference.json",
+                        json.dumps({"reference": reference, "comparison": comparison}, indent=2) + "\n")]

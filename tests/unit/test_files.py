@@ -5,7 +5,7 @@ import tempfile
 import pytest
 
 from skills.errors import InvalidArgument
-from skills.files import check_writable, whole
+from skills.files import check_writable, whole, write_whole
 
 
 def test_whole_renames_the_written_file_onto_its_name(tmp_path):
@@ -52,3 +52,10 @@ def test_a_folder_that_refuses_files_is_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(tempfile, "TemporaryFile", refused)
     with pytest.raises(InvalidArgument, match="cannot write in .*Permission denied"):
         check_writable(tmp_path / "demo.hdf5")
+
+
+def test_write_whole_replaces_a_file_in_one_step(tmp_path):
+    out = write_whole(tmp_path / "table.md", "new\n")
+    assert out == tmp_path / "table.md" and out.read_text() == "new\n"
+    write_whole(out, "newer\n")
+    assert out.read_text() == "newer\n" and [p.name for p in tmp_path.iterdir()] == ["table.md"]
