@@ -9,7 +9,9 @@ call this one function; `Executor` is a small convenience wrapper that keeps the
 Per step: the position estimate is updated (service/estimator.py: the switching test never
 sees ground truth, only the measured, possibly noisy, end-effector position); then
   moving   follow pi_k at the estimate until |x_hat - g_k| <= eps_k, orientation slerped from
-           the segment's start orientation to the subgoal's by progress along the way;
+           the segment's start orientation to the subgoal's by progress along the way; a hand
+           held back near a gripper subgoal has arrived too (service/contact.py: what it carries
+           rests on its support);
   gripping hold still, command the segment's gripper action, wait until the fingers settle;
   done     after the last subgoal, keep following the last policy (it holds its equilibrium).
 Every command is finite and within the Cartesian speed caps (linear and angular), the workspace
@@ -32,6 +34,7 @@ import numpy as np
 
 from robots.ik import IKConfig, joint_velocities
 from robots.orientation import OrientationPlan, rotation_toward
+from service.contact import Contact, Window, held_back
 from service.divergence import Divergence, Watch, watch
 from service.estimator import Estimate, EstimatorConfig, frozen, update
 from service.limits import (ANGULAR_SPEED, LINEAR_SPEED, SINGULARITY, WORKSPACE, Box, JointLimits, Singularity,
@@ -57,6 +60,7 @@ class ExecutorConfig:
     joints: JointLimits = field(default_factory=JointLimits)     # a_max, j_max: the driver's; () = none
     singularity: Singularity = field(default_factory=Singularity)
     divergence: Divergence = field(default_factory=Divergence)
+    contact: Contact = field(default_factory=Contact)
     segment_timeout_factor: float = 10.0   # a segment aborts after max(factor x its demo duration,
     segment_timeout_min_s: float = 50.0    # this): 50 s = the paper's 1000 control steps at 20 Hz
     grip_min_s: float = 0.3             # hold still at least this long after a gripper command
@@ -108,6 +112,7 @@ class ExecutorState:
     acceleration: tuple = ()           # its change over its period (rad/s^2)
     segment_since: float | None = None  # robot time the segment's first control period began
     watch: Watch | None = None
+    contact: Window | None = None      # while near a gripper subgoal (service/contact.py)
     abort: str = ""                    # once set, every later command ramps down with it
 
 
@@ -176,7 +181,8 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
     # The period this command will be held for: the control period, less if states came
     # faster; none for a repeated observation (the command then stands).
     dt = cfg.ik.dt if prior is None else _clip(obs.t - prior.t, 0.0, cfg.ik.dt)
-    estimate = update(cfg.estimator, prior, measured, J[:3].dot(qd), obs.t)
+    moved = J[:3].dot(qd)
+    estimate = update(cfg.estimator, prior, measured, moved, obs.t)
     state = _with(state, estimate=estimate)
     x = estimate.position
     if state.abort:
@@ -193,10 +199,18 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
         state = _begin(plan, state, x, quat, obs.t)
     seg = segments[state.segment]
     distance = _distance(x, seg.subgoal)
-    if state.phase == MOVING and distance <= seg.epsilon:
+    arrived, v = distance <= seg.epsilon, None
+    if state.phase == MOVING and seg.gripper != 0.0 and not arrived:
+        if distance <= cfg.contact.radius_factor * seg.epsilon:
+            v = seg.policy.velocity_at(x)
+            window, arrived = held_back(cfg.contact, state.contact, moved.tolist(), v.tolist(), dt, obs.t)
+            state = _with(state, contact=window)
+        elif state.contact is not None:
+            state = _with(state, contact=None)
+    if state.phase == MOVING and arrived:
         if seg.gripper != 0.0:
             state = replace(state, phase=GRIPPING, gripper=seg.gripper, grip_since=obs.t,
-                            last_width=obs.gripper_width)
+                            last_width=obs.gripper_width, contact=None)
             return _hold(plan, state, x, obs.t, dt)
         if state.segment + 1 == len(segments):
             state = replace(state, phase=DONE)
@@ -208,7 +222,7 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
         reason = _timeout(plan, state, obs.t)
         if reason:
             return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (), dt)
-    return _follow(plan, state, seg, x, distance, q, quat, J, obs.t, dt)
+    return _follow(plan, state, seg, x, distance, q, quat, J, obs.t, dt, v)
 
 
 def _clip(value: float, low: float, high: float) -> float:
@@ -237,7 +251,7 @@ def _begin(plan: Plan, state: ExecutorState, x: np.ndarray, quat: np.ndarray, si
     seg = segments[state.segment]
     goal_q = quat if seg.orientation is None else seg.orientation
     return replace(state, orientation=OrientationPlan(quat, goal_q), start_distance=_distance(x, seg.subgoal),
-                   segment_since=since, watch=None)
+                   segment_since=since, watch=None, contact=None)
 
 
 def _timeout(plan: Plan, state: ExecutorState, t: float) -> str:
@@ -252,9 +266,11 @@ def _timeout(plan: Plan, state: ExecutorState, t: float) -> str:
 
 
 def _follow(plan: Plan, state: ExecutorState, seg, x: np.ndarray, distance: float, q: np.ndarray,
-            quat: np.ndarray, J: np.ndarray, t: float, dt: float) -> tuple[ExecutorState, Command]:
+            quat: np.ndarray, J: np.ndarray, t: float, dt: float, v: np.ndarray | None = None
+            ) -> tuple[ExecutorState, Command]:
     cfg = plan.config
-    v = seg.policy.velocity_at(x)         # x: the estimate, finite (checked inputs, finite filter)
+    if v is None:                         # (the contact test may have asked the policy already)
+        v = seg.policy.velocity_at(x)     # x: the estimate, finite (checked inputs, finite filter)
     vx, vy, vz = v.tolist()
     if not math.isfinite(vx + vy + vz):
         reason = f"{POLICY_NONFINITE}: segment {state.segment + 1}'s policy returned {v.tolist()} at {x.tolist()}"

@@ -175,16 +175,18 @@ def test_the_hot_path_state_copy_is_a_replace(model, cascade):
     """_with builds the state without the dataclass's __init__; it must equal what replace builds."""
     from dataclasses import fields
 
+    from service.contact import Window
     from service.executor import ExecutorState, _with
 
     executor = Executor(cascade, model, ExecutorConfig(joints=JointLimits(PandaConfig().a_max, PandaConfig().j_max)))
     run(executor, KinematicArm(model, model.q_rest), 90)          # a state with every field set
-    state = replace(executor.state, grip_since=1.5, last_width=0.03, abort="SEGMENT_TIMEOUT: test")
+    state = replace(executor.state, grip_since=1.5, last_width=0.03, abort="SEGMENT_TIMEOUT: test",
+                    contact=Window(1.0, (0.001, 0.0, 0.0), (0.0, 0.0, -0.002)))
     assert state.qdot and state.acceleration and state.watch is not None and state.segment_since is not None
     estimate = replace(state.estimate, t=state.estimate.t + 1.0)
     assert _with(state, estimate=estimate) == replace(state, estimate=estimate)
     assert _with(state, estimate=estimate, qdot=(0.0,) * 7) == replace(state, estimate=estimate, qdot=(0.0,) * 7)
-    assert len(fields(ExecutorState)) == 13
+    assert len(fields(ExecutorState)) == 14
 
 
 def test_one_point_policy_query_equals_the_batched_equations(cascade):
