@@ -9,10 +9,12 @@ as arrived: over a window of `window_s`, it moved less than `ratio` of the way i
 
 Both are vector sums over the window, so noise on the position, which scatters the asked
 direction tick by tick, cancels in both alike: the moved way is the joint encoders' J(q) qd (no
-position sensor in it), the asked way the policy's velocity at the estimate. A hand that moves
-freely moves the way it was asked (the ratio is ~1: 0.74-0.99 on the development scenes' carries),
-a blocked one does not (0.01-0.09). Asked ways shorter than `min_asked` (a hand at rest at its
-equilibrium) say nothing either way and never count.
+position sensor in it), the asked way the policy's velocity at the estimate. Asked ways shorter
+than `min_asked` (a hand at rest at its equilibrium) say nothing either way and never count.
+On the development scenes (5 tasks x 6 scenes, noisy and perturbed, 145 windows within the
+radius) the median ratio was 0.77; the 6 windows below 0.25 were hands that truly moved 0.1-1.4
+mm while asked for 0.7-6.3 mm, i.e. pressed against something. The settings are the first
+tried (measured against the executor without the test: BENCHMARKS.md, "Arrival by contact").
 """
 
 import math
