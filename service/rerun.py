@@ -92,13 +92,20 @@ def _same(logged: dict, now: dict, tolerance: float) -> tuple[bool, float]:
     return same and difference <= tolerance, difference
 
 
+def logged_settings(executor: dict) -> dict:
+    """The ExecutorConfig a goal ran with, as its GoalConfig logged it. A log written before the
+    executor had the contact test (service/contact.py) has no `contact` key: that executor
+    switched at eps alone, so it is rerun with the test off, not with today's default."""
+    return executor if "contact" in executor else dict(executor, contact={"radius_factor": 0.0})
+
+
 def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> RerunReport:
     tolerance = check_tolerance(tolerance)
     config, states, traces = _decisions(path, goal_id)
     cascade = Catalog(store).load(config.skill, config.version)
     # The arm the goal ran on, from the driver's description the service logged with it.
     model = ArmModel.of(config.driver) if config.driver is not None else ArmModel.panda()
-    executor = Executor(cascade, model, msgspec.convert(config.executor, ExecutorConfig))
+    executor = Executor(cascade, model, msgspec.convert(logged_settings(config.executor), ExecutorConfig))
     if config.start_segment:
         executor.state = resumed_state(cascade, config.start_segment)
     largest = 0.0

@@ -73,3 +73,12 @@ def test_a_difference_in_the_last_bits_diverges_unless_a_tolerance_accepts_it(st
 def test_a_bad_tolerance_is_refused(store, tmp_path, bad):
     with pytest.raises(InvalidArgument, match="tolerance"):
         rerun(tmp_path / "missing.mcap", store, tolerance=bad)
+
+
+def test_a_log_from_before_the_contact_test_is_rerun_without_it():
+    from service.rerun import logged_settings
+
+    today = msgspec.to_builtins(ExecutorConfig())
+    older = {k: v for k, v in today.items() if k != "contact"}
+    assert msgspec.convert(logged_settings(older), ExecutorConfig).contact.radius_factor == 0.0
+    assert msgspec.convert(logged_settings(today), ExecutorConfig) == ExecutorConfig()
