@@ -201,12 +201,7 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
     distance = _distance(x, seg.subgoal)
     arrived, v = distance <= seg.epsilon, None
     if state.phase == MOVING and seg.gripper != 0.0 and not arrived:
-        if distance <= cfg.contact.radius_factor * seg.epsilon:
-            v = seg.policy.velocity_at(x)
-            window, arrived = held_back(cfg.contact, state.contact, moved.tolist(), v.tolist(), dt, obs.t)
-            state = _with(state, contact=window)
-        elif state.contact is not None:
-            state = _with(state, contact=None)
+        state, arrived, v = _contact(plan, state, seg, x, distance, moved, dt, obs.t)
     if state.phase == MOVING and arrived:
         if seg.gripper != 0.0:
             state = replace(state, phase=GRIPPING, gripper=seg.gripper, grip_since=obs.t,
@@ -252,6 +247,18 @@ def _begin(plan: Plan, state: ExecutorState, x: np.ndarray, quat: np.ndarray, si
     goal_q = quat if seg.orientation is None else seg.orientation
     return replace(state, orientation=OrientationPlan(quat, goal_q), start_distance=_distance(x, seg.subgoal),
                    segment_since=since, watch=None, contact=None)
+
+
+def _contact(plan: Plan, state: ExecutorState, seg, x: np.ndarray, distance: float, moved: np.ndarray,
+             dt: float, t: float) -> tuple[ExecutorState, bool, np.ndarray | None]:
+    """The contact test short of a gripper subgoal (service/contact.py): the state with its
+    window, whether the hand is held back there, and the policy's velocity if it was asked."""
+    cfg = plan.config.contact
+    if distance > cfg.radius_factor * seg.epsilon:
+        return (state if state.contact is None else _with(state, contact=None)), False, None
+    v = seg.policy.velocity_at(x)
+    window, held = held_back(cfg, state.contact, moved.tolist(), v.tolist(), dt, t)
+    return _with(state, contact=window), held, v
 
 
 def _timeout(plan: Plan, state: ExecutorState, t: float) -> str:
