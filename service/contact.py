@@ -64,3 +64,12 @@ def held_back(cfg: Contact, current: Window | None, moved, asked, dt: float, t: 
     way = math.hypot(*window.asked)
     held = way >= cfg.min_asked and math.hypot(*window.moved) < cfg.ratio * way
     return Window(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), held
+
+
+def arrived_short(subgoal, epsilon: float, estimate) -> float:
+    """At the tick a segment began gripping: how far (m) its estimate was from `subgoal` when that
+    was beyond `epsilon`, i.e. the hand arrived by contact; 0.0 when it arrived within epsilon.
+    The evaluator counts such arrivals and the service logs them, so neither passes for the
+    paper's switch."""
+    distance = math.dist(list(estimate), list(subgoal))
+    return distance if distance > epsilon else 0.0

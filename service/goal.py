@@ -1,6 +1,6 @@
 """A goal as the service runs it, and the pure helpers on it: the observation a state gives the
 executor, whether two states are one observation published twice, how far a segment has come,
-and the messages that report it (its status, the trace of one step)."""
+and the messages that report it (its status, the trace of one step, an arrival by contact)."""
 
 import math
 from dataclasses import dataclass
@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robots.protocol import messages as m
+from service.contact import arrived_short
 from service.executor import Command, Executor, Observation
 
 
@@ -63,3 +64,14 @@ def executor_trace(goal: Goal, state: m.RobotState, command: Command, seq: int) 
         timestamp=m.now(), seq=seq, goal_id=goal.id, state_seq=state.seq, t=state.t, segment=command.segment,
         phase=command.phase, estimate=command.estimate.tolist(), ee_velocity=command.ee_velocity.tolist(),
         qdot=command.qdot.tolist(), gripper=command.gripper, clipped=list(command.clipped), abort=command.abort)
+
+
+def contact_note(goal: Goal, command: Command) -> str:
+    """For the session log, at the step a segment began gripping: that it arrived by contact and
+    how far from its subgoal (service/contact.py), or "" when it arrived within eps."""
+    segment = goal.executor.plan.cascade.segments[command.segment]
+    short = arrived_short(segment.subgoal, segment.epsilon, command.estimate)
+    if not short:
+        return ""
+    return (f"goal {goal.id}: segment {command.segment} arrived by contact, {1000 * short:.1f} mm from its "
+            f"subgoal (eps {1000 * segment.epsilon:.0f} mm): the hand was held back")

@@ -31,8 +31,8 @@ from robots.protocol import messages as m
 from robots.protocol.session import json_encoding, reply, reply_error
 from service.config import ServiceConfig
 from service.driver_settings import executor_config, state_timeout
-from service.executor import DONE, Executor, resumed_state
-from service.goal import Goal, executor_trace, goal_status, observation, progress, same_observation
+from service.executor import DONE, GRIPPING, MOVING, Executor, resumed_state
+from service.goal import Goal, contact_note, executor_trace, goal_status, observation, progress, same_observation
 from service.inbox import Received
 from service.plausibility import Throttle, arm_model, check as check_state
 from skills.errors import ArtifactCorrupt, NotFound, SkillError
@@ -357,6 +357,8 @@ class RobotLoop:
                         m.encode(trace), time.time_ns()))
         goal.state, goal.progress = "running", progress(goal.executor)
         if command.phase != goal.phase or state.t - goal.last_status_t >= STATUS_EVERY_S:
+            if command.phase == GRIPPING and goal.phase == MOVING and (note := contact_note(goal, command)):
+                self._log(2, note, records)
             goal.phase, goal.last_status_t = command.phase, state.t
             self._publish_status(goal, records)
         if command.phase == DONE:

@@ -51,6 +51,7 @@ def table(episodes: list, cfg) -> str:
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
     lines.append(_footnote(cfg, pairs))
+    lines += _contact_note(episodes, cfg)
     demo_seeds = sorted({e.demo_seed for e in episodes})
     if len(demo_seeds) > 1:
         lines += ["", *_by_scene(episodes, cfg, demo_seeds)]
@@ -68,6 +69,23 @@ def _footnote(cfg, pairs) -> str:
             f"pair and condition{one_episode}; avg total: the mean of the task totals; max 1000 control "
             "steps per subgoal; a timed-out subgoal resets the scene to the demo's state there, and the "
             "task then counts as failed.")
+
+
+def _contact_note(episodes, cfg) -> list[str]:
+    """How many of the subgoals reached were reached by the contact test (service/contact.py) and
+    not within eps, per method and condition, where any were: these count as reached."""
+    counts = []
+    for method in cfg.methods:
+        for condition in cfg.conditions:
+            mine = [e for e in episodes if (e.method, e.condition) == (method, condition)]
+            reached = sum(sum(e.subgoal_success) for e in mine)
+            by_contact = sum(sum(ok and c for ok, c in zip(e.subgoal_success, e.subgoal_contact)) for e in mine)
+            if by_contact:
+                counts.append(f"{method} {condition} {by_contact:,} of {reached:,}")
+    if not counts:
+        return []
+    return ["", "Subgoals reached by contact (the hand held back within 3 eps of a gripper subgoal, "
+            "service/contact.py) rather than within eps, of those reached: " + "; ".join(counts) + "."]
 
 
 def _by_scene(episodes, cfg, demo_seeds) -> list[str]:

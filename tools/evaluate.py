@@ -30,6 +30,7 @@ import math
 import multiprocessing
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -41,7 +42,8 @@ from robots.pybullet_panda.driver import describe
 from service.config import Limits
 from service.driver_settings import executor_config
 from service.estimator import EstimatorConfig
-from service.executor import DONE, MOVING, Executor, Observation, resumed_state
+from service.contact import arrived_short
+from service.executor import DONE, GRIPPING, MOVING, Executor, Observation, resumed_state
 from skills import learn
 from skills.config import config_from_mapping
 from skills.files import write_whole
@@ -109,6 +111,7 @@ class Episode:
     resets: int
     task_success: bool
     path: list
+    subgoal_contact: list = field(default_factory=list)   # reached by contact, not within eps (per stage)
 
 
 def record(world, task: str, seed: int, path: Path | None):
@@ -169,11 +172,24 @@ def by_stage(values: list, stage: list[int], combine) -> list:
     return [combine(v for v, s in zip(values, stage) if s == k) for k in range(stage[-1] + 1)]
 
 
-def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg, stop_stalled=True) -> tuple:
+class Outcome(NamedTuple):
+    """One episode as run_episode measured it, per stage where a list."""
+
+    success: list
+    steps: list
+    stalled: list
+    resets: int
+    task_success: bool
+    path: list
+    by_contact: list
+
+
+def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg, stop_stalled=True) -> Outcome:
     """One episode from the demo's initial state (or, for a condition with a start box, from a
     start drawn around it): per-stage success, steps and stalls (a stage: the segments up to a
-    gripper action, the paper's subgoal), the resets, the task's success, the path. A segment
-    that aborts resets the scene to the expert's state at the next stage's start."""
+    gripper action, the paper's subgoal), the resets, the task's success, the path, and per stage
+    whether its gripper subgoal was reached by contact (service/contact.py) rather than within
+    eps. A segment that aborts resets the scene to the expert's state at the next stage's start."""
     world.restore_state(expert.states[0])
     cond = CONDITIONS[condition]
     place_start(world, cond, rng)
@@ -183,12 +199,17 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
     stage, k_total = stages(cascade), len(cascade.segments)
     success, steps, path, resets = [False] * k_total, [0] * k_total, [], 0
     stalled, stall = [False] * k_total, Stall(cond.noise)
+    by_contact = [False] * k_total
     k = 0
     while k < k_total:
         state = world.observe()
         path.append(state["ee_pos"].tolist())
+        moving = executor.state.phase == MOVING
         command = executor.step(observation(state, disturbance.measured(state["ee_pos"])))
         steps[k] += 1
+        if moving and command.phase == GRIPPING:
+            segment = cascade.segments[k]
+            by_contact[k] = arrived_short(segment.subgoal, segment.epsilon, command.estimate) > 0
         push = disturbance.shove(k, steps[k], command.phase == MOVING, state["ee_pos"])
         qdot = command.qdot if push is None else solve(model, state["q"], push, np.zeros(3), cfg.ik).qdot
         world.apply(qdot, command.gripper)
@@ -211,8 +232,8 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
     if task_ok:          # a reset fails the task whatever the scene: then there is nothing to judge
         world.settle(SETTLE_S)
         task_ok = world.success()
-    return (by_stage(success, stage, all), by_stage(steps, stage, sum), by_stage(stalled, stage, any), resets,
-            bool(task_ok), path)
+    return Outcome(by_stage(success, stage, all), by_stage(steps, stage, sum), by_stage(stalled, stage, any),
+                   resets, bool(task_ok), path, by_stage(by_contact, stage, any))
 
 
 def episodes_of(cfg: EvalConfig, condition: str) -> int:
@@ -289,10 +310,9 @@ def _episodes(cfg: EvalConfig, unit: tuple[int, int, int, int], world, cascade, 
     for c_i, condition in enumerate(cfg.conditions):
         for e in range(episodes_of(cfg, condition)):
             rng = np.random.default_rng(episode_seed(unit, c_i, e))
-            ok, steps, stalled, resets, task_ok, path = run_episode(world, model, cascade, expert, condition,
-                                                                    rng, executor_cfg, cfg.stop_stalled)
-            episodes.append(Episode(task, method, condition, seed, demo_seed, e, ok, steps, stalled, resets,
-                                    task_ok, path))
+            run = run_episode(world, model, cascade, expert, condition, rng, executor_cfg, cfg.stop_stalled)
+            episodes.append(Episode(task, method, condition, seed, demo_seed, e, run.success, run.steps, run.stalled,
+                                    run.resets, run.task_success, run.path, run.by_contact))
     return episodes
 
 

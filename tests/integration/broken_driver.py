@@ -38,18 +38,23 @@ class WrongFrameMock(MockDriver):
 BREACHES = {"ignores-ttl": (MockDriver, TtlIgnoringNode), "wrong-frame": (WrongFrameMock, DriverNode)}
 
 
-def main(breach: str, endpoint: str, robot: str) -> int:
-    driver_class, node_class = BREACHES[breach]
+def serve(driver, node_class, endpoint: str, robot: str, label: str) -> int:
+    """Run `driver` under `node_class`, active, until SIGINT or SIGTERM."""
     with open_session(ZenohSettings(connect=(endpoint,))) as session:
-        node = node_class(driver_class(), robot, session)
+        node = node_class(driver, robot, session)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: node.stop())
         with node:
             for transition in ("configure", "activate"):
                 assert node.change_mode(transition).ok
-            print(f"{breach} driver {robot} ready", flush=True)
+            print(f"{label} driver {robot} ready", flush=True)
             node.run()
     return 0
+
+
+def main(breach: str, endpoint: str, robot: str) -> int:
+    driver_class, node_class = BREACHES[breach]
+    return serve(driver_class(), node_class, endpoint, robot, breach)
 
 
 if __name__ == "__main__":

@@ -54,15 +54,14 @@ def test_a_stalled_subgoal_scores_as_the_timeout_it_would_become(tmp_path):
         cascade, = train_cascades("square", expert.demo, "bc", [0], EvalConfig(epochs=1500), tmp_path)
         short = run_episode(world, model, cascade, expert, "noisy", np.random.default_rng(1), executor_cfg, True)
         full = run_episode(world, model, cascade, expert, "noisy", np.random.default_rng(1), executor_cfg, False)
-    success, steps, stalled, resets, task_ok, _ = short
-    assert any(stalled), "the unsegmented BC arm stalls on square (pressed against the table)"
-    assert (success, resets, task_ok) == (full[0], full[3], full[4])
-    for k in range(len(steps)):
-        assert not full[2][k]
-        if stalled[k]:
-            assert not success[k] and steps[k] < MAX_STEPS and full[1][k] == MAX_STEPS
+    assert any(short.stalled), "the unsegmented BC arm stalls on square (pressed against the table)"
+    assert (short.success, short.resets, short.task_success) == (full.success, full.resets, full.task_success)
+    for k in range(len(short.steps)):
+        assert not full.stalled[k]
+        if short.stalled[k]:
+            assert not short.success[k] and short.steps[k] < MAX_STEPS and full.steps[k] == MAX_STEPS
         else:
-            assert steps[k] == full[1][k]
+            assert short.steps[k] == full.steps[k]
 
 
 def test_two_demo_seeds_give_an_episode_each_and_a_table_averaging_them(tmp_path):
@@ -102,8 +101,8 @@ def test_a_far_start_episode_begins_off_the_demo_start_inside_the_box(tmp_path):
     with PandaWorld(SimConfig()) as world:
         expert = record(world, "ketchup", 0, None)
         cascade, = train_cascades("ketchup", expert.demo, "ours", [0], EvalConfig(epochs=300), tmp_path)
-        *_, path = run_episode(world, ArmModel.panda(), cascade, expert, "far-start", np.random.default_rng(0),
-                               ExecutorConfig())
+        path = run_episode(world, ArmModel.panda(), cascade, expert, "far-start", np.random.default_rng(0),
+                           ExecutorConfig()).path
         world.restore_state(expert.states[0])
         again = place_start(world, far, np.random.default_rng(0))     # the same episode's draw
         world.restore_state(expert.states[0])
@@ -170,9 +169,9 @@ def test_a_split_stage_is_one_subgoal_and_an_abort_in_it_resets_to_the_next_stag
         ok = run_episode(world, model, cascade, expert, "deterministic", np.random.default_rng(0), ExecutorConfig())
         hasty = ExecutorConfig(segment_timeout_factor=0.05, segment_timeout_min_s=0.5)
         aborted = run_episode(world, model, cascade, expert, "deterministic", np.random.default_rng(0), hasty)
-    success, steps, _, resets, task_ok, _ = ok
-    assert success == [True] * len(expert.states) and resets == 0 and task_ok
-    assert len(steps) == len(expert.states) and all(s > 0 for s in steps)
-    success, steps, _, resets, task_ok, _ = aborted
-    assert success == [False] * len(expert.states) and resets == len(expert.states) and not task_ok
-    assert all(0 < s <= 10 for s in steps), "each stage ran only its first piece, for its half-second timeout"
+    assert ok.success == [True] * len(expert.states) and ok.resets == 0 and ok.task_success
+    assert len(ok.steps) == len(expert.states) and all(s > 0 for s in ok.steps)
+    assert len(ok.by_contact) == len(expert.states)
+    assert aborted.success == [False] * len(expert.states) and aborted.resets == len(expert.states)
+    assert not aborted.task_success and not any(aborted.by_contact)
+    assert all(0 < s <= 10 for s in aborted.steps), "each stage ran only its first piece, for its half-second timeout"

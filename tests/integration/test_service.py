@@ -311,3 +311,34 @@ def test_a_republished_observation_gets_the_same_answer_without_a_second_step(st
               if r.topic == keys.robot_key(LIVE, keys.EXECUTOR_TRACE)]
     assert traced == [10, 12]                                  # stepped once per observation
     assert rerun(log, store, goal.goal_id).matches
+
+
+def test_a_hand_held_back_short_of_its_grasp_grips_there_and_the_log_says_so(store, tmp_path):
+    """A floor 12 mm above the grasp subgoal (tests/integration/floor_driver.py): the executor's
+    contact test (service/contact.py) grips there, the goal succeeds, and the session log says
+    that the segment arrived by contact, how far from its subgoal."""
+    from tools.processes import stop
+
+    grasp = Cascade.load(store / "pick").segments[0]
+    assert grasp.gripper != 0.0
+    x, y, z = grasp.subgoal
+    endpoint = free_endpoint()
+    with spawn("serve", "--robot", LIVE, "--store", str(store), "--log-dir", str(tmp_path / "logs"),
+               "--listen", endpoint, log=tmp_path / "serve.log"), \
+            open(tmp_path / "floor.log", "wb") as out, Client(client_settings(endpoint)) as client:
+        floor = subprocess.Popen([sys.executable, "-m", "tests.integration.floor_driver", endpoint, LIVE,
+                                  str(x), str(y), str(z + 1.5 * grasp.epsilon)], stdout=out, stderr=subprocess.STDOUT)
+        try:
+            wait_for(client.ready, 60, 0.1, "the service and the floor driver")
+            goal = client.invoke("pick", LIVE)
+            final = client.wait(goal, 120)
+        finally:
+            stop(floor)
+    assert final.state == "succeeded", final.reason
+    log = wait_for(lambda: next(iter((tmp_path / "logs").glob(f"*{goal.goal_id}.mcap")), None), 10, 0.1, "the log")
+    wait_for(lambda: info(log).complete, 10, 0.1, "the log to be closed")
+    said = [m.decode(r.data, m.Log).message for r in read_messages(log) if r.topic == keys.robot_key(LIVE, keys.LOG)]
+    contact = [text for text in said if "arrived by contact" in text]
+    assert len(contact) == 1 and contact[0].startswith(f"goal {goal.goal_id}: segment 0 arrived by contact, ")
+    short_mm = float(contact[0].split("contact, ")[1].split(" mm")[0])
+    assert 1000 * grasp.epsilon < short_mm < 3000 * grasp.epsilon

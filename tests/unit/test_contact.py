@@ -4,7 +4,7 @@ and in the executor's step."""
 import numpy as np
 import pytest
 
-from service.contact import Contact, held_back
+from service.contact import Contact, arrived_short, held_back
 from service.executor import GRIPPING, MOVING, Executor, ExecutorConfig
 from skills import InvalidArgument
 
@@ -82,12 +82,13 @@ def test_a_carry_held_short_of_its_gripper_subgoal_grips_there_unless_switched_o
     assert first.gripper != 0.0
     arm = FloorArm(model, floor_z=first.subgoal[2] + 1.5 * first.epsilon)    # 12 mm above the grasp
     executor = Executor(cascade, model, ExecutorConfig(contact=Contact(radius_factor=radius_factor)))
-    phases, positions = [], []
+    phases, positions, commands = [], [], []
     for _ in range(600):
         obs, pos = arm.observe()
         command = executor.step(obs)
         phases.append((command.segment, command.phase))
         positions.append(pos)
+        commands.append(command)
         arm.apply(command)
     if radius_factor == 0.0:
         assert set(phases) == {(0, MOVING)}            # pressing on the floor for 30 s, as the paper's rule does
@@ -95,4 +96,10 @@ def test_a_carry_held_short_of_its_gripper_subgoal_grips_there_unless_switched_o
     k = phases.index((0, GRIPPING))
     distance = np.linalg.norm(positions[k] - first.subgoal)
     assert first.epsilon < distance < radius_factor * first.epsilon    # arrived short of eps, held back
+    assert first.epsilon < arrived_short(first.subgoal, first.epsilon, commands[k].estimate) < 3 * first.epsilon
     assert (1, MOVING) in phases[k:]                                   # and the cascade went on
+
+
+def test_an_arrival_beyond_eps_is_reported_short_and_one_within_eps_is_not():
+    assert arrived_short([0.5, 0.0, 0.2], 0.008, [0.5, 0.0, 0.214]) == pytest.approx(0.014)
+    assert arrived_short([0.5, 0.0, 0.2], 0.008, np.array([0.5, 0.0, 0.205])) == 0.0

@@ -27,3 +27,11 @@ def test_cells_average_over_every_training_seed_and_demo_seed_pair_and_each_scen
     assert "**50 ± 50**" in text
     assert "over 4 (training seed, demo seed) pairs (2 training seeds x 2 demo seeds: 3-4)" in text
     assert "| task | method | condition | d3 | d4 |" in text and "| ketchup | ours | noisy | 100 | 0 |" in text
+
+
+def test_subgoals_reached_by_contact_are_counted_per_method_and_condition():
+    plain = episode(0, 0, 0, True)
+    pressed = Episode("ketchup", "ours", "noisy", 0, 0, 1, [True, True], [10, 20], [False, False], 0, True, [],
+                      [False, True])
+    assert "by contact" not in table([plain, episode(1, 0, 0, True)], CFG)
+    assert "rather than within eps, of those reached: ours noisy 1 of 4." in table([plain, pressed], CFG)
