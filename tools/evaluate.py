@@ -173,7 +173,8 @@ def by_stage(values: list, stage: list[int], combine) -> list:
 
 
 class Outcome(NamedTuple):
-    """One episode as run_episode measured it, per stage where a list."""
+    """One episode as run_episode measured it, per stage where a list; Episode's fields after its
+    identifiers, in the same order."""
 
     success: list
     steps: list
@@ -311,8 +312,7 @@ def _episodes(cfg: EvalConfig, unit: tuple[int, int, int, int], world, cascade, 
         for e in range(episodes_of(cfg, condition)):
             rng = np.random.default_rng(episode_seed(unit, c_i, e))
             run = run_episode(world, model, cascade, expert, condition, rng, executor_cfg, cfg.stop_stalled)
-            episodes.append(Episode(task, method, condition, seed, demo_seed, e, run.success, run.steps, run.stalled,
-                                    run.resets, run.task_success, run.path, run.by_contact))
+            episodes.append(Episode(task, method, condition, seed, demo_seed, e, *run))
     return episodes
 
 

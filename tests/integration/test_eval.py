@@ -19,7 +19,8 @@ def test_eval_smoke_run_writes_results_table_and_plots(tmp_path):
     episodes = results["episodes"]
     assert len(episodes) == 4   # 1 deterministic + 1 perturbed, per method
     for e in episodes:
-        assert len(e["subgoal_success"]) == 3 and len(e["subgoal_steps"]) == 3
+        assert len(e["subgoal_success"]) == 3 and len(e["subgoal_steps"]) == 3 and len(e["subgoal_contact"]) == 3
+        assert all(ok for ok, contact in zip(e["subgoal_success"], e["subgoal_contact"]) if contact)
         assert all(0 < s <= 1000 for s in e["subgoal_steps"])
         if e["task_success"]:
             assert all(e["subgoal_success"]) and e["resets"] == 0
