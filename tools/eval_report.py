@@ -84,7 +84,7 @@ def _contact_note(episodes, cfg) -> list[str]:
                 counts.append(f"{method} {condition} {by_contact:,} of {reached:,}")
     if not counts:
         return []
-    return ["", "Subgoals reached by contact (the hand held back within 3 eps of a gripper subgoal, "
+    return ["", "Subgoals reached by contact (the hand held back near a gripper subgoal, "
             "service/contact.py) rather than within eps, of those reached: " + "; ".join(counts) + "."]
 
 
