@@ -96,16 +96,22 @@ def _tube(z: np.ndarray, v: np.ndarray, radius: float, cfg: TrainConfig):
     rack's wall; pulled upstream, the flow backs up along the way the demo came (here: up) and
     rejoins it there, then arrives as the demo does. The velocity term of the loss sees these
     points; the rollout term does not (their rollouts have no demo to follow)."""
+    points, nearest = tube_points(z, radius, cfg)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(z, axis=0), axis=1))])
+    behind = arc[nearest] - cfg.tube_lookback * np.linalg.norm(points - z[nearest], axis=1)
+    upstream = np.maximum(np.searchsorted(arc, behind, side="right") - 1, 0)
+    return points, v[nearest] + cfg.tube_gain * (z[upstream] - points)
+
+
+def tube_points(z: np.ndarray, radius: float, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """cfg.tube points uniform in balls of `radius` around random demo samples (seeded by
+    cfg.seed), and the index of each one's nearest demo sample."""
     rng = np.random.default_rng([cfg.seed, 0x7b])
     n, d = cfg.tube, z.shape[1]
     direction = rng.normal(size=(n, d))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
     points = z[rng.integers(0, len(z), n)] + direction * radius * rng.uniform(0, 1, (n, 1)) ** (1 / d)
-    nearest = np.argmin(np.linalg.norm(points[:, None] - z[None], axis=-1), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(z, axis=0), axis=1))])
-    behind = arc[nearest] - cfg.tube_lookback * np.linalg.norm(points - z[nearest], axis=1)
-    upstream = np.maximum(np.searchsorted(arc, behind, side="right") - 1, 0)
-    return points, v[nearest] + cfg.tube_gain * (z[upstream] - points)
+    return points, np.argmin(np.linalg.norm(points[:, None] - z[None], axis=-1), axis=1)
 
 
 def _polyline(t_v, p_v, t):

@@ -301,7 +301,7 @@ def benchmark(names=SHAPES, cfg: TrainConfig = TrainConfig(), ablation: bool = T
     if cfg.method != "ours":
         raise InvalidArgument(f"the LASA benchmark trains method 'ours', not {cfg.method!r}")
     shapes = [load_shape(n) for n in names]
-    results = {"shapes": list(names), "epochs": cfg.epochs, "eta_share": ETA_SHARE,
+    results = {"shapes": list(names), "epochs": cfg.epochs, "config": cfg.to_dict(), "eta_share": ETA_SHARE,
                "radius_share": RADIUS_SHARE, "starts": STARTS, "dtw_points": DTW_POINTS,
                "copies": {shape.name: copies(shape) for shape in shapes}, "variants": {}}
     policies = {}

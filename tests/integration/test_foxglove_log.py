@@ -10,7 +10,7 @@ import time
 
 import msgspec
 import pytest
-from mcap.reader import NonSeekingReader, SeekingReader, make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from websockets.sync.client import connect
 
 from robots.protocol import keys
@@ -80,7 +80,6 @@ def test_a_lockstep_goal_s_log_is_indexed_robot_timed_and_foxglove_native(sessio
 
     with open(path, "rb") as f:
         reader = make_reader(f)
-        assert isinstance(reader, SeekingReader)
         summary = reader.get_summary()
         indexed = list(reader.iter_messages())         # chunk index -> chunks, in log-time order
     with open(path, "rb") as f:

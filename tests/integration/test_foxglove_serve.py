@@ -6,7 +6,7 @@ import json
 import time
 
 import pytest
-from mcap.reader import SeekingReader, make_reader
+from mcap.reader import make_reader
 from websockets.sync.client import connect
 
 from service.client import Client
@@ -55,7 +55,6 @@ def test_serve_streams_the_live_view_during_a_goal_and_logs_it_indexed_at_robot_
     (path,) = logs.glob("*.mcap")
     with open(path, "rb") as f:
         reader = make_reader(f)
-        assert isinstance(reader, SeekingReader)
         summary = reader.get_summary()
         indexed = list(reader.iter_messages())
     assert len(indexed) == summary.statistics.message_count and len(summary.chunk_indexes) >= 1

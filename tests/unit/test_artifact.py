@@ -23,6 +23,7 @@ def test_round_trip_gives_the_same_policies_and_subgoals(tmp_path, trained):
     cascade = learn.save(trained, tmp_path, "pick")
     loaded = Cascade.load(tmp_path / "pick")
     X = np.random.default_rng(0).uniform(0.2, 0.6, size=(50, 3))
+    assert len(loaded.policies) == len(trained.policies)
     for a, b in zip(trained.policies, loaded.policies):
         np.testing.assert_array_equal(a.velocity(X), b.velocity(X))
         np.testing.assert_array_equal(a.lyapunov(X), b.lyapunov(X))

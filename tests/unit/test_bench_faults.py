@@ -48,7 +48,8 @@ def test_the_valid_message_of_every_target_decodes_as_its_type(valid):
     make = valid(0)
     for target, (cls, _) in TARGETS.items():
         if cls is not None:
-            assert isinstance(m.decode(json.dumps(msgspec.to_builtins(make(target))).encode(), cls), cls)
+            message = make(target)
+            assert m.decode(json.dumps(msgspec.to_builtins(message)).encode(), cls) == message
 
 
 def test_malformed_says_which_field_it_broke():

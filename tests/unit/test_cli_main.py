@@ -124,8 +124,16 @@ def test_a_missing_file_is_a_typed_error_with_its_status(tmp_path, capsys):
 
 
 def test_an_operating_system_refusal_is_IOError(tmp_path, capsys):
+    from robots.protocol import keys
+    from robots.protocol import messages as m
+    from service.recorder import Recorder
+
+    source = tmp_path / "s.mcap"
+    with Recorder(source) as rec:
+        rec.write_message(keys.robot_key("panda0", keys.CMD_GRIPPER),
+                          m.GripperCommand(timestamp=m.Time(1_700_000_000, 0), seq=0, command=1.0), 1)
     (tmp_path / "log").write_text("not a directory")
     path = tmp_path / "log" / "a.mcap"          # under a file: the OS refuses with ENOTDIR
-    code = main(["log", "recover", str(tmp_path / "missing.mcap"), "--out", str(path)])
+    code = main(["log", "recover", str(source), "--out", str(path)])
     err = capsys.readouterr().err
-    assert code in (3, 11) and err.startswith("error [")
+    assert code == 11 and err.startswith("error [IOError]:") and "Traceback" not in err

@@ -74,7 +74,9 @@ def test_round_trip(tmp_path, demo):
 
 
 def test_write_single_demo_and_2d_refused(tmp_path, demo):
-    read_demo(write_demo_hdf5(tmp_path / "one.h5", demo))
+    back = read_demo(write_demo_hdf5(tmp_path / "one.h5", demo))
+    np.testing.assert_allclose(back.positions, demo.positions)
+    np.testing.assert_array_equal(back.gripper, demo.gripper)
     flat = Demo(positions=_positions(d=2), orientations=None, gripper=_gripper(), dt=0.1)
     with pytest.raises(DemoError, match="3-D"):
         write_demo_hdf5(tmp_path / "flat.hdf5", flat)

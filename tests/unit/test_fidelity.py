@@ -134,6 +134,7 @@ def test_training_measures_every_policy_and_the_manifest_keeps_it(tmp_path, smal
     assert [s["tolerance_m"] for s in stored] == [0.03] * pieces
     # the stored record is what the loaded cascade gives again, each piece at its place in the demo
     again = cascade_fidelity(Cascade.load(cascade.path))
+    assert len(again) == pieces
     for record, f in zip(stored, again):
         expected = dict(f.to_dict(), tolerance_m=0.03)
         np.testing.assert_allclose(record.pop("at"), expected.pop("at"))

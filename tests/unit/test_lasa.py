@@ -146,3 +146,19 @@ def test_cascade_lasa_refuses_an_out_it_cannot_write_before_training(tmp_path, c
     (tmp_path / "results").write_text("")
     assert main(["lasa", "--out", str(tmp_path / "results"), "--shapes", "Angle", "--quiet"]) == 2
     assert "a file is in the way" in capsys.readouterr().err
+
+
+def test_cascade_lasa_takes_training_settings_from_a_yaml_file_and_flags_override_it(tmp_path):
+    config, out = tmp_path / "lever.yaml", tmp_path / "lasa"
+    config.write_text("tube_samples: 0\nalpha: 0.5\nepochs: 9000\n")
+    assert main(["lasa", "--shapes", "Sine", "--epochs", "50", "--config", str(config), "--no-ablation", "--quiet",
+                 "--out", str(out)]) == 0
+    recorded = json.loads((out / "lasa.json").read_text())["config"]
+    assert (recorded["tube_samples"], recorded["alpha"], recorded["epochs"]) == (0, 0.5, 50)
+
+
+def test_cascade_lasa_refuses_an_unknown_setting_before_it_writes_anything(tmp_path, capsys):
+    config, out = tmp_path / "lever.yaml", tmp_path / "lasa"
+    config.write_text("tube_gian: 1\n")
+    assert main(["lasa", "--shapes", "Sine", "--config", str(config), "--quiet", "--out", str(out)]) != 0
+    assert "tube_gian" in capsys.readouterr().err and not out.exists()

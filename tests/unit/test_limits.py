@@ -14,6 +14,7 @@ from service.estimator import EstimatorConfig
 from service.executor import GRIPPING, MOVING, Executor, ExecutorConfig, ExecutorState, Observation, step, stopping
 from service.limits import Box, JointLimits, Singularity, _reach, cap, keep_inside, ramp_down, slew
 from skills import TrainConfig, learn
+from skills.errors import InvalidArgument
 from skills.policy import Policy
 
 RATES = (20.0, 1000.0)
@@ -116,9 +117,9 @@ def test_ramp_down_stops_from_full_speed_within_the_limits(model, panda, rate):
 
 
 def test_joint_limits_are_checked():
-    with pytest.raises(Exception, match="a_max"):
+    with pytest.raises(InvalidArgument, match="a_max"):
         JointLimits((1.0, -2.0))
-    with pytest.raises(Exception, match="j_max has 2 values"):
+    with pytest.raises(InvalidArgument, match="j_max has 2 values"):
         JointLimits((), (1.0, 2.0)).check(7)
 
 
@@ -140,7 +141,7 @@ def test_keep_inside_cuts_only_what_would_leave_the_box():
     assert clipped and v == (0.0, 0.3, 0.0)
     v, _ = keep_inside([1.2, -0.1, 0.5], (-0.3, -0.3, 0.0), box, dt)
     assert v == (-0.3, 0.0, 0.0)
-    with pytest.raises(Exception, match="low"):
+    with pytest.raises(InvalidArgument, match="low"):
         Box((0.0, 0.0, 1.0), (1.0, 1.0, 1.0))
 
 
@@ -170,7 +171,7 @@ def test_singularity_scale_falls_with_sigma_min_and_is_one_far_from_it(model):
     assert sigma == pytest.approx(np.linalg.svd(model.jacobian(q), compute_uv=False)[-1], rel=1e-9)
     assert factor == pytest.approx((sigma - 0.02) / 0.06)
     assert s.scale(model.jacobian(stretched(model, 0.01)))[0] == 0.0
-    with pytest.raises(Exception, match="halt_below"):
+    with pytest.raises(InvalidArgument, match="halt_below"):
         Singularity(slow_below=0.02, halt_below=0.05)
 
 

@@ -108,6 +108,7 @@ def test_training_splits_a_segment_its_flow_did_not_follow_and_says_so():
     split = learn.train(demo, cfg)
     assert len(split.segments) == 2 and "strayed" in split.summary
     assert all(f.within(cfg.fidelity_tolerance) for f in split.fidelity)
-    assert [s.end for s in split.segments] == [split.segments[0].end, len(x) - 1]
+    first, second = split.segments
+    assert 0 < first.end < len(x) - 1 and second.start == first.end and second.end == len(x) - 1
     bc = learn.train(demo, replace(cfg, method="bc-seg", epochs=200))      # no projection: nothing to split for
     assert len(bc.segments) == 1

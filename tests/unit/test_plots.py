@@ -1,5 +1,6 @@
 """Plots of a stored cascade: files exist, decode, and are real images; the `plot` verb."""
 
+import matplotlib.axes
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
@@ -44,9 +45,20 @@ def test_rollouts_and_fields_of_a_stable_cascade(store, tmp_path):
         _check_png(path)
 
 
-def test_behaviour_cloning_fields_have_no_lyapunov_contours(tmp_path, example_demo):
+def test_behaviour_cloning_fields_have_no_lyapunov_contours(store, tmp_path, example_demo, monkeypatch):
+    from skills import Cascade
+
+    drawn = []
+    contour = matplotlib.axes.Axes.contour
+    monkeypatch.setattr(matplotlib.axes.Axes, "contour", lambda self, *a, **k: drawn.append(a) or contour(self, *a, **k))
+    plot_segment_fields(Cascade.load(store / "pick-ours"), tmp_path / "ours")
+    assert drawn, "a stable cascade's fields have contours of V"
+    drawn.clear()
     cascade = _store_cascade(tmp_path / "store", example_demo, "bc-seg")
-    for path in plot_segment_fields(cascade, tmp_path / "plots"):
+    paths = plot_segment_fields(cascade, tmp_path / "plots")
+    assert [p.name for p in paths] == [f"segment_{k}_field.png" for k in range(len(cascade.segments))]
+    assert drawn == []
+    for path in paths:
         _check_png(path)
 
 

@@ -77,7 +77,7 @@ def test_tube_points_do_not_enter_the_rollout_term(small_demo):
 
 def test_ours_learns_a_certified_cascade_that_reaches_every_subgoal(small_demo):
     trained = learn.train(small_demo, TrainConfig(epochs=800))
-    assert len(trained.policies) == 3
+    assert len(trained.policies) == len(trained.certificates) == 3
     assert trained.fit.curve[-1].max() < trained.fit.curve[0].max()
     for cert in trained.certificates:
         assert cert["converged_fraction"] == 1.0
@@ -151,8 +151,10 @@ def test_cascades_trained_together_equal_cascades_trained_alone(small_demo):
     exactly the one train() makes alone (its initialisation, tube and selection its own)."""
     configs = [TrainConfig(epochs=60, seed=s, select_snapshots=3) for s in (0, 4)]
     together = learn.train_many(small_demo, configs)
+    assert len(together) == len(configs)
     for cfg, batched in zip(configs, together):
         alone = learn.train(small_demo, cfg)
+        assert len(alone.policies) == len(batched.policies) == 3
         for a, b in zip(alone.policies, batched.policies):
             for name in a.params:
                 np.testing.assert_array_equal(a.params[name], b.params[name])

@@ -1,5 +1,5 @@
-"""cascade lasa [--shapes ...] [--out DIR] [--epochs N] [--no-ablation] [--reference PATH |
---reference-results FILE ...]: the LASA handwriting benchmark, single-shot (train on demo 0,
+"""cascade lasa [--shapes ...] [--out DIR] [--epochs N] [--config train.yaml] [--no-ablation]
+[--reference PATH | --reference-results FILE ...]: the LASA handwriting benchmark, single-shot (train on demo 0,
 evaluate on all 7); the method is in tools/lasa.py, the comparison with the authors' SNDS
 (--reference trains it, ~10 min of CPU a shape; --reference-results reads the
 lasa_reference.json of earlier runs) in tools/lasa_reference.py."""
@@ -9,7 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from skills.config import TrainConfig
+from skills.config import TrainConfig, load_config
 from skills.errors import InvalidArgument
 from skills.files import check_writable
 from tools.lasa import SHAPES, benchmark, table
@@ -24,6 +24,8 @@ def add_arguments(p):
                    help="directory for lasa.md, lasa.json and the plots (default ./lasa_results)")
     p.add_argument("--epochs", type=int, help="training epochs (default 10000)")
     p.add_argument("--seed", type=int, help="training and evaluation seed (default 0)")
+    p.add_argument("--config", type=Path,
+                   help="YAML file of training settings, as for cascade train (method ours); flags override it")
     p.add_argument("--no-ablation", dest="ablation", action="store_false",
                    help="skip the gamma = 1 (velocity loss only) ablation")
     p.add_argument("--reference", type=Path, metavar="PATH",
@@ -39,7 +41,7 @@ def add_arguments(p):
 
 def run(args) -> int:
     overrides = {k: getattr(args, k) for k in ("epochs", "seed") if getattr(args, k) is not None}
-    cfg = replace(TrainConfig(), **overrides)
+    cfg = replace(load_config(args.config) if args.config else TrainConfig(), **overrides)
     bars = {}
 
     def progress(label, epoch, losses):
