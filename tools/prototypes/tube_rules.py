@@ -3,6 +3,7 @@ BENCHMARKS.md ("Every lever at a glance" and the bullets under it) and not adopt
 that those figures can be reproduced:
 
     python -m tools.prototypes.tube_rules --rule frame [--v-along] [--seed 0] [--shapes ...]
+                                          [--config train.yaml]
 
 The product's tube (skills.train._tube) gives a point p beside the demo the velocity of its
 nearest demo sample j plus a pull back onto the demo upstream of j. That pull makes every start
@@ -30,10 +31,12 @@ import argparse
 import contextlib
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from skills import TrainConfig
+from skills.config import load_config
 from skills import train as train_module
 from tools.lasa import SHAPES, field_metrics, load_shape, train_shapes
 
@@ -112,11 +115,14 @@ def main(argv=None) -> None:
     p.add_argument("--rule", choices=sorted(RULES), default="frame")
     p.add_argument("--v-along", action="store_true", help="the demo-decrease term on the tube's points too")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--epochs", type=int, default=TrainConfig().epochs)
+    p.add_argument("--epochs", type=int, help="training epochs (default: the config's)")
+    p.add_argument("--config", help="YAML file of training settings, as for cascade train (e.g. tube_gain)")
     p.add_argument("--shapes", nargs="+", default=list(SHAPES))
     args = p.parse_args(argv)
     start = time.perf_counter()
-    dtw = measure(args.shapes, args.rule, args.v_along, TrainConfig(seed=args.seed, epochs=args.epochs))
+    cfg = load_config(args.config) if args.config else TrainConfig()
+    cfg = replace(cfg, seed=args.seed, epochs=args.epochs or cfg.epochs)
+    dtw = measure(args.shapes, args.rule, args.v_along, cfg)
     print(json.dumps({name: round(value, 2) for name, value in dtw.items()}))
     print(f"rule {args.rule}{' + V along' if args.v_along else ''}, seed {args.seed}: mean DTW "
           f"{np.mean(list(dtw.values())):.2f} over {len(dtw)} shapes, {time.perf_counter() - start:.0f} s")
