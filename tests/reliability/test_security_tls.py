@@ -84,3 +84,4 @@ def test_an_operator_password_with_another_roles_certificate_may_do_nothing(syst
                       _certificate_of(tmp / "pki" / "viewer.pem", tmp / "pki" / "viewer.key"))
     with Client(settings, timeout=1.0) as mixed:
         assert mixed.status() == []
+    assert system["operator"].status(), "the operator's own profile is answered at the same time"

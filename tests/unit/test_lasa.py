@@ -122,12 +122,16 @@ def test_bad_input_is_a_typed_error():
         benchmark(SHAPES, TrainConfig(method="bc", epochs=10), ablation=False)
 
 
-def test_lasa_verb_without_ablation(tmp_path, capsys):
-    out = tmp_path / "lasa"
-    assert main(["lasa", "--shapes", "Sine", "--epochs", "50", "--no-ablation", "--quiet", "--out", str(out)]) == 0
+def test_lasa_verb_without_ablation_takes_settings_from_a_yaml_file_that_flags_override(tmp_path, capsys):
+    config, out = tmp_path / "lever.yaml", tmp_path / "lasa"
+    config.write_text("tube_samples: 0\nalpha: 0.5\nepochs: 9000\n")
+    assert main(["lasa", "--shapes", "Sine", "--epochs", "50", "--config", str(config), "--no-ablation", "--quiet",
+                 "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "| Sine |" in printed and "gamma=1 " not in printed
     assert (out / "lasa.md").is_file() and (out / "lasa_Sine.png").is_file()
+    recorded = json.loads((out / "lasa.json").read_text())["config"]
+    assert (recorded["tube_samples"], recorded["alpha"], recorded["epochs"]) == (0, 0.5, 50)
 
 
 def test_uphill_counts_the_demo_frames_that_v_forbids():
@@ -146,15 +150,6 @@ def test_cascade_lasa_refuses_an_out_it_cannot_write_before_training(tmp_path, c
     (tmp_path / "results").write_text("")
     assert main(["lasa", "--out", str(tmp_path / "results"), "--shapes", "Angle", "--quiet"]) == 2
     assert "a file is in the way" in capsys.readouterr().err
-
-
-def test_cascade_lasa_takes_training_settings_from_a_yaml_file_and_flags_override_it(tmp_path):
-    config, out = tmp_path / "lever.yaml", tmp_path / "lasa"
-    config.write_text("tube_samples: 0\nalpha: 0.5\nepochs: 9000\n")
-    assert main(["lasa", "--shapes", "Sine", "--epochs", "50", "--config", str(config), "--no-ablation", "--quiet",
-                 "--out", str(out)]) == 0
-    recorded = json.loads((out / "lasa.json").read_text())["config"]
-    assert (recorded["tube_samples"], recorded["alpha"], recorded["epochs"]) == (0, 0.5, 50)
 
 
 def test_cascade_lasa_refuses_an_unknown_setting_before_it_writes_anything(tmp_path, capsys):
