@@ -1,7 +1,7 @@
 """cascade lasa [--shapes ...] [--out DIR] [--epochs N] [--config train.yaml] [--no-ablation]
-[--reference PATH | --reference-results FILE ...]: the LASA handwriting benchmark, single-shot (train on demo 0,
-evaluate on all 7); the method is in tools/lasa.py, the comparison with the authors' SNDS
-(--reference trains it, ~10 min of CPU a shape; --reference-results reads the
+[--reference PATH | --reference-results FILE ...]: the LASA handwriting benchmark, single-shot
+(train on demo 0, evaluate on all 7); the method is in tools/lasa.py, the comparison with the
+authors' SNDS (--reference trains it, ~10 min of CPU a shape; --reference-results reads the
 lasa_reference.json of earlier runs) in tools/lasa_reference.py."""
 
 from dataclasses import replace
