@@ -48,6 +48,7 @@ VERBS = {
     "mode": ("mode", "a driver's lifecycle mode, or a transition: configure, activate, deactivate, recover"),
     "driver-check": ("driver_check", "check a running driver against the contract the service relies on"),
     "log": ("log", "session logs (MCAP): info, export a topic as CSV or JSON lines, recover a killed recording"),
+    "protocol": ("protocol", "the wire protocol's JSON Schemas, for clients in other languages (docs/protocol.md)"),
     "replay": ("replay", "replay a session log: republish it under cascade/v1/replay/..., or rerun its executor"),
 }
 
