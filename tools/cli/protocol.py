@@ -1,7 +1,7 @@
 """cascade protocol schemas --out DIR: the JSON Schema of every wire message, one file each
 (`cascade.InvokeRequest.json`, ...), for clients written without this project's Python
-(docs/protocol.md). They are the schemas every session log carries in its MCAP schema records;
-a type's schema name is also the one its Zenoh encoding names (`application/json;<name>`)."""
+(docs/protocol.md). Each is the schema record a session log has for that message; a type's
+schema name is also the one its Zenoh encoding names (`application/json;<name>`)."""
 
 import json
 from pathlib import Path
