@@ -161,12 +161,15 @@ def test_invoke_of_no_such_skill_is_the_services_not_found_with_exit_3(service):
 
 
 def test_nothing_listening_is_unavailable_with_exit_9():
-    for verb in (("status",), ("invoke", "pick", "--robot", ROBOT)):
-        done = subprocess.run([sys.executable, "-m", "tools.cli", *verb, "--connect", free_endpoint()],
-                              cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
-        assert done.returncode == 9, done.stdout + done.stderr
-        assert done.stderr.startswith("error [Unavailable]: nothing answered at tcp/127.0.0.1:")
-        assert done.stderr.count("\n") == 1
+    # side by side: each waits out the command line's connect timeout
+    running = [subprocess.Popen([sys.executable, "-m", "tools.cli", *verb, "--connect", free_endpoint()], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+               for verb in (("status",), ("invoke", "pick", "--robot", ROBOT))]
+    for proc in running:
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 9, out + err
+        assert err.startswith("error [Unavailable]: nothing answered at tcp/127.0.0.1:")
+        assert err.count("\n") == 1
 
 
 def listening(endpoint: str) -> bool:
