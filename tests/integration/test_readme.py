@@ -29,9 +29,12 @@ SNIPPET_TIMEOUT_S = 120
 EPOCHS = 2000           # enough for the ketchup scene's three subgoals in the lockstep sim
 
 
+def snippets_of(doc) -> list[str]:
+    return re.findall(r"^```python\n(.*?)^```", doc.read_text(), flags=re.DOTALL | re.MULTILINE)
+
+
 def python_snippets() -> list[str]:
-    return [code for doc in (README, PROTOCOL)
-            for code in re.findall(r"^```python\n(.*?)^```", doc.read_text(), flags=re.DOTALL | re.MULTILINE)]
+    return snippets_of(README) + snippets_of(PROTOCOL)
 
 
 def needs_service(code: str) -> bool:
@@ -75,7 +78,7 @@ def test_the_documents_have_the_snippets_this_test_prepares_for():
 
 def test_the_protocol_snippet_needs_only_zenoh_and_json():
     """docs/protocol.md's promise: a client need not import this project."""
-    code, = re.findall(r"^```python\n(.*?)^```", PROTOCOL.read_text(), flags=re.DOTALL | re.MULTILINE)
+    code, = snippets_of(PROTOCOL)
     imported = {alias.name.split(".")[0] for node in ast.walk(ast.parse(code))
                 if isinstance(node, (ast.Import, ast.ImportFrom))
                 for alias in (node.names if isinstance(node, ast.Import) else [ast.alias(node.module)])}
