@@ -1,5 +1,7 @@
 """Shared fixtures: small real things (demos, configs, stores), no mocks."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,18 @@ def pick_place_positions(n_per_segment: int = 20) -> tuple[np.ndarray, np.ndarra
     grip = np.full(len(path), -1.0)
     grip[n_per_segment:2 * n_per_segment] = 1.0
     return path, grip
+
+
+_SCHEDULING = os.sched_getscheduler(0), os.sched_getparam(0)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def scheduling_unchanged():
+    """A module that leaves this process at another scheduling policy (libfranka raises its
+    caller to SCHED_FIFO 99) fails here: every later test and child process would inherit it."""
+    yield
+    assert (os.sched_getscheduler(0), os.sched_getparam(0)) == _SCHEDULING, \
+        "this module changed the test process's scheduling policy"
 
 
 @pytest.fixture

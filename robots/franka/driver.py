@@ -19,6 +19,8 @@ when the latched command changes, one at a time (franky blocks a second command 
 runs).
 """
 
+import contextlib
+import os
 import threading
 import time
 from collections import deque
@@ -61,8 +63,32 @@ def _error_names(errors) -> list[str]:
     return [name for name in dir(errors) if not name.startswith("_") and getattr(errors, name) is True]
 
 
+@contextlib.contextmanager
+def _scheduling_kept():
+    """The calling thread's scheduling policy as it was before the block.
+
+    libfranka's Robot constructor raises its caller to SCHED_FIFO 99 whatever the realtime
+    config, and every thread (or process) that caller starts later inherits it: with
+    `realtime_config` "ignore" (franky-sim, no real-time kernel) that is a Python loop, its Zenoh
+    threads and any child process at the highest priority there is, able to starve the machine.
+    On a real arm ("enforce") the priority is what libfranka asks for and is kept."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        yield
+    finally:
+        if (os.sched_getscheduler(0), os.sched_getparam(0)) != (policy, param):
+            os.sched_setscheduler(0, policy, param)
+
+
 def connect_franky(config: FrankaConfig):
     """(franky.Robot, franky.Gripper or None) at `config.host`, or FrankaUnavailable saying why."""
+    if config.realtime_config == "ignore":
+        with _scheduling_kept():
+            return _connect_franky(config)
+    return _connect_franky(config)
+
+
+def _connect_franky(config: FrankaConfig):
     franky = _franky()
     realtime = franky.RealtimeConfig.Enforce if config.realtime_config == "enforce" else franky.RealtimeConfig.Ignore
     try:

@@ -40,11 +40,15 @@ def test_serve_streams_the_live_view_during_a_goal_and_logs_it_indexed_at_robot_
         assert f"Foxglove live view on ws://127.0.0.1:{port}" in (tmp_path / "serve.log").read_text()
         with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
             receive_json(ws, "serverInfo")
-            started = time.monotonic()
-            goal = client.invoke("pick", ROBOT)
+            # A lockstep goal may end (~2 s) before the subscription is in; the channels stay
+            # advertised, so the frames are looked for during a second goal.
+            first = client.invoke("pick", ROBOT)
             channels = advertised(ws, {f"/{ROBOT}/tf", f"/{ROBOT}/joint_states", f"/{ROBOT}/scene"}, timeout=30)
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                 {"id": 7, "channelId": channels[f"/{ROBOT}/tf"]["id"]}]}))
+            assert client.wait(first, 120).state == "succeeded"
+            started = time.monotonic()
+            goal = client.invoke("pick", ROBOT)
             frame = ws.recv(timeout=30)
             while not isinstance(frame, bytes):
                 frame = ws.recv(timeout=30)
@@ -52,16 +56,19 @@ def test_serve_streams_the_live_view_during_a_goal_and_logs_it_indexed_at_robot_
             result = client.wait(goal, 120)
             wall_s = time.monotonic() - started
         assert result.state == "succeeded", result.reason
-    (path,) = logs.glob("*.mcap")
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        indexed = list(reader.iter_messages())
-    assert len(indexed) == summary.statistics.message_count and len(summary.chunk_indexes) >= 1
-    topics = {channel.topic for _, channel, _ in indexed}
-    assert FOXGLOVE_TOPICS <= topics
-    states = [(json.loads(msg.data)["t"], msg.log_time) for _, channel, msg in indexed
-              if channel.topic == f"cascade/v1/{ROBOT}/state"]
-    logged_s, robot_s = (states[-1][1] - states[0][1]) / 1e9, states[-1][0] - states[0][0]
-    print(f"\nlockstep goal: {robot_s:.2f} s of robot time, logged over {logged_s:.2f} s, {wall_s:.2f} s of wall time")
-    assert logged_s == pytest.approx(robot_s, abs=1e-6)
+    paths = sorted(logs.glob("*.mcap"))
+    assert len(paths) == 2                                      # per goal
+    for path in paths:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            indexed = list(reader.iter_messages())
+        assert len(indexed) == summary.statistics.message_count and len(summary.chunk_indexes) >= 1
+        topics = {channel.topic for _, channel, _ in indexed}
+        assert FOXGLOVE_TOPICS <= topics
+        states = [(json.loads(msg.data)["t"], msg.log_time) for _, channel, msg in indexed
+                  if channel.topic == f"cascade/v1/{ROBOT}/state"]
+        logged_s, robot_s = (states[-1][1] - states[0][1]) / 1e9, states[-1][0] - states[0][0]
+        print(f"\nlockstep goal: {robot_s:.2f} s of robot time, logged over {logged_s:.2f} s")
+        assert robot_s > 1.0 and logged_s == pytest.approx(robot_s, abs=1e-6)
+    print(f"the second goal took {wall_s:.2f} s of wall time")

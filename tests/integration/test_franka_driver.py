@@ -99,7 +99,7 @@ def test_the_description_comes_from_the_arm_and_the_service_accepts_it(sim):
     with franka(sim, activate=False) as driver:
         d = driver.description
         connect_s = driver.connect_s
-    robot = franky.Robot(sim, realtime_config=franky.RealtimeConfig.Ignore)   # after the driver let go
+    robot, _ = connect_franky(config(gripper=False))                 # franky's own, after the driver let go
     v, a, j = (np.array(limit.max) for limit in (robot.joint_velocity_limit, robot.joint_acceleration_limit,
                                                 robot.joint_jerk_limit))
     del robot
@@ -115,6 +115,31 @@ def test_the_description_comes_from_the_arm_and_the_service_accepts_it(sim):
     model, why = arm_model(driver_info(d, "fr0"))                   # what the service does with driver/info
     assert model is not None, why
     np.testing.assert_allclose(model.q_min, d.q_min)               # the URDF's own joint limits
+
+
+def scheduling(tid: int = 0):
+    return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+
+
+def test_connecting_to_franky_sim_leaves_every_thread_at_the_callers_priority(sim):
+    """libfranka's Robot constructor raises its caller to SCHED_FIFO 99 whatever the realtime
+    config; everything that caller started afterwards (a training pool, a whole test session)
+    then ran at it and could starve a 2-core machine."""
+    before = scheduling()
+    assert before != (os.SCHED_FIFO, 99), "already raised: an earlier franky connection leaked it"
+    try:
+        raw = franky.Robot(sim, realtime_config=franky.RealtimeConfig.Ignore)
+        raised = scheduling()
+        del raw
+    finally:
+        os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
+    if raised == before:
+        pytest.skip("this machine refuses SCHED_FIFO, so libfranka cannot raise anything here")
+    assert raised == (os.SCHED_FIFO, 99)                            # the leak this guards against
+    with franka(sim) as driver:
+        run(driver, [0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0.2)     # franky's control thread, the hand's
+        assert scheduling() == before
+        assert {scheduling(int(t)) for t in os.listdir("/proc/self/task")} == {before}
 
 
 def test_the_urdf_forward_kinematics_reproduce_o_t_ee_at_several_postures(sim):
