@@ -11,7 +11,11 @@ demo or the controller were developed) and invokes the skill:
 - round trip: a third session on the same host hears each state and the command answering it
   (`state_seq`); the time between them is the service's whole turn (two Zenoh hops, the state
   checks, the executor step, the publish), at the driver's rate;
-- the state rate the driver kept while the service ran goals (states per wall second).
+- the state rate the driver kept while the service ran goals (states per wall second);
+- the driver's own calls, in this process against a franky-sim of their own: how long
+  connecting takes, and a `write` (franky's asynchronous `move`) and a `read` at 50 Hz, and the
+  hand's width read on its thread. The integration tests check only that a write never waits
+  out its motion's hold; the figures are here.
 """
 
 import tempfile
@@ -24,11 +28,16 @@ import yaml
 
 from robots.protocol import keys
 from robots.protocol import messages as m
+from robots.driver import OPEN
+from robots.franka.config import FrankaConfig
+from robots.franka.driver import FrankaDriver
 from service.client import ServiceError
-from tools.demo_franka import ROBOT, SKILL, TEACH, franka_rig, goal_log, judge, teach_and_train
-from tools.processes import spawn
+from tools.demo_franka import (READY_S, ROBOT, SKILL, TEACH, franka_rig, free_loopback_host, goal_log, judge,
+                               teach_and_train)
+from tools.processes import spawn, wait_for
 
 TRIAL_SEED = 20261218
+DRIVER_CALL_PERIODS = 250   # 5 s at 50 Hz
 GOAL_WAIT_S = 120.0         # wall clock; franky-sim's robot time runs slower than it on a loaded host
 START_BOX_M = 0.10          # half-width of the start box around the first taught waypoint
 
@@ -77,10 +86,44 @@ def move_to(start, out: Path, endpoint: str, n: int) -> None:
             raise RuntimeError(f"moving the arm to the start {start} failed; see {out / f'start-{n}.log'}")
 
 
+def driver_calls(out: Path, host: str | None = None) -> dict:
+    """The Franka driver's calls in this process, against a franky-sim process of their own."""
+    host, sim_log = host or free_loopback_host(), out / "driver-calls-sim.log"
+    with spawn("franka-sim", "--host", host, log=sim_log):
+        wait_for(lambda: "ready" in sim_log.read_text(), READY_S, 0.1, f"franky-sim on {host}")
+        driver = FrankaDriver(FrankaConfig(host=host, realtime_config="ignore"))
+        writes, reads = [], []
+        try:
+            if not (driver.configure().ok and driver.activate().ok):
+                raise RuntimeError(f"the Franka driver on franky-sim at {host} did not activate: {driver.fault}")
+            period = 1.0 / driver.description.rate_hz
+            qdot = np.zeros(driver.description.n_joints)
+            for k in range(DRIVER_CALL_PERIODS):
+                qdot[-1] = 0.3 * np.sin(2 * np.pi * k / 100)          # joint 7, ±0.1 rad about its start
+                t0 = time.perf_counter()
+                driver.write(qdot, OPEN)
+                t1 = time.perf_counter()
+                driver.read()
+                writes.append(t1 - t0)
+                reads.append(time.perf_counter() - t1)
+                time.sleep(max(0.0, period - (time.perf_counter() - t0)))
+            hand = driver.hand_read_s()
+            driver.deactivate()
+        finally:
+            driver.close()
+    us = lambda x, q: round(1e6 * float(np.percentile(x, q)))     # noqa: E731
+    return {"driver connect s": round(driver.connect_s, 2),
+            "driver write us p50 / p99": f"{us(writes, 50)} / {us(writes, 99)}",
+            "driver read us p50 / p99": f"{us(reads, 50)} / {us(reads, 99)}",
+            "hand width read ms p50 (its thread)": round(1e3 * float(np.median(hand)), 2) if hand else "no hand",
+            "driver calls measured": len(writes)}
+
+
 def bench_franka(trials: int = 10, epochs: int = 10_000) -> dict:
     rng = np.random.default_rng(TRIAL_SEED)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
+        calls = driver_calls(out)
         with franka_rig(out, say=lambda _: None) as (client, endpoint, store, logs):
             cascade, _ = teach_and_train(client, endpoint, out, store, epochs, say=lambda _: None)
             demo_start = np.array(TEACH["waypoints"][0]["position"])
@@ -123,4 +166,5 @@ def bench_franka(trials: int = 10, epochs: int = 10_000) -> dict:
             "round trip state->command us p50": round(float(np.percentile(round_trip, 50))),
             "round trip state->command us p99": round(float(np.percentile(round_trip, 99))),
             "round trips measured": len(round_trip),
+            **calls,
             "failures": "; ".join(failures) or "none"}

@@ -3,8 +3,9 @@ reached by franky-control exactly as a real arm's FCI address would be.
 
 The first tests run the driver in-process against a simulator embedded in this module (host
 127.0.0.31); the last ones run `cascade franka-sim` and `cascade driver --kind franka` as
-processes over real Zenoh on loopback (hosts 127.0.0.32 and .33), so tests of other modules,
-on other loopback hosts, never collide with these (libfranka's ports are fixed per host).
+processes over real Zenoh on loopback (hosts 127.0.0.32 and .33; .34 for the benchmark's
+driver calls), so tests of other modules, on other loopback hosts, never collide with these
+(libfranka's ports are fixed per host).
 Two faults franky-sim cannot produce, a reflex aborting `move` and one surfacing from the
 running motion, use a test double at franky's boundary (see `ReflexingRobot`).
 """
@@ -34,7 +35,7 @@ from service.plausibility import arm_model, check  # noqa: E402
 from tests import wire  # noqa: E402
 from tests.processes import ROOT, free_endpoint, spawn, wait_for  # noqa: E402
 
-EMBEDDED_HOST, SERVE_HOST, FAULT_HOST = "127.0.0.31", "127.0.0.32", "127.0.0.33"
+EMBEDDED_HOST, SERVE_HOST, FAULT_HOST, BENCH_HOST = "127.0.0.31", "127.0.0.32", "127.0.0.33", "127.0.0.34"
 PERIOD = 0.02
 # rad over 0.2 s: still. franky-sim's idle arm settles slowly toward its held posture (~1 mrad per
 # 0.2 s on joint 7 after a motion), while every motion here runs at 0.3-0.6 rad/s.
@@ -98,12 +99,10 @@ def fk_error(model: ArmModel, reading) -> tuple[float, float]:
 def test_the_description_comes_from_the_arm_and_the_service_accepts_it(sim):
     with franka(sim, activate=False) as driver:
         d = driver.description
-        connect_s = driver.connect_s
     robot, _ = connect_franky(config(gripper=False))                 # franky's own, after the driver let go
     v, a, j = (np.array(limit.max) for limit in (robot.joint_velocity_limit, robot.joint_acceleration_limit,
                                                 robot.joint_jerk_limit))
     del robot
-    assert connect_s < 2.0, connect_s
     assert (d.driver, d.stepping, d.rate_hz, d.ee_frame) == ("franka", "hardware", 50.0, "fr3_ee")
     assert d.joint_names == tuple(f"joint{i}" for i in range(1, 8))
     np.testing.assert_allclose(d.v_max, 0.5 * v)                    # franky's limits x the dynamics factor
@@ -185,7 +184,8 @@ def test_a_write_moves_the_arm_and_returns_what_was_sent(sim):
         assert moving.qd[0] == pytest.approx(0.3, abs=0.05)
         robot_s = moving.t - before.t                               # robot time: the sim may run slow
         assert 0.3 * robot_s - 0.05 < moving.q[0] - before.q[0] < 0.3 * robot_s + 0.01
-        assert len(driver.move_s) > 10 and np.median(driver.move_s) < 2e-3
+        # asynchronous: no `move` waits out the motion's hold (how long one takes: `cascade bench franka`)
+        assert len(driver.move_s) > 10 and max(driver.move_s) < driver.config.command_hold_s
         fast, _ = run(driver, [-5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0.5)   # beyond v_max: scaled into it
         assert fast.ok and "v_max" in fast.limited
         assert fast.qdot_sent[0] == pytest.approx(-driver.description.v_max[0])
@@ -219,7 +219,8 @@ def test_the_gripper_closes_and_opens_with_the_width_read_back(sim):
             pass
         assert r.gripper_width > 0.07
         reads = driver.hand_read_s()
-        assert reads and np.median(reads) < 0.01                    # read on its own thread, every period
+        time.sleep(0.2)                                             # no driver call meanwhile
+        assert reads and driver.hand_read_s() != reads              # read on its own thread, every period
 
 
 class ReflexingRobot:
@@ -378,3 +379,14 @@ def test_losing_the_arm_faults_the_driver_and_cascade_mode_recovers_it(tmp_path)
             n = len(peer.states())
             fresh = wait_for(lambda: len(peer.states()) > n + 5 and peer.states()[-1], 5, what="states again")
             assert fresh.mode == "active" and peer.status().fault == ""
+
+
+def test_the_benchmark_times_the_drivers_calls_at_its_rate(tmp_path):
+    from tools.bench_franka import DRIVER_CALL_PERIODS, driver_calls
+
+    calls = driver_calls(tmp_path, BENCH_HOST)
+    assert calls["driver calls measured"] == DRIVER_CALL_PERIODS
+    for key in ("driver write us p50 / p99", "driver read us p50 / p99"):
+        p50, p99 = (int(v) for v in calls[key].split(" / "))
+        assert 0 < p50 <= p99, (key, calls[key])
+    assert calls["hand width read ms p50 (its thread)"] > 0 and calls["driver connect s"] > 0
