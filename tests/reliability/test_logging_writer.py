@@ -187,6 +187,8 @@ def test_a_full_disk_raises_one_alarm_control_goes_on_and_the_next_goal_is_logge
         for n in range(10):
             journal.record_many(ROBOT, step(n))
         journal.probe(ROBOT)
+        # on disk at the writer's next flush; these must survive what follows
+        wait_for(lambda: states_in(journal.paths[first.id]) == list(range(10)), 5, what="the first steps on disk")
         disk.full.set()
         for n in range(10, 1010):
             journal.record_many(ROBOT, step(n))
@@ -217,7 +219,7 @@ def test_a_full_disk_raises_one_alarm_control_goes_on_and_the_next_goal_is_logge
     broken, recovered = journal.paths[first.id], journal.paths[second.id]
     assert broken != recovered
     salvaged = states_in(broken)
-    assert salvaged == list(range(len(salvaged)))   # what reached the disk, whole and in order
+    assert len(salvaged) >= 10 and salvaged == list(range(len(salvaged)))   # whole and in order
     assert logfile.info(recovered).complete and states_in(recovered)[-1] == 2000
     assert "Traceback" not in capfd.readouterr().err
 
