@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from robots.protocol import keys
-from robots.protocol import messages as m
 from robots.driver import OPEN
 from robots.franka.config import FrankaConfig
 from robots.franka.driver import FrankaDriver
+from robots.protocol import keys
+from robots.protocol import messages as m
 from service.client import ServiceError
 from tools.demo_franka import (READY_S, ROBOT, SKILL, TEACH, franka_rig, free_loopback_host, goal_log, judge,
                                teach_and_train)
@@ -86,6 +86,11 @@ def move_to(start, out: Path, endpoint: str, n: int) -> None:
             raise RuntimeError(f"moving the arm to the start {start} failed; see {out / f'start-{n}.log'}")
 
 
+def _p50_p99_us(seconds: list[float]) -> str:
+    p50, p99 = (round(1e6 * float(v)) for v in np.percentile(seconds, [50, 99]))
+    return f"{p50} / {p99}"
+
+
 def driver_calls(out: Path, host: str | None = None) -> dict:
     """The Franka driver's calls in this process, against a franky-sim process of their own."""
     host, sim_log = host or free_loopback_host(), out / "driver-calls-sim.log"
@@ -111,10 +116,9 @@ def driver_calls(out: Path, host: str | None = None) -> dict:
             driver.deactivate()
         finally:
             driver.close()
-    us = lambda x, q: round(1e6 * float(np.percentile(x, q)))     # noqa: E731
     return {"driver connect s": round(driver.connect_s, 2),
-            "driver write us p50 / p99": f"{us(writes, 50)} / {us(writes, 99)}",
-            "driver read us p50 / p99": f"{us(reads, 50)} / {us(reads, 99)}",
+            "driver write us p50 / p99": _p50_p99_us(writes),
+            "driver read us p50 / p99": _p50_p99_us(reads),
             "hand width read ms p50 (its thread)": round(1e3 * float(np.median(hand)), 2) if hand else "no hand",
             "driver calls measured": len(writes)}
 
