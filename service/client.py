@@ -14,6 +14,7 @@ DRIVER_UNAVAILABLE, INVALID_ARGUMENT, ARTIFACT_CORRUPT); no answer at all raises
 """
 
 import queue
+import time
 from dataclasses import dataclass, replace
 
 from zenoh import SampleKind
@@ -25,6 +26,7 @@ from robots.protocol.session import ZenohSettings, json_encoding, open_session
 
 TERMINAL = ("succeeded", "aborted", "canceled")
 CLI_CONNECT_TIMEOUT_S = 5.0    # the command-line clients: a missing service is an error, not a hang
+ASK_AFTER_S = 1.0              # wait(): no status for this long, the goal's status is asked for
 
 
 class ServiceError(Exception):
@@ -131,22 +133,37 @@ class Client:
             raise ServiceError("NOT_FOUND", f"no running goal {getattr(goal, 'goal_id', goal)}")
 
     def wait(self, goal: GoalHandle, timeout: float | None = None, on_status=None) -> m.GoalStatus:
-        """Block until the goal ends; `on_status(GoalStatus)` sees every update on the way."""
+        """Block until the goal ends; `on_status(GoalStatus)` sees every update on the way.
+        TIMEOUT after `timeout` s without a status published for the goal.
+
+        A published status can miss this client: its subscription may reach the service (through
+        routers) only after a short goal has ended. So after ASK_AFTER_S without one, the goal's
+        status is asked for, and an ended goal's last status ends the wait too (a running one's
+        is no news: the published ones say how it runs)."""
         subscribers, inbox = self._watched[goal.goal_id]
+        heard = time.monotonic()
         try:
             while True:
+                wait_s = ASK_AFTER_S if timeout is None else min(ASK_AFTER_S, heard + timeout - time.monotonic())
                 try:
-                    sample = inbox.get(timeout=timeout)
+                    sample = inbox.get(timeout=max(0.0, wait_s))
                 except queue.Empty:
-                    raise ServiceError("TIMEOUT", f"goal {goal.goal_id} did not end within {timeout} s") from None
-                if sample is None:
-                    raise ServiceError("UNAVAILABLE", f"the service of {goal.robot} went away")
-                try:
-                    status = m.decode(sample.payload.to_bytes(), m.GoalStatus)
-                except ProtocolError:
-                    continue
-                if status.goal_id != goal.goal_id:
-                    continue
+                    status = self._asked_status(goal)
+                    if status is None or status.state not in TERMINAL:     # news only if it ended
+                        if timeout is not None and time.monotonic() - heard >= timeout:
+                            raise ServiceError("TIMEOUT", f"goal {goal.goal_id} did not end within {timeout} s") \
+                                from None
+                        continue
+                else:
+                    if sample is None:
+                        raise ServiceError("UNAVAILABLE", f"the service of {goal.robot} went away")
+                    try:
+                        status = m.decode(sample.payload.to_bytes(), m.GoalStatus)
+                    except ProtocolError:
+                        continue
+                    if status.goal_id != goal.goal_id:
+                        continue
+                heard = time.monotonic()
                 if on_status is not None:
                     on_status(status)
                 if status.state in TERMINAL:
@@ -155,3 +172,8 @@ class Client:
             for subscriber in subscribers:
                 subscriber.undeclare()
             del self._watched[goal.goal_id]
+
+    def _asked_status(self, goal: GoalHandle) -> m.GoalStatus | None:
+        """The service's answer for the goal (None: no answer, e.g. it ended too long ago)."""
+        found = self._get(keys.goal_status(goal.robot, goal.goal_id), m.GoalStatus)
+        return found[0] if found else None

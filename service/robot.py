@@ -40,6 +40,7 @@ from skills.errors import ArtifactCorrupt, NotFound, SkillError
 TERMINAL = ("succeeded", "aborted", "canceled")
 STATUS_EVERY_S = 0.5          # robot time between "running" updates within a segment
 TICKS_KEPT = 10_000           # goal steps whose duration service/status summarises
+ENDED_KEPT = 64               # ended goals whose last status a goals/<id>/status query still gets
 INFO_RETRY_S = 1.0            # how often a live driver that has not described itself is asked again
 
 
@@ -57,6 +58,7 @@ class RobotLoop:
         self.model: ArmModel | None = None     # built from the driver's description, with it
         self.config, self.journal, self.inbox = config, journal, inbox
         self.goal: Goal | None = None
+        self.ended: collections.OrderedDict[str, m.GoalStatus] = collections.OrderedDict()   # goal id -> last
         self.driver_alive = False
         self.driver_mode = "unknown"
         self.driver_info: m.DriverInfo | None = None
@@ -86,6 +88,7 @@ class RobotLoop:
             session.declare_subscriber(key(keys.DRIVER_FAULT), self.on_driver_fault),
             session.declare_queryable(keys.invoke_pattern(robot), self.on_invoke),
             session.declare_queryable(keys.cancel_pattern(robot), self.on_cancel),
+            session.declare_queryable(keys.goal_status_pattern(robot), self.on_goal_status),
             session.declare_queryable(key(keys.SKILLS_LIST), self.on_list),
             session.declare_queryable(key(keys.SERVICE_STATUS), self.on_status),
             session.liveliness().declare_token(key(keys.SERVICE_ALIVE)),
@@ -280,7 +283,7 @@ class RobotLoop:
 
     def on_cancel(self, query) -> None:
         try:
-            goal_id = keys.cancelled_goal(str(query.key_expr))
+            goal_id = keys.queried_goal(str(query.key_expr), "cancel")
         except ProtocolError as e:
             return reply_error(query, "INVALID_ARGUMENT", str(e))
         with self._lock:
@@ -290,6 +293,22 @@ class RobotLoop:
             self._end("canceled", "canceled on request")
         reply(query, m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version),
                keys.goal_cancel(self.robot, goal.id))
+
+    def on_goal_status(self, query) -> None:
+        """What a client that missed the published statuses (a subscription not yet routed, a
+        lost sample) asks: the running goal's status, an ended one's last; nothing for others."""
+        try:
+            goal_id = keys.queried_goal(str(query.key_expr), "status")
+        except ProtocolError as e:
+            return reply_error(query, "INVALID_ARGUMENT", str(e))
+        with self._lock:
+            goal = self.goal
+            if goal is not None and goal.id == goal_id:
+                status = goal_status(goal, self.robot, self._next_seq(), self.last_t or 0.0)
+            else:
+                status = self.ended.get(goal_id)
+        if status is not None:
+            reply(query, status, keys.goal_status(self.robot, goal_id))
 
     def on_list(self, query) -> None:
         reply(query, m.SkillList(timestamp=m.now(), seq=self._next_seq(), skills=self.catalog.list()))
@@ -383,8 +402,12 @@ class RobotLoop:
         self.journal.goal_ended(self.robot, goal)
 
     def _publish_status(self, goal: Goal, records: list | None = None) -> None:
-        self._publish(keys.goal_status(self.robot, goal.id),
-                      goal_status(goal, self.robot, self._next_seq(), self.last_t or 0.0), records)
+        status = goal_status(goal, self.robot, self._next_seq(), self.last_t or 0.0)
+        if status.state in TERMINAL:
+            self.ended[goal.id] = status
+            while len(self.ended) > ENDED_KEPT:
+                self.ended.popitem(last=False)
+        self._publish(keys.goal_status(self.robot, goal.id), status, records)
 
     def _log(self, level: int, text: str, records: list | None = None) -> None:
         self._publish(keys.robot_key(self.robot, keys.LOG),

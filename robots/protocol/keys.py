@@ -16,7 +16,8 @@
     cascade/v1/<robot>/skills/list              queryable
     cascade/v1/<robot>/skills/<name>/invoke     queryable -> goal id or an error reply
     cascade/v1/<robot>/goals/<id>/cancel        queryable
-    cascade/v1/<robot>/goals/<id>/status        service -> GoalStatus
+    cascade/v1/<robot>/goals/<id>/status        service -> GoalStatus; also a queryable: the goal's
+                                                status now, or its last if it ended lately
     cascade/v1/<robot>/log                      service -> foxglove.Log (decisions, aborts)
     cascade/v1/<robot>/sim/task                 simulated drivers only: queryable, the task's
                                                 success predicate on the physics state (TaskReport)
@@ -129,11 +130,12 @@ def cancel_any_robot(goal: str) -> str:
     return f"{PREFIX}/*/goals/{check_id(goal, 'goal id')}/cancel"
 
 
-def cancelled_goal(key: str) -> str:
-    """The goal id of a cancel query, whose robot chunk may be `*` (see cancel_any_robot)."""
+def queried_goal(key: str, topic: str) -> str:
+    """The goal id of a `goals/<id>/<topic>` query (topic `cancel` or `status`); a cancel's
+    robot chunk may be `*` (see cancel_any_robot)."""
     parts = str(key).split("/")
-    if len(parts) != 6 or "/".join(parts[:2]) != PREFIX or parts[3] != "goals" or parts[5] != "cancel":
-        raise ProtocolError(f"{key!r} is not a {PREFIX}/<robot>/goals/<id>/cancel key")
+    if len(parts) != 6 or "/".join(parts[:2]) != PREFIX or parts[3] != "goals" or parts[5] != topic:
+        raise ProtocolError(f"{key!r} is not a {PREFIX}/<robot>/goals/<id>/{topic} key")
     return check_id(parts[4], "goal id")
 
 

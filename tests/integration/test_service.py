@@ -2,6 +2,7 @@
 on a free loopback port, the Python client in the test, MCAP logs read back."""
 
 import os
+import queue
 import signal
 import subprocess
 import sys
@@ -92,6 +93,22 @@ def test_invoke_runs_the_cascade_to_success_and_logs_every_topic(system, capsys)
     capsys.readouterr()
     assert main(["replay", str(log), "--rerun", "--store", str(other)]) == 1
     assert "first divergence at decision 0" in capsys.readouterr().out
+
+
+def test_a_client_that_hears_no_status_still_gets_the_goals_end_by_asking(system):
+    """A subscription routed too late for a short goal (seen once through a router, under load):
+    its statuses never reach the client, which then asks goals/<id>/status."""
+    client = system["client"]
+    goal = client.invoke("pick", LIVE)
+    subscribers, _ = client._watched[goal.goal_id]
+    client._watched[goal.goal_id] = (subscribers, queue.Queue())   # its statuses go elsewhere: deaf
+    final = client.wait(goal, 120)
+    assert final.state == "succeeded" and final.goal_id == goal.goal_id and final.progress == 1.0
+    asked = client.query(keys.goal_status(LIVE, goal.goal_id), m.GoalStatus)
+    assert asked == final                                       # the ended goal's last status, kept
+    with pytest.raises(ServiceError) as unknown:
+        client.query(keys.goal_status(LIVE, "nosuchgoal"), m.GoalStatus)
+    assert unknown.value.code == "UNAVAILABLE"                  # nothing answers for a goal it never ran
 
 
 def test_a_busy_robot_refuses_a_second_goal_and_cancel_stops_the_first(system):
