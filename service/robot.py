@@ -35,21 +35,14 @@ from service.executor import DONE, GRIPPING, MOVING, Executor, resumed_state
 from service.goal import Goal, contact_note, executor_trace, goal_status, observation, progress, same_observation
 from service.inbox import Received
 from service.plausibility import Throttle, arm_model, check as check_state
-from skills.errors import ArtifactCorrupt, NotFound, SkillError
+from service.refusals import Refused, check_ready, check_start, load_skill
+from skills.errors import SkillError
 
 TERMINAL = ("succeeded", "aborted", "canceled")
 STATUS_EVERY_S = 0.5          # robot time between "running" updates within a segment
 TICKS_KEPT = 10_000           # goal steps whose duration service/status summarises
 ENDED_KEPT = 64               # ended goals whose last status a goals/<id>/status query still gets
 INFO_RETRY_S = 1.0            # how often a live driver that has not described itself is asked again
-
-
-class Refused(Exception):
-    """An invocation the robot cannot take; `code` is an ErrorReply code."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
 
 
 class RobotLoop:
@@ -236,34 +229,16 @@ class RobotLoop:
         reply(query, accepted)
 
     def invoke(self, skill: str, version: int = 0, start_segment: int = 0) -> m.GoalAccepted:
-        try:
-            cascade = self.catalog.load(skill, version)
-        except NotFound as e:
-            raise Refused("NOT_FOUND", str(e)) from None
-        except ArtifactCorrupt as e:
-            raise Refused("ARTIFACT_CORRUPT", str(e)) from None
-        except SkillError as e:
-            raise Refused("INVALID_ARGUMENT", str(e)) from None
+        cascade = load_skill(self.catalog, skill, version)
         if self.config.log.required:    # asked before taking the lock: the probe touches the disk
             unwritable = self.journal.probe(self.robot)
             if unwritable:
                 raise Refused("LOG_UNAVAILABLE", f"log.required is set: {unwritable}")
         with self._lock:
-            if self.goal is not None:
-                raise Refused("INVALID_STATE", f"{self.robot} is busy with goal {self.goal.id} ({self.goal.skill})")
-            if not self.driver_alive:
-                raise Refused("DRIVER_UNAVAILABLE", f"no driver for {self.robot} is alive")
-            if self.driver_info_error:
-                raise Refused("INVALID_STATE", f"the driver of {self.robot} describes itself inconsistently: "
-                                               f"{self.driver_info_error}")
-            if self.driver_info is None:
-                raise Refused("INVALID_STATE", f"the driver of {self.robot} has not described itself yet "
-                                               f"(driver/info): its arm is unknown")
-            if self.driver_mode != "active":
-                raise Refused("INVALID_STATE", f"the driver of {self.robot} is {self.driver_mode}, not active")
-            if start_segment >= len(cascade.segments):
-                raise Refused("INVALID_ARGUMENT", f"start_segment {start_segment}: {skill} has "
-                                                  f"{len(cascade.segments)} segments")
+            busy_with = f"{self.goal.id} ({self.goal.skill})" if self.goal is not None else ""
+            check_ready(self.robot, busy_with, self.driver_alive, self.driver_info, self.driver_info_error,
+                        self.driver_mode)
+            check_start(skill, cascade, start_segment)
             try:
                 settings = executor_config(self.config.limits, self.driver_info)
                 executor = Executor(cascade, self.model, settings)

@@ -140,7 +140,7 @@ def test_a_signed_version_copied_under_another_name_or_number_is_refused(tmp_pat
 
 def test_the_service_built_from_its_config_refuses_unsigned_skills(tmp_path, trained, key):
     from service.config import from_mapping
-    from service.robot import Refused
+    from service.refusals import Refused
     from service.server import Service
     from tests.processes import free_endpoint
 

@@ -1,0 +1,48 @@
+"""Why a robot refuses an invocation, decided before anything starts: each refusal carries the
+wire's ErrorReply code (docs/protocol.md) and a message, and the refused goal changes nothing."""
+
+from robots.protocol import messages as m
+from skills.cascade import Cascade
+from skills.errors import ArtifactCorrupt, NotFound, SkillError
+
+# The store's errors in the wire's spelling, most specific first (SignatureRefused is an ArtifactCorrupt).
+WIRE_CODES = ((NotFound, "NOT_FOUND"), (ArtifactCorrupt, "ARTIFACT_CORRUPT"), (SkillError, "INVALID_ARGUMENT"))
+
+
+class Refused(Exception):
+    """An invocation the robot cannot take; `code` is an ErrorReply code."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+def load_skill(catalog, skill: str, version: int) -> Cascade:
+    """The stored cascade, or Refused with the store's reason."""
+    try:
+        return catalog.load(skill, version)
+    except SkillError as e:
+        raise Refused(next(code for kind, code in WIRE_CODES if isinstance(e, kind)), str(e)) from None
+
+
+def check_ready(robot: str, busy_with: str, alive: bool, info: m.DriverInfo | None, info_error: str,
+                mode: str) -> None:
+    """Refused unless the robot is idle and its driver alive, described and active.
+    `busy_with`: the running goal, "" when there is none."""
+    if busy_with:
+        raise Refused("INVALID_STATE", f"{robot} is busy with goal {busy_with}")
+    if not alive:
+        raise Refused("DRIVER_UNAVAILABLE", f"no driver for {robot} is alive")
+    if info_error:
+        raise Refused("INVALID_STATE", f"the driver of {robot} describes itself inconsistently: {info_error}")
+    if info is None:
+        raise Refused("INVALID_STATE", f"the driver of {robot} has not described itself yet (driver/info): "
+                                       "its arm is unknown")
+    if mode != "active":
+        raise Refused("INVALID_STATE", f"the driver of {robot} is {mode}, not active")
+
+
+def check_start(skill: str, cascade: Cascade, start_segment: int) -> None:
+    if start_segment >= len(cascade.segments):
+        raise Refused("INVALID_ARGUMENT", f"start_segment {start_segment}: {skill} has "
+                                          f"{len(cascade.segments)} segments")
