@@ -2,6 +2,7 @@
 wire's ErrorReply code (docs/protocol.md) and a message, and the refused goal changes nothing."""
 
 from robots.protocol import messages as m
+from service.goal import Goal
 from skills.cascade import Cascade
 from skills.errors import ArtifactCorrupt, NotFound, SkillError
 
@@ -25,12 +26,11 @@ def load_skill(catalog, skill: str, version: int) -> Cascade:
         raise Refused(next(code for kind, code in WIRE_CODES if isinstance(e, kind)), str(e)) from None
 
 
-def check_ready(robot: str, busy_with: str, alive: bool, info: m.DriverInfo | None, info_error: str,
+def check_ready(robot: str, goal: Goal | None, alive: bool, info: m.DriverInfo | None, info_error: str,
                 mode: str) -> None:
-    """Refused unless the robot is idle and its driver alive, described and active.
-    `busy_with`: the running goal, "" when there is none."""
-    if busy_with:
-        raise Refused("INVALID_STATE", f"{robot} is busy with goal {busy_with}")
+    """Refused unless the robot is idle (`goal` None) and its driver alive, described and active."""
+    if goal is not None:
+        raise Refused("INVALID_STATE", f"{robot} is busy with goal {goal.id} ({goal.skill})")
     if not alive:
         raise Refused("DRIVER_UNAVAILABLE", f"no driver for {robot} is alive")
     if info_error:

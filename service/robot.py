@@ -235,8 +235,7 @@ class RobotLoop:
             if unwritable:
                 raise Refused("LOG_UNAVAILABLE", f"log.required is set: {unwritable}")
         with self._lock:
-            busy_with = f"{self.goal.id} ({self.goal.skill})" if self.goal is not None else ""
-            check_ready(self.robot, busy_with, self.driver_alive, self.driver_info, self.driver_info_error,
+            check_ready(self.robot, self.goal, self.driver_alive, self.driver_info, self.driver_info_error,
                         self.driver_mode)
             check_start(skill, cascade, start_segment)
             try:
