@@ -158,6 +158,9 @@ def test_the_live_view_advertises_the_channels_and_streams_a_goal(session, tmp_p
             channels = advertised(ws, {f"/{ROBOT}/joint_states", f"/{ROBOT}/tf", f"/{ROBOT}/log"})
             assert channels[f"/{ROBOT}/tf"]["schemaName"] == "foxglove.FrameTransforms"
             assert channels[f"/{ROBOT}/tf"]["encoding"] == "protobuf"
+            # foxglove-sdk's server can send an advertise before it takes subscriptions to that
+            # channel; a subscribe sent at once is then refused as "unknown channel".
+            time.sleep(0.2)
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                 {"id": 1, "channelId": channels[f"/{ROBOT}/joint_states"]["id"]}]}))
             time.sleep(0.2)            # the subscription reaches the server

@@ -40,13 +40,15 @@ def test_serve_streams_the_live_view_during_a_goal_and_logs_it_indexed_at_robot_
         assert f"Foxglove live view on ws://127.0.0.1:{port}" in (tmp_path / "serve.log").read_text()
         with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
             receive_json(ws, "serverInfo")
-            # A lockstep goal may end (~2 s) before the subscription is in; the channels stay
-            # advertised, so the frames are looked for during a second goal.
+            # The first goal makes the channels; they stay advertised, and the frames are looked
+            # for during a second goal. Subscribed only once the first has ended: foxglove-sdk's
+            # server can send a channel's advertise before it takes subscriptions to it, and a
+            # subscribe that comes at once is then refused ("unknown channel"; seen once in CI).
             first = client.invoke("pick", ROBOT)
             channels = advertised(ws, {f"/{ROBOT}/tf", f"/{ROBOT}/joint_states", f"/{ROBOT}/scene"}, timeout=30)
+            assert client.wait(first, 120).state == "succeeded"
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                 {"id": 7, "channelId": channels[f"/{ROBOT}/tf"]["id"]}]}))
-            assert client.wait(first, 120).state == "succeeded"
             started = time.monotonic()
             goal = client.invoke("pick", ROBOT)
             frame = ws.recv(timeout=30)
