@@ -41,6 +41,10 @@ def test_replayed_and_forged_commands_are_refused_and_move_nothing(tmp_path):
         assert all("refused" in f.message for f in peer.faults())
         status = peer.status()
         assert status.refused == CODES and status.holder == HOLDER
+        # A state published after every refusal was reported, so that the window checked below is
+        # not empty on a machine too busy to publish one while they were sent.
+        refused_by = peer.states()[-1].seq
+        wait_for(lambda: peer.states()[-1].seq > refused_by, 5, what="a state after the refusals")
 
         peer.command(ELSEWHERE, seq=10**9 + 3, sender=HOLDER)                       # the holder, fresh: taken
         moving_as(peer, ELSEWHERE)
