@@ -82,10 +82,8 @@ def _scheduling_kept():
 
 def connect_franky(config: FrankaConfig):
     """(franky.Robot, franky.Gripper or None) at `config.host`, or FrankaUnavailable saying why."""
-    if config.realtime_config == "ignore":
-        with _scheduling_kept():
-            return _connect_franky(config)
-    return _connect_franky(config)
+    with _scheduling_kept() if config.realtime_config == "ignore" else contextlib.nullcontext():
+        return _connect_franky(config)
 
 
 def _connect_franky(config: FrankaConfig):
