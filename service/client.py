@@ -24,7 +24,6 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, json_encoding, open_session
 
-TERMINAL = ("succeeded", "aborted", "canceled")
 CLI_CONNECT_TIMEOUT_S = 5.0    # the command-line clients: a missing service is an error, not a hang
 ASK_AFTER_S = 1.0              # wait(): no status for this long, the goal's status is asked for
 
@@ -149,7 +148,7 @@ class Client:
                     sample = inbox.get(timeout=max(0.0, wait_s))
                 except queue.Empty:
                     status = self._asked_status(goal)
-                    if status is None or status.state not in TERMINAL:     # news only if it ended
+                    if status is None or status.state not in m.TERMINAL:     # news only if it ended
                         if timeout is not None and time.monotonic() - heard >= timeout:
                             raise ServiceError("TIMEOUT", f"goal {goal.goal_id} did not end within {timeout} s") \
                                 from None
@@ -166,7 +165,7 @@ class Client:
                 heard = time.monotonic()
                 if on_status is not None:
                     on_status(status)
-                if status.state in TERMINAL:
+                if status.state in m.TERMINAL:
                     return status
         finally:
             for subscriber in subscribers:

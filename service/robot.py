@@ -38,7 +38,6 @@ from service.plausibility import Throttle, arm_model, check as check_state
 from service.refusals import Refused, check_ready, check_start, load_skill
 from skills.errors import SkillError
 
-TERMINAL = ("succeeded", "aborted", "canceled")
 STATUS_EVERY_S = 0.5          # robot time between "running" updates within a segment
 TICKS_KEPT = 10_000           # goal steps whose duration service/status summarises
 ENDED_KEPT = 64               # ended goals whose last status a goals/<id>/status query still gets
@@ -377,7 +376,7 @@ class RobotLoop:
 
     def _publish_status(self, goal: Goal, records: list | None = None) -> None:
         status = goal_status(goal, self.robot, self._next_seq(), self.last_t or 0.0)
-        if status.state in TERMINAL:
+        if status.state in m.TERMINAL:
             self.ended[goal.id] = status
             while len(self.ended) > ENDED_KEPT:
                 self.ended.popitem(last=False)

@@ -25,6 +25,7 @@ _Text = Annotated[str, msgspec.Meta(max_length=4096)]
 _Name = Annotated[str, msgspec.Meta(max_length=64)]
 Mode = Literal["unconfigured", "inactive", "active"]
 GoalState = Literal["accepted", "running", "succeeded", "aborted", "canceled"]
+TERMINAL: tuple[GoalState, ...] = ("succeeded", "aborted", "canceled")   # a goal in these has ended
 
 
 class _Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
