@@ -194,13 +194,13 @@ def reference_benchmark(checkout, names=SHAPES, epochs: int = REFERENCE_EPOCHS, 
 def load_reference_results(paths, names) -> dict:
     """The reference's figures for `names` from lasa_reference.json files of earlier runs (each
     `{"reference": ..., "comparison": ...}`), merged shape by shape; all runs must share the
-    checkout's settings and epochs. A file that cannot be read, or a shape none of them has, is
+    checkout's settings, epochs and seed. A file that cannot be read, or a shape none of them has, is
     an InvalidArgument."""
     merged = None
     for path in paths:
         try:
             run = json.loads(Path(path).read_text())["reference"]
-            per_shape, key = run["per_shape"], (run["epochs"], json.dumps(run["settings"], sort_keys=True))
+            per_shape, key = run["per_shape"], (run["epochs"], run["seed"], json.dumps(run["settings"], sort_keys=True))
         except FileNotFoundError:
             raise InvalidArgument(f"{path}: no such reference results file") from None
         except (ValueError, KeyError, TypeError) as e:
@@ -208,7 +208,8 @@ def load_reference_results(paths, names) -> dict:
         if merged is None:
             merged, first = {**run, "per_shape": {}, "sources": []}, key
         elif key != first:
-            raise InvalidArgument(f"{path}: the reference was run with other settings or epochs than in {paths[0]}")
+            raise InvalidArgument(f"{path}: the reference was run with other settings, epochs or seed than in "
+                                  f"{paths[0]}")
         merged["per_shape"].update(per_shape)
         merged["sources"].append(str(path))
     missing = [n for n in names if n not in merged["per_shape"]]

@@ -217,3 +217,18 @@ def test_stored_reference_figures_must_cover_the_shapes_and_be_readable(referenc
         load_reference_results([tmp_path / "bad.json"], ["Sine"])
     with pytest.raises(InvalidArgument, match="no such reference results file"):
         load_reference_results([tmp_path / "missing.json"], ["Sine"])
+
+
+def test_stored_reference_figures_of_other_settings_or_seeds_are_not_merged(reference, tmp_path):
+    def stored(name, **changes):
+        path = tmp_path / name
+        path.write_text(json.dumps({"reference": reference | changes}))
+        return path
+
+    first = stored("first.json")
+    assert load_reference_results([first, stored("same.json")], ["Sine"])["per_shape"]["Sine"] == \
+        reference["per_shape"]["Sine"]
+    for name, changes in [("seed.json", {"seed": reference["seed"] + 1}), ("epochs.json", {"epochs": 1}),
+                          ("settings.json", {"settings": reference["settings"] | {"lyapunov": "bregman"}})]:
+        with pytest.raises(InvalidArgument, match=f"{name}: the reference was run with other settings"):
+            load_reference_results([first, stored(name, **changes)], ["Sine"])

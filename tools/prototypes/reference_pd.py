@@ -4,6 +4,7 @@ function, to measure what its LASA lead over ours rests on. Figures in docs/arch
 
     python -m tools.prototypes.reference_pd --reference CHECKOUT [--shapes ...] [--seed 0]
         [--epochs 10000] [--out FILE]
+    cascade lasa --no-ablation --seed 0 --shapes ... --reference-results FILE   (ours next to it)
 
 Why: the reference's candidate is V(x) = g(x) - g(0) + eps |x|^2 with g input-convex
 (src/nns/deep_dynamics.py, `Calibrate(PosDefICNN)`). It keeps g's slope at the goal, so it is
@@ -60,13 +61,14 @@ def main(argv=None) -> None:
     p.add_argument("--shapes", nargs="+", default=list(SHAPES))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--epochs", type=int, default=REFERENCE_EPOCHS)
-    p.add_argument("--out", type=Path, help="write the results as JSON (lasa_reference.json's layout)")
+    p.add_argument("--out", type=Path, help="write the results as a lasa_reference.json, which "
+                                            "`cascade lasa --reference-results FILE` compares ours with")
     a = p.parse_args(argv)
     hold_to_positive_definite(load_reference(a.reference))
     results = reference_benchmark(a.reference, a.shapes, a.epochs, a.seed, quiet=True)
     results["settings"]["lyapunov"] = "bregman (tools/prototypes/reference_pd.py)"
     if a.out:
-        a.out.write_text(json.dumps(results, indent=1))
+        a.out.write_text(json.dumps({"reference": results}, indent=1))
     print(f"{'shape':18} {'DTW':>6} {'conv. @dt':>9} {'V < 0':>6} {'train s':>8}")
     for name, r in results["per_shape"].items():
         print(f"{name:18} {r['dtw']:6.2f} {r['converged_at_demo_rate']:9.2f} {r['lyapunov_negative']:6.3f} "
