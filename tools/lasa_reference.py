@@ -53,6 +53,7 @@ REFERENCE_EPOCHS = 10000
 TEST_SHARE = 0.01
 GRID = 60
 SETTINGS = {"network": "snds", "alpha": 0.01, "eps": 0.01, "relaxed": False}
+RECORDED_SETTINGS = SETTINGS | {"test_share": TEST_SHARE, "gpu": False}   # what a run's results record
 COMPARED = (("dtw", "DTW"), ("vel_rmse", "vel RMSE"), ("converged_at_demo_rate", "conv. @dt"))
 
 _loaded: dict[Path, object] = {}   # src directory -> its imported ENTRY module (one at a time)
@@ -181,7 +182,7 @@ def reference_benchmark(checkout, names=SHAPES, epochs: int = REFERENCE_EPOCHS, 
     shape k, as ours does."""
     module = checked_reference(checkout, epochs)
     results = {"reference": str(Path(checkout).expanduser().resolve()), "epochs": epochs, "seed": seed,
-               "settings": SETTINGS | {"test_share": TEST_SHARE, "gpu": False}, "per_shape": {}}
+               "settings": dict(RECORDED_SETTINGS), "per_shape": {}}
     for k, name in enumerate(names):
         if not quiet:                  # the reference's own progress bar names no shape
             print(f"reference SNDS: {name} ({k + 1}/{len(names)}), {epochs} epochs", file=sys.stderr)
@@ -229,8 +230,9 @@ def compare(ours: dict, reference: dict) -> dict:
     rows = {n: {key: {"ours": mine[n][key], "reference": theirs[n][key]} for key, _ in COMPARED}
             | {"reference_lyapunov_negative": theirs[n].get("lyapunov_negative", float("nan"))} for n in names}
     above = {key: [n for n in names if mine[n][key] > theirs[n][key]] for key in ("dtw", "vel_rmse")}
+    changed = {k: v for k, v in reference["settings"].items() if RECORDED_SETTINGS.get(k) != v}
     return {"ours_variant": label, "ours_epochs": ours["epochs"], "reference_epochs": reference["epochs"],
-            "per_shape": rows, "ours_above_reference": above}
+            "reference_changed_settings": changed, "per_shape": rows, "ours_above_reference": above}
 
 
 def comparison_table(comparison: dict) -> str:
@@ -241,8 +243,10 @@ def comparison_table(comparison: dict) -> str:
             + [f"{row['reference_lyapunov_negative']:.0%}"]
         lines.append("| " + " | ".join(cells) + " |")
     above = comparison["ours_above_reference"]
+    changed = ", ".join(f"{k}: {v}" for k, v in comparison.get("reference_changed_settings", {}).items())
+    changed = f", but {changed}" if changed else ""
     settings = (f"ours: {comparison['ours_variant']}, {comparison['ours_epochs']} epochs; reference SNDS: "
-                f"{comparison['reference_epochs']} epochs, its default settings (tools/lasa_reference.py). "
+                f"{comparison['reference_epochs']} epochs, its default settings (tools/lasa_reference.py){changed}. "
                 "Same demo 0, same metrics; conv. @dt: fixed Euler steps at the demo's dt for both; "
                 "V < 0 ref: share of the certificate box where the reference's Lyapunov candidate is negative.")
     verdict = (f"ours above the reference in DTW: {', '.join(above['dtw']) or 'none'}; "

@@ -163,6 +163,10 @@ def test_the_comparison_names_the_shapes_where_ours_is_above(reference, tmp_path
     assert worse["per_shape"]["Sine"]["dtw"]["reference"] == ref["dtw"]
     text = comparison_table(worse)
     assert "| Sine |" in text and "in DTW: Sine" in text and "in vel RMSE: none" in text
+    assert "its default settings (tools/lasa_reference.py)." in text
+    held = compare(ours_with(1.0, 1.0), reference | {"settings": reference["settings"] | {"lyapunov": "bregman"}})
+    assert held["reference_changed_settings"] == {"lyapunov": "bregman"}
+    assert "its default settings (tools/lasa_reference.py), but lyapunov: bregman." in comparison_table(held)
     paths = write_comparison(reference, worse, tmp_path / "out")
     assert [p.name for p in paths] == ["lasa_reference.md", "lasa_reference.json"]
     assert all(p.stat().st_size > 0 for p in paths)

@@ -66,7 +66,7 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     hold_to_positive_definite(load_reference(a.reference))
     results = reference_benchmark(a.reference, a.shapes, a.epochs, a.seed, quiet=True)
-    results["settings"]["lyapunov"] = "bregman (tools/prototypes/reference_pd.py)"
+    results["settings"] = results["settings"] | {"lyapunov": "bregman (tools/prototypes/reference_pd.py)"}
     if a.out:
         a.out.write_text(json.dumps({"reference": results}, indent=1))
     print(f"{'shape':18} {'DTW':>6} {'conv. @dt':>9} {'V < 0':>6} {'train s':>8}")
