@@ -183,12 +183,16 @@ class DriverNode:
         except ProtocolError:
             return    # not a sender's token: nothing of ours
         if freed:
-            with self._wake:
-                self._command, self._answer = None, None
-                self._wake.notify()
+            self._forget_command()
 
     def _notify(self) -> None:
         with self._wake:
+            self._wake.notify()
+
+    def _forget_command(self) -> None:
+        """Drop the stored command and any lockstep answer: from now on the arm gets zero."""
+        with self._wake:
+            self._command, self._answer = None, None
             self._wake.notify()
 
     def _on_info(self, query) -> None:
@@ -230,9 +234,7 @@ class DriverNode:
         result = self.driver.transition(transition)
         if result.ok:
             self._reading, self._fault_reported = None, ""
-            with self._wake:
-                # The gripper stays latched: deactivating must not drop what the hand holds.
-                self._command, self._answer = None, None
+            self._forget_command()    # the gripper stays latched: deactivating must not drop what the hand holds
             self._gate.release()
         self._message = result.message or f"{transition}: now {result.mode}"
         self._publish_status()
@@ -325,8 +327,7 @@ class DriverNode:
         except DriverError as e:
             return self._reply_error(query, "INVALID_STATE", str(e), drop=False)
         self.driver.at_rest()
-        with self._wake:
-            self._command, self._answer = None, None
+        self._forget_command()
         # Lockstep: time stands still after a reset until a controller answers a state, so the
         # first observation of an episode is the restored scene itself (as in `cascade eval`).
         self._reading, self._hold = None, True
@@ -377,13 +378,10 @@ class DriverNode:
         """The arm stopped itself: forget the command, say why with the last state, and stay
         inactive (the driver's own doing) until an operator's `recover`."""
         self._fault_reported = self.driver.fault
-        with self._wake:
-            self._command, self._answer = None, None
+        self._forget_command()
         self._gate.release()
         self._message = f"hardware fault: {self.driver.fault}; inactive until a recover request"
-        put(self._fault_pub, m.DriverFault(timestamp=m.now(), seq=next(self._seq["fault"]), robot=self.robot,
-                                           code="HARDWARE_FAULT", message=self.driver.fault[:4096],
-                                           state=self._last_state))
+        self._publish_fault("HARDWARE_FAULT", self.driver.fault, state=self._last_state)
         self._publish_status()
 
     def _publish_state(self) -> None:
@@ -409,6 +407,6 @@ class DriverNode:
         put(self._status_pub, self._status())
         self._next_status = time.monotonic() + self.status_period
 
-    def _publish_fault(self, code: str, message: str) -> None:
+    def _publish_fault(self, code: str, message: str, state: m.RobotState | None = None) -> None:
         put(self._fault_pub, m.DriverFault(timestamp=m.now(), seq=next(self._seq["fault"]), robot=self.robot,
-                                           code=code, message=message[:4096]))
+                                           code=code, message=message[:4096], state=state))
