@@ -243,7 +243,7 @@ def comparison_table(comparison: dict) -> str:
             + [f"{row['reference_lyapunov_negative']:.0%}"]
         lines.append("| " + " | ".join(cells) + " |")
     above = comparison["ours_above_reference"]
-    changed = ", ".join(f"{k}: {v}" for k, v in comparison.get("reference_changed_settings", {}).items())
+    changed = ", ".join(f"{k}: {v}" for k, v in comparison["reference_changed_settings"].items())
     changed = f", but {changed}" if changed else ""
     settings = (f"ours: {comparison['ours_variant']}, {comparison['ours_epochs']} epochs; reference SNDS: "
                 f"{comparison['reference_epochs']} epochs, its default settings (tools/lasa_reference.py){changed}. "
