@@ -94,7 +94,7 @@ class PandaWorld:
         for j in FINGERS:
             p.resetJointState(self.robot, j, cfg.finger_open, physicsClientId=c)
         self.steps, self._states = 0, {}
-        self.apply(np.zeros(7), -1.0)      # let the objects settle on the table, arm held still
+        self.apply(np.zeros(len(ARM)), -1.0)      # let the objects settle on the table, arm held still
         self.steps = 0
         return self.observe()
 
@@ -152,7 +152,7 @@ class PandaWorld:
     def settle(self, seconds: float) -> None:
         """Hold the arm still, gripper unchanged, for `seconds` (rounded to control periods)."""
         for _ in range(int(round(seconds * self.config.control_rate))):
-            self.apply(np.zeros(7), self._gripper)
+            self.apply(np.zeros(len(ARM)), self._gripper)
 
     # --- ground truth and resets ------------------------------------------------------------
     def object_states(self) -> dict[str, ObjectState]:
