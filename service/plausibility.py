@@ -81,7 +81,8 @@ def arm_model(info: m.DriverInfo) -> tuple[ArmModel | None, str]:
     """(the kinematic model, "") of a driver's description the service can act on, else
     (None, why not). A description is trusted by every later step (the state checks, the
     executor's limits), so a bad one is refused here, whole: limits of the wrong length, not
-    finite or absurd (v_max of 6 values, j_max = 5e-324, a 1e308 m sensor), a URDF that does not
+    finite or absurd (v_max of 6 values, j_max = 5e-324, a 1e308 m sensor, a rest posture
+    beyond the joint limits), a URDF that does not
     parse, lacks a joint or the end-effector frame, whose hash is not the one sent, or whose
     joint limits are narrower than the ones described (the
     model is cached by the URDF's hash: a driver that comes back costs no parse)."""
@@ -119,6 +120,10 @@ def _check_limits(info: m.DriverInfo) -> str:
             return f"{name} {values} is outside [{LIMIT_RANGE[0]:g}, {LIMIT_RANGE[1]:g}]"
     if not all(lo < hi for lo, hi in zip(info.q_min, info.q_max)):
         return "q_min is not below q_max on every joint"
+    # The rest posture is where the IK's null-space pull draws the joints: outside the limits
+    # (a 1e308 rad one passed the checks above) it would draw them into a limit, or overflow.
+    if info.q_rest and not all(lo <= r <= hi for lo, r, hi in zip(info.q_min, info.q_rest, info.q_max)):
+        return "q_rest is not within [q_min, q_max] on every joint"
     if not 0.1 <= info.rate_hz <= MAX_RATE_HZ:
         return f"rate_hz {info.rate_hz:g} is outside [0.1, {MAX_RATE_HZ:g}]"
     if not info.position_sigma <= MAX_SENSOR_SIGMA:

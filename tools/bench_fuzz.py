@@ -8,7 +8,8 @@ a driver description installed as _fetch_driver_info does, then used for a goal)
 stay within v_max; _on_mode; sim/reset's decode_request), and to the decoder of every message
 type. Outcomes: accepted, rejected with a typed code (ProtocolError, STATE_*, the driver's
 refusal codes, ErrorReply codes), or an untyped exception, which must never happen. A handler
-answers or counts, it never raises. Over the wire, a share goes through real Zenoh into `cascade
+answers or counts, it never raises. A numeric warning (a NaN or an overflow in a handler, which a
+later guard caught) is counted too: the input got further than it should have. Over the wire, a share goes through real Zenoh into `cascade
 serve` and a realtime mock `cascade driver`, which must then be alive and answering.
 
 The loop and the nodes are real objects on Zenoh sessions that talk to no one else; only the
@@ -20,6 +21,7 @@ import contextlib
 import json
 import random
 import time
+import warnings
 from typing import NamedTuple
 
 import msgspec
@@ -186,16 +188,24 @@ def fuzz_in_process(harness: InProcess, n: int, seed: int) -> dict:
     outcomes = {t: collections.Counter() for t in TARGETS}
     decoded = {cls: collections.Counter() for cls in m.SCHEMAS}
     kinds, untyped = collections.Counter(), collections.defaultdict(list)   # cause -> payloads
-    for target, kind, payload, where in fuzz_inputs(valid, n, rng):
-        kinds[kind] += 1
-        _decode_all(payload, decoded, untyped)
-        try:
-            outcome = harness.feed(target, payload, valid)
-        except Exception as e:   # noqa: BLE001 - escaped the handler (a handler answers, never raises)
-            outcome = f"untyped:{type(e).__name__}"
-            untyped[f"{target}/{kind}: {e!r}"[:160]].append(where)
-        outcomes[target][outcome] += 1
-    return {"outcomes": outcomes, "decoded": decoded, "kinds": kinds, "untyped": untyped}
+    # A NaN or an overflow inside a handler is answered by a guard further on (the command is
+    # still finite), but it means an input got further than it should have: counted too.
+    numeric = collections.defaultdict(list)     # cause -> payloads
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        for target, kind, payload, where in fuzz_inputs(valid, n, rng):
+            kinds[kind] += 1
+            seen = len(caught)
+            _decode_all(payload, decoded, untyped)
+            try:
+                outcome = harness.feed(target, payload, valid)
+            except Exception as e:   # noqa: BLE001 - escaped the handler (a handler answers, never raises)
+                outcome = f"untyped:{type(e).__name__}"
+                untyped[f"{target}/{kind}: {e!r}"[:160]].append(where)
+            outcomes[target][outcome] += 1
+            for w in caught[seen:]:
+                numeric[f"{target}/{kind}: {w.message} ({w.filename}:{w.lineno})"[:200]].append(where)
+    return {"outcomes": outcomes, "decoded": decoded, "kinds": kinds, "untyped": untyped, "numeric": numeric}
 
 
 # -- over the wire -------------------------------------------------------------------------------
@@ -254,6 +264,8 @@ def bench_fuzz(inputs: int = 100_000, wire_n: int = 10_000, wire_rate_hz: float 
         result = {"inputs": inputs, "in_process_s": round(took, 1),
                   "untyped_exceptions": sum(len(p) for p in untyped.values()),
                   **{f"untyped {cause}": f"{len(p)}x, e.g. {p[0]}" for cause, p in untyped.items()},
+                  "numeric_warnings": sum(len(p) for p in found["numeric"].values()),
+                  **{f"numeric {cause}": f"{len(p)}x, e.g. {p[0]}" for cause, p in found["numeric"].items()},
                   "unsafe_driver_writes": unsafe, "kinds": dict(found["kinds"])}
         result |= {f"in_process {t}": dict(c.most_common()) for t, c in found["outcomes"].items()}
         result |= {f"decode {m.SCHEMAS[cls]}": dict(c) for cls, c in found["decoded"].items()}

@@ -109,10 +109,11 @@ def test_a_description_the_service_cannot_act_on_is_refused_whole():
     good = _info()
     model, reason = arm_model(good)
     assert reason == "" and model.nq == 7 and model.ee_frame == "panda_grasptarget"
-    bad = {"v_max": good.v_max[:6], "j_max": [5e-324] * 7, "position_sigma": 1e308, "rate_hz": 5e-324,
-           "q_min": good.q_max, "joint_names": good.joint_names[:6], "q_rest": [0.0] * 3}
-    for field, value in bad.items():
-        assert _refusal(msgspec.structs.replace(good, **{field: value})), field
+    bad = [("v_max", good.v_max[:6]), ("j_max", [5e-324] * 7), ("position_sigma", 1e308), ("rate_hz", 5e-324),
+           ("q_min", good.q_max), ("joint_names", good.joint_names[:6]), ("q_rest", [0.0] * 3),
+           ("q_rest", [*good.q_rest[:6], 8.9e307])]     # a rest posture beyond the limits (found by the fuzz bench)
+    for field, value in bad:
+        assert _refusal(msgspec.structs.replace(good, **{field: value})), (field, value)
     assert _refusal(msgspec.structs.replace(good, a_max=[], j_max=[])) == ""   # unknown: fine
 
 
