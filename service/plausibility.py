@@ -82,10 +82,9 @@ def arm_model(info: m.DriverInfo) -> tuple[ArmModel | None, str]:
     (None, why not). A description is trusted by every later step (the state checks, the
     executor's limits), so a bad one is refused here, whole: limits of the wrong length, not
     finite or absurd (v_max of 6 values, j_max = 5e-324, a 1e308 m sensor, a rest posture
-    beyond the joint limits), a URDF that does not
-    parse, lacks a joint or the end-effector frame, whose hash is not the one sent, or whose
-    joint limits are narrower than the ones described (the
-    model is cached by the URDF's hash: a driver that comes back costs no parse)."""
+    beyond the joint limits), a URDF that does not parse, lacks a joint or the end-effector
+    frame, whose hash is not the one sent, or whose joint limits are narrower than the ones
+    described (the model is cached by the URDF's hash: a driver that comes back costs no parse)."""
     wrong = _check_limits(info)
     if wrong:
         return None, wrong

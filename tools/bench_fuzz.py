@@ -9,8 +9,9 @@ stay within v_max; _on_mode; sim/reset's decode_request), and to the decoder of 
 type. Outcomes: accepted, rejected with a typed code (ProtocolError, STATE_*, the driver's
 refusal codes, ErrorReply codes), or an untyped exception, which must never happen. A handler
 answers or counts, it never raises. A numeric warning (a NaN or an overflow in a handler, which a
-later guard caught) is counted too: the input got further than it should have. Over the wire, a share goes through real Zenoh into `cascade
-serve` and a realtime mock `cascade driver`, which must then be alive and answering.
+later guard caught) is counted too: the input got further than it should have. Over the wire, a
+share goes through real Zenoh into `cascade serve` and a realtime mock `cascade driver`, which
+must then be alive and answering.
 
 The loop and the nodes are real objects on Zenoh sessions that talk to no one else; only the
 query and sample handed to a handler are stand-ins with the methods it uses.
@@ -188,9 +189,7 @@ def fuzz_in_process(harness: InProcess, n: int, seed: int) -> dict:
     outcomes = {t: collections.Counter() for t in TARGETS}
     decoded = {cls: collections.Counter() for cls in m.SCHEMAS}
     kinds, untyped = collections.Counter(), collections.defaultdict(list)   # cause -> payloads
-    # A NaN or an overflow inside a handler is answered by a guard further on (the command is
-    # still finite), but it means an input got further than it should have: counted too.
-    numeric = collections.defaultdict(list)     # cause -> payloads
+    numeric = collections.defaultdict(list)     # cause -> payloads (the module docstring)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", RuntimeWarning)
         for target, kind, payload, where in fuzz_inputs(valid, n, rng):
