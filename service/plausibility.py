@@ -119,8 +119,8 @@ def _check_limits(info: m.DriverInfo) -> str:
             return f"{name} {values} is outside [{LIMIT_RANGE[0]:g}, {LIMIT_RANGE[1]:g}]"
     if not all(lo < hi for lo, hi in zip(info.q_min, info.q_max)):
         return "q_min is not below q_max on every joint"
-    # The rest posture is where the IK's null-space pull draws the joints: outside the limits
-    # (a 1e308 rad one passed the checks above) it would draw them into a limit, or overflow.
+    # The IK's null-space pull draws the joints toward the rest posture: one outside the limits
+    # would draw them into a limit, and a far one overflows the pull.
     if info.q_rest and not all(lo <= r <= hi for lo, r, hi in zip(info.q_min, info.q_rest, info.q_max)):
         return "q_rest is not within [q_min, q_max] on every joint"
     if not 0.1 <= info.rate_hz <= MAX_RATE_HZ:
