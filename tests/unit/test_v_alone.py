@@ -32,3 +32,13 @@ def test_a_straight_approach_is_left_downhill_and_a_circle_round_the_goal_is_not
     circle_v = 2.0 * np.pi * np.stack([-np.sin(a), np.cos(a)], 1)
     torch.manual_seed(0)
     assert uphill_share(*one_layer(8, 0.05), circle_z, circle_v, steps=300) > 0.5
+
+
+def test_a_rate_that_falls_off_far_from_the_goal_asks_less_of_a_slow_approach():
+    s = np.linspace(0.0, 1.0, 32)[:, None]
+    z, v = (1.0 - 0.1 * s) * np.array([1.0, 0.0]), np.tile([-0.1, 0.0], (32, 1))   # too slow for alpha 1
+    torch.manual_seed(0)
+    uniform = uphill_share(*one_layer(8, 0.05), z, v, steps=300)
+    torch.manual_seed(0)
+    falling = uphill_share(*one_layer(8, 0.05), z, v, steps=300, v0=0.01)
+    assert uniform == 1.0 and falling == 0.0

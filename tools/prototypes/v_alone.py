@@ -3,7 +3,7 @@ best Lyapunov function of a given roundness, V fitted alone. Figures in BENCHMAR
 roundness chosen per shape from demo 0") and docs/architecture.md; kept so that they can be
 reproduced:
 
-    python -m tools.prototypes.v_alone [--shapes ...] [--eps 0.05 0.01 0.003] [--two-layer]
+    python -m tools.prototypes.v_alone [--shapes ...] [--eps 0.05 0.01 0.003] [--two-layer] [--v0 V0]
 
 Why: the projection removes whatever part of the demo's velocity runs against V faster than
 dV/dt <= -alpha V allows ("uphill" in `cascade lasa`). Joint training trades V against the
@@ -12,7 +12,10 @@ nominal flow, so its uphill share mixes the two. Here V alone minimises the demo
 builds them, so the share left uphill at rate alpha is what V's form allows, not what training
 found. The roundness is V's: eps |z|^2 <= V <= (1/2 + eps) |z|^2 for the product's V
 (skills/snds.py); the two-layer input-convex V is held to the same kind of bound by dividing it
-by a bound on its Hessian, so both compare at the same eps.
+by a bound on its Hessian, so both compare at the same eps. `--v0` asks the same of a rate that
+is not uniform, dV/dt <= -alpha V0 / (V0 + V) V: exponential near the goal, a fall at a rate of
+about alpha V0 far from it (still globally asymptotically stable), so a demo may fall more
+slowly where it starts.
 """
 
 import argparse
@@ -72,8 +75,9 @@ def two_layer(hidden: int, eps: float, dim: int = 2):
 
 
 def uphill_share(params, V, z: np.ndarray, v: np.ndarray, alpha: float = 1.0, rate: float = 2.0,
-                 steps: int = 3000, lr: float = 1e-2) -> float:
-    """Fit V to make (z, v) decrease at `rate` alpha; the share of samples left uphill at alpha."""
+                 steps: int = 3000, lr: float = 1e-2, v0: float | None = None) -> float:
+    """Fit V to make (z, v) decrease at `rate` alpha; the share of samples left uphill at alpha.
+    With v0, alpha is alpha v0 / (v0 + V) at each sample."""
     z = torch.tensor(z[None], dtype=torch.float64)
     v = torch.tensor(v[None], dtype=torch.float64)
     opt = torch.optim.Adam(params, lr=lr)
@@ -82,17 +86,18 @@ def uphill_share(params, V, z: np.ndarray, v: np.ndarray, alpha: float = 1.0, ra
         zz = z.clone().requires_grad_(True)
         value = V(zz)
         grad = torch.autograd.grad(value.sum(), zz, create_graph=create_graph)[0]
-        return value, grad, (grad * v).sum(-1)
+        decay = alpha * value if v0 is None else alpha * v0 * value / (v0 + value)
+        return grad, (grad * v).sum(-1), decay
 
     for _ in range(steps):
-        value, grad, along = measure(True)
-        r = torch.relu(along + rate * alpha * value)
+        grad, along, decay = measure(True)
+        r = torch.relu(along + rate * decay)
         loss = (r * r / (grad * grad).sum(-1).clamp(min=1e-12)).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
-    value, _, along = measure(False)
-    return float((along + alpha * value > 0).double().mean())
+    _, along, decay = measure(False)
+    return float((along + decay > 0).double().mean())
 
 
 def demo_samples(name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -109,6 +114,7 @@ def main(argv=None) -> None:
     parser.add_argument("--hidden", type=int, default=32)
     parser.add_argument("--two-layer", action="store_true")
     parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--v0", type=float, default=None, help="a rate alpha v0 / (v0 + V) instead of alpha")
     args = parser.parse_args(argv)
     make = two_layer if args.two_layer else one_layer
     for name in args.shapes:
@@ -116,7 +122,7 @@ def main(argv=None) -> None:
         shares = []
         for eps in args.eps:
             torch.manual_seed(0)
-            shares.append(f"eps {eps:g}: {uphill_share(*make(args.hidden, eps), z, v, steps=args.steps):.2f}")
+            shares.append(f"eps {eps:g}: {uphill_share(*make(args.hidden, eps), z, v, steps=args.steps, v0=args.v0):.2f}")
         print(f"{name:18s} uphill  " + "  ".join(shares), flush=True)
 
 
