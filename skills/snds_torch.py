@@ -12,14 +12,14 @@ import torch.nn.functional as F
 from skills.snds import TINY, Structure
 
 
-def _squareplus(a):
+def squareplus(a):
     return a + torch.sqrt(a * a + 1.0)
 
 
 def _icnn(P, z):
-    u = _squareplus(P["u_raw"])
+    u = squareplus(P["u_raw"])
     u = (u / (u * (P["W"] * P["W"]).sum(1)).sum(-1, keepdim=True))[:, None]
-    return (_squareplus(z @ P["W"] + P["b"][:, None]) * u).sum(-1)
+    return (squareplus(z @ P["W"] + P["b"][:, None]) * u).sum(-1)
 
 
 def lyapunov(P: dict, s: Structure, z: torch.Tensor) -> torch.Tensor:

@@ -24,16 +24,13 @@ import numpy as np
 import torch
 
 from skills import snds_torch
+from skills.snds_torch import squareplus as _sq
 from skills.config import TrainConfig
 from skills.snds import Structure
 from skills.train import training_set
 from tools.lasa import SHAPES, load_shape
 
 EPS = (0.05, 0.02, 0.01, 0.005, 0.003, 0.002, 0.001)
-
-
-def _sq(a):
-    return a + torch.sqrt(a * a + 1.0)
 
 
 def one_layer(hidden: int, eps: float, dim: int = 2):
