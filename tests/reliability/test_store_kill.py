@@ -46,13 +46,13 @@ def wait_for(condition, proc: subprocess.Popen, what: str) -> None:
 
 
 def training_has_begun(proc: subprocess.Popen):
-    """The progress bar (stderr) has drawn its first update."""
+    """The progress lines (stderr, not a terminal) show a first epoch's loss."""
     seen = []
 
     def check():
         if select.select([proc.stderr], [], [], 0)[0]:
             seen.append(os.read(proc.stderr.fileno(), 4096).decode(errors="replace"))
-        return "epoch/s" in "".join(seen)
+        return "loss=" in "".join(seen)
     return check
 
 

@@ -8,11 +8,10 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from tqdm import tqdm
-
 from skills.config import METHODS, load_settings
 from skills.errors import InvalidArgument
 from skills.files import check_writable
+from tools.cli.progress import Progress
 from tools.conditions import CONDITIONS
 from tools.evaluate import EvalConfig, episodes_of, evaluate, units_of
 
@@ -72,7 +71,7 @@ def add_arguments(p):
     p.add_argument("--full-timeouts", action="store_true",
                    help="run every timed-out subgoal out to its 1000 steps instead of stopping a stalled "
                         "one early (same scores, several times slower for the baselines)")
-    p.add_argument("--quiet", action="store_true", help="no per-episode progress lines")
+    p.add_argument("--quiet", action="store_true", help="no progress (bar or lines)")
 
 
 def run(args) -> int:
@@ -87,10 +86,9 @@ def run(args) -> int:
         return _through_service(cfg, args.out)
     total = len(units_of(cfg)) * cfg.seeds * sum(episodes_of(cfg, c) for c in cfg.conditions)
     start = time.perf_counter()
-    with tqdm(total=total, desc="eval", unit="episode", disable=args.quiet) as bar:
+    with Progress(total, "eval", "episode", args.quiet) as bar:
         def progress(episode):
-            bar.update(1)
-            bar.set_postfix(task=episode.task, method=episode.method, condition=episode.condition)
+            bar.advance(task=episode.task, method=episode.method, condition=episode.condition)
 
         evaluate(cfg, args.out, progress, jobs=args.jobs)
     print((args.out / "table.md").read_text())

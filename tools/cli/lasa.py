@@ -7,11 +7,10 @@ lasa_reference.json of earlier runs) in tools/lasa_reference.py."""
 from dataclasses import replace
 from pathlib import Path
 
-from tqdm import tqdm
-
 from skills.config import TrainConfig, load_config
 from skills.errors import InvalidArgument
 from skills.files import check_writable
+from tools.cli.progress import Progress
 from tools.lasa import SHAPES, benchmark, table
 from tools.lasa_reference import (REFERENCE_EPOCHS, checked_reference, compare, comparison_table,
                                   load_reference_results, reference_benchmark, write_comparison)
@@ -36,7 +35,7 @@ def add_arguments(p):
                         "(written by earlier --reference runs) instead of training it again")
     p.add_argument("--reference-epochs", type=int, default=REFERENCE_EPOCHS, metavar="N",
                    help=f"training epochs of the reference (default {REFERENCE_EPOCHS}, its own default)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--quiet", action="store_true", help="no progress (bar or lines)")
 
 
 def run(args) -> int:
@@ -46,11 +45,8 @@ def run(args) -> int:
 
     def progress(label, epoch, losses):
         if label not in bars:
-            bars[label] = tqdm(total=cfg.epochs, desc=f"LASA {label}", unit="epoch", disable=args.quiet)
-        if epoch < bars[label].n:    # the next shape, or training again after a split
-            bars[label].reset()
-        bars[label].update(epoch - bars[label].n)
-        bars[label].set_postfix(loss=f"{losses.max():.4f}")
+            bars[label] = Progress(cfg.epochs, f"LASA {label}", "epoch", args.quiet)
+        bars[label].update_to(epoch, loss=f"{losses.max():.4f}")   # again: the next shape, or after a split
 
     if args.reference is not None and args.reference_results:
         raise InvalidArgument("--reference trains the reference, --reference-results reads it: give one")

@@ -10,7 +10,6 @@ from dataclasses import fields
 from pathlib import Path
 
 import yaml
-from tqdm import tqdm
 
 from skills import learn
 from skills.certificate import passed
@@ -22,6 +21,7 @@ from skills.fidelity import Fidelity
 from skills.files import check_writable
 from skills.signature import key_id, load_private_key
 from skills.store import check_name, check_store
+from tools.cli.progress import Progress
 
 FLAGS = ("method", "eta", "epochs", "gamma", "seed", "fidelity_tolerance", "fidelity_splits")
 FIELDS = tuple(f.name for f in fields(FieldMap))
@@ -63,7 +63,7 @@ def add_arguments(p):
                         "most N times (default 2; 0: never)")
     p.add_argument("--strict", action="store_true",
                    help="store nothing, and exit 8, if a segment is beyond the fidelity tolerance")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress (bar or lines)")
     p.add_argument("--sign", type=Path, metavar="KEY",
                    help="sign the stored version with this private key (from `cascade skills keygen`)")
 
@@ -113,12 +113,9 @@ def run(args) -> int:
     signing_key = load_private_key(args.sign) if args.sign else None
     demo, origin = read_chosen_demo(args)
     print(f"demo: {demo.source}, {demo.frames} frames at {1 / demo.dt:g} Hz")
-    with tqdm(total=cfg.epochs, desc=f"train {cfg.method}", unit="epoch", disable=args.quiet) as bar:
-        def progress(epoch, losses):
-            if epoch < bar.n:    # training again: a segment was split where its flow strayed
-                bar.reset()
-            bar.update(epoch - bar.n)
-            bar.set_postfix(loss=f"{losses.max():.4f}")
+    with Progress(cfg.epochs, f"train {cfg.method}", "epoch", args.quiet) as bar:
+        def progress(epoch, losses):    # epochs count again when a segment is split where its flow strayed
+            bar.update_to(epoch, loss=f"{losses.max():.4f}")
 
         trained = learn.train(demo, cfg, progress)
     if args.strict:
