@@ -17,7 +17,7 @@ service:
   publish: ["*/cmd/**", "*/goals/*/status", "*/log"]
   subscribe: ["*/**"]                       # the session log records each robot's whole tree
   query: ["*/driver/info", "*/driver/mode"]
-  answer: ["*/skills/*/invoke", "*/skills/list", "*/goals/*/cancel", "*/service/status"]
+  answer: ["*/skills/*/invoke", "*/skills/list", "*/goals/*/cancel", "*/goals/*/status", "*/service/status"]
   token: ["*/service/alive/**"]             # service/alive and service/alive/<sender>
   watch: ["*/driver/alive"]
 
@@ -31,11 +31,11 @@ driver:
 operator:
   publish: ["replay/**"]                    # `cascade replay --republish`: never taken for live data
   subscribe: ["*/state", "*/driver/status", "*/driver/fault", "*/goals/*/status", "*/log", "replay/**"]
-  query: ["*/skills/*/invoke", "*/skills/list", "*/goals/*/cancel", "*/service/status",
+  query: ["*/skills/*/invoke", "*/skills/list", "*/goals/*/cancel", "*/goals/*/status", "*/service/status",
           "*/driver/info", "*/driver/mode", "*/sim/**"]
   watch: ["*/service/alive/**", "*/driver/alive"]
 
 viewer:
   subscribe: ["*/state", "*/driver/status", "*/driver/fault", "*/goals/*/status", "*/log", "replay/**"]
-  query: ["*/skills/list", "*/service/status", "*/driver/info"]
+  query: ["*/skills/list", "*/goals/*/status", "*/service/status", "*/driver/info"]
   watch: ["*/service/alive/**", "*/driver/alive"]

@@ -200,3 +200,49 @@ def test_a_store_that_is_a_file_is_refused_at_start_with_exit_2(tmp_path):
     assert done.returncode == 2, done.stdout + done.stderr
     assert done.stderr == f"error [InvalidArgument]: store {tmp_path / 'store'}: not a directory\n"
     assert (tmp_path / "store").read_text() == "not a store" and not (tmp_path / "logs").exists()
+
+
+def cascade(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, capture_output=True, text=True,
+                          check=False, timeout=60)
+
+
+def test_mode_with_a_router_but_no_driver_is_unavailable_with_exit_9(tmp_path):
+    endpoint = free_endpoint()
+    with spawn("router", "--listen", endpoint, log=tmp_path / "router.log"):
+        wait_for(lambda: listening(endpoint), 20, 0.1, "the router")
+        done = cascade("mode", "--robot", ROBOT, "activate", "--timeout", "1", "--connect", endpoint)
+    assert done.returncode == 9, done.stdout + done.stderr
+    assert done.stderr.startswith(f"error [Unavailable]: no driver answered on cascade/v1/{ROBOT}/driver/mode")
+    assert done.stderr.count("\n") == 1 and done.stdout == ""
+
+
+@pytest.mark.parametrize("verb", [("franka-sim", "--host", "10.0.0.1"),
+                                  ("driver-check", "--robot", ROBOT, "--duration", "0")])
+def test_a_bad_flag_of_franka_sim_or_driver_check_is_invalid_argument_with_exit_2(verb):
+    done = cascade(*verb)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert done.stderr.startswith("error [InvalidArgument]: ") and done.stderr.count("\n") == 1
+
+
+def test_a_driver_that_cannot_be_configured_at_start_is_invalid_state_with_exit_10(tmp_path):
+    # A configure hook that fails is a fault neither the sim nor franky-sim produces on demand:
+    # the mock driver with its hook broken, run by the same code as `cascade driver`.
+    from robots.driver import DriverError
+    from robots.mock.driver import MockDriver
+    from tools.cli import parser
+    from tools.cli.errors import exit_status
+    from tools.cli.node_runner import serve
+
+    class Unconfigurable(MockDriver):
+        def _on_configure(self) -> None:
+            raise OSError("the URDF cannot be read")
+
+    endpoint = free_endpoint()
+    args = parser(["driver"]).parse_args(["driver", "--kind", "mock", "--robot", ROBOT, "--connect", endpoint])
+    driver = Unconfigurable()
+    with spawn("router", "--listen", endpoint, log=tmp_path / "router.log"):
+        wait_for(lambda: listening(endpoint), 20, 0.1, "the router")
+        with pytest.raises(DriverError, match="configure failed: OSError: the URDF cannot be read") as refused:
+            serve(lambda: driver, args)
+    assert exit_status(refused.value.code) == 10 and driver.mode == "unconfigured"

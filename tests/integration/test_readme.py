@@ -104,8 +104,7 @@ def test_the_readme_exit_table_is_the_one_the_command_line_uses():
     rows = re.findall(r"^\| ([\d, ]+) \| [^|]+ \|([^|]*)\|$", README.read_text(), flags=re.MULTILINE)
     table = {int(n): set(re.findall(r"`([A-Za-z_]+)`", codes)) for first, codes in rows
              for n in first.split(",")}
-    expected = {status: set(codes) - {"Internal", "GoalAborted", "GoalCanceled", "Interrupted"}
-                for status, _, codes in STATUSES if status}
+    expected = {status: set(codes) for status, _, codes in STATUSES if status}
     assert table == expected
 
 

@@ -129,6 +129,11 @@ def test_the_operator_invokes_a_skill_on_the_driver_and_it_succeeds(system):
     goal = operator.invoke("pick", ROBOT)
     final = operator.wait(goal, 120)
     assert final.state == "succeeded", final.reason
+    # what wait() falls back on when a published status misses it: the goal's status, asked for
+    with Client(role(system["profile"], "viewer"), timeout=2.0) as viewer:
+        for who in (operator, viewer):
+            asked = who.query(keys.goal_status(ROBOT, goal.goal_id), m.GoalStatus)
+            assert (asked.goal_id, asked.state) == (goal.goal_id, "succeeded")
     status = operator.query(keys.robot_key(ROBOT, keys.DRIVER_MODE), m.DriverStatus, m.ModeRequest())
     assert status.commands > 0
     log = wait_for(lambda: next(iter((system["tmp"] / "logs").glob(f"*{goal.goal_id}.mcap")), None), 10, 0.1, "the log")

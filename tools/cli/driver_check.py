@@ -9,11 +9,11 @@ give --connect tcp/127.0.0.1:7447.
 """
 
 import dataclasses
-import sys
 
 from robots.protocol import keys
 from robots.protocol.session import CONNECTOR, LISTENER, add_arguments as add_zenoh_arguments, open_session, \
     settings_from_args
+from skills.errors import InvalidArgument
 from tools.driver_check import DEFAULT_DURATION_S, DEFAULT_WAIT_S, check_driver
 
 
@@ -30,9 +30,7 @@ def add_arguments(p):
 def run(args) -> int:
     keys.check_robot(args.robot)
     if not (args.duration > 0 and args.wait > 0):
-        print(f"error [InvalidArgument]: --duration and --wait must be > 0 s, got {args.duration}, {args.wait}",
-              file=sys.stderr)
-        return 2
+        raise InvalidArgument(f"--duration and --wait must be > 0 s, got {args.duration}, {args.wait}")
     role = CONNECTOR if (args.connect or args.zenoh_config) and not args.listen else LISTENER
     settings = dataclasses.replace(settings_from_args(args, role), wait_s=args.wait if args.connect else None)
     with open_session(settings) as session:

@@ -8,8 +8,9 @@ ports are fixed), so two of them run on two hosts: 127.0.0.2, 127.0.0.3, ...
 """
 
 import ipaddress
-import sys
 
+from skills.errors import InvalidArgument
+from tools.cli.errors import Unavailable
 from tools.cli.lifecycle import stop_on_signals
 
 DEFAULT_HOST = "127.0.0.2"
@@ -27,9 +28,8 @@ def run(args) -> int:
     except ValueError:
         loopback = False
     if not loopback:
-        print(f"error [InvalidArgument]: --host {args.host!r} is not a loopback address (127.x.y.z): the simulator "
-              "answers anyone who reaches it", file=sys.stderr)
-        return 2
+        raise InvalidArgument(f"--host {args.host!r} is not a loopback address (127.x.y.z): the simulator "
+                              "answers anyone who reaches it")
     stop = stop_on_signals()
     # Imported here: MuJoCo and franky-sim take a second to load, and no other verb needs them.
     from franky_sim import SimulationServer
@@ -41,9 +41,8 @@ def run(args) -> int:
         try:
             server.init()
         except OSError as e:
-            print(f"error [Unavailable]: cannot serve franky-sim on {args.host}: {e} (is another franka-sim or "
-                  f"arm there? --host picks another loopback address)", file=sys.stderr)
-            return 1
+            raise Unavailable(f"cannot serve franky-sim on {args.host}: {e} (is another franka-sim or "
+                              f"arm there? --host picks another loopback address)") from None
         try:
             server.run_async()
             print(f"franka-sim ready: a MuJoCo FR3 with a Franka Hand at {robot.hostname} (libfranka protocol); "

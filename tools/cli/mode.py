@@ -2,19 +2,20 @@
 (configure, activate, deactivate, recover), through its `driver/mode` queryable.
 
 Prints the driver's status after the request: mode, whether the request was granted, its
-message and any hardware fault. Exit status 0 if granted, 1 if refused or nothing answered.
+message and any hardware fault. Exit status 0 if granted, 1 if refused; no driver answering is
+Unavailable (9), an error reply exits with the status of its code (tools/cli/errors.py).
 `recover` is how an operator clears a hardware fault (a reflex, a lost connection) after
 looking at the arm; `activate` follows it.
 """
 
-import sys
 from dataclasses import replace
 
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, open_session, settings_from_args
-from service.client import CLI_CONNECT_TIMEOUT_S
+from service.client import CLI_CONNECT_TIMEOUT_S, ServiceError
+from tools.cli.errors import Unavailable
 
 TRANSITIONS = ("configure", "activate", "deactivate", "recover")
 
@@ -38,14 +39,12 @@ def run(args) -> int:
         replies = list(session.get(key, payload=m.encode(m.ModeRequest(transition=args.transition)),
                                    timeout=args.timeout))
     if not replies:
-        print(f"error [DriverUnavailable]: no driver answered on {key} within {args.timeout:g} s: is "
-              f"`cascade driver --robot {args.robot}` running and connected to the same router?", file=sys.stderr)
-        return 1
+        raise Unavailable(f"no driver answered on {key} within {args.timeout:g} s: is `cascade driver --robot "
+                          f"{args.robot}` running and connected to the same router?")
     reply = replies[0]
     if reply.ok is None:
         error = m.decode(reply.err.payload.to_bytes(), m.ErrorReply)
-        print(f"error [{error.code}]: {args.robot}: {error.message}", file=sys.stderr)
-        return 1
+        raise ServiceError(error.code, f"{args.robot}: {error.message}")
     status = m.decode(reply.ok.payload.to_bytes(), m.DriverStatus)
     verdict = "ok" if status.ok else "refused"
     print(f"{status.robot}: mode {status.mode}, {verdict}" + (f": {status.message}" if status.message else ""))

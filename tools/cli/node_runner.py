@@ -2,10 +2,9 @@
 DriverNode over Zenoh until SIGINT or SIGTERM. Not a verb itself."""
 
 import signal
-import sys
 
 from robots.admission import COMMAND_WINDOW_S
-from robots.driver import DriverConfigError
+from robots.driver import DriverConfigError, DriverError
 from robots.node import LOCKSTEP_TIMEOUT, DriverNode
 from robots.protocol import keys
 from robots.protocol.session import CONNECTOR, add_arguments, open_session, settings_from_args
@@ -57,9 +56,8 @@ def serve(build_driver, args) -> int:
             tune_for_latency()
             for transition in ("configure",) if args.inactive else ("configure", "activate"):
                 result = node.change_mode(transition)
-                if not result.ok:
-                    print(f"error [InvalidState]: {args.robot}: {result.message}", file=sys.stderr)
-                    return 1
+                if not result.ok:    # InvalidState, exit 10: the driver would not take the mode
+                    raise DriverError(f"{args.robot}: {result.message}")
             d = driver.description
             print(f"{d.driver} driver {args.robot} ready: {d.stepping} at {d.rate_hz:g} Hz, {driver.mode}, "
                   f"state on {keys.robot_key(args.robot, keys.STATE)}, zenoh listen={list(settings.listen)} "
