@@ -1,5 +1,6 @@
 """Training settings: one dataclass, loadable from YAML, overridable by flags, validated."""
 
+import re
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -124,12 +125,21 @@ def config_from_mapping(values: dict, base: TrainConfig | None = None, where: st
         raise ConfigError(f"{where}: {e}") from None
 
 
+class _Loader(yaml.SafeLoader):
+    """SafeLoader with YAML 1.2's floats: PyYAML follows YAML 1.1, which reads an exponent
+    without a dot (`alpha: 1e-3`, `tube_gain: 1.0e-6` aside) as a string."""
+
+
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+$"),
+                              list("-+0123456789"))
+
+
 def read_yaml(path, error=ConfigError, what: str = "config file"):
     """A YAML file's content; `error` (a typed error class) names the file when it is missing,
     cannot be read or is not YAML."""
     path = Path(path)
     try:
-        return yaml.safe_load(path.read_text())
+        return yaml.load(path.read_text(), Loader=_Loader)
     except FileNotFoundError:
         raise error(f"{path}: {what} does not exist") from None
     except OSError as e:

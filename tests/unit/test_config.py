@@ -40,6 +40,19 @@ def test_not_a_mapping_and_bad_yaml(tmp_path):
         load_config(tmp_path / "missing.yaml")
 
 
+def test_an_exponent_without_a_dot_is_a_number_as_in_yaml_1_2(tmp_path):
+    f = tmp_path / "train.yaml"
+    f.write_text("alpha: 1e-3\ntube_gain: 2E+1\ngamma: 0.5\nmethod: 1e3x\n")
+    with pytest.raises(ConfigError, match="method"):     # not a number: still a string
+        load_config(f)
+    f.write_text("alpha: 1e-3\ntube_gain: 2E+1\nepochs: 1_000\n")
+    cfg = load_config(f)
+    assert (cfg.alpha, cfg.tube_gain, cfg.epochs) == (0.001, 20.0, 1000)
+    f.write_text("epochs: 1e4\n")
+    with pytest.raises(ConfigError, match="epochs"):     # a float where a count goes: refused, not cut
+        load_config(f)
+
+
 def test_integers_are_accepted_for_float_settings():
     assert config_from_mapping({"gamma": 1}).gamma == 1.0
     assert TrainConfig().to_dict()["epochs"] == 10_000
