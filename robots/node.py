@@ -398,10 +398,10 @@ class DriverNode:
 
     def _status(self, ok: bool = True, message: str | None = None) -> m.DriverStatus:
         return m.DriverStatus(timestamp=m.now(), seq=next(self._seq["status"]), robot=self.robot,
-                              mode=self.driver.mode, ok=ok, message=self._message if message is None else message,
+                              mode=self.driver.mode, ok=ok, message=(self._message if message is None else message)[:m.MAX_TEXT],
                               commands=self.commands, expired=self.expired, refused=self._gate.counts(),
                               limited=dict(self.limited), holder=self._gate.admission.holder,
-                              fault=self.driver.fault[:4096])
+                              fault=self.driver.fault[:m.MAX_TEXT])
 
     def _publish_status(self) -> None:
         put(self._status_pub, self._status())
@@ -409,4 +409,4 @@ class DriverNode:
 
     def _publish_fault(self, code: str, message: str, state: m.RobotState | None = None) -> None:
         put(self._fault_pub, m.DriverFault(timestamp=m.now(), seq=next(self._seq["fault"]), robot=self.robot,
-                                           code=code, message=message[:4096], state=state))
+                                           code=code, message=message[:m.MAX_TEXT], state=state))

@@ -55,7 +55,8 @@ def progress(executor: Executor) -> float:
 def goal_status(goal: Goal, robot: str, seq: int, t: float) -> m.GoalStatus:
     return m.GoalStatus(timestamp=m.now(), seq=seq, robot=robot, goal_id=goal.id, skill=goal.skill,
                         version=goal.version, state=goal.state, segment=goal.segment, segments=goal.segments,
-                        phase=goal.phase, progress=goal.progress, reason=goal.reason, steps=list(goal.steps), t=t)
+                        phase=goal.phase, progress=goal.progress, reason=goal.reason[:m.MAX_TEXT], steps=list(goal.steps),
+                        t=t)
 
 
 def executor_trace(goal: Goal, state: m.RobotState, command: Command, seq: int) -> m.ExecutorTrace:

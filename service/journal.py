@@ -140,7 +140,7 @@ class Journal:
             error = self._errors.get(robot, "")
             last_drop = self._last_drop.get(robot, -math.inf)
         if error:
-            return error[:4096]
+            return error[:m.MAX_TEXT]
         if now - last_drop < OVERFLOW_QUIET_S:
             return (f"the session log writer is behind: records are being dropped (its queue of "
                     f"{self.policy.queue} records is full; is the disk under {self.dir} slow?)")

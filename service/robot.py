@@ -298,7 +298,7 @@ class RobotLoop:
                                      tick_us_p99=float(np.percentile(ticks, 99)),
                                      dropped=self.inbox.dropped[self.robot], rejected=self.rejected,
                                      rejected_reasons=dict(self.rejected_reasons), clipped=dict(self.clipped),
-                                     driver_refused=self.driver_info_error[:4096],
+                                     driver_refused=self.driver_info_error[:m.MAX_TEXT],
                                      ready=self.driver_alive and self.driver_info is not None
                                      and self.driver_mode == "active")
             if self.driver_info is not None:
@@ -384,7 +384,7 @@ class RobotLoop:
 
     def _log(self, level: int, text: str, records: list | None = None) -> None:
         self._publish(keys.robot_key(self.robot, keys.LOG),
-            m.Log(timestamp=m.now(), level=level, message=text[:4096], name=f"service/{self.robot}"), records)
+            m.Log(timestamp=m.now(), level=level, message=text[:m.MAX_TEXT], name=f"service/{self.robot}"), records)
 
     def _publish(self, topic_or_key: str, message, records: list | None = None) -> None:
         """Publish (on the robot's declared publishers where it has one) and record it, now or,

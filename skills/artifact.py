@@ -10,7 +10,9 @@ import hashlib
 import json
 import os
 from pathlib import Path
+from typing import Annotated
 
+import msgspec
 import numpy as np
 from safetensors import SafetensorError
 from safetensors.numpy import load, save_file
@@ -24,7 +26,48 @@ from skills.store import resolve_version
 
 SCHEMA = "skill-cascade/cascade/1"
 MANIFEST, WEIGHTS = "manifest.json", "weights.safetensors"
-REQUIRED = {"method": str, "dim": int, "structure": dict, "segments": list, "policies": list, "files": dict}
+
+# What the loader, the executor and the service read from a manifest, with the ranges they
+# rely on (the rest is the record of how it was made). A hash says a file is the one
+# published, not that its publisher wrote sense: a value out of range here is refused as
+# ArtifactCorrupt before anything is built from it. The bounds reject NaN and infinity.
+_Count = Annotated[int, msgspec.Meta(ge=0)]
+_Name = Annotated[str, msgspec.Meta(max_length=64)]       # as the wire carries names (SkillInfo)
+_Coordinate = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]
+
+
+class _Structure(msgspec.Struct):
+    hidden: Annotated[int, msgspec.Meta(ge=1, le=4096)]
+    stable: bool
+    alpha: Annotated[float, msgspec.Meta(gt=0, le=1e6)]
+    eps: Annotated[float, msgspec.Meta(ge=0, le=1e6)]
+
+
+class _Segment(msgspec.Struct):
+    subgoal: Annotated[list[_Coordinate], msgspec.Meta(min_length=1, max_length=16)]
+    orientation: Annotated[list[Annotated[float, msgspec.Meta(ge=-1, le=1)]], msgspec.Meta(min_length=4, max_length=4)] | None
+    gripper: Annotated[float, msgspec.Meta(ge=-1, le=1)]
+    epsilon: Annotated[float, msgspec.Meta(gt=0, le=1e3)]
+    policy: _Count
+    start_frame: _Count
+    end_frame: _Count
+    waypoints: _Count
+
+
+class _Demo(msgspec.Struct):
+    dt: Annotated[float, msgspec.Meta(gt=0, le=1e3)] | None = None
+
+
+class _Manifest(msgspec.Struct):
+    method: _Name
+    dim: Annotated[int, msgspec.Meta(ge=1, le=16)]
+    structure: _Structure
+    segments: list[_Segment]
+    policies: list[dict]
+    files: dict[str, str]
+    name: _Name | None = None
+    version: _Count | None = None
+    demo: _Demo = msgspec.field(default_factory=_Demo)
 
 
 def sha256_file(path) -> str:
@@ -66,16 +109,21 @@ def read_manifest(directory: Path) -> dict:
         manifest = json.loads(path.read_text())
     except FileNotFoundError:
         raise ArtifactCorrupt(f"{path}: missing") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (ValueError, RecursionError) as e:    # JSONDecodeError, UnicodeDecodeError, an int too long, nesting
         raise ArtifactCorrupt(f"{path}: not valid JSON ({e}); the file is truncated or damaged") from None
     if not isinstance(manifest, dict) or manifest.get("schema") != SCHEMA:
         found = manifest.get("schema") if isinstance(manifest, dict) else None
         raise ArtifactCorrupt(f"{path}: unknown schema {found!r}; this version reads {SCHEMA!r}")
     if manifest.get("manifest_sha256") != hashlib.sha256(_canonical(manifest)).hexdigest():
         raise ArtifactCorrupt(f"{path}: manifest_sha256 does not match its content; the manifest was edited")
-    for key, kind in REQUIRED.items():
-        if not isinstance(manifest.get(key), kind):
-            raise ArtifactCorrupt(f"{path}: {key!r} is missing or not a {kind.__name__}; the manifest is incomplete")
+    try:
+        read = msgspec.convert(manifest, _Manifest)
+    except msgspec.ValidationError as e:
+        raise ArtifactCorrupt(f"{path}: {e}; the manifest is incomplete or out of range") from None
+    for i, segment in enumerate(read.segments):
+        if len(segment.subgoal) != read.dim or segment.policy >= len(read.policies):
+            raise ArtifactCorrupt(f"{path}: segment {i} has a {len(segment.subgoal)}-D subgoal (dim {read.dim}) "
+                                  f"or names policy {segment.policy} of {len(read.policies)}")
     return manifest
 
 
@@ -124,7 +172,7 @@ def load_cascade(path) -> Cascade:
         raise ArtifactCorrupt(f"{directory / WEIGHTS}: cannot be read as safetensors ({e})") from None
     try:
         return _build(manifest, tensors, directory)
-    except (KeyError, TypeError, ValueError, IndexError) as e:
+    except (KeyError, TypeError, ValueError, IndexError, OverflowError) as e:
         raise ArtifactCorrupt(f"{directory}: manifest and weights disagree ({e!r})") from None
 
 

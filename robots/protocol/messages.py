@@ -21,7 +21,8 @@ MAX_URDF_BYTES = 1024 * 1024        # a driver's description carries its URDF's 
 _Seq = Annotated[int, msgspec.Meta(ge=0)]
 _Joints = Annotated[list[float], msgspec.Meta(min_length=1, max_length=32)]
 _Vector = Annotated[list[float], msgspec.Meta(min_length=3, max_length=3)]
-_Text = Annotated[str, msgspec.Meta(max_length=4096)]
+MAX_TEXT = 4096                  # characters of any text field (a reason, a message)
+_Text = Annotated[str, msgspec.Meta(max_length=MAX_TEXT)]
 _Name = Annotated[str, msgspec.Meta(max_length=64)]
 Mode = Literal["unconfigured", "inactive", "active"]
 GoalState = Literal["accepted", "running", "succeeded", "aborted", "canceled"]

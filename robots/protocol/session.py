@@ -22,7 +22,7 @@ from pathlib import Path
 import zenoh
 
 from robots.errors import CannotListen, ProtocolError, Unreachable
-from robots.protocol.messages import ErrorReply, encode, schema_name
+from robots.protocol.messages import MAX_TEXT, ErrorReply, encode, schema_name
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LISTENER, CONNECTOR = "listener", "connector"
@@ -141,4 +141,4 @@ def reply(query, message, key=None) -> None:
 
 def reply_error(query, code: str, message: str) -> None:
     """Refuse `query` with an ErrorReply (`code` from the protocol's vocabulary)."""
-    query.reply_err(encode(ErrorReply(code=code, message=message[:4096])), encoding=json_encoding(ErrorReply))
+    query.reply_err(encode(ErrorReply(code=code, message=message[:MAX_TEXT])), encoding=json_encoding(ErrorReply))

@@ -15,6 +15,7 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import open_session
 from service.client import Client
+from service.logfile import info
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
 from tools.bench_service import resting_state
 
@@ -107,3 +108,37 @@ def test_a_hung_driver_is_caught_by_the_state_timeout_not_the_liveliness_lease(s
             os.kill(driver.pid, signal.SIGCONT)
     assert final.state == "aborted", final
     assert final.reason.startswith("DRIVER_UNAVAILABLE: no state from the driver"), final.reason
+
+
+def test_a_hardware_fault_with_the_longest_message_ends_the_goal_announced_and_logged(store, tmp_path):
+    endpoint, answers = free_endpoint(), {}
+    with spawn("serve", "--robot", ROBOT, "--store", str(store), "--log-dir", str(tmp_path / "logs"),
+               "--listen", endpoint, log=tmp_path / "serve.log"), \
+            open_session(client_settings(endpoint)) as driver, Client(client_settings(endpoint)) as client:
+        subs = [declare_info(driver, ROBOT, MockDriver().description),
+                driver.declare_subscriber(keys.robot_key(ROBOT, keys.CMD_JOINT_VELOCITY), lambda s: answers.update(
+                    {(c := m.decode(s.payload.to_bytes(), m.JointVelocityCommand)).state_seq: c}))]
+        token = driver.liveliness().declare_token(keys.robot_key(ROBOT, keys.DRIVER_ALIVE))
+        publisher, model = driver.declare_publisher(keys.robot_key(ROBOT, keys.STATE)), ArmModel.panda()
+
+        def ready():
+            publisher.put(m.encode(resting_state(model, 0, 0.0)), encoding=STATE_SCHEMA)
+            return driver_active(client)
+
+        wait_for(ready, 60, 0.1, "the service to see the driver")
+        goal = client.invoke("pick", ROBOT)
+        publisher.put(m.encode(resting_state(model, 10, 1.0)), encoding=STATE_SCHEMA)
+        wait_for(lambda: 10 in answers, 10, 0.01, "the answer to a state")
+        fault = m.DriverFault(timestamp=m.now(), seq=0, robot=ROBOT, code="HARDWARE_FAULT", message="r" * m.MAX_TEXT)
+        driver.put(keys.robot_key(ROBOT, keys.DRIVER_FAULT), m.encode(fault))
+        final = client.wait(goal, 10)
+        asked = client.query(keys.goal_status(ROBOT, goal.goal_id), m.GoalStatus)
+        wait_for(lambda: getattr(status(client), "state", "") == "idle", 10, 0.05, "the robot to be free")
+        log = wait_for(lambda: next(iter((tmp_path / "logs").glob(f"*{goal.goal_id}.mcap")), None), 10, 0.1, "the log")
+        wait_for(lambda: info(log).complete, 10, 0.1, "the goal's log to be closed")
+        token.undeclare()
+        for s in subs:
+            s.undeclare()
+    assert final.state == "aborted" and final.reason.startswith("HARDWARE_FAULT: rrr"), final.reason[:40]
+    assert len(final.reason) == m.MAX_TEXT and asked.state == "aborted"
+    assert info(log).goals[-1].state == "aborted"

@@ -42,7 +42,7 @@ def without_method(path):
     (lambda p: p.write_text(""), "not valid JSON"),
     (lambda p: p.write_text(p.read_text()[:100]), "not valid JSON"),
     (lambda p: p.write_bytes(b"\xff\xfe garbage"), "not valid JSON"),
-    (without_method, "'method' is missing"),
+    (without_method, "missing required field `method`"),
 ])
 def test_list_marks_a_broken_manifest_and_still_lists_the_rest(tmp_path, capsys, trained, damage, message):
     for _ in range(3):

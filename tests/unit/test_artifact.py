@@ -1,6 +1,7 @@
 """Artifacts: round trip, versions, and refusal of anything tampered, truncated or unknown."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -95,6 +96,56 @@ def test_damaged_artifacts_are_refused(tmp_path, trained, damage, message):
     cascade = learn.save(trained, tmp_path, "pick")
     damage(cascade.path)
     with pytest.raises(ArtifactCorrupt, match=message):
+        Cascade.load(cascade.path)
+
+
+def rehashed(d, edit):
+    """`edit` the manifest and give it a matching manifest_sha256, as anyone who can write the store can."""
+    import hashlib
+
+    m = json.loads((d / MANIFEST).read_text())
+    edit(m)
+    body = {k: v for k, v in m.items() if k != "manifest_sha256"}
+    m["manifest_sha256"] = hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    (d / MANIFEST).write_text(json.dumps(m))
+
+
+def _set(path: str, value):
+    def edit(m):
+        *parents, last = path.split(".")
+        node = m
+        for k in parents:
+            node = node[int(k)] if isinstance(node, list) else node[k]
+        node[int(last) if isinstance(node, list) else last] = value
+    return edit
+
+
+@pytest.mark.parametrize("path, value, message", [
+    ("version", -1, "`int` >= 0 - at `$.version`"),
+    ("version", "3", "Expected `int | null`, got `str` - at `$.version`"),
+    ("segments.0.gripper", 2.0, "at `$.segments[0].gripper`"),
+    ("segments.0.gripper", float("nan"), "at `$.segments[0].gripper`"),
+    ("segments.0.start_frame", float("inf"), "at `$.segments[0].start_frame`"),
+    ("segments.0.epsilon", 0.0, "at `$.segments[0].epsilon`"),
+    ("segments.0.subgoal", [0.1, 0.2], "segment 0 has a 2-D subgoal"),
+    ("segments.0.policy", 99, "names policy 99"),
+    ("structure.hidden", 1e999, "at `$.structure.hidden`"),
+    ("demo", [], "at `$.demo`"),
+    ("demo", {"dt": "x"}, "at `$.demo.dt`"),
+    ("method", "m" * 65, "length <= 64 - at `$.method`"),
+])
+def test_a_consistent_manifest_with_a_value_out_of_range_is_corrupt_not_loaded(tmp_path, trained, path, value, message):
+    cascade = learn.save(trained, tmp_path, "pick")
+    rehashed(cascade.path, _set(path, value))
+    with pytest.raises(ArtifactCorrupt, match=re.escape(message)):
+        Cascade.load(cascade.path)
+
+
+@pytest.mark.parametrize("text", ["[" * 100_000, '{"schema": ' + "1" * 5000 + "}"])
+def test_json_that_python_cannot_take_is_corrupt_not_a_crash(tmp_path, trained, text):
+    cascade = learn.save(trained, tmp_path, "pick")
+    (cascade.path / MANIFEST).write_text(text)
+    with pytest.raises(ArtifactCorrupt, match="not valid JSON"):
         Cascade.load(cascade.path)
 
 
