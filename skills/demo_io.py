@@ -45,6 +45,7 @@ from skills.demo_libero import check_rows as _check_rows
 from skills.demo_libero import dataset, found_keys, read_observations
 from skills.demo_mcap import read_mcap_demo
 from skills.errors import DemoError
+from skills.files import is_number
 
 HDF5_SUFFIXES = (".hdf5", ".h5")
 NPZ_SUFFIXES = (".npz",)
@@ -130,7 +131,7 @@ def read_demo_with_origin(path, index: int | str = 0, *, filter_key: str | None 
 
 
 def _selector(index) -> int | str:
-    if isinstance(index, str) and index.strip().isdigit():
+    if isinstance(index, str) and is_number(index.strip()):
         return int(index)
     if isinstance(index, (int, np.integer)) and not isinstance(index, bool):
         if index < 0:
@@ -239,7 +240,7 @@ def _select(f: h5py.File, data: h5py.Group, selector: int | str, filter_key: str
 
 def _demo_names(keys) -> list[str]:
     """The demo_<i> names among `keys`, sorted by number (as robomimic sorts them)."""
-    found = {k for k in keys if k.startswith("demo_") and k[len("demo_"):].isdigit()}
+    found = {k for k in keys if k.startswith("demo_") and is_number(k[len("demo_"):])}
     return sorted(found, key=lambda k: int(k[len("demo_"):]))
 
 

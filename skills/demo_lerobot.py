@@ -34,6 +34,7 @@ import pyarrow.parquet as pq
 from skills.config import read_yaml
 from skills.demo_libero import continuous, quaternions_from_axis_angle
 from skills.errors import DemoError
+from skills.files import is_number
 
 DEFAULT_DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
 ORIENTATION_FORMATS = {"quat_xyzw": 4, "quat_wxyz": 4, "axis_angle": 3}
@@ -179,7 +180,7 @@ def _episodes(root: Path, info: dict) -> list[int]:
                 raise DemoError(f"{listed}: line {k + 1} is not a JSON object with an episode_index") from None
         return sorted(found)
     names = (p.stem for p in root.glob("data/*/episode_*.parquet"))
-    return sorted(int(s[len("episode_"):]) for s in names if s[len("episode_"):].isdigit())
+    return sorted(int(s[len("episode_"):]) for s in names if is_number(s[len("episode_"):]))
 
 
 def _summary(episodes: list[int]) -> str:

@@ -12,6 +12,12 @@ from pathlib import Path
 from skills.errors import InvalidArgument
 
 
+def is_number(text: str) -> bool:
+    """Whether `text` is a whole number in ASCII digits, as version folders, `demo_<i>` groups and
+    episode indices are named: str.isdigit() alone also takes '²', which int() refuses."""
+    return text.isascii() and text.isdigit()
+
+
 @contextmanager
 def whole(path):
     """Yields a temporary path beside `path` to write; renamed onto `path` when the block ends

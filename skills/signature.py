@@ -32,7 +32,7 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
 from skills.errors import InvalidArgument, SignatureRefused
-from skills.files import whole
+from skills.files import is_number, whole
 
 SCHEMA = "skill-cascade/signature/1"
 SIGNATURE = "signature.json"
@@ -197,7 +197,7 @@ def _parse(path: Path, text: str) -> tuple[Ed25519PublicKey, bytes]:
 def _check_place(directory: Path, manifest: dict) -> None:
     """A version directory (not yet an incoming one) must be where its manifest says."""
     named = (manifest.get("name"), manifest.get("version"))
-    stored = (directory.parent.name, int(directory.name)) if directory.name.isdigit() else named
+    stored = (directory.parent.name, int(directory.name)) if is_number(directory.name) else named
     if named != stored:
         raise SignatureRefused(f"{directory}: its manifest names {named[0]}/{named[1]} but it is stored as "
                                f"{stored[0]}/{stored[1]}; a signature vouches for one name and version")

@@ -21,7 +21,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from skills.errors import InvalidArgument, NotFound
-from skills.files import whole
+from skills.files import is_number, whole
 
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 INCOMING = ".incoming-"
@@ -30,7 +30,7 @@ LAST = ".last-version"
 
 
 def check_name(name: str) -> str:
-    if not isinstance(name, str) or not NAME.match(name) or name.isdigit():
+    if not isinstance(name, str) or not NAME.match(name) or is_number(name):
         raise InvalidArgument(f"skill name {name!r}: use 1-64 letters, digits, '_', '-', '.', "
                               "starting with a letter or digit, not all digits")
     return name
@@ -48,7 +48,7 @@ def numbered(skill_dir: Path) -> list[int]:
     """Every version directory, complete or not, oldest first."""
     if not skill_dir.is_dir():
         return []
-    return sorted(int(p.name) for p in skill_dir.iterdir() if p.name.isdigit() and p.is_dir())
+    return sorted(int(p.name) for p in skill_dir.iterdir() if is_number(p.name) and p.is_dir())
 
 
 def versions(skill_dir: Path) -> list[int]:
@@ -60,7 +60,7 @@ def resolve_version(path: Path) -> Path:
     """A version directory from either `<store>/<name>/<version>` or `<store>/<name>` (newest)."""
     if (path / "manifest.json").is_file():
         return path
-    if path.name.isdigit():
+    if is_number(path.name):
         if not path.is_dir():
             raise NotFound(f"{path}: no such skill version")
         return path
@@ -75,7 +75,7 @@ def skill_dirs(store: Path) -> list[Path]:
     store = Path(store)
     if not store.is_dir():
         return []
-    return [p for p in sorted(store.iterdir()) if p.is_dir() and NAME.match(p.name) and not p.name.isdigit()]
+    return [p for p in sorted(store.iterdir()) if p.is_dir() and NAME.match(p.name) and not is_number(p.name)]
 
 
 def list_skills(store: Path) -> dict[str, list[int]]:
@@ -147,7 +147,7 @@ def _left_over(path: Path) -> bool:
         if held is not None:
             os.close(held)
         return held is not None
-    if path.name.isdigit() and path.is_dir():
+    if is_number(path.name) and path.is_dir():
         return not any(path.iterdir())
     return path.name.startswith(LAST + ".")
 

@@ -49,6 +49,14 @@ def test_versions_increase_and_the_name_resolves_to_the_newest(tmp_path, trained
         Cascade.load(tmp_path / "nothing")
 
 
+def test_a_folder_named_with_other_digits_is_not_a_version(tmp_path, trained):
+    learn.save(trained, tmp_path, "pick")
+    for odd in ("²", "٣", "1²"):                  # str.isdigit() is true for each; int() refuses '²'
+        (tmp_path / "pick" / odd).mkdir()
+    assert list_skills(tmp_path) == {"pick": [1]}
+    assert learn.save(trained, tmp_path, "pick").version == 2 and Cascade.load(tmp_path / "pick").version == 2
+
+
 def test_bad_names_are_refused(tmp_path, trained):
     for name in ("../up", "a/b", "", "12"):
         with pytest.raises(InvalidArgument):
