@@ -33,6 +33,7 @@ import os
 import sys
 import threading
 import time
+import traceback
 from datetime import datetime
 from pathlib import Path
 
@@ -227,6 +228,7 @@ class _Writer(threading.Thread):
         self.files: dict[str, Recorder] = {}            # slot -> its open file
         self.grace: list[tuple[float, str, Recorder]] = []   # per-goal files that close at a time
         self.handlers = {"records": self._records, "start": self._start, "end": self._end, "probe": self._probe}
+        self.lost: collections.Counter = collections.Counter()   # (op, error type) -> ops left out
 
     def run(self) -> None:
         # At once, so that a log directory that cannot be written shows before the first goal.
@@ -240,7 +242,10 @@ class _Writer(threading.Thread):
                 if op[0] == "stop":
                     self._close_all()
                     return
-                self.handlers[op[0]](*op[1:])
+                try:
+                    self.handlers[op[0]](*op[1:])
+                except Exception as e:     # a bug, or a record no file can hold: the writer outlives it
+                    self._lost(op[0], e)
             now = time.monotonic()
             for due in [g for g in self.grace if g[0] <= now]:
                 self.grace.remove(due)
@@ -251,6 +256,18 @@ class _Writer(threading.Thread):
                 for slot, recorder in list(self.files.items()):
                     self._guarded(slot, recorder.flush)
                 next_flush = now + FLUSH_S
+
+    def _lost(self, what: str, error: Exception) -> None:
+        """Say on stderr what could not be logged: the first failure of each kind with its
+        traceback, then one line every 1,000th."""
+        kind = (what, type(error).__name__)
+        self.lost[kind] += 1
+        if self.lost[kind] == 1:
+            print(f"session log: a {what!r} failed and is left out ({kind[1]}: {error}); further ones are counted",
+                  file=sys.stderr, flush=True)
+            traceback.print_exception(error, file=sys.stderr)
+        elif self.lost[kind] % 1000 == 0:
+            print(f"session log: {self.lost[kind]} {what!r} left out ({kind[1]}: {error})", file=sys.stderr, flush=True)
 
     def _robots(self, slot: str) -> tuple:
         return self.journal.robots if slot == RUN else (slot,)
@@ -306,8 +323,11 @@ class _Writer(threading.Thread):
         """Recorder calls (service/log_views.py) in order, until one fails (it ends the file)."""
         if recorder is not None:
             for name, *args in calls:
-                if not self._guarded(slot, getattr(recorder, name), *args):
-                    return
+                try:
+                    if not self._guarded(slot, getattr(recorder, name), *args):
+                        return
+                except Exception as e:     # this record only: the others of the batch still go in
+                    self._lost(name, e)
 
     def _start(self, robot: str, goal, config: m.GoalConfig, started_at: datetime, log_time_ns: int) -> None:
         """A per-goal file for the goal (the previous one keeps its grace period); per run, the

@@ -15,11 +15,13 @@ Everything here runs on the writer thread; `process` returns the recorder calls 
 that the writer keeps its own handling of a file that fails.
 """
 
+import math
 import sys
 
 from robots.errors import KinematicsError, ProtocolError
 from robots.protocol import messages as m
 from service.foxglove_view import Out, RobotView
+from service.recorder import LOG_TIME_MAX
 
 STATE = "cascade.RobotState"
 
@@ -33,7 +35,11 @@ class Clock:
         self.last = 0
 
     def of_state(self, t: float, wall_ns: int) -> tuple[int, dict | None]:
-        """(log time of a state at robot time `t`, the "clock" metadata when the offset changed)."""
+        """(log time of a state at robot time `t`, the "clock" metadata when the offset changed).
+        A `t` no log time can hold (the wire bounds it below only) is logged as a record that is
+        not a state, beside the last one."""
+        if not math.isfinite(t * 1e9) or self.offset is not None and not t * 1e9 + self.offset < LOG_TIME_MAX:
+            return self.of_other(wall_ns), None
         t_ns = round(t * 1e9)
         changed = None
         if self.offset is None or t_ns + self.offset < self.last:

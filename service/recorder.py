@@ -38,6 +38,7 @@ from robots.protocol import keys, messages
 from skills.errors import SkillError
 
 PERMISSIVE_SCHEMA = b'{"type": "object"}'
+LOG_TIME_MAX = 2**63 - 1      # ns: MCAP's times are uint64, most readers' int64
 CHUNK_BYTES = 256 * 1024      # a chunk closes at this size even between flushes
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
@@ -161,6 +162,9 @@ class Recorder:
 
     def _add(self, topic: str, schema_name: str, register: Callable[[], int], payload: bytes,
              log_time_ns: int, publish_time_ns: int | None) -> None:
+        for name, value in (("log time", log_time_ns), ("publish time", publish_time_ns)):
+            if value is not None and not 0 <= value <= LOG_TIME_MAX:   # in the chunk it would spoil the chunk
+                raise ValueError(f"{topic}: {name} {value} ns is outside 0 .. {LOG_TIME_MAX}")
         with self._lock:
             self._check_open()
             try:

@@ -176,6 +176,22 @@ def test_a_stalled_flush_never_holds_up_the_control_path_and_overflow_is_counted
     assert steps == [(topic, n) for n in range(11) for topic in (STATE, COMMAND)]
 
 
+def test_a_record_no_file_can_hold_is_left_out_and_said_and_the_writer_goes_on(session, tmp_path, capfd):
+    journal = Journal(session, [ROBOT], LogPolicy(dir=str(tmp_path)))
+    goal = Goal("g1")
+    try:
+        journal.goal_started(ROBOT, goal, config(goal))
+        journal.record_many(ROBOT, step(0))
+        for _ in range(3):
+            journal.record(ROBOT, MARKS, "test.Mark", b"{}", 2**64)    # MCAP's log times are uint64
+        journal.record_many(ROBOT, [*step(1), (MARKS, "test.Mark", b"{}", -1), *step(2)])
+    finally:
+        journal.close()
+    assert states_in(journal.paths[goal.id]) == [0, 1, 2] and logfile.info(journal.paths[goal.id]).complete
+    err = capfd.readouterr().err
+    assert err.count("session log: a 'write' failed and is left out (ValueError: ") == 1 and "log time" in err
+
+
 @pytest.mark.parametrize("per", ["goal", "run"])
 def test_a_full_disk_raises_one_alarm_control_goes_on_and_the_next_goal_is_logged(session, tmp_path, per, capfd):
     disk, log = Disk(), LogTopic(session)

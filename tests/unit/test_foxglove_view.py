@@ -166,6 +166,14 @@ def test_a_lockstep_clock_is_the_robot_s_time_and_never_goes_back():
     assert after_reset > T0 + 10 + 10_600_000_000 and changed is not None
 
 
+@pytest.mark.parametrize("huge", [1e300, 1e11])   # a float overflow in ns; beyond what an int64 log time holds
+def test_a_robot_time_no_log_time_can_hold_is_logged_beside_the_last_state(huge):
+    clock = Clock(ROBOT, robot_time=True)
+    clock.of_state(1.0, T0)
+    assert clock.of_state(huge, T0 + 5) == (T0, None)
+    assert clock.of_state(1.5, T0 + 6)[0] == T0 + 500_000_000      # the clock goes on as before
+
+
 def test_log_views_stamp_lockstep_records_at_robot_time_and_realtime_at_the_wall_clock():
     views = LogViews(per_run=False, foxglove=True, rate_hz=50)
     views.goal_started(ROBOT, a_goal(), goal_config("lockstep"), T0)
