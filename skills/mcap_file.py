@@ -1,10 +1,10 @@
 """Reading MCAP files back: finished files and files whose writer was killed.
 
-A finished file (summary and footer present) is read with mcap's `make_reader`. A file whose
-writer died has no summary: it is read front to back with `NonSeekingReader`, which stops at
-the first damaged or truncated record; everything before it is intact, because the project's
-recorder only ever appends whole records (service/recorder.py). Messages come back in file
-order, which is the order they were recorded.
+Messages are read front to back with `NonSeekingReader`, CRCs checked, which stops at the
+first damaged or truncated record; everything before it is intact, because the project's
+recorder only ever appends whole records (service/recorder.py). A file whose writer died has
+no summary; a finished one's summary and footer also serve its metadata index. Messages come
+back in file order, which is the order they were recorded.
 
 Nothing here knows the wire protocol: the session-log tools (service/logfile.py) and the demo
 reader (skills/demo_mcap.py) both read through `McapFile` and `read_messages`.
@@ -15,9 +15,10 @@ from pathlib import Path
 from typing import Iterator, NamedTuple
 
 from mcap.exceptions import EndOfFile, McapError
-from mcap.reader import NonSeekingReader, make_reader
+from mcap.reader import NonSeekingReader, SeekingReader, make_reader
 from mcap.records import Header
 from mcap.stream_reader import StreamReader
+from zstandard import ZstdError
 
 from skills.errors import InvalidArgument, NotFound, SkillError
 
@@ -25,9 +26,12 @@ MAGIC = b"\x89MCAP0\r\n"
 # A damaged length field must not make the reader allocate gigabytes: protocol messages are at
 # most 64 KiB and our records never reach this.
 RECORD_SIZE_LIMIT = 64 * 2**20
-# What a truncated or overwritten record raises inside the mcap reader (CRC errors are
-# ValueErrors, a cut string is a UnicodeDecodeError).
-DAMAGE = (McapError, struct.error, ValueError)
+# What a truncated or overwritten record raises inside the mcap reader: CRC errors are
+# ValueErrors, a cut string is a UnicodeDecodeError, a damaged compressed chunk a ZstdError
+# (lz4: RuntimeError), a message whose channel the damage took a KeyError, and a length field
+# that names gigabytes in a finished file (read without the record size limit) a MemoryError or
+# an OverflowError.
+DAMAGE = (McapError, struct.error, ValueError, KeyError, ZstdError, RuntimeError, MemoryError, OverflowError)
 
 
 class LogCorrupt(SkillError):
@@ -74,8 +78,13 @@ class McapFile:
             except (*DAMAGE, OSError):   # OSError: a file shorter than a footer
                 return False
 
-    def _reader(self, f):
-        return make_reader(f) if self.complete else NonSeekingReader(f, record_size_limit=RECORD_SIZE_LIMIT)
+    def _reader(self, f, seeking: bool = False):
+        """Messages front to back, finished file or not, CRCs checked (a damaged compressed chunk
+        can decompress without error into other bytes): a seeking reader reads ahead, so damage
+        in one chunk lost the messages of the chunk before it too. Metadata of a finished file
+        through its index (`seeking`), without reading the chunks."""
+        kind = SeekingReader if seeking and self.complete else NonSeekingReader
+        return kind(f, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT)
 
     def _guarded(self, records: Iterator, f) -> Iterator:
         """`records` up to the first damage; the damage is noted, not raised."""
@@ -99,7 +108,7 @@ class McapFile:
 
     def metadata(self) -> dict[str, dict[str, str]]:
         with open(self.path, "rb") as f:
-            return {m.name: dict(m.metadata) for m in self._guarded(self._reader(f).iter_metadata(), f)}
+            return {m.name: dict(m.metadata) for m in self._guarded(self._reader(f, seeking=True).iter_metadata(), f)}
 
     def header(self) -> Header:
         with open(self.path, "rb") as f:

@@ -220,3 +220,25 @@ def test_missing_empty_and_foreign_files_are_typed_errors(tmp_path):
     (tmp_path / "notes.mcap").write_text("not a log")
     with pytest.raises(logfile.LogCorrupt, match="not an MCAP file"):
         logfile.info(tmp_path / "notes.mcap")
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_a_damaged_compressed_chunk_is_damage_read_up_to_not_a_crash(tmp_path, compression):
+    path = tmp_path / "log.mcap"
+    with Recorder(path, compression=compression) as rec:
+        for i in range(40):
+            rec.write_message(keys.robot_key(ROBOT, keys.STATE), state(i), T0 + i)
+            if i % 10 == 9:
+                rec.flush()
+    with open(path, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    data = path.read_bytes()
+    for n, index in enumerate(chunks[1:3]):        # one finished file, one cut short as a kill leaves it
+        damaged = bytearray(data)
+        middle = index.chunk_start_offset + index.chunk_length // 2
+        damaged[middle:middle + 16] = bytes(16)
+        broken = tmp_path / f"broken{n}.mcap"
+        broken.write_bytes(damaged if n == 0 else damaged[: chunks[3].chunk_start_offset + 5])
+        read = [msgspec.json.decode(r.data)["seq"] for r in logfile.read_messages(broken)]
+        assert read[:10] == list(range(10)) and len(read) < 40     # the first chunk whole, nothing past the damage
+        assert logfile.info(broken).damage
