@@ -156,20 +156,23 @@ def _topic_rows(log: McapFile, topic: str) -> list[tuple[int, int, object]]:
                                   "only JSON messages can be exported")
         try:
             payload = msgspec.json.decode(msg.data)
-        except msgspec.DecodeError as e:
+        except (msgspec.DecodeError, RecursionError) as e:     # RecursionError: nested too deep to read
             raise LogCorrupt(f"{log.path}: {topic} message at log time {msg.log_time} is not "
-                             f"JSON: {e}") from None
+                             f"JSON that can be read: {e}") from None
         rows.append((msg.log_time, msg.publish_time, payload))
     if topic not in topics:
         raise NotFound(f"{log.path} has no topic {topic!r}; it has: {', '.join(sorted(topics)) or 'none'}")
     return rows
 
 
-def _flatten(value, prefix: str = "") -> dict:
-    if isinstance(value, dict) and value:
-        return {k: v for key, item in value.items() for k, v in _flatten(item, f"{prefix}{key}.").items()}
-    if isinstance(value, list) and value:
-        return {k: v for i, item in enumerate(value) for k, v in _flatten(item, f"{prefix}{i}.").items()}
+FLAT_DEPTH = 32    # CSV columns for fields nested this deep; below it, the rest of a value is one JSON cell
+
+
+def _flatten(value, prefix: str = "", depth: int = 0) -> dict:
+    if depth < FLAT_DEPTH and isinstance(value, dict) and value:
+        return {k: v for key, item in value.items() for k, v in _flatten(item, f"{prefix}{key}.", depth + 1).items()}
+    if depth < FLAT_DEPTH and isinstance(value, list) and value:
+        return {k: v for i, item in enumerate(value) for k, v in _flatten(item, f"{prefix}{i}.", depth + 1).items()}
     return {prefix[:-1] or "value": _cell(value)}
 
 

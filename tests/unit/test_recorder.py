@@ -181,6 +181,20 @@ def test_csv_export_flattens_nested_fields_and_lists(tmp_path):
         logfile.export_csv(path, "cascade/v1/panda0/nothing", io.StringIO())
 
 
+def test_a_payload_nested_deeper_than_columns_go_is_one_json_cell_and_deeper_than_json_is_corrupt(tmp_path):
+    path, topic = tmp_path / "deep.mcap", keys.robot_key(ROBOT, keys.LOG)
+    with Recorder(path) as rec:                    # what any peer may publish on a key the service records
+        rec.write(topic, "", b"[" * 600 + b"1" + b"]" * 600, T0)
+        rec.write(topic + "/x", "", b"[" * 5000 + b"]" * 5000, T0 + 1)
+    out = io.StringIO()
+    assert logfile.export_csv(path, topic, out) == 1
+    header, row = list(csv.reader(io.StringIO(out.getvalue())))
+    assert header[-1] == ".".join(["0"] * 32) and msgspec.json.decode(row[-1]) == msgspec.json.decode(
+        b"[" * 568 + b"1" + b"]" * 568)
+    with pytest.raises(logfile.LogCorrupt, match="not JSON that can be read"):
+        logfile.export_jsonl(path, topic + "/x", io.StringIO())
+
+
 def test_recover_rewrites_a_truncated_file_into_a_valid_indexed_one(tmp_path):
     path = tmp_path / "full.mcap"
     with Recorder(path) as rec:
