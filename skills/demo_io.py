@@ -33,13 +33,14 @@ checks it); "trust" takes the action as it is, unchecked.
 """
 
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from skills.demo import CLOSE, OPEN, Demo
+from skills.demo import CLOSE, MIN_FRAMES, OPEN, Demo
 from skills.demo_lerobot import FieldMap, is_lerobot_dataset, read_lerobot_episode
 from skills.demo_libero import check_rows as _check_rows
 from skills.demo_libero import dataset, found_keys, read_observations
@@ -212,7 +213,8 @@ def _select(f: h5py.File, data: h5py.Group, selector: int | str, filter_key: str
             have = sorted(masks.keys()) if isinstance(masks, h5py.Group) else []
             raise DemoError(f"{path}: no filter key {filter_key!r} (mask/{filter_key}); "
                             f"filter keys in the file: {', '.join(have) or 'none'}")
-        listed = [x.decode() if isinstance(x, bytes) else str(x) for x in np.asarray(mask[()]).reshape(-1)]
+        listed = [x.decode(errors="replace") if isinstance(x, bytes) else str(x)
+                  for x in np.asarray(mask[()]).reshape(-1)]
         absent = [x for x in listed if not isinstance(data.get(x), h5py.Group)]
         if absent:
             raise DemoError(f"{path}: mask/{filter_key} lists {absent[0]}, which is not a group in data/")
@@ -256,9 +258,10 @@ def _hdf5_dt(group: h5py.Group, data: h5py.Group, where: str) -> float:
     raw = data.attrs["env_args"]
     try:
         env_args = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (ValueError, RecursionError) as e:     # JSONDecodeError, UnicodeDecodeError, nested too deep
         raise DemoError(f"{where}: data.attrs['env_args'] is not valid JSON ({e})") from None
-    freq = env_args.get("env_kwargs", {}).get("control_freq") if isinstance(env_args, dict) else None
+    kwargs = env_args.get("env_kwargs") if isinstance(env_args, dict) else None
+    freq = kwargs.get("control_freq") if isinstance(kwargs, dict) else None
     if freq is None:
         return DEFAULT_DT
     return 1.0 / _positive(freq, "env_args control_freq", where)
@@ -279,7 +282,7 @@ def _read_npz(path: Path, index: int, sign: str) -> Demo:
         raise DemoError(f"{path}: an npz file holds one demo; index {index} does not exist (available: 0)")
     try:
         archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as e:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise DemoError(f"{path}: not a readable npz archive ({e})") from None
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise DemoError(f"{path}: not an npz archive (a single .npy array)")
@@ -291,21 +294,29 @@ def _read_npz(path: Path, index: int, sign: str) -> Demo:
             if len(present) > 1:
                 raise DemoError(f"{where}: both {present[0]!r} and {present[1]!r} given; use one")
             if present:
-                try:
-                    fields[field] = np.asarray(archive[present[0]], dtype=np.float64)
-                except (TypeError, ValueError) as e:
-                    raise DemoError(f"{where}: {present[0]} is not a numeric array ({e})") from None
+                fields[field] = _npz_array(archive, present[0], where)
         if "positions" not in fields:
             raise DemoError(f"{where}: missing array 'robot0_eef_pos' (or 'positions'); has {archive.files}")
-        dt = _positive(archive["dt"], "dt", where) if "dt" in archive.files else DEFAULT_DT
+        dt = _positive(_npz_array(archive, "dt", where), "dt", where) if "dt" in archive.files else DEFAULT_DT
     pos = fields["positions"]
     n = _check_rows(pos, None, "positions", where)
     return _build(where, n, pos, fields.get("orientations"), fields.get("qpos"), fields.get("actions"),
                   fields.get("gripper"), dt, sign, "robot0_gripper_qpos", "actions")
 
 
+def _npz_array(archive, key: str, where: str) -> np.ndarray:
+    try:
+        return np.asarray(archive[key], dtype=np.float64)
+    except (TypeError, ValueError) as e:      # ValueError too: an object array, which needs pickle
+        raise DemoError(f"{where}: {key} is not a numeric array ({e})") from None
+    except (OSError, EOFError, zipfile.BadZipFile) as e:     # a member cut short or failing its CRC
+        raise DemoError(f"{where}: {key} cannot be read from the archive ({e})") from None
+
+
 def _build(where, n, pos, quat, qpos, actions, gripper, dt, sign="check", qpos_key="robot0_gripper_qpos",
            actions_key="actions") -> Demo:
+    if n < MIN_FRAMES:
+        raise DemoError(f"{where}: {n} frames; a demonstration needs at least {MIN_FRAMES}")
     if quat is not None:
         _check_rows(quat, 4, "orientations (xyzw)", where, n)
         norms = np.linalg.norm(quat, axis=1)

@@ -258,3 +258,38 @@ def test_shipped_example():
     assert demo.gripper[toggles[0]] == CLOSE and demo.gripper[toggles[1]] == OPEN
     lo, hi = demo.positions.min(axis=0), demo.positions.max(axis=0)
     assert np.all(lo >= [0.3, -0.3, 0.02]) and np.all(hi <= [0.7, 0.3, 0.5])
+
+
+def test_odd_but_readable_hdf5_files_read_or_fail_as_demo_errors(tmp_path):
+    pos = {"obs/robot0_eef_pos": _positions()}
+    listless = _write_raw(tmp_path / "listless.hdf5", {0: pos}, env_args={"env_kwargs": []})
+    assert read_demo(listless).dt == pytest.approx(0.05)          # no control_freq: the default
+    deep = _write_raw(tmp_path / "deep.hdf5", {0: pos})
+    with h5py.File(deep, "a") as f:
+        f["data"].attrs["env_args"] = "[" * 100_000 + "]" * 100_000
+    with pytest.raises(DemoError, match=r"deep\.hdf5.*env_args.*not valid JSON"):
+        read_demo(deep)
+    odd = _write_raw(tmp_path / "odd.hdf5", {0: pos})
+    with h5py.File(odd, "a") as f:
+        f["data"].create_group("demo_²")                # str.isdigit() takes it, int() does not
+        f.create_group("mask").create_dataset("bad", data=np.array([b"\xff\xfe"]))
+    assert read_demo(odd).frames == N
+    with pytest.raises(DemoError, match=r"mask/bad lists"):
+        read_demo(odd, filter_key="bad")
+
+
+def test_npz_cut_short_or_with_an_object_dt_or_no_frames_is_a_demo_error(tmp_path):
+    whole = tmp_path / "whole.npz"
+    np.savez(whole, positions=_positions(), robot0_gripper_qpos=np.full((N, 2), 0.04))
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(whole.read_bytes()[:-200])
+    with pytest.raises(DemoError, match=r"cut\.npz"):
+        read_demo(cut)
+    object_dt = tmp_path / "object_dt.npz"
+    np.savez(object_dt, positions=_positions(), dt=np.array([0.1], dtype=object))
+    with pytest.raises(DemoError, match=r"object_dt\.npz: dt is not a numeric array"):
+        read_demo(object_dt)
+    empty = tmp_path / "empty.npz"
+    np.savez(empty, positions=np.zeros((0, 3)), robot0_gripper_qpos=np.zeros((0, 2)))
+    with pytest.raises(DemoError, match=r"empty\.npz: 0 frames"):
+        read_demo(empty)
