@@ -55,9 +55,9 @@ def republish(path, session, speed: float = 1.0) -> Republished:
             continue
         if speed > 0:
             first_log_ns = m.log_time_ns if first_log_ns is None else first_log_ns
-            delay = start + (m.log_time_ns - first_log_ns) / 1e9 / speed - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+            due = start + (m.log_time_ns - first_log_ns) / 1e9 / speed
+            while (delay := due - time.monotonic()) > 0:   # in slices: a gap of years is no OverflowError
+                time.sleep(min(delay, 1.0))
         encoding = zenoh.Encoding.APPLICATION_JSON
         session.put(key, m.data, encoding=encoding.with_schema(m.schema_name) if m.schema_name else encoding)
         published += 1

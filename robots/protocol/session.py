@@ -79,8 +79,9 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
         return zenoh.open(build_config(settings))
     except zenoh.ZError as e:
         if "Timeout" in str(e):
-            raise Unreachable(f"nothing answered at {', '.join(settings.connect) or settings.config_file} within "
-                              f"{settings.wait_s:g} s: is `cascade serve` (or `cascade router`) running "
+            within = "" if settings.wait_s is None else f" within {settings.wait_s:g} s"   # else the file's timeout
+            raise Unreachable(f"nothing answered at {', '.join(settings.connect) or settings.config_file}{within}"
+                              f": is `cascade serve` (or `cascade router`) running "
                               "there? (--connect chooses another endpoint; a router refusing this "
                               "session's password or certificate looks the same, docs/security.md)") from None
         if "listener" in str(e):

@@ -246,3 +246,14 @@ def test_a_driver_that_cannot_be_configured_at_start_is_invalid_state_with_exit_
         with pytest.raises(DriverError, match="configure failed: OSError: the URDF cannot be read") as refused:
             serve(lambda: driver, args)
     assert exit_status(refused.value.code) == 10 and driver.mode == "unconfigured"
+
+
+def test_a_user_config_with_its_own_connect_timeout_and_no_router_is_unreachable(tmp_path):
+    from robots.errors import Unreachable
+    from robots.protocol.session import ZenohSettings, open_session
+
+    config = tmp_path / "client.json5"
+    config.write_text('{mode: "client", connect: {endpoints: ["%s"], timeout_ms: 300}, '
+                      'scouting: {multicast: {enabled: false}, gossip: {enabled: false}}}' % free_endpoint())
+    with pytest.raises(Unreachable, match=r"nothing answered at .*client\.json5: is `cascade serve`"):
+        open_session(ZenohSettings(config_file=str(config)))
