@@ -27,7 +27,7 @@ LIMIT_RANGE = (1e-6, 1e9)     # what a velocity, acceleration or jerk limit may 
 MAX_RATE_HZ = 100_000.0
 MAX_SENSOR_SIGMA = 0.5        # m: beyond it no state could be told from nonsense
 CODES = ("STATE_QUATERNION", "STATE_JOINTS", "STATE_JOINT_LIMITS", "STATE_JOINT_SPEED", "STATE_POSE",
-         "STATE_TIME_BACKWARDS", "STATE_NOT_ACTIVE", "STATE_MALFORMED", "STATE_STALE")
+         "STATE_TIME_BACKWARDS", "STATE_NOT_ACTIVE", "STATE_UNDESCRIBED", "STATE_MALFORMED", "STATE_STALE")
 
 
 @dataclass(frozen=True)
@@ -52,8 +52,8 @@ def check(state: m.RobotState, model, info: m.DriverInfo | None, goal_t: float |
     norm = math.sqrt(o.x * o.x + o.y * o.y + o.z * o.z + o.w * o.w)
     if not abs(norm - 1.0) <= cfg.quaternion_tolerance:
         return f"STATE_QUATERNION: orientation norm {norm:.6g}, not a unit quaternion"
-    if model is None:
-        return ""
+    if model is None:    # no goal starts without one; a new driver's token during a goal clears it
+        return "" if goal_t is None else "STATE_UNDESCRIBED: no driver description to check it by during a goal"
     q, qd = state.joints.position, state.joints.velocity
     if not len(q) == len(qd) == model.nq:
         return f"STATE_JOINTS: {len(q)} positions and {len(qd)} velocities for {model.nq} joints"

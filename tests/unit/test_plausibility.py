@@ -57,6 +57,11 @@ def test_the_probes_states_are_refused_with_their_reason(model):
     assert code(check(huge, model, None, None)) == "STATE_POSE"
 
 
+def test_during_a_goal_a_state_with_no_description_to_check_it_by_is_refused(model):
+    assert check(state(model), None, None, None) == ""        # before a goal: the description may still come
+    assert code(check(state(model, t=2.0), None, None, 1.0)) == "STATE_UNDESCRIBED"
+
+
 def test_during_a_goal_time_must_not_run_back_and_the_driver_must_be_active(model):
     assert code(check(state(model, t=0.5), model, None, 1.0)) == "STATE_TIME_BACKWARDS"
     assert check(state(model, t=1.0), model, None, 1.0) == ""          # a republished state
