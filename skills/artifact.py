@@ -9,6 +9,7 @@ nothing is ever unpickled.
 import hashlib
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -33,21 +34,22 @@ MANIFEST, WEIGHTS = "manifest.json", "weights.safetensors"
 # ArtifactCorrupt before anything is built from it. The bounds reject NaN and infinity.
 _Count = Annotated[int, msgspec.Meta(ge=0)]
 _Name = Annotated[str, msgspec.Meta(max_length=64)]       # as the wire carries names (SkillInfo)
-_Coordinate = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]
+_Finite = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
+_Positive = Annotated[float, msgspec.Meta(gt=0, le=sys.float_info.max)]
 
 
 class _Structure(msgspec.Struct):
-    hidden: Annotated[int, msgspec.Meta(ge=1, le=4096)]
+    hidden: Annotated[int, msgspec.Meta(ge=1)]
     stable: bool
-    alpha: Annotated[float, msgspec.Meta(gt=0, le=1e6)]
-    eps: Annotated[float, msgspec.Meta(ge=0, le=1e6)]
+    alpha: _Positive
+    eps: Annotated[float, msgspec.Meta(ge=0, le=sys.float_info.max)]
 
 
 class _Segment(msgspec.Struct):
-    subgoal: Annotated[list[_Coordinate], msgspec.Meta(min_length=1, max_length=16)]
+    subgoal: Annotated[list[_Finite], msgspec.Meta(min_length=2, max_length=3)]
     orientation: Annotated[list[Annotated[float, msgspec.Meta(ge=-1, le=1)]], msgspec.Meta(min_length=4, max_length=4)] | None
     gripper: Annotated[float, msgspec.Meta(ge=-1, le=1)]
-    epsilon: Annotated[float, msgspec.Meta(gt=0, le=1e3)]
+    epsilon: _Positive
     policy: _Count
     start_frame: _Count
     end_frame: _Count
@@ -55,12 +57,12 @@ class _Segment(msgspec.Struct):
 
 
 class _Demo(msgspec.Struct):
-    dt: Annotated[float, msgspec.Meta(gt=0, le=1e3)] | None = None
+    dt: _Positive | None = None
 
 
 class _Manifest(msgspec.Struct):
     method: _Name
-    dim: Annotated[int, msgspec.Meta(ge=1, le=16)]
+    dim: Annotated[int, msgspec.Meta(ge=2, le=3)]
     structure: _Structure
     segments: list[_Segment]
     policies: list[dict]
@@ -97,6 +99,7 @@ def write_artifact(directory: Path, manifest: dict, policies: list[Policy],
               str(directory / WEIGHTS), metadata={"schema": SCHEMA})
     manifest = dict(manifest, schema=SCHEMA, files={WEIGHTS: sha256_file(directory / WEIGHTS)})
     manifest["manifest_sha256"] = hashlib.sha256(_canonical(manifest)).hexdigest()
+    _checked(manifest, directory / MANIFEST)     # what the reader would refuse is never written
     (directory / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
     if signing_key is not None:
         sign(directory, manifest, signing_key)
@@ -116,6 +119,11 @@ def read_manifest(directory: Path) -> dict:
         raise ArtifactCorrupt(f"{path}: unknown schema {found!r}; this version reads {SCHEMA!r}")
     if manifest.get("manifest_sha256") != hashlib.sha256(_canonical(manifest)).hexdigest():
         raise ArtifactCorrupt(f"{path}: manifest_sha256 does not match its content; the manifest was edited")
+    _checked(manifest, path)
+    return manifest
+
+
+def _checked(manifest: dict, path: Path) -> None:
     try:
         read = msgspec.convert(manifest, _Manifest)
     except msgspec.ValidationError as e:
@@ -124,7 +132,6 @@ def read_manifest(directory: Path) -> dict:
         if len(segment.subgoal) != read.dim or segment.policy >= len(read.policies):
             raise ArtifactCorrupt(f"{path}: segment {i} has a {len(segment.subgoal)}-D subgoal (dim {read.dim}) "
                                   f"or names policy {segment.policy} of {len(read.policies)}")
-    return manifest
 
 
 def verify(directory: Path) -> dict:

@@ -136,6 +136,7 @@ def _set(path: str, value):
     ("segments.0.start_frame", float("inf"), "at `$.segments[0].start_frame`"),
     ("segments.0.epsilon", 0.0, "at `$.segments[0].epsilon`"),
     ("segments.0.subgoal", [0.1, 0.2], "segment 0 has a 2-D subgoal"),
+    ("demo", {"dt": 1e400}, "at `$.demo.dt`"),
     ("segments.0.policy", 99, "names policy 99"),
     ("structure.hidden", 1e999, "at `$.structure.hidden`"),
     ("demo", [], "at `$.demo`"),
