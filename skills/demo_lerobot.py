@@ -38,7 +38,7 @@ from skills.files import is_number
 
 DEFAULT_DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
 ORIENTATION_FORMATS = {"quat_xyzw": 4, "quat_wxyz": 4, "axis_angle": 3}
-_SPEC = re.compile(r"^(?P<column>[^\[\]]+?)(?:\[(?P<start>\d*):(?P<stop>\d*)\]|\[(?P<one>\d+)\])?$")
+_SPEC = re.compile(r"^(?P<column>[^\[\]]+?)(?:\[(?P<start>\d*):(?P<stop>\d*)\]|\[(?P<one>\d+)\])?\Z")
 
 
 @dataclass(frozen=True)

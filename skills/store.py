@@ -23,9 +23,9 @@ from pathlib import Path
 from skills.errors import InvalidArgument, NotFound
 from skills.files import is_number, whole
 
-NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")   # \Z: "$" would also take a name ending in a newline
 INCOMING = ".incoming-"
-_INCOMING_NUMBER = re.compile(r"^\.incoming-(\d+)-\d+$")
+_INCOMING_NUMBER = re.compile(r"^\.incoming-(\d+)-\d+\Z")
 LAST = ".last-version"
 
 
@@ -109,9 +109,13 @@ def publish(store: Path, name: str, write) -> Path:
 
 def clean(store: Path) -> list[Path]:
     """Remove what writers that are gone left behind in every skill of `store`; returns the
-    removed paths. A store this process may not write is left as it is."""
+    removed paths. A store this process may not write is left as it is, and so is a folder
+    that no writer of ours made (no `.last-version`, no stored version): `--store` naming the
+    wrong folder must not empty its numbered subfolders."""
     removed = []
     for skill_dir in skill_dirs(store):
+        if not ((skill_dir / LAST).is_file() or versions(skill_dir)):
+            continue
         try:
             with _locked(skill_dir):
                 removed += _clean(skill_dir)

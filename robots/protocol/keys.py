@@ -38,7 +38,7 @@ from robots.errors import ProtocolError
 
 PREFIX = "cascade/v1"
 REPLAY = "replay"
-_CHUNK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+_CHUNK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")   # \Z: "$" would also take a trailing newline
 
 # Topic names relative to the robot, as they appear after `cascade/v1/<robot>/`.
 STATE = "state"

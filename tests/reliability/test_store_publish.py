@@ -107,3 +107,20 @@ def test_writers_in_several_processes_get_distinct_numbers(tmp_path):
     assert [w.exitcode for w in workers] == [0] * 4
     assert versions(tmp_path / "pick") == list(range(1, 21))
     assert leftovers(tmp_path / "pick") == []
+
+
+def test_a_folder_no_writer_of_ours_made_is_left_as_it_is(tmp_path):
+    """`--store` naming the wrong folder (a photo library) must not empty its numbered folders."""
+    (tmp_path / "photos" / "2023").mkdir(parents=True)
+    (tmp_path / "photos" / ".incoming-holiday").mkdir()
+    assert clean(tmp_path) == []
+    assert (tmp_path / "photos" / "2023").is_dir() and (tmp_path / "photos" / ".incoming-holiday").is_dir()
+    assert not (tmp_path / "photos" / LAST).exists()
+
+
+def test_a_name_ending_in_a_newline_is_refused():
+    from skills import InvalidArgument
+    from skills.store import check_name
+
+    with pytest.raises(InvalidArgument):
+        check_name("pick\n")

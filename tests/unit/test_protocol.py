@@ -37,7 +37,7 @@ def test_parse_rejects_keys_outside_the_protocol(bad):
         keys.parse(bad)
 
 
-@pytest.mark.parametrize("robot", ["", "replay", "a/b", "*", "x" * 65, "-lead"])
+@pytest.mark.parametrize("robot", ["", "replay", "a/b", "*", "x" * 65, "-lead", "panda0\n"])
 def test_bad_robot_ids_are_refused_when_building(robot):
     with pytest.raises(ProtocolError):
         keys.robot_key(robot, keys.STATE)

@@ -11,7 +11,7 @@ from skills.artifact import MANIFEST, read_manifest
 from skills.certificate import passed
 from skills.errors import ArtifactCorrupt, InvalidArgument
 from skills.signature import check, encode, generate, key_id, load_private_key, public_path, sign, trusted_keys
-from skills.store import clean, numbered, resolve_version, skill_dirs
+from skills.store import check_store, clean, numbered, resolve_version, skill_dirs
 from tools.cli.train import print_fidelity_warnings, render_summary
 
 RECHECK_POINTS = 2000
@@ -61,7 +61,7 @@ def _show(cascade: Cascade, whole: bool) -> int:
 def _list(store: Path) -> int:
     """Every skill and version; a version whose manifest cannot be read is marked `*` and
     explained below the table, and the exit status is then 4 (ArtifactCorrupt)."""
-    for path in clean(store):
+    for path in clean(check_store(store)):
         print(f"removed {path}: left by a writer that is gone", file=sys.stderr)
     skills = [(d.name, numbered(d)) for d in skill_dirs(store)]
     skills = [(name, found) for name, found in skills if found]

@@ -22,7 +22,7 @@ from tools.driver_checks.result import Result, verdict
 
 STALE_S = 60.0
 INVALID, STALE = "INVALID_COMMAND", "STALE_COMMAND"
-CODE = re.compile(r"^[A-Z][A-Z0-9_]{2,63}$")
+CODE = re.compile(r"^[A-Z][A-Z0-9_]{2,63}\Z")
 FAULT_WAIT_S = 1.5
 
 
