@@ -75,6 +75,7 @@ class TrainConfig:
         return asdict(self)
 
 
+MAX_COUNT = 10_000_000      # epochs, units, samples, a seed: beyond it a typo, not a setting
 _POSITIVE_INT = ("epochs", "restarts", "select_snapshots", "horizon", "hidden", "min_hold",
                  "certificate_points", "certificate_starts")
 _POSITIVE = ("eta", "select_slack", "tube_radius", "tube_gain", "alpha", "lyapunov_eps", "lr", "lr_final",
@@ -87,14 +88,14 @@ def _validate(c: TrainConfig) -> None:
         raise ConfigError(f"method: unknown method {c.method!r}; choose one of {sorted(METHODS)}")
     for name in _POSITIVE_INT:
         v = getattr(c, name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise ConfigError(f"{name}: must be a positive integer, got {v!r}")
-    if isinstance(c.samples, bool) or not isinstance(c.samples, int) or c.samples < 4:
-        raise ConfigError(f"samples: must be an integer >= 4, got {c.samples!r}")
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= MAX_COUNT:
+            raise ConfigError(f"{name}: must be an integer from 1 to {MAX_COUNT:,}, got {v!r}")
+    if isinstance(c.samples, bool) or not isinstance(c.samples, int) or not 4 <= c.samples <= MAX_COUNT:
+        raise ConfigError(f"samples: must be an integer from 4 to {MAX_COUNT:,}, got {c.samples!r}")
     for name in ("seed", "tube_samples", "fidelity_splits"):
         v = getattr(c, name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise ConfigError(f"{name}: must be a non-negative integer, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_COUNT:
+            raise ConfigError(f"{name}: must be an integer from 0 to {MAX_COUNT:,}, got {v!r}")
     for name in _POSITIVE + _NON_NEGATIVE:
         v, zero_ok = getattr(c, name), name in _NON_NEGATIVE
         number = not isinstance(v, bool) and isinstance(v, (int, float)) and 0 <= v < float("inf")

@@ -21,6 +21,8 @@ class MockConfig:
     def __post_init__(self):
         if self.stepping not in ("realtime", "lockstep"):
             raise DriverConfigError(f"MockConfig.stepping must be 'realtime' or 'lockstep', got {self.stepping!r}")
+        if not 1 <= self.rate_hz <= 10_000:
+            raise DriverConfigError(f"MockConfig.rate_hz must be from 1 to 10,000 Hz, got {self.rate_hz}")
         for name in ("rate_hz", "gripper_open", "gripper_speed"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):

@@ -46,6 +46,9 @@ class SimConfig:
         return n
 
 
+MAX_SEED = 2**32 - 1
+
+
 @dataclass(frozen=True)
 class PandaDriverConfig:
     """The PyBullet Panda as a driver (`cascade sim`): which task's scene, how it steps, and what
@@ -62,6 +65,12 @@ class PandaDriverConfig:
             raise DriverConfigError(f"task {self.task!r} is unknown; tasks: {', '.join(TASKS)}")
         if self.stepping not in ("realtime", "lockstep"):
             raise DriverConfigError(f"stepping must be 'realtime' or 'lockstep', got {self.stepping!r}")
+        for seed in (self.seed, self.sim.seed):
+            if not 0 <= seed <= MAX_SEED:
+                raise DriverConfigError(f"seed {seed}: use an integer from 0 to {MAX_SEED}")
+        if not 1 <= self.sim.control_rate <= 1 / self.sim.time_step:
+            raise DriverConfigError(f"rate {self.sim.control_rate} Hz: from 1 Hz up to the physics' "
+                                    f"{1 / self.sim.time_step:g} Hz")
         try:
             self.sim.substeps
         except ValueError as e:

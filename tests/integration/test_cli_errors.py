@@ -257,3 +257,20 @@ def test_a_user_config_with_its_own_connect_timeout_and_no_router_is_unreachable
                       'scouting: {multicast: {enabled: false}, gossip: {enabled: false}}}' % free_endpoint())
     with pytest.raises(Unreachable, match=r"nothing answered at .*client\.json5: is `cascade serve`"):
         open_session(ZenohSettings(config_file=str(config)))
+
+
+@pytest.mark.parametrize("verb", [("mode", "--robot", ROBOT, "--timeout", "inf"),
+                                  ("driver-check", "--robot", ROBOT, "--wait", "inf"),
+                                  ("invoke", "pick", "--robot", ROBOT, "--wait", "--timeout", "nan"),
+                                  ("driver", "--kind", "mock", "--robot", ROBOT, "--lockstep-timeout", "-1"),
+                                  ("driver", "--kind", "mock", "--robot", ROBOT, "--command-window", "inf")])
+def test_a_time_flag_that_is_not_a_time_is_invalid_argument_before_any_connection(verb):
+    done = cascade(*verb, "--connect", "tcp/127.0.0.1:1")
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert done.stderr.startswith("error [InvalidArgument]: --") and "must be more than 0 s" in done.stderr
+
+
+def test_a_from_robot_flag_of_0_is_still_refused_for_an_expert_recording(tmp_path):
+    done = cascade("record", "--task", "ketchup", "--out", str(tmp_path / "x.hdf5"), "--wait", "0")
+    assert done.returncode == 2 and "--wait: only with --from-robot" in done.stderr, done.stderr
+    assert not (tmp_path / "x.hdf5").exists()

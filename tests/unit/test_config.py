@@ -20,6 +20,9 @@ def test_yaml_settings_are_applied_and_flags_override(tmp_path):
     ("eta: -1\n", "eta"),
     ("epochs: ten\n", "epochs"),
     ("tube_lookback: -0.5\n", "tube_lookback"),
+    ("epochs: 1000000000000000000000\n", "epochs"),
+    ("hidden: 100000000000000\n", "hidden"),
+    ("seed: -1\n", "seed"),
 ])
 def test_bad_settings_name_the_key(tmp_path, text, key):
     f = tmp_path / "train.yaml"

@@ -15,7 +15,8 @@ def test_seeds_ranges_and_lists(text, seeds):
 
 @pytest.mark.parametrize("text, says", [("5-3", "backwards"), ("x", "'x'"), ("-1", "'-1'"), ("1,-2", "'-2'"),
                                         ("", "''"), ("1,,2", "''"), ("1.5", "'1.5'"), ("0-2,2", "2 given more"),
-                                        ("3-", "'3-'")])
+                                        ("3-", "'3-'"), ("0-99999999999999999999", "go up to"),
+                                        ("0-4000000000", "at most 10,000"), ("0-9999,10000", "at most 10,000")])
 def test_bad_seeds_raise_invalid_argument_naming_the_flag(text, says):
     with pytest.raises(InvalidArgument) as err:
         parse_seeds(text, "--demo-seeds")
@@ -35,3 +36,9 @@ def test_an_out_folder_that_cannot_be_written_is_refused_before_anything_runs(tm
     assert main(["eval", "--tasks", "ketchup", "--methods", "ours", "--out", "/proc/cascade-eval"]) == 2
     assert "--out /proc/cascade-eval: cannot write in /proc" in capsys.readouterr().err
     assert [p.name for p in tmp_path.iterdir()] == ["a-file"]
+
+
+@pytest.mark.parametrize("flag", [["--seeds", "99999999999999999999"], ["--episodes", "0"], ["--epochs", "-1"]])
+def test_counts_out_of_range_exit_2_before_anything_runs(tmp_path, capsys, flag):
+    assert main(["eval", *flag, "--out", str(tmp_path)]) == 2
+    assert "must be positive" in capsys.readouterr().err and not any(tmp_path.iterdir())

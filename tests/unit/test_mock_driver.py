@@ -125,7 +125,7 @@ def test_gripper_closes_and_opens_at_a_finite_speed(driver):
     assert driver.read().gripper_width == pytest.approx(0.03)
 
 
-@pytest.mark.parametrize("changes", [dict(rate_hz=0.0), dict(stepping="hardware"), dict(q0=(0.0,) * 3),
+@pytest.mark.parametrize("changes", [dict(rate_hz=0.0), dict(rate_hz=1e-300), dict(rate_hz=1e300), dict(stepping="hardware"), dict(q0=(0.0,) * 3),
                                      dict(q0=(0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0)), dict(gripper_speed=float("nan"))])
 def test_bad_settings_are_refused_by_name(changes):
     with pytest.raises(DriverConfigError, match="MockConfig"):

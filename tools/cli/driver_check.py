@@ -13,7 +13,7 @@ import dataclasses
 from robots.protocol import keys
 from robots.protocol.session import CONNECTOR, LISTENER, add_arguments as add_zenoh_arguments, open_session, \
     settings_from_args
-from skills.errors import InvalidArgument
+from tools.cli.errors import check_seconds
 from tools.driver_check import DEFAULT_DURATION_S, DEFAULT_WAIT_S, check_driver
 
 
@@ -29,8 +29,8 @@ def add_arguments(p):
 
 def run(args) -> int:
     keys.check_robot(args.robot)
-    if not (args.duration > 0 and args.wait > 0):
-        raise InvalidArgument(f"--duration and --wait must be > 0 s, got {args.duration}, {args.wait}")
+    check_seconds(args.duration, "--duration")
+    check_seconds(args.wait, "--wait")
     role = CONNECTOR if (args.connect or args.zenoh_config) and not args.listen else LISTENER
     settings = dataclasses.replace(settings_from_args(args, role), wait_s=args.wait if args.connect else None)
     with open_session(settings) as session:

@@ -14,7 +14,7 @@ so that even an early Ctrl-C ends in one line.
 import signal
 import sys
 
-from skills.errors import SkillError
+from skills.errors import InvalidArgument, SkillError
 
 FAILED = 1            # the command ran and the answer is no; or a code this table does not know
 USAGE = 2             # what argparse exits with for a command line it rejects: the same as InvalidArgument
@@ -75,6 +75,17 @@ class Timeout(SkillError):
     """Something did not happen within the time the command gives it."""
 
     code = "Timeout"
+
+
+MAX_WAIT_S = 7 * 86400    # s: the longest any timeout or wait flag may ask for
+
+
+def check_seconds(value: float, flag: str, most: float = MAX_WAIT_S) -> float:
+    """`value` if it is a time in (0, most] s, else InvalidArgument naming `flag` (NaN and
+    infinity included: a sleep or a Zenoh timeout cannot take them)."""
+    if not 0 < value <= most:
+        raise InvalidArgument(f"{flag} must be more than 0 s and at most {most:g} s, got {value}")
+    return value
 
 
 RERAISE_S = 0.2       # how often a Ctrl-C that got lost is raised again

@@ -8,7 +8,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from skills.config import METHODS, load_settings
+from skills.config import MAX_COUNT, METHODS, load_settings
 from skills.errors import InvalidArgument
 from skills.files import check_writable
 from tools.cli.progress import Progress
@@ -16,6 +16,8 @@ from tools.conditions import CONDITIONS
 from tools.evaluate import EvalConfig, episodes_of, evaluate, units_of
 
 TASKS = EvalConfig().tasks
+MAX_SEED = 2**32 - 1        # a seed is a 32-bit number: every generator takes it, and it names enough scenes
+MAX_SEEDS = 10_000          # seeds in one run: a range of billions is a typo
 
 
 def _choices(text: str, known, what: str) -> tuple:
@@ -40,6 +42,9 @@ def parse_seeds(text: str, flag: str) -> tuple[int, ...]:
         low, high = int(match[1]), int(match[2] or match[1])
         if low > high:
             raise InvalidArgument(f"{flag}: the range {part.strip()!r} runs backwards; write {high}-{low}")
+        if high > MAX_SEED or len(seeds) + high - low + 1 > MAX_SEEDS:
+            raise InvalidArgument(f"{flag}: {part.strip()!r}: seeds go up to {MAX_SEED:,}, at most {MAX_SEEDS:,} "
+                                  "of them in one run")
         seeds += range(low, high + 1)
     twice = sorted(s for s, n in Counter(seeds).items() if n > 1)
     if twice:
@@ -75,8 +80,9 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    if args.seeds < 1 or args.episodes < 1 or args.epochs < 1:
-        raise InvalidArgument("--seeds, --episodes and --epochs must be positive")
+    if not (1 <= args.seeds <= MAX_SEEDS and 1 <= args.episodes <= MAX_COUNT and 1 <= args.epochs <= MAX_COUNT):
+        raise InvalidArgument(f"--seeds (at most {MAX_SEEDS:,}), --episodes and --epochs (at most {MAX_COUNT:,}) "
+                              f"must be positive, got {args.seeds}, {args.episodes}, {args.epochs}")
     cfg = EvalConfig(_choices(args.tasks, TASKS, "tasks"), _choices(args.methods, tuple(METHODS), "methods"),
                      _choices(args.conditions, tuple(CONDITIONS), "conditions"), args.seeds, args.episodes,
                      args.epochs, args.eta, demo_seeds=parse_seeds(args.demo_seeds, "--demo-seeds"),

@@ -8,7 +8,7 @@ import sys
 
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, settings_from_args
 from service.client import CLI_CONNECT_TIMEOUT_S, Client, ServiceError
-from tools.cli.errors import INTERRUPTED, exit_status, interrupt_caught
+from tools.cli.errors import INTERRUPTED, check_seconds, exit_status, interrupt_caught
 
 EXIT = {"succeeded": 0, "aborted": exit_status("GoalAborted"), "canceled": exit_status("GoalCanceled")}
 
@@ -31,6 +31,7 @@ def describe(status) -> str:
 
 
 def run(args) -> int:
+    check_seconds(args.timeout, "--timeout")
     with Client(settings_from_args(args, CONNECTOR), connect_timeout=CLI_CONNECT_TIMEOUT_S) as client:
         goal = client.invoke(args.name, args.robot, args.version)
         print(f"goal {goal.goal_id}: {goal.skill} v{goal.version} on {goal.robot}", flush=True)

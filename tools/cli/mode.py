@@ -10,12 +10,11 @@ looking at the arm; `activate` follows it.
 
 from dataclasses import replace
 
-from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, open_session, settings_from_args
 from service.client import CLI_CONNECT_TIMEOUT_S, ServiceError
-from tools.cli.errors import Unavailable
+from tools.cli.errors import Unavailable, check_seconds
 
 TRANSITIONS = ("configure", "activate", "deactivate", "recover")
 
@@ -32,8 +31,7 @@ def add_arguments(p):
 
 def run(args) -> int:
     key = keys.robot_key(keys.check_robot(args.robot), keys.DRIVER_MODE)
-    if not args.timeout > 0:
-        raise ProtocolError(f"--timeout must be > 0 s, got {args.timeout}")
+    check_seconds(args.timeout, "--timeout")
     settings = settings_from_args(args, CONNECTOR)
     with open_session(replace(settings, wait_s=CLI_CONNECT_TIMEOUT_S)) as session:
         replies = list(session.get(key, payload=m.encode(m.ModeRequest(transition=args.transition)),

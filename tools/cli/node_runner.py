@@ -4,10 +4,11 @@ DriverNode over Zenoh until SIGINT or SIGTERM. Not a verb itself."""
 import signal
 
 from robots.admission import COMMAND_WINDOW_S
-from robots.driver import DriverConfigError, DriverError
+from robots.driver import DriverError
 from robots.node import LOCKSTEP_TIMEOUT, DriverNode
 from robots.protocol import keys
 from robots.protocol.session import CONNECTOR, add_arguments, open_session, settings_from_args
+from tools.cli.errors import check_seconds
 from tools.cli.lifecycle import tune_for_latency
 
 
@@ -39,8 +40,8 @@ def serve(build_driver, args) -> int:
     # main(), which prints it with its code and exits with its status (tools/cli/errors.py).
     settings = settings_from_args(args, CONNECTOR)
     keys.check_robot(args.robot)
-    if not args.command_window > 0:
-        raise DriverConfigError(f"--command-window must be > 0 s, got {args.command_window}")
+    check_seconds(args.command_window, "--command-window")
+    check_seconds(args.lockstep_timeout, "--lockstep-timeout")
     driver = build_driver()
     try:
         session = open_session(settings)

@@ -60,7 +60,8 @@ def add_arguments(p):
 def run(args) -> int:
     if args.robot is not None:
         return _from_robot(args)
-    given = [f"--{name.replace('_', '-')}" for name in ROBOT_FLAGS if getattr(args, name) not in (None, False, [])]
+    given = [f"--{name.replace('_', '-')}" for name in ROBOT_FLAGS
+             if getattr(args, name) is not None and getattr(args, name) is not False and getattr(args, name) != []]
     if given:
         raise InvalidArgument(f"{', '.join(given)}: only with --from-robot (--task records in-process)")
     return _expert(args)
