@@ -36,6 +36,7 @@ _Count = Annotated[int, msgspec.Meta(ge=0)]
 _Name = Annotated[str, msgspec.Meta(max_length=64)]       # as the wire carries names (SkillInfo)
 _Finite = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
 _Positive = Annotated[float, msgspec.Meta(gt=0, le=sys.float_info.max)]
+_FileName = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}\Z")]   # in the version's folder
 
 
 class _Structure(msgspec.Struct):
@@ -66,7 +67,7 @@ class _Manifest(msgspec.Struct):
     structure: _Structure
     segments: list[_Segment]
     policies: list[dict]
-    files: dict[str, str]
+    files: dict[_FileName, str]
     name: _Name | None = None
     version: _Count | None = None
     demo: _Demo = msgspec.field(default_factory=_Demo)

@@ -142,6 +142,8 @@ def _set(path: str, value):
     ("demo", [], "at `$.demo`"),
     ("demo", {"dt": "x"}, "at `$.demo.dt`"),
     ("method", "m" * 65, "length <= 64 - at `$.method`"),
+    ("files", {"../../../etc/passwd": "0" * 64, "weights.safetensors": "0" * 64}, "at `key` in `$.files`"),
+    ("files", {"a\u0000b": "0" * 64}, "at `key` in `$.files`"),
 ])
 def test_a_consistent_manifest_with_a_value_out_of_range_is_corrupt_not_loaded(tmp_path, trained, path, value, message):
     cascade = learn.save(trained, tmp_path, "pick")

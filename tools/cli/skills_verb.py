@@ -45,7 +45,7 @@ def run(args) -> int:
     cascade = Cascade.load(args.store / args.name)
     try:
         return _show(cascade, args.json) if args.action == "show" else _verify(cascade, trusted)
-    except (KeyError, TypeError, IndexError) as e:   # a consistent manifest from an older or foreign writer
+    except (KeyError, TypeError, IndexError, ValueError) as e:   # a consistent manifest from an older or foreign writer
         raise ArtifactCorrupt(f"{cascade.path / MANIFEST}: {e!r} is missing or malformed") from None
 
 
