@@ -145,7 +145,7 @@ def read_yaml(path, error=ConfigError, what: str = "config file"):
         raise error(f"{path}: {what} does not exist") from None
     except OSError as e:
         raise error(f"{path}: cannot read the {what}: {e.strerror or e}") from None
-    except (yaml.YAMLError, UnicodeDecodeError) as e:
+    except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as e:    # RecursionError: nested too deep
         raise error(f"{path}: not valid YAML: {e}") from None
 
 

@@ -205,7 +205,7 @@ def _select(f: h5py.File, data: h5py.Group, selector: int | str, filter_key: str
             path: Path) -> tuple[str, int, str]:
     """(group name, index, a note for messages) of the demo that `selector` picks."""
     if filter_key is None:
-        names, scope = _demo_names(data.keys()), "data"
+        names, scope = _demo_names(k for k in data.keys() if isinstance(data.get(k), h5py.Group)), "data"
     else:
         masks = f.get("mask")
         mask = masks.get(filter_key) if isinstance(masks, h5py.Group) else None

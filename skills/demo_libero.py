@@ -52,7 +52,7 @@ def found_keys(group: h5py.Group) -> str:
     """e.g. "obs/{agentview_rgb, joint_states}, actions, rewards": for messages."""
     parts = []
     for key in sorted(group.keys()):
-        node = group[key]
+        node = group.get(key)            # None for a link to nothing
         if isinstance(node, h5py.Group):
             inner = ", ".join(sorted(node.keys()))
             parts.append(f"{key}/{{{inner}}}" if inner else f"{key}/ (empty)")
@@ -79,6 +79,8 @@ def dataset(group: h5py.Group, key: str, where: str) -> np.ndarray | None:
     """`group[key]` as float64, None when absent; a DemoError when it is no numeric dataset."""
     node = group.get(key)
     if node is None:
+        if group.get(key, getlink=True) is not None:
+            raise DemoError(f"{where}: {key} is a link to nothing (its file or object is missing)")
         return None
     if not isinstance(node, h5py.Dataset):
         raise DemoError(f"{where}: {key} is not a dataset")

@@ -27,7 +27,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from cryptography.exceptions import InvalidSignature
+from cryptography.exceptions import InvalidSignature, UnsupportedAlgorithm
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
@@ -92,7 +92,7 @@ def load_private_key(path: Path) -> Ed25519PrivateKey:
         raise InvalidArgument(f"{path}: cannot read the signing key ({e.strerror})") from None
     try:
         key = serialization.load_pem_private_key(data, password=None)
-    except (ValueError, TypeError):
+    except (ValueError, TypeError, UnsupportedAlgorithm):
         key = None
     if not isinstance(key, Ed25519PrivateKey):
         raise InvalidArgument(f"{path}: not an unencrypted ed25519 private key in PEM; "
@@ -115,7 +115,7 @@ def public_key(entry: str) -> Ed25519PublicKey:
     if key is None and text.startswith("-----BEGIN"):
         try:
             key = serialization.load_pem_public_key(text.encode())
-        except ValueError:
+        except (ValueError, UnsupportedAlgorithm):
             key = None
     if not isinstance(key, Ed25519PublicKey):
         raise InvalidArgument(f"{entry}: holds no ed25519 public key (expected the base64 line that "

@@ -84,7 +84,7 @@ def load_roles(path: Path = ROLES_FILE) -> dict[str, Role]:
         raw = yaml.safe_load(path.read_text())
     except OSError as e:
         raise ProfileError(f"{path}: {e.strerror}; pass --roles FILE (the shipped one is {ROLES_FILE})") from None
-    except yaml.YAMLError as e:
+    except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as e:
         raise ProfileError(f"{path}: not valid YAML: {e}") from None
     if not isinstance(raw, dict) or not raw:
         raise ProfileError(f"{path}: expected a mapping of role name -> what it may do")

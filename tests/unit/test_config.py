@@ -78,6 +78,7 @@ def _loaders():
     (b"epochs: [1\n", "not valid YAML"),
     (b"\xff\xfe\x00binary", "not valid YAML"),
     (b"- 1\n- 2\n", "expected a mapping"),
+    (b"[" * 20_000 + b"]" * 20_000, "not valid YAML"),
     ("directory", "cannot read"),
 ])
 def test_every_settings_file_fails_alike_with_a_typed_error_naming_it(tmp_path, kind, content, message):

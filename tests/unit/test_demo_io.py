@@ -293,3 +293,20 @@ def test_npz_cut_short_or_with_an_object_dt_or_no_frames_is_a_demo_error(tmp_pat
     np.savez(empty, positions=np.zeros((0, 3)), robot0_gripper_qpos=np.zeros((0, 2)))
     with pytest.raises(DemoError, match=r"empty\.npz: 0 frames"):
         read_demo(empty)
+
+
+def test_a_demo_that_is_a_dataset_or_a_link_to_nothing_is_a_demo_error(tmp_path):
+    not_group = tmp_path / "not_group.hdf5"
+    with h5py.File(not_group, "w") as f:
+        f.create_group("data").create_dataset("demo_0", data=np.zeros(3))
+    dangling = tmp_path / "dangling.hdf5"
+    with h5py.File(dangling, "w") as f:
+        f.create_group("data")["demo_0"] = h5py.SoftLink("/nowhere")
+    for path in (not_group, dangling):
+        with pytest.raises(DemoError, match="no demos in data"):
+            read_demo(path)
+    external = tmp_path / "external.hdf5"
+    with h5py.File(external, "w") as f:
+        f.create_group("data/demo_0/obs")["robot0_eef_pos"] = h5py.ExternalLink(str(tmp_path / "gone.h5"), "/x")
+    with pytest.raises(DemoError, match="obs/robot0_eef_pos is a link to nothing"):
+        read_demo(external)

@@ -74,6 +74,10 @@ def test_a_malformed_role_table_is_refused_naming_the_role(tmp_path):
         load_roles(table)
     with pytest.raises(ProfileError, match="pass --roles"):
         load_roles(tmp_path / "missing.yaml")
+    for content in (b"\xff\xfe binary", b"[" * 20_000 + b"]" * 20_000):
+        table.write_bytes(content)
+        with pytest.raises(ProfileError, match="not valid YAML"):
+            load_roles(table)
 
 
 def _config(path) -> dict:

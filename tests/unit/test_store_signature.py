@@ -42,10 +42,23 @@ def test_a_trusted_key_is_base64_a_pub_file_or_a_pem_file(tmp_path):
             public_key(entry)
 
 
+def _pem(kind: str, der_hex: str) -> str:
+    """A PEM of a key whose algorithm OID (1.2.3.4) no library knows: cryptography's UnsupportedAlgorithm."""
+    import base64
+
+    return f"-----BEGIN {kind}-----\n{base64.b64encode(bytes.fromhex(der_hex)).decode()}\n-----END {kind}-----\n"
+
+
 def test_a_private_key_that_is_not_ed25519_pem_is_refused(tmp_path):
     (tmp_path / "key").write_text("hello")
     with pytest.raises(InvalidArgument, match="keygen"):
         load_private_key(tmp_path / "key")
+    (tmp_path / "unknown").write_text(_pem("PRIVATE KEY", "300e020100300506032a03040402 0000".replace(" ", "")))
+    with pytest.raises(InvalidArgument, match="keygen"):
+        load_private_key(tmp_path / "unknown")
+    (tmp_path / "unknown.pub").write_text(_pem("PUBLIC KEY", "300b300506032a03040302000a"))
+    with pytest.raises(InvalidArgument, match="holds no ed25519 public key"):
+        public_key(str(tmp_path / "unknown.pub"))
     with pytest.raises(InvalidArgument, match="cannot read"):
         load_private_key(tmp_path / "missing")
 
