@@ -38,6 +38,7 @@ STILL_RAD = 1e-3            # a joint that moved less than this since the first 
 MIN_WIDTH_RANGE = 0.002     # m: a width that never changes by this much says nothing of the gripper
 CLOSE_BELOW, OPEN_ABOVE = 0.35, 0.65   # the hysteresis band, as fractions of the recorded width range
 UNEVEN = 0.1                # a period off the median by more than this fraction: resample
+MAX_RESAMPLED = 10          # resampled frames per state at most: more is a clock jump
 
 
 def read_mcap_demo(path, index: int = 0) -> Demo:
@@ -59,7 +60,7 @@ def read_mcap_demo(path, index: int = 0) -> Demo:
     gripper = _gripper_from_commands(commands, keep) if commands else _gripper_from_width(width)
     first, last = _moving_span(q, gripper, where)
     t, pos, quat, gripper = t[first:last + 1], pos[first:last + 1], quat[first:last + 1], gripper[first:last + 1]
-    dt, t, pos, quat, gripper = _uniform(t, pos, quat, gripper)
+    dt, t, pos, quat, gripper = _uniform(t, pos, quat, gripper, where)
     norms = np.linalg.norm(quat, axis=1)
     near_unit = np.abs(norms - 1.0) <= 1e-3
     quat[near_unit] /= norms[near_unit, None]
@@ -101,14 +102,14 @@ def _command_value(msg, path: Path) -> float | None:
     try:
         payload = json.loads(msg.data)
         value = payload["command"] if msg.schema_name == GRIPPER_SCHEMA else payload.get("gripper")
-    except (ValueError, TypeError, KeyError, AttributeError):
+    except (ValueError, TypeError, KeyError, AttributeError, RecursionError):
         raise DemoError(f"{path}: the {msg.schema_name} on {msg.topic} at log time {msg.log_time_ns} ns is not "
                         "a valid command (no JSON object with its gripper field)") from None
     if value is None:
         return None
-    if not isinstance(value, (int, float)) or not np.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not -1.0 <= value <= 1.0:
         raise DemoError(f"{path}: the {msg.schema_name} on {msg.topic} at log time {msg.log_time_ns} ns has "
-                        f"gripper {value!r}, not a number")
+                        f"gripper {str(value)[:40]}, not a number from -1 to 1")
     return CLOSE if value > 0 else OPEN
 
 
@@ -125,11 +126,11 @@ def _decode_states(states: list, where: str):
             quat.append([float(o["x"]), float(o["y"]), float(o["z"]), float(o["w"])])
             width.append(float(s["gripper_width"]))
             seqs.append(int(s.get("seq", k)))
-        except (ValueError, TypeError, KeyError, AttributeError) as e:
+        except (ValueError, TypeError, KeyError, AttributeError, OverflowError, RecursionError) as e:
             raise DemoError(f"{where}: state {k} (log time {msg.log_time_ns} ns) is not a robot state: "
                             f"{type(e).__name__} {e}") from None
-    if len({len(row) for row in q}) != 1:
-        raise DemoError(f"{where}: the states do not all have the same number of joints")
+    if len({len(row) for row in q}) != 1 or not q[0]:
+        raise DemoError(f"{where}: the states do not all have the same number of joints, at least one")
     arrays = [np.array(a, dtype=np.float64) for a in (t, q, pos, quat, width)]
     for name, a in zip(("t", "joints", "ee_pose position", "ee_pose orientation", "gripper_width"), arrays):
         if not np.all(np.isfinite(a)):
@@ -193,13 +194,17 @@ def _moving_span(q: np.ndarray, gripper: np.ndarray, where: str) -> tuple[int, i
     return first, last
 
 
-def _uniform(t, pos, quat, gripper):
+def _uniform(t, pos, quat, gripper, where: str):
     """(dt, and the frames at a fixed step): the median period; resampled where states are missing."""
     steps = np.diff(t)
     dt = float(np.median(steps)) if len(steps) else 1.0
     if len(steps) == 0 or np.abs(steps - dt).max() <= UNEVEN * dt:
         return dt, t, pos, quat, gripper
-    grid = t[0] + dt * np.arange(int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1)
+    frames = (t[-1] - t[0]) / dt + 1
+    if not frames <= MAX_RESAMPLED * len(t):
+        raise DemoError(f"{where}: robot time runs {t[-1] - t[0]:.6g} s over {len(t)} states at a median step of "
+                        f"{dt:.6g} s: a clock jump, not missing states")
+    grid = t[0] + dt * np.arange(int(np.floor(frames - 1 + 1e-9)) + 1)
     pos = np.stack([np.interp(grid, t, pos[:, k]) for k in range(3)], axis=1)
     aligned = quat.copy()                      # one hemisphere, so that interpolation takes the short way
     for i in range(1, len(aligned)):

@@ -164,3 +164,53 @@ def test_a_recording_cut_short_reads_up_to_the_cut(tmp_path):
     demo = read_demo(cut)
     assert 10 < demo.frames < 42
     np.testing.assert_allclose(demo.positions[0, 0], 0.3)
+
+
+def raw(path, states: list[bytes], commands: list[bytes] = ()):
+    """States (and gripper commands) as bytes, as any peer may put them on a recorded key."""
+    with Recorder(path, flush_interval_s=None) as rec:
+        for k, data in enumerate(states):
+            rec.write(keys.robot_key(ROBOT, keys.STATE), demo_mcap.STATE_SCHEMA, data, T0 + k)
+        for k, data in enumerate(commands):
+            rec.write(keys.robot_key(ROBOT, keys.CMD_GRIPPER), demo_mcap.GRIPPER_SCHEMA, data, T0 + 100 + k)
+    return path
+
+
+def encoded(xs, ts=None, **change) -> list[bytes]:
+    import json
+
+    out = []
+    for k, x in enumerate(xs):
+        s = msgspec_json(state(k, float(0.05 * k if ts is None else ts[k]), float(x)))
+        s.update(change)
+        out.append(json.dumps(s).encode())
+    return out
+
+
+def msgspec_json(msg) -> dict:
+    import msgspec
+
+    return msgspec.json.decode(m.encode(msg))
+
+
+@pytest.mark.parametrize("case, says", [
+    ("seq", "is not a robot state"), ("joints", "at least one"), ("command", "not a number from -1 to 1"),
+    ("deep", "is not a robot state"), ("jump", "a clock jump"),
+])
+def test_hostile_recordings_are_demo_errors_not_tracebacks(tmp_path, case, says):
+    xs = path_x()
+    states, commands = encoded(xs), [b'{"command": 0.5}']
+    if case == "seq":
+        states[3] = states[3].replace(b'"seq": 3', b'"seq": 1e999')
+    elif case == "joints":
+        states = encoded(xs, joints={"name": [], "position": [], "velocity": []})
+    elif case == "command":
+        commands = [b'{"command": ' + b"1" * 400 + b"}"]
+    elif case == "deep":
+        states[2] = b"[" * 200_000 + b"]" * 200_000
+    elif case == "jump":
+        ts = 1e-6 * np.arange(len(xs))
+        ts[25:] += 1e6                            # mid-motion: 10^12 frames to resample
+        states = encoded(xs, ts=ts)
+    with pytest.raises(DemoError, match=says):
+        read_demo(raw(tmp_path / f"{case}.mcap", states, commands))
