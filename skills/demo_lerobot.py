@@ -104,13 +104,16 @@ def episode_file(root, episode: int) -> Path:
     episodes = _episodes(root, info)
     if episode not in episodes:
         raise DemoError(f"{root}: no episode {episode}; the dataset has {_summary(episodes)}")
-    template = info.get("data_path", DEFAULT_DATA_PATH)
-    chunk = episode // int(info.get("chunks_size", 1000))
+    template, size = info.get("data_path", DEFAULT_DATA_PATH), info.get("chunks_size", 1000)
+    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+        raise DemoError(f"{root / 'meta' / 'info.json'}: chunks_size must be a positive integer, got {size!r}")
     try:
-        path = root / template.format(episode_chunk=chunk, episode_index=episode)
-    except (KeyError, IndexError, ValueError) as e:
+        path = root / template.format(episode_chunk=episode // size, episode_index=episode)
+    except (KeyError, IndexError, ValueError, AttributeError) as e:
         raise DemoError(f"{root / 'meta' / 'info.json'}: data_path {template!r} is not a "
                         f"{{episode_chunk}}/{{episode_index}} template ({e})") from None
+    if not path.resolve().is_relative_to(root.resolve()):
+        raise DemoError(f"{root / 'meta' / 'info.json'}: data_path {template!r} leads out of the dataset ({path})")
     if not path.is_file():
         raise DemoError(f"{root}: episode {episode} is listed but its file {path.relative_to(root)} does not exist")
     return path
@@ -156,7 +159,7 @@ def _info(root: Path) -> dict:
         info = json.loads(path.read_text())
     except FileNotFoundError:
         raise DemoError(f"{root}: not a lerobot dataset (no meta/info.json)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (ValueError, RecursionError) as e:     # JSONDecodeError, UnicodeDecodeError, nested too deep
         raise DemoError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(info, dict):
         raise DemoError(f"{path}: expected a JSON object, got {type(info).__name__}")
@@ -176,7 +179,7 @@ def _episodes(root: Path, info: dict) -> list[int]:
                 continue
             try:
                 found.append(int(json.loads(line)["episode_index"]))
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            except (KeyError, TypeError, ValueError, OverflowError, RecursionError):
                 raise DemoError(f"{listed}: line {k + 1} is not a JSON object with an episode_index") from None
         return sorted(found)
     names = (p.stem for p in root.glob("data/*/episode_*.parquet"))

@@ -3,6 +3,7 @@ with the field map that says which columns are what; trained through `cascade tr
 
 import hashlib
 import json
+import re
 
 import numpy as np
 import pyarrow as pa
@@ -120,6 +121,28 @@ def test_errors_name_the_columns_and_episodes_there_are(tmp_path):
     (tmp_path / "plain").mkdir()
     with pytest.raises(DemoError, match=r"plain: a directory but not a lerobot dataset \(no meta/info.json\)"):
         read_demo(tmp_path / "plain")
+
+
+@pytest.mark.parametrize("change, says", [
+    ({"chunks_size": 0}, "chunks_size must be a positive integer"),
+    ({"chunks_size": "abc"}, "chunks_size must be a positive integer"),
+    ({"data_path": 5}, "is not a {episode_chunk}/{episode_index} template"),
+    ({"data_path": "/etc/passwd"}, "leads out of the dataset"),
+    ({"data_path": "../../{episode_index}.parquet"}, "leads out of the dataset"),
+    ("deep", "not valid JSON"),
+    ("huge episode", "line 1 is not a JSON object with an episode_index"),
+])
+def test_an_info_or_episode_list_out_of_shape_is_a_demo_error(tmp_path, change, says):
+    root = lerobot_dataset(tmp_path / "lift")
+    info = root / "meta" / "info.json"
+    if change == "deep":
+        info.write_text("[" * 100_000 + "]" * 100_000)
+    elif change == "huge episode":
+        (root / "meta" / "episodes.jsonl").write_text('{"episode_index": 1e999}\n')
+    else:
+        info.write_text(json.dumps({**json.loads(info.read_text()), **change}))
+    with pytest.raises(DemoError, match=re.escape(says)):
+        read_demo(root)
 
 
 def test_inverted_action_is_refused_in_a_lerobot_episode(tmp_path):
