@@ -37,7 +37,9 @@ def test_serve_streams_the_live_view_during_a_goal_and_logs_it_indexed_at_robot_
                   log=tmp_path / "driver.log"), \
             Client(client_settings(endpoint)) as client:
         wait_for(lambda: status(client) and status(client).ready, 60, 0.1, "the service and driver")
-        assert f"Foxglove live view on ws://127.0.0.1:{port}" in (tmp_path / "serve.log").read_text()
+        # The service answers status as soon as it runs, a moment before it prints where it serves.
+        said = f"Foxglove live view on ws://127.0.0.1:{port}"
+        wait_for(lambda: said in (tmp_path / "serve.log").read_text(), 10, 0.05, "the live view's address")
         with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
             receive_json(ws, "serverInfo")
             # The first goal makes the channels; they stay advertised, and the frames are looked
