@@ -49,6 +49,8 @@ def check_writable(path, flag: str = "--out", folder: bool = False) -> None:
     path = Path(path)
     if path.is_dir() and not folder:
         raise InvalidArgument(f"{flag} {path}: a folder is in the way; name a file")
+    if path.exists() and not path.is_dir() and not path.is_file():     # replaced whole, it would be gone
+        raise InvalidArgument(f"{flag} {path}: not a regular file (a device, a pipe or a socket); name a file")
     if path.exists() and not path.is_dir() and folder:
         raise InvalidArgument(f"{flag} {path}: a file is in the way; name a folder")
     existing = path if folder else path.parent

@@ -74,3 +74,15 @@ def test_export_to_a_missing_topic_exits_3_naming_the_topics_there_are(log, caps
     assert main(["log", "export", str(log), "--topic", "cascade/v1/panda0/nothing", "--jsonl"]) == 3
     err = capsys.readouterr().err
     assert err.startswith("error [NotFound]:") and TOPIC in err
+
+
+def test_an_out_that_is_no_file_is_refused_and_left_as_it_is(log, tmp_path, capsys):
+    import os
+    import stat
+
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    for out in ("", str(fifo)):
+        assert main(["log", "export", str(log), "--topic", TOPIC, "--out", out]) == 2
+        assert "error [InvalidArgument]: --out" in capsys.readouterr().err
+    assert stat.S_ISFIFO(fifo.stat().st_mode)

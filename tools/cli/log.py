@@ -6,6 +6,7 @@ from pathlib import Path
 
 from service import logfile
 from skills.errors import InvalidArgument
+from skills.files import check_writable
 
 
 def add_arguments(p):
@@ -77,6 +78,7 @@ def _export(args) -> int:
     if args.out is None:
         logfile.export(args.file, args.topic, sys.stdout, args.format)
     else:
+        check_writable(args.out)
         rows = logfile.export(args.file, args.topic, args.out, args.format)
         print(f"{rows} {'rows' if args.format == 'csv' else 'lines'} of {args.topic} -> {args.out}")
     return 0
@@ -86,6 +88,7 @@ def _recover(args) -> int:
     out = args.out or args.file.with_suffix(".recovered.mcap")
     if out.exists():
         raise InvalidArgument(f"{out} exists; remove it or pass another --out")
+    check_writable(out)
     was_complete = logfile.is_complete(args.file)
     count = logfile.recover(args.file, out)
     note = " (the file was already complete)" if was_complete else ""
