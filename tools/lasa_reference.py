@@ -204,8 +204,10 @@ def load_reference_results(paths, names) -> dict:
             per_shape, key = run["per_shape"], (run["epochs"], run["seed"], json.dumps(run["settings"], sort_keys=True))
         except FileNotFoundError:
             raise InvalidArgument(f"{path}: no such reference results file") from None
-        except (ValueError, KeyError, TypeError) as e:
+        except (ValueError, KeyError, TypeError, RecursionError, OSError) as e:
             raise InvalidArgument(f"{path}: not a lasa_reference.json of `cascade lasa --reference` ({e})") from None
+        if not isinstance(per_shape, dict) or not all(isinstance(v, dict) for v in per_shape.values()):
+            raise InvalidArgument(f"{path}: its per_shape is not a mapping of shape -> figures")
         if merged is None:
             merged, first = {**run, "per_shape": {}, "sources": []}, key
         elif key != first:

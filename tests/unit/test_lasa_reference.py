@@ -221,6 +221,15 @@ def test_stored_reference_figures_must_cover_the_shapes_and_be_readable(referenc
         load_reference_results([tmp_path / "bad.json"], ["Sine"])
     with pytest.raises(InvalidArgument, match="no such reference results file"):
         load_reference_results([tmp_path / "missing.json"], ["Sine"])
+    stored = json.loads(earlier.read_text())
+    for name, per_shape in (("list.json", ["Sine"]), ("text.json", "Sine"), ("flat.json", {"Sine": 1.5})):
+        stored["reference"]["per_shape"] = per_shape
+        (tmp_path / name).write_text(json.dumps(stored))
+        with pytest.raises(InvalidArgument, match=f"{name}: its per_shape is not a mapping"):
+            load_reference_results([tmp_path / name], ["Sine"])
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(InvalidArgument, match="deep.json: not a lasa_reference.json"):
+        load_reference_results([tmp_path / "deep.json"], ["Sine"])
 
 
 def test_stored_reference_figures_of_other_settings_or_seeds_are_not_merged(reference, tmp_path):
