@@ -11,9 +11,11 @@ under the same names.
 
 import datetime
 import ipaddress
+import re
 from pathlib import Path
 
 from cryptography import x509
+from cryptography.exceptions import UnsupportedAlgorithm
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
@@ -23,6 +25,7 @@ from robots.protocol.security import ProfileError
 
 DEFAULT_HOSTS = ("localhost", "127.0.0.1")
 CA_NAME = "skill-cascade test CA"
+HOST_NAME = re.compile(r"^(\*\.)?([A-Za-z0-9-]{1,63}\.)*[A-Za-z0-9-]{1,63}\Z")   # after IDNA: labels of a DNS name
 
 
 def make_certs(out: Path, names, hosts=DEFAULT_HOSTS, days: int = 365) -> list[Path]:
@@ -32,11 +35,13 @@ def make_certs(out: Path, names, hosts=DEFAULT_HOSTS, days: int = 365) -> list[P
         check_id(name, "certificate name")
         if (out / f"{name}.pem").exists():
             raise ProfileError(f"{out / name}.pem exists: remove it to issue a new one")
+    hosts = [_host(h) for h in hosts if h.strip()]     # all checked before anything is written
+    if not hosts:
+        raise ProfileError("--hosts names no host: give the addresses or names the router is reached at")
     out.mkdir(parents=True, exist_ok=True)
     written = []
     if (out / "ca.key").exists():
-        ca_key = serialization.load_pem_private_key((out / "ca.key").read_bytes(), password=None)
-        ca = x509.load_pem_x509_certificate((out / "ca.pem").read_bytes())
+        ca_key, ca = _existing_ca(out)
     else:
         ca_key = ec.generate_private_key(ec.SECP256R1())
         ca = _ca_certificate(ca_key, days)
@@ -64,7 +69,7 @@ def _ca_certificate(key, days: int) -> x509.Certificate:
 def _leaf(name: str, key, ca: x509.Certificate, ca_key, hosts, days: int) -> x509.Certificate:
     subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)])
     return (_builder(subject, ca.subject, key.public_key(), days)
-            .add_extension(x509.SubjectAlternativeName([_host(h) for h in hosts]), critical=False)
+            .add_extension(x509.SubjectAlternativeName(hosts), critical=False)
             .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
             # Each role may listen (the service) or connect (everyone): both usages.
             .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
@@ -81,11 +86,33 @@ def _builder(subject, issuer, public_key, days: int) -> x509.CertificateBuilder:
             .not_valid_after(now + datetime.timedelta(days=days)))
 
 
+def _existing_ca(out: Path):
+    """The CA key and certificate an earlier make-certs left in `out`; ProfileError if they are not."""
+    try:
+        key = serialization.load_pem_private_key((out / "ca.key").read_bytes(), password=None)
+        ca = x509.load_pem_x509_certificate((out / "ca.pem").read_bytes())
+    except (OSError, ValueError, TypeError, UnsupportedAlgorithm) as e:
+        raise ProfileError(f"{out}: ca.key and ca.pem are not a CA's unencrypted key and certificate in PEM ({e}); "
+                           "remove both to make a new CA") from None
+    if not isinstance(key, ec.EllipticCurvePrivateKey) or key.public_key() != ca.public_key():
+        raise ProfileError(f"{out}: ca.key is not the EC key of ca.pem (make-certs writes both); remove both to "
+                           "make a new CA")
+    return key, ca
+
+
 def _host(host: str) -> x509.GeneralName:
+    host = host.strip()
     try:
         return x509.IPAddress(ipaddress.ip_address(host))
     except ValueError:
-        return x509.DNSName(host)
+        pass
+    try:
+        name = host.encode("idna").decode("ascii")
+    except UnicodeError:
+        name = ""
+    if HOST_NAME.match(name):
+        return x509.DNSName(name)
+    raise ProfileError(f"--hosts {host!r}: neither an IP address nor a host name")
 
 
 def _private(key) -> bytes:

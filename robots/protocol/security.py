@@ -19,6 +19,7 @@ base64, so one file is all a host needs: each is secret (mode 0600).
 import base64
 import copy
 import json
+import re
 import secrets
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,6 +58,9 @@ GRANTS = (
 # subscription such as the session log's `cascade/v1/panda0/**` is not inside any one topic.
 DISCOVERY = {"id": "discovery", "messages": ["declare_subscriber", "declare_queryable"], "flows": ["egress"],
              "permission": "allow", "key_exprs": [f"{PREFIX}/**"]}
+
+
+ENDPOINT = re.compile(r"^(tcp|tls|udp|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):[0-9]{1,5}\Z")
 
 
 class ProfileError(ProtocolError):
@@ -139,6 +143,10 @@ class Profile:
     hub: bool = False
 
     def __post_init__(self):
+        for flag, endpoint in (("--listen", self.listen), ("--connect", self.connect)):
+            if endpoint is not None and not ENDPOINT.match(endpoint):
+                raise ProfileError(f"{flag} {endpoint!r}: an endpoint is <tcp|tls|udp|quic>/<host>:<port>, e.g. "
+                                   f"{DEFAULT_ENDPOINT}")
         if self.listen.startswith("tls/") != (self.certs is not None):
             raise ProfileError(f"--listen {self.listen}: a TLS profile (--certs) listens on tls/<host>:<port>, "
                                "and only a TLS profile does")

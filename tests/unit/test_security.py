@@ -149,3 +149,29 @@ def test_make_certs_names_each_role_in_its_certificate_and_reuses_its_ca(tmp_pat
     assert [str(ip) for ip in names.get_values_for_type(x509.IPAddress)] == ["10.0.0.5"]
     with pytest.raises(ProfileError, match="exists"):
         make_certs(tmp_path, ["driver"])
+
+
+def test_make_certs_refuses_a_ca_it_cannot_use_and_hosts_that_are_none_before_writing(tmp_path):
+    from skills.signature import generate
+
+    for hosts, says in (([" ", ""], "names no host"), (["bad host!"], "neither an IP address nor a host name")):
+        with pytest.raises(ProfileError, match=says):
+            make_certs(tmp_path / "new", ["driver"], hosts=hosts)
+        assert not (tmp_path / "new").exists()
+    (tmp_path / "garbage").mkdir()
+    (tmp_path / "garbage" / "ca.key").write_text("not a key")
+    (tmp_path / "garbage" / "ca.pem").write_text("not a certificate")
+    with pytest.raises(ProfileError, match="remove both to make a new CA"):
+        make_certs(tmp_path / "garbage", ["driver"])
+    make_certs(tmp_path / "ed", ["service"])
+    generate(tmp_path / "signing")                  # an ed25519 key from `skills keygen` where the CA's was
+    (tmp_path / "ed" / "ca.key").write_bytes((tmp_path / "signing").read_bytes())
+    with pytest.raises(ProfileError, match="ca.key is not the EC key of ca.pem"):
+        make_certs(tmp_path / "ed", ["driver"])
+    assert make_certs(tmp_path / "idn", ["driver"], hosts=["ü.example"])      # as its A-label, xn--tda.example
+
+
+@pytest.mark.parametrize("listen", ["garbage", "tcp/127.0.0.1", "tcp/127.0.0.1:7447\n", "http://x:1"])
+def test_a_profile_endpoint_that_is_no_endpoint_is_refused(listen):
+    with pytest.raises(ProfileError, match="an endpoint is"):
+        Profile(load_roles(), listen=listen)

@@ -8,7 +8,7 @@ a TLS profile.
 
 from pathlib import Path
 
-from robots.protocol.security import HUB, ROLES_FILE, Profile, load_roles, write_profile
+from robots.protocol.security import HUB, ROLES_FILE, Profile, ProfileError, load_roles, write_profile
 from robots.protocol.session import DEFAULT_ENDPOINT
 
 
@@ -46,7 +46,9 @@ def run(args) -> int:
 def _make_certs(args) -> int:
     from tools.certs import make_certs   # importing cryptography takes ~0.1 s: only this action needs it
 
-    names = args.names or list(load_roles(args.roles)) + [HUB]
+    names = args.names if args.names is not None else list(load_roles(args.roles)) + [HUB]
+    if not names:
+        raise ProfileError("--names names no role: give comma-separated role names, or leave it out for all")
     for path in make_certs(args.out, names, args.hosts):
         print(path)
     return 0
