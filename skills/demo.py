@@ -7,6 +7,7 @@ import numpy as np
 from skills.errors import DemoError
 
 MIN_FRAMES = 5
+MAX_COORDINATE = 1e6           # |x| of any position: millimetres of a big workspace still fit
 OPEN, CLOSE = -1.0, 1.0
 
 
@@ -50,6 +51,9 @@ def check_demo(demo: Demo) -> None:
         raise DemoError(f"{where}: {n} frames; a demonstration needs at least {MIN_FRAMES}")
     if not np.all(np.isfinite(pos)):
         raise DemoError(f"{where}: positions contain NaN or Inf (first bad frame {_first_bad(pos)})")
+    if np.abs(pos).max() > MAX_COORDINATE:
+        raise DemoError(f"{where}: a position coordinate reaches {np.abs(pos).max():.3g}, beyond {MAX_COORDINATE:g}: "
+                        "in metres that is no workspace (and its geometry overflows); check the units")
     if demo.orientations is not None:
         q = demo.orientations
         if q.shape != (n, 4):

@@ -132,8 +132,7 @@ def test_an_operating_system_refusal_is_IOError(tmp_path, capsys):
     with Recorder(source) as rec:
         rec.write_message(keys.robot_key("panda0", keys.CMD_GRIPPER),
                           m.GripperCommand(timestamp=m.Time(1_700_000_000, 0), seq=0, command=1.0), 1)
-    (tmp_path / "log").write_text("not a directory")
-    path = tmp_path / "log" / "a.mcap"          # under a file: the OS refuses with ENOTDIR
+    path = tmp_path / ("a" * 300 + ".mcap")     # the OS refuses the name with ENAMETOOLONG
     code = main(["log", "recover", str(source), "--out", str(path)])
     err = capsys.readouterr().err
     assert code == 11 and err.startswith("error [IOError]:") and "Traceback" not in err

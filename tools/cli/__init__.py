@@ -108,7 +108,8 @@ def main(argv=None) -> int:
         code = _code_of(e)
         if code is None:
             raise                  # not a typed error: a bug, whose traceback is the report
-        print(f"error [{code}]: {e}", file=sys.stderr)
+        one_line = " ".join(str(e).split())      # a library's message (Zenoh's JSON5 errors) may span lines
+        print(f"error [{code}]: {one_line}", file=sys.stderr)
         return exit_status(code)
     finally:
         restore_interrupt(previous)
