@@ -46,7 +46,7 @@ class SimConfig:
         return n
 
 
-MAX_SEED = 2**32 - 1
+MAX_SEED = 2**32 - 1        # a scene's seed is a 32-bit number: every generator takes it, and it names enough scenes
 
 
 @dataclass(frozen=True)

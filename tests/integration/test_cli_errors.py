@@ -274,3 +274,9 @@ def test_a_from_robot_flag_of_0_is_still_refused_for_an_expert_recording(tmp_pat
     done = cascade("record", "--task", "ketchup", "--out", str(tmp_path / "x.hdf5"), "--wait", "0")
     assert done.returncode == 2 and "--wait: only with --from-robot" in done.stderr, done.stderr
     assert not (tmp_path / "x.hdf5").exists()
+
+
+def test_an_expert_recording_with_a_negative_seed_is_refused_before_any_scene(tmp_path):
+    done = cascade("record", "--task", "ketchup", "--out", str(tmp_path / "x.hdf5"), "--seed", "-1")
+    assert done.returncode == 2 and done.stderr == "error [InvalidArgument]: --seed -1: use an integer from 0 to " \
+                                                   "4294967295\n", done.stderr

@@ -8,6 +8,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from robots.pybullet_panda.config import MAX_SEED
 from skills.config import MAX_COUNT, METHODS, load_settings
 from skills.errors import InvalidArgument
 from skills.files import check_writable
@@ -16,7 +17,6 @@ from tools.conditions import CONDITIONS
 from tools.evaluate import EvalConfig, episodes_of, evaluate, units_of
 
 TASKS = EvalConfig().tasks
-MAX_SEED = 2**32 - 1        # a seed is a 32-bit number: every generator takes it, and it names enough scenes
 MAX_SEEDS = 10_000          # seeds in one run: a range of billions is a typo
 
 

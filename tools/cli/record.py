@@ -13,6 +13,7 @@ from pathlib import Path
 
 from robots.protocol import keys
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, open_session, settings_from_args
+from robots.pybullet_panda.config import MAX_SEED
 from robots.pybullet_panda.tasks import TASKS
 from service.client import CLI_CONNECT_TIMEOUT_S
 from skills.demo_io import HDF5_SUFFIXES, MCAP_SUFFIXES
@@ -69,6 +70,8 @@ def run(args) -> int:
 
 def _expert(args) -> int:
     out, seed = args.out, 0 if args.seed is None else args.seed
+    if not 0 <= seed <= MAX_SEED:
+        raise InvalidArgument(f"--seed {seed}: use an integer from 0 to {MAX_SEED}")
     if out.suffix.lower() not in HDF5_SUFFIXES:
         raise InvalidArgument(f"{out}: the output must end in {' or '.join(HDF5_SUFFIXES)}")
     if out.exists() and not args.force:
