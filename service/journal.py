@@ -9,12 +9,11 @@ open for a short grace period after the goal ends, so that the last messages of 
 flight are in it.
 
 The control path never waits on a disk. Recording only appends to a bounded queue (one short
-lock, no I/O); a writer thread owns the files and does every open, write, flush and close. A
-flush that stalled for 0.5 s used to stall the robot's loop for as long, since it waited for
-the recorder's lock. When the queue is full (the writer is stalled or behind) new records are
-dropped and counted rather than waited for. The writer hands the files' buffers to the OS
-every FLUSH_S, so a kill -9 loses about that much (service/recorder.py); `close` waits for it
-at most CLOSE_TIMEOUT_S, so that a hung disk cannot keep the service from ending.
+lock, no I/O); a writer thread owns the files and does every open, write, flush and close.
+When the queue is full (the writer is stalled or behind) new records are dropped and counted
+rather than waited for. The writer hands the files' buffers to the OS every FLUSH_S, so a
+kill -9 loses about that much (service/recorder.py); `close` waits for it at most
+CLOSE_TIMEOUT_S, so that a hung disk cannot keep the service from ending.
 
 A log that cannot be written (read-only directory, disk full) degrades instead of failing:
 goals go on unlogged, the robot's status says why (`health`), and `tick` publishes one alarm on
@@ -258,16 +257,13 @@ class _Writer(threading.Thread):
                 next_flush = now + FLUSH_S
 
     def _lost(self, what: str, error: Exception) -> None:
-        """Say on stderr what could not be logged: the first failure of each kind with its
-        traceback, then one line every 1,000th."""
+        """Say on stderr what could not be logged, the first time of each kind with its traceback."""
         kind = (what, type(error).__name__)
         self.lost[kind] += 1
         if self.lost[kind] == 1:
             print(f"session log: a {what!r} failed and is left out ({kind[1]}: {error}); further ones are counted",
                   file=sys.stderr, flush=True)
             traceback.print_exception(error, file=sys.stderr)
-        elif self.lost[kind] % 1000 == 0:
-            print(f"session log: {self.lost[kind]} {what!r} left out ({kind[1]}: {error})", file=sys.stderr, flush=True)
 
     def _robots(self, slot: str) -> tuple:
         return self.journal.robots if slot == RUN else (slot,)
