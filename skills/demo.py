@@ -40,15 +40,19 @@ class Demo:
         return self.positions.shape[1]
 
 
+def check_frames(n: int, where: str) -> int:
+    if n < MIN_FRAMES:
+        raise DemoError(f"{where}: {n} frames; a demonstration needs at least {MIN_FRAMES}")
+    return n
+
+
 def check_demo(demo: Demo) -> None:
     """Raise DemoError naming the source and the problem when a demo cannot be learned from."""
     where = demo.source
     pos = demo.positions
     if not isinstance(pos, np.ndarray) or pos.ndim != 2 or pos.shape[1] not in (2, 3):
         raise DemoError(f"{where}: positions must have shape (N, 2) or (N, 3), got {np.shape(pos)}")
-    n = pos.shape[0]
-    if n < MIN_FRAMES:
-        raise DemoError(f"{where}: {n} frames; a demonstration needs at least {MIN_FRAMES}")
+    n = check_frames(pos.shape[0], where)
     if not np.all(np.isfinite(pos)):
         raise DemoError(f"{where}: positions contain NaN or Inf (first bad frame {_first_bad(pos)})")
     if np.abs(pos).max() > MAX_COORDINATE:

@@ -40,7 +40,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from skills.demo import CLOSE, MIN_FRAMES, OPEN, Demo
+from skills.demo import CLOSE, OPEN, Demo, check_frames
 from skills.demo_lerobot import FieldMap, is_lerobot_dataset, read_lerobot_episode
 from skills.demo_libero import check_rows as _check_rows
 from skills.demo_libero import dataset, found_keys, read_observations
@@ -315,8 +315,7 @@ def _npz_array(archive, key: str, where: str) -> np.ndarray:
 
 def _build(where, n, pos, quat, qpos, actions, gripper, dt, sign="check", qpos_key="robot0_gripper_qpos",
            actions_key="actions") -> Demo:
-    if n < MIN_FRAMES:
-        raise DemoError(f"{where}: {n} frames; a demonstration needs at least {MIN_FRAMES}")
+    check_frames(n, where)     # before the gripper is read from the fingers of no frames
     if quat is not None:
         _check_rows(quat, 4, "orientations (xyzw)", where, n)
         norms = np.linalg.norm(quat, axis=1)
