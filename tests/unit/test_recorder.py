@@ -256,3 +256,34 @@ def test_a_damaged_compressed_chunk_is_damage_read_up_to_not_a_crash(tmp_path, c
         read = [msgspec.json.decode(r.data)["seq"] for r in logfile.read_messages(broken)]
         assert read[:10] == list(range(10)) and len(read) < 40     # the first chunk whole, nothing past the damage
         assert logfile.info(broken).damage
+
+
+@pytest.mark.parametrize("cut", [False, True])
+def test_any_few_flipped_bytes_read_up_to_the_damage_or_are_log_corrupt(tmp_path, cut):
+    """Seeded byte flips anywhere in a zstd log, finished or cut short as a kill leaves it:
+    every read either works or raises a typed error, never another exception."""
+    import random
+
+    from skills.errors import SkillError
+
+    path = tmp_path / "log.mcap"
+    with Recorder(path) as rec:
+        for i in range(300):
+            rec.write_message(keys.robot_key(ROBOT, keys.STATE), state(i), T0 + i)
+            if i % 50 == 49:
+                rec.flush()
+    data = path.read_bytes()
+    data = data[: 2 * len(data) // 3] if cut else data
+    broken = tmp_path / "broken.mcap"
+    for trial in range(60):
+        rng = random.Random(trial)
+        damaged = bytearray(data)
+        for _ in range(rng.randrange(1, 4)):
+            damaged[rng.randrange(8, len(damaged))] ^= rng.randrange(1, 256)
+        broken.write_bytes(damaged)
+        try:
+            read = len(list(logfile.read_messages(broken)))
+            logfile.info(broken)
+        except SkillError:
+            continue
+        assert read <= 300
