@@ -64,9 +64,10 @@ def check_demo(demo: Demo) -> None:
             raise DemoError(f"{where}: orientations must have shape ({n}, 4) xyzw, got {q.shape}")
         if not np.all(np.isfinite(q)):
             raise DemoError(f"{where}: orientations contain NaN or Inf (first bad frame {_first_bad(q)})")
-        norms = np.linalg.norm(q, axis=1)
-        if np.any(np.abs(norms - 1.0) > 1e-3):
-            raise DemoError(f"{where}: orientations are not unit quaternions (frame {int(np.argmax(np.abs(norms - 1)))})")
+        with np.errstate(over="ignore"):    # a huge component: an inf norm, not a unit one
+            off = np.abs(np.linalg.norm(q, axis=1) - 1.0)
+        if np.any(off > 1e-3):
+            raise DemoError(f"{where}: orientations are not unit quaternions (frame {int(np.argmax(off))})")
     g = demo.gripper
     if g.shape != (n,):
         raise DemoError(f"{where}: gripper must have shape ({n},), got {g.shape}")

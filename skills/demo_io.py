@@ -184,17 +184,20 @@ def _read_hdf5(path: Path, selector: int | str, filter_key: str | None, sign: st
         f = h5py.File(path, "r")
     except OSError as e:
         raise DemoError(f"{path}: not an HDF5 file ({e})") from None
-    with f:
-        data = f.get("data")
-        if not isinstance(data, h5py.Group):
-            raise DemoError(f"{path}: missing 'data' group (expected the robomimic/LIBERO layout "
-                            f"data/demo_<i>); found {found_keys(f)}")
-        name, index, note = _select(f, data, selector, filter_key, path)
-        group = data[name]
-        where = f"{path} [data/{name}{note}]"
-        obs = read_observations(group, where)
-        actions = dataset(group, "actions", where)
-        dt = _hdf5_dt(group, data, where)
+    try:
+        with f:
+            data = f.get("data")
+            if not isinstance(data, h5py.Group):
+                raise DemoError(f"{path}: missing 'data' group (expected the robomimic/LIBERO layout "
+                                f"data/demo_<i>); found {found_keys(f)}")
+            name, index, note = _select(f, data, selector, filter_key, path)
+            group = data[name]
+            where = f"{path} [data/{name}{note}]"
+            obs = read_observations(group, where)
+            actions = dataset(group, "actions", where)
+            dt = _hdf5_dt(group, data, where)
+    except (OSError, RuntimeError, KeyError) as e:     # HDF5's own errors on a damaged file's structure
+        raise DemoError(f"{path}: the HDF5 file is damaged ({e})") from None
     n = obs.positions.shape[0]
     demo = _build(where, n, obs.positions, obs.orientations, obs.fingers, actions, None, dt, sign,
                   obs.fingers_key, "actions")
@@ -282,7 +285,7 @@ def _read_npz(path: Path, index: int, sign: str) -> Demo:
         raise DemoError(f"{path}: an npz file holds one demo; index {index} does not exist (available: 0)")
     try:
         archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+    except ZIP_DAMAGE as e:
         raise DemoError(f"{path}: not a readable npz archive ({e})") from None
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise DemoError(f"{path}: not an npz archive (a single .npy array)")
@@ -304,12 +307,17 @@ def _read_npz(path: Path, index: int, sign: str) -> Demo:
                   fields.get("gripper"), dt, sign, "robot0_gripper_qpos", "actions")
 
 
+# What zipfile raises on a damaged archive: a bad header or CRC, a member cut short, and the
+# flags a flipped bit can set (an unknown compression method, encryption).
+ZIP_DAMAGE = (OSError, ValueError, EOFError, zipfile.BadZipFile, NotImplementedError, RuntimeError)
+
+
 def _npz_array(archive, key: str, where: str) -> np.ndarray:
     try:
         return np.asarray(archive[key], dtype=np.float64)
     except (TypeError, ValueError) as e:      # ValueError too: an object array, which needs pickle
         raise DemoError(f"{where}: {key} is not a numeric array ({e})") from None
-    except (OSError, EOFError, zipfile.BadZipFile) as e:     # a member cut short or failing its CRC
+    except ZIP_DAMAGE as e:
         raise DemoError(f"{where}: {key} cannot be read from the archive ({e})") from None
 
 
@@ -318,7 +326,8 @@ def _build(where, n, pos, quat, qpos, actions, gripper, dt, sign="check", qpos_k
     check_frames(n, where)     # before the gripper is read from the fingers of no frames
     if quat is not None:
         _check_rows(quat, 4, "orientations (xyzw)", where, n)
-        norms = np.linalg.norm(quat, axis=1)
+        with np.errstate(over="ignore"):          # a huge component: an inf norm, refused as not unit
+            norms = np.linalg.norm(quat, axis=1)
         near_unit = np.isfinite(norms) & (np.abs(norms - 1.0) <= 1e-3)
         quat = quat.copy()
         quat[near_unit] /= norms[near_unit, None]

@@ -51,13 +51,13 @@ def read_observations(group: h5py.Group, where: str) -> Observations:
 def found_keys(group: h5py.Group) -> str:
     """e.g. "obs/{agentview_rgb, joint_states}, actions, rewards": for messages."""
     parts = []
-    for key in sorted(group.keys()):
+    for key in sorted(group.keys(), key=str):      # a damaged file's names may come back as bytes
         node = group.get(key)            # None for a link to nothing
         if isinstance(node, h5py.Group):
-            inner = ", ".join(sorted(node.keys()))
+            inner = ", ".join(map(str, sorted(node.keys(), key=str)))
             parts.append(f"{key}/{{{inner}}}" if inner else f"{key}/ (empty)")
         else:
-            parts.append(key)
+            parts.append(str(key))
     return ", ".join(parts) if parts else "no keys"
 
 

@@ -311,3 +311,30 @@ def test_a_demo_that_is_a_dataset_or_a_link_to_nothing_is_a_demo_error(tmp_path)
         f.create_group("data/demo_0/obs")["robot0_eef_pos"] = h5py.ExternalLink(str(tmp_path / "gone.h5"), "/x")
     with pytest.raises(DemoError, match="obs/robot0_eef_pos is a link to nothing"):
         read_demo(external)
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".hdf5"])
+def test_any_few_flipped_bytes_in_a_demo_file_read_or_are_a_demo_error(tmp_path, suffix):
+    """Seeded byte flips anywhere in the file: zipfile's and HDF5's own errors on a damaged
+    structure (an unknown compression method, 'encrypted', a link iteration that failed, names
+    that come back as bytes) are DemoErrors, never another exception."""
+    import random
+
+    source = tmp_path / f"demo{suffix}"
+    if suffix == ".npz":
+        np.savez(source, positions=_positions(), gripper=_gripper(), dt=np.array(0.05))
+    else:
+        write_demo_hdf5(source, Demo(positions=_positions(), orientations=_quats(), gripper=_gripper(), dt=0.05))
+    data = source.read_bytes()
+    broken = tmp_path / f"broken{suffix}"
+    for trial in range(200):
+        rng = random.Random(trial)
+        damaged = bytearray(data)
+        for _ in range(rng.randrange(1, 4)):
+            damaged[rng.randrange(len(damaged))] ^= rng.randrange(1, 256)
+        broken.write_bytes(damaged)
+        try:
+            demo = read_demo(broken)
+        except DemoError:
+            continue
+        assert demo.frames == N
