@@ -92,6 +92,15 @@ class Description:
         n = len(self.joint_names)
         if not n or any(len(getattr(self, f)) != n for f in ("q_min", "q_max", "v_max")):
             raise DriverConfigError(f"{self.driver}: q_min, q_max and v_max need one value per joint ({n})")
+        # The limits every write is held to: a NaN, infinite or non-positive one would hold nothing.
+        if not all(math.isfinite(v) and v > 0 for v in self.v_max):
+            raise DriverConfigError(f"{self.driver}: v_max needs one finite value > 0 per joint, got {self.v_max}")
+        if not all(math.isfinite(lo) and math.isfinite(hi) and lo < hi for lo, hi in zip(self.q_min, self.q_max)):
+            raise DriverConfigError(f"{self.driver}: q_min < q_max, both finite, for every joint; got "
+                                    f"{self.q_min} .. {self.q_max}")
+        if not (math.isfinite(self.position_sigma) and self.position_sigma >= 0):
+            raise DriverConfigError(f"{self.driver}: position_sigma must be a finite sigma >= 0 m, "
+                                    f"got {self.position_sigma}")
         for name in ("a_max", "j_max"):
             values = getattr(self, name)
             if values and (len(values) != n or not all(math.isfinite(v) and v > 0 for v in values)):

@@ -59,12 +59,12 @@ class DisturbanceConfig:
     def __post_init__(self):
         if not (math.isfinite(self.noise) and self.noise >= 0):
             raise DriverConfigError(f"noise must be a finite sigma >= 0 m, got {self.noise}")
-        if self.shoves < 0:
-            raise DriverConfigError(f"shoves must be >= 0, got {self.shoves}")
+        if isinstance(self.shoves, bool) or not isinstance(self.shoves, int) or self.shoves < 0:
+            raise DriverConfigError(f"shoves must be a whole number >= 0, got {self.shoves}")
         for name in ("first_after", "next_after"):
             lo, hi = getattr(self, name)
-            if not 0 <= lo <= hi:
-                raise DriverConfigError(f"{name} must be an interval 0 <= low <= high s, got {(lo, hi)}")
+            if not 0 <= lo <= hi < math.inf:
+                raise DriverConfigError(f"{name} must be an interval 0 <= low <= high s, finite, got {(lo, hi)}")
         if not (self.shove_seconds > 0 and self.shove_distance > 0):
             raise DriverConfigError("shove_seconds and shove_distance must be > 0")
         if not all(lo < hi for lo, hi in zip(self.workspace_low, self.workspace_high)):

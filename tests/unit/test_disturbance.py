@@ -60,3 +60,9 @@ def test_bad_settings_are_refused():
         DisturbanceConfig(noise=-0.01)
     with pytest.raises(DriverConfigError, match="first_after"):
         DisturbanceConfig(first_after=(3.0, 1.0))
+    for changes in (dict(first_after=(float("inf"), float("inf"))), dict(next_after=(0.0, float("inf")))):
+        with pytest.raises(DriverConfigError, match="finite"):    # an infinite wait overflowed at the draw
+            DisturbanceConfig(**changes)
+    for shoves in (float("nan"), float("inf"), 1.5, True):
+        with pytest.raises(DriverConfigError, match="whole number"):   # a count that never runs out
+            DisturbanceConfig(shoves=shoves)

@@ -130,3 +130,17 @@ def test_gripper_closes_and_opens_at_a_finite_speed(driver):
 def test_bad_settings_are_refused_by_name(changes):
     with pytest.raises(DriverConfigError, match="MockConfig"):
         MockConfig(**changes)
+
+
+@pytest.mark.parametrize("field, value", [("v_max", float("inf")), ("v_max", float("nan")), ("v_max", 0.0),
+                                          ("v_max", -2.0), ("q_min", float("-inf")), ("q_max", -3.0)])
+def test_a_description_whose_limits_would_hold_nothing_is_refused(field, value):
+    from dataclasses import replace
+
+    description = MockDriver().description
+    limits = list(getattr(description, field))
+    limits[0] = value
+    with pytest.raises(DriverConfigError, match=field.replace("q_max", "q_min < q_max")):
+        replace(description, **{field: tuple(limits)})
+    with pytest.raises(DriverConfigError, match="position_sigma"):
+        replace(description, position_sigma=float("nan"))
