@@ -36,7 +36,7 @@ from robots.ik import IKConfig, solve
 from robots.kinematics import ArmModel
 from robots.orientation import angular_velocity_toward
 from service.config import key_named
-from service.limits import cap
+from service.limits import Box, cap
 from skills.config import read_mapping
 from skills.errors import ConfigError, SkillError
 
@@ -90,9 +90,13 @@ def check_script(script: TeachScript, where: str) -> TeachScript:
         value = getattr(script, name)
         if not (math.isfinite(value) and low < value <= high):
             raise ConfigError(f"{where}: {name} must be in ({low:g}, {high:g}], got {value}")
+    box = Box()    # the service's workspace: its box holds what the teacher commands too, driving the arm directly
     for k, wp in enumerate(script.waypoints):
         if not all(math.isfinite(v) for v in wp.position):
             raise ConfigError(f"{where}: waypoints[{k}].position must be finite, got {list(wp.position)}")
+        if not all(lo <= v <= hi for v, lo, hi in zip(wp.position, box.low, box.high)):
+            raise ConfigError(f"{where}: waypoints[{k}].position {list(wp.position)} is outside the workspace "
+                              f"{list(box.low)} .. {list(box.high)} m")
         if not (math.isfinite(wp.hold) and 0.0 <= wp.hold <= 60.0):
             raise ConfigError(f"{where}: waypoints[{k}].hold_s must be in [0, 60] s, got {wp.hold_s}")
         if wp.orientation is not None:

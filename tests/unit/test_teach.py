@@ -60,8 +60,8 @@ def test_the_teacher_acts_at_each_waypoint_and_holds_there(tmp_path):
 
 
 def test_a_waypoint_out_of_reach_fails_after_its_timeout():
-    script = check_script(TeachScript([Waypoint((2.0, 0.0, 0.3))], timeout_s=2.0), "test")
-    with pytest.raises(TeachFailed, match=r"waypoint 0 \(2.000, 0.000, 0.300\) not reached within 2 s"):
+    script = check_script(TeachScript([Waypoint((0.95, 0.0, 1.1))], timeout_s=2.0), "test")   # in the box, past the arm's reach
+    with pytest.raises(TeachFailed, match=r"waypoint 0 \(0.950, 0.000, 1.100\) not reached within 2 s"):
         run_teacher(script)
 
 
@@ -72,6 +72,8 @@ def test_a_waypoint_out_of_reach_fails_after_its_timeout():
     ("speed: 2\nwaypoints: [{position: [0.4, 0, 0.3]}]", r"speed must be in \(0, 0.5\]"),
     ("waypoints: [{position: [0.4, 0, 0.3], orientation: [1, 1, 0, 0]}]", "unit quaternion"),
     ("waypoint: [{position: [0.4, 0, 0.3]}]", "waypoint"),
+    ("waypoints: [{position: [0.45, 0, -1.0]}]", r"waypoints\[0\].position \[0.45, 0.0, -1.0\] is outside the workspace"),
+    ("waypoints: [{position: [5, 5, 5]}]", "outside the workspace"),
 ])
 def test_bad_scripts_name_the_key(tmp_path, capsys, text, match):
     (tmp_path / "teach.yaml").write_text(text)
