@@ -15,7 +15,6 @@ names the key (`limits.max_speed: Expected ...`). `cascade serve --print-config`
 effective configuration after the flags.
 """
 
-import math
 import os
 from typing import Annotated, Literal
 
@@ -30,7 +29,8 @@ from skills.config import read_mapping
 from skills.errors import ConfigError, InvalidArgument
 from skills.signature import public_key
 
-_Positive = Annotated[float, msgspec.Meta(gt=0)]
+_Positive = Annotated[float, msgspec.Meta(gt=0, le=1e9)]      # finite: an infinite timeout is no timeout
+_Path = Annotated[str, msgspec.Meta(min_length=1, pattern=r"^[^\x00]*\Z")]   # no NUL: no file has one
 
 
 class LogPolicy(msgspec.Struct, forbid_unknown_fields=True):
@@ -45,10 +45,10 @@ class LogPolicy(msgspec.Struct, forbid_unknown_fields=True):
     same channels live to the Foxglove app over its WebSocket protocol on `foxglove_host`
     (`cascade serve --foxglove [PORT]`); None: no live view."""
 
-    dir: str = "logs"
+    dir: _Path = "logs"
     per: Literal["goal", "run"] = "goal"
     required: bool = False
-    queue: Annotated[int, msgspec.Meta(ge=1)] = 10_000
+    queue: Annotated[int, msgspec.Meta(ge=1, le=10_000_000)] = 10_000
     compression: Literal["zstd", "lz4", "none"] = "zstd"   # of the files' chunks
     foxglove: bool = True
     foxglove_hz: Annotated[float, msgspec.Meta(gt=0, le=1000)] = 50.0
@@ -66,14 +66,16 @@ class Workspace(msgspec.Struct, forbid_unknown_fields=True):
         default_factory=lambda: list(Box().high))
 
     def __post_init__(self):
-        if not all(math.isfinite(a) and math.isfinite(b) and a < b for a, b in zip(self.low, self.high)):
-            raise ConfigError(f"limits.workspace: low {self.low} must be below high {self.high} on every axis")
+        if not all(-100 <= a < b <= 100 for a, b in zip(self.low, self.high)):   # a box of 1e308 m holds nothing
+            raise ConfigError(f"limits.workspace: low {self.low} must be below high {self.high} on every axis, "
+                              "within 100 m of the robot's base")
 
 
 class Limits(msgspec.Struct, forbid_unknown_fields=True):
     max_speed: Annotated[float, msgspec.Meta(gt=0, le=1.0)] = 0.25   # Cartesian cap (m/s)
     command_ttl_s: Annotated[float, msgspec.Meta(gt=0, le=1.0)] = 0.2
-    state_timeout_s: _Positive | None = None   # no state for this long aborts the goal; None: 2 driver periods
+    # no state for this long aborts the goal; None: 2 driver periods
+    state_timeout_s: Annotated[float, msgspec.Meta(gt=0, le=60.0)] | None = None
     max_angular_speed: Annotated[float, msgspec.Meta(gt=0, le=10.0)] = 1.0   # rad/s
     workspace: Workspace = msgspec.field(default_factory=lambda: Workspace())
     # A segment aborts after max(factor x its demo's duration, min_s) seconds of robot time;
@@ -130,7 +132,7 @@ class SkillPolicy(msgspec.Struct, forbid_unknown_fields=True):
 
 class ServiceConfig(msgspec.Struct, forbid_unknown_fields=True):
     robots: Annotated[list[str], msgspec.Meta(min_length=1)]
-    store: str = "store"
+    store: _Path = "store"
     log: LogPolicy = msgspec.field(default_factory=LogPolicy)
     limits: Limits = msgspec.field(default_factory=Limits)
     zenoh: ZenohEndpoints = msgspec.field(default_factory=ZenohEndpoints)

@@ -90,3 +90,20 @@ def test_every_settings_file_fails_alike_with_a_typed_error_naming_it(tmp_path, 
     with pytest.raises(ConfigError, match=message) as caught:
         _loaders()[kind](f)
     assert str(f) in str(caught.value)
+
+
+@pytest.mark.parametrize("text, key", [
+    ("limits: {state_timeout_s: .inf}\n", "state_timeout_s"),          # the watchdog of a silent driver, off
+    ("limits: {segment_timeout_factor: .inf}\n", "segment_timeout_factor"),
+    ("limits: {workspace: {low: [-1.0e308, -1, 0], high: [1.0e308, 1, 1]}}\n", "workspace"),
+    ('log: {dir: "a\\0b"}\n', "log.dir"),                                 # killed the log writer thread
+    ("log: {queue: 18446744073709551616}\n", "log.queue"),
+    ('store: "s\\0"\n', "store"),
+])
+def test_service_settings_that_would_disable_a_safeguard_are_refused(tmp_path, text, key):
+    from service.config import from_mapping, load
+
+    f = tmp_path / "service.yaml"
+    f.write_text("robots: [panda0]\n" + text)
+    with pytest.raises(ConfigError, match=key):
+        from_mapping(load(f))
