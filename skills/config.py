@@ -139,6 +139,8 @@ def read_yaml(path, error=ConfigError, what: str = "config file"):
     """A YAML file's content; `error` (a typed error class) names the file when it is missing,
     cannot be read or is not YAML."""
     path = Path(path)
+    if path.exists() and not path.is_file() and not path.is_dir():     # /dev/zero or a pipe: read for ever
+        raise error(f"{path}: the {what} is not a regular file")
     try:
         return yaml.load(path.read_text(), Loader=_Loader)
     except FileNotFoundError:

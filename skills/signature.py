@@ -103,11 +103,20 @@ def load_private_key(path: Path) -> Ed25519PrivateKey:
 def public_key(entry: str) -> Ed25519PublicKey:
     """A trusted key as a config names it: the base64 of its 32 raw bytes, or the path of a
     file holding that (the KEY.pub of keygen) or a PEM public key."""
-    key = _from_base64(entry.strip())
-    if key is not None:
-        return key
+    key = _from_base64(entry.strip()) or _key_in_file(entry)
+    if small_order(raw(key)):
+        raise InvalidArgument(f"{entry}: a point of small order, not a key: a signature made without any "
+                              "private key verifies for it")
+    return key
+
+
+def _key_in_file(entry: str) -> Ed25519PublicKey:
+    path = Path(entry)
     try:
-        text = Path(entry).read_text().strip()
+        if not path.is_file():       # /dev/zero or a pipe would be read for ever
+            raise OSError(f"{'not a regular file' if path.exists() else 'no such file'}")
+        with open(path, "rb") as f:
+            text = f.read(KEY_FILE_BYTES).decode().strip()
     except (OSError, ValueError) as e:
         raise InvalidArgument(f"{entry!r}: neither a base64 ed25519 public key nor a readable key file "
                               f"({getattr(e, 'strerror', None) or e})") from None
@@ -121,6 +130,29 @@ def public_key(entry: str) -> Ed25519PublicKey:
         raise InvalidArgument(f"{entry}: holds no ed25519 public key (expected the base64 line that "
                               "`cascade skills keygen` writes to KEY.pub)")
     return key
+
+
+KEY_FILE_BYTES = 64 * 1024     # a public key file is a line or a PEM block
+
+
+_P = 2**255 - 19                                  # ed25519's field and curve -x^2 + y^2 = 1 + d x^2 y^2
+_D = -121665 * pow(121666, _P - 2, _P) % _P
+
+
+def small_order(public: bytes) -> bool:
+    """Whether a 32-byte ed25519 public key is a point of order 1, 2, 4 or 8. For such a key a
+    signature forged from the same small subgroup verifies on any message (OpenSSL does not
+    refuse them). [8]P is computed from y and x^2 alone (x's sign does not change the order):
+    the key is small order when x of [8]P is 0."""
+    y = (int.from_bytes(public, "little") & ((1 << 255) - 1)) % _P
+    yy = y * y % _P
+    xx = (yy - 1) * pow(_D * yy + 1, _P - 2, _P) % _P
+    for _ in range(3):                            # doubling: x' = 2xy / (1 + d x^2 y^2), y' = (y^2 + x^2) / (1 - d x^2 y^2)
+        t = _D * xx * yy % _P
+        y2 = (yy + xx) * pow(1 - t, _P - 2, _P) % _P
+        xx = 4 * xx * yy * pow((1 + t) * (1 + t), _P - 2, _P) % _P
+        yy = y2 * y2 % _P
+    return xx == 0
 
 
 def _from_base64(text: str) -> Ed25519PublicKey | None:
@@ -189,7 +221,9 @@ def _parse(path: Path, text: str) -> tuple[Ed25519PublicKey, bytes]:
                              f"this version reads {SCHEMA!r} with ed25519")
         public = Ed25519PublicKey.from_public_bytes(base64.b64decode(record["public_key"], validate=True))
         signature = base64.b64decode(record["signature"], validate=True)
-    except (ValueError, KeyError, TypeError, binascii.Error) as e:
+        if small_order(raw(public)):
+            raise ValueError("its public key is a point of small order, for which anything verifies")
+    except (ValueError, KeyError, TypeError, binascii.Error, RecursionError) as e:
         raise SignatureRefused(f"{path}: cannot be read as a signature ({e}); sign the version again") from None
     return public, signature
 

@@ -43,6 +43,11 @@ def test_not_a_mapping_and_bad_yaml(tmp_path):
         load_config(tmp_path / "missing.yaml")
 
 
+def test_a_settings_file_that_is_no_regular_file_is_refused_not_read_for_ever():
+    with pytest.raises(ConfigError, match="not a regular file"):
+        load_config("/dev/zero")
+
+
 def test_an_exponent_without_a_dot_is_a_number_as_in_yaml_1_2(tmp_path):
     f = tmp_path / "train.yaml"
     f.write_text("alpha: 1e-3\ntube_gain: 2E+1\ngamma: 0.5\nmethod: 1e3x\n")

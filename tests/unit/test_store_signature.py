@@ -1,5 +1,6 @@
 """Signing keys, signature files and the service's skill policy, on their own."""
 
+import base64
 import json
 import stat
 
@@ -103,3 +104,40 @@ def test_the_skill_policy_defaults_off_and_names_a_bad_key(tmp_path):
         from_mapping({"robots": ["panda0"], "skills": {"trusted_keys": [encode(public), "nope"]}})
     with pytest.raises(ConfigError, match="skills"):
         from_mapping({"robots": ["panda0"], "skills": {"require_signatures": True}})
+
+
+SMALL_ORDER = ["AQAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA=",    # the identity (order 1)
+               "AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA=",    # order 4
+               base64.b64encode(bytes.fromhex("26e8958fc2b227b045c3f489f2ef98f0d5dfac05d3c63339b13802886d53fc05")).decode()]
+
+
+@pytest.mark.parametrize("entry", SMALL_ORDER)
+def test_a_trusted_key_of_small_order_is_refused_for_anything_would_verify_for_it(entry):
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
+
+    identity = Ed25519PublicKey.from_public_bytes(base64.b64decode(SMALL_ORDER[0]))
+    identity.verify(base64.b64decode(SMALL_ORDER[0]) + bytes(32), b"any manifest")   # forged, with no private key
+    with pytest.raises(InvalidArgument, match="small order"):
+        public_key(entry)
+
+
+def test_a_signature_file_naming_a_key_of_small_order_is_refused(tmp_path, version_dir):
+    generate(tmp_path / "key")
+    sign(version_dir, MANIFEST, load_private_key(tmp_path / "key"))
+    record = json.loads((version_dir / SIGNATURE).read_text())
+    record["public_key"], record["signature"] = SMALL_ORDER[0], base64.b64encode(
+        base64.b64decode(SMALL_ORDER[0]) + bytes(32)).decode()
+    (version_dir / SIGNATURE).write_text(json.dumps(record))
+    with pytest.raises(SignatureRefused, match="small order"):
+        check(version_dir, MANIFEST)
+
+
+def test_no_key_keygen_makes_is_of_small_order(tmp_path):
+    from skills.signature import raw, small_order
+
+    assert not any(small_order(raw(generate(tmp_path / f"k{i}"))) for i in range(50))
+
+
+def test_a_trusted_key_file_that_is_no_regular_file_is_refused_not_read_for_ever():
+    with pytest.raises(InvalidArgument, match="not a regular file"):
+        public_key("/dev/zero")
