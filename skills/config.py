@@ -127,12 +127,25 @@ def config_from_mapping(values: dict, base: TrainConfig | None = None, where: st
 
 
 class _Loader(yaml.SafeLoader):
-    """SafeLoader with YAML 1.2's floats: PyYAML follows YAML 1.1, which reads an exponent
-    without a dot (`alpha: 1e-3`, `tube_gain: 1.0e-6` aside) as a string."""
+    """SafeLoader with YAML 1.2's floats (PyYAML follows YAML 1.1, which reads `1e-3` and
+    `1.5e2`, an exponent without a dot or a sign, as strings) and no key given twice (which
+    would silently keep the last: `max_speed: 0.1` then `max_speed: 0.9`)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if isinstance(key, (str, int, float, bool)):     # others: the base class says what is wrong
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(None, None, f"the key {key!r} is given twice",
+                                                            key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep)
 
 
-_Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+$"),
-                              list("-+0123456789"))
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?([0-9][0-9_]*(\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"), list("-+0123456789."))
 
 
 def read_yaml(path, error=ConfigError, what: str = "config file"):

@@ -61,6 +61,15 @@ def test_an_exponent_without_a_dot_is_a_number_as_in_yaml_1_2(tmp_path):
         load_config(f)
 
 
+def test_a_dotted_exponent_is_a_number_and_a_key_given_twice_is_refused(tmp_path):
+    f = tmp_path / "train.yaml"
+    f.write_text("alpha: 1.5e0\ntube_gain: .5e1\n")
+    assert (load_config(f).alpha, load_config(f).tube_gain) == (1.5, 5.0)
+    f.write_text("alpha: 0.5\nepochs: 100\nalpha: 0.9\n")       # silently 0.9 before
+    with pytest.raises(ConfigError, match="the key 'alpha' is given twice"):
+        load_config(f)
+
+
 def test_integers_are_accepted_for_float_settings():
     assert config_from_mapping({"gamma": 1}).gamma == 1.0
     assert TrainConfig().to_dict()["epochs"] == 10_000
