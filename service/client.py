@@ -26,6 +26,7 @@ from robots.protocol.session import ZenohSettings, json_encoding, open_session
 
 CLI_CONNECT_TIMEOUT_S = 5.0    # the command-line clients: a missing service is an error, not a hang
 ASK_AFTER_S = 1.0              # wait(): no status for this long, the goal's status is asked for
+MAX_TIMEOUT_S = 7 * 86400      # the longest a query or a connection may be waited for
 
 
 class ServiceError(Exception):
@@ -46,12 +47,19 @@ class Client:
     def __init__(self, settings: ZenohSettings | None = None, timeout: float = 5.0, connect_timeout: float = 30.0):
         """`timeout`: per query (s); `connect_timeout`: how long to wait for the service to be
         reachable before Unreachable (unless `settings.wait_s` says otherwise)."""
+        for name, value in (("timeout", timeout), ("connect_timeout", connect_timeout)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= MAX_TIMEOUT_S:
+                raise ServiceError("INVALID_ARGUMENT", f"Client {name} must be a number of seconds in "
+                                                       f"(0, {MAX_TIMEOUT_S:g}], got {value!r}")
+        if settings is not None and not isinstance(settings, ZenohSettings):
+            raise ServiceError("INVALID_ARGUMENT", f"Client settings must be a ZenohSettings (e.g. "
+                                                   f"ZenohSettings(connect=('tcp/127.0.0.1:7447',))), got {settings!r}")
         self.timeout = timeout
         settings = settings or ZenohSettings.for_role("connector")
         if settings.wait_s is None:
             settings = replace(settings, wait_s=connect_timeout)
         self.session = open_session(settings)
-        self._watched: dict[str, tuple] = {}
+        self._watched: dict[tuple, tuple] = {}    # (robot, goal id) -> (subscribers, inbox) while waited on
 
     def __enter__(self) -> "Client":
         return self
@@ -60,14 +68,23 @@ class Client:
         self.close()
 
     def close(self) -> None:
+        """Idempotent; afterwards every call is UNAVAILABLE."""
+        if self.session.is_closed():
+            return
         for subscribers, _ in self._watched.values():
             for subscriber in subscribers:
                 subscriber.undeclare()
+        self._watched.clear()
         self.session.close()
+
+    def _open(self) -> None:
+        if self.session.is_closed():
+            raise ServiceError("UNAVAILABLE", "this client is closed")
 
     def query(self, key: str, cls: type, payload=None):
         """The first reply to a query on `key` (any protocol key, e.g. a simulated driver's
         sim/task), decoded as `cls`; ServiceError for an error reply or none at all."""
+        keys.parse(key)     # ProtocolError for anything else (a key of 64 KiB panicked Zenoh's session)
         found = self._get(key, cls, payload)
         if not found:
             raise ServiceError("UNAVAILABLE", f"nothing answered on {key}")
@@ -75,11 +92,17 @@ class Client:
 
     def _get(self, key: str, cls: type, payload=None, first_only: bool = True):
         """The replies to one query, decoded as `cls`; ServiceError for an error reply."""
+        self._open()
         options = {"payload": m.encode(payload), "encoding": json_encoding(type(payload))} if payload else {}
         found = []
         for reply in self.session.get(key, timeout=self.timeout, **options):
             if reply.ok is None:
-                error = m.decode(reply.err.payload.to_bytes(), m.ErrorReply)
+                data = reply.err.payload.to_bytes()
+                try:
+                    error = m.decode(data, m.ErrorReply)
+                except ProtocolError:         # Zenoh's own error reply, e.g. b"Timeout"
+                    raise ServiceError("TIMEOUT" if data == b"Timeout" else "UNAVAILABLE",
+                                       f"{key}: {data[:200].decode(errors='replace')}") from None
                 raise ServiceError(error.code, error.message)
             found.append(m.decode(reply.ok.payload.to_bytes(), cls))
             if first_only:
@@ -104,6 +127,7 @@ class Client:
         return any(s.ready for s in self.status() if robot is None or s.robot == robot)
 
     def invoke(self, skill: str, robot: str, version: int = 0, start_segment: int = 0) -> GoalHandle:
+        self._open()
         # Subscribe first: a short goal may end before invoke() returns.
         inbox: queue.Queue = queue.Queue()
         subscribers = (
@@ -122,7 +146,7 @@ class Client:
                 subscriber.undeclare()
             raise
         handle = GoalHandle(robot, found[0].goal_id, found[0].skill, found[0].version)
-        self._watched[handle.goal_id] = (subscribers, inbox)
+        self._watched[(handle.robot, handle.goal_id)] = (subscribers, inbox)
         return handle
 
     def cancel(self, goal: GoalHandle | str) -> None:
@@ -139,38 +163,49 @@ class Client:
         routers) only after a short goal has ended. So after ASK_AFTER_S without one, the goal's
         status is asked for, and an ended goal's last status ends the wait too (a running one's
         is no news: the published ones say how it runs)."""
-        subscribers, inbox = self._watched[goal.goal_id]
+        self._open()
+        if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
+                                    or not 0 < timeout <= MAX_TIMEOUT_S):
+            raise ServiceError("INVALID_ARGUMENT", f"wait timeout must be None or seconds in (0, {MAX_TIMEOUT_S:g}], "
+                                                   f"got {timeout!r}")
+        watched = (getattr(goal, "robot", None), getattr(goal, "goal_id", None))
+        if watched not in self._watched:
+            raise ServiceError("NOT_FOUND", f"{goal!r} is not a goal this client invoked and still waits on "
+                                            "(its wait ended with the goal)")
+        inbox = self._watched[watched][1]
         heard = time.monotonic()
-        try:
-            while True:
-                wait_s = ASK_AFTER_S if timeout is None else min(ASK_AFTER_S, heard + timeout - time.monotonic())
+        while True:
+            wait_s = ASK_AFTER_S if timeout is None else min(ASK_AFTER_S, heard + timeout - time.monotonic())
+            try:
+                sample = inbox.get(timeout=max(0.0, wait_s))
+            except queue.Empty:
+                status = self._asked_status(goal)
+                if status is None or status.state not in m.TERMINAL:     # news only if it ended
+                    if timeout is not None and time.monotonic() - heard >= timeout:   # the goal runs on: wait again
+                        raise ServiceError("TIMEOUT", f"goal {goal.goal_id} did not end within {timeout} s") \
+                            from None
+                    continue
+            else:
+                if sample is None:
+                    self._forget(watched)
+                    raise ServiceError("UNAVAILABLE", f"the service of {goal.robot} went away")
                 try:
-                    sample = inbox.get(timeout=max(0.0, wait_s))
-                except queue.Empty:
-                    status = self._asked_status(goal)
-                    if status is None or status.state not in m.TERMINAL:     # news only if it ended
-                        if timeout is not None and time.monotonic() - heard >= timeout:
-                            raise ServiceError("TIMEOUT", f"goal {goal.goal_id} did not end within {timeout} s") \
-                                from None
-                        continue
-                else:
-                    if sample is None:
-                        raise ServiceError("UNAVAILABLE", f"the service of {goal.robot} went away")
-                    try:
-                        status = m.decode(sample.payload.to_bytes(), m.GoalStatus)
-                    except ProtocolError:
-                        continue
-                    if status.goal_id != goal.goal_id:
-                        continue
-                heard = time.monotonic()
-                if on_status is not None:
-                    on_status(status)
-                if status.state in m.TERMINAL:
-                    return status
-        finally:
-            for subscriber in subscribers:
-                subscriber.undeclare()
-            del self._watched[goal.goal_id]
+                    status = m.decode(sample.payload.to_bytes(), m.GoalStatus)
+                except ProtocolError:
+                    continue
+                if status.goal_id != goal.goal_id:
+                    continue
+            heard = time.monotonic()
+            if status.state in m.TERMINAL:
+                self._forget(watched)
+            if on_status is not None:
+                on_status(status)
+            if status.state in m.TERMINAL:
+                return status
+
+    def _forget(self, watched: tuple) -> None:
+        for subscriber in self._watched.pop(watched)[0]:
+            subscriber.undeclare()
 
     def _asked_status(self, goal: GoalHandle) -> m.GoalStatus | None:
         """The service's answer for the goal (None: no answer, e.g. it ended too long ago)."""

@@ -315,6 +315,8 @@ _MAX_BYTES = {DriverInfo: MAX_URDF_BYTES + MAX_BYTES, GoalConfig: MAX_URDF_BYTES
 
 def decode(payload: bytes, cls: type):
     """A `cls` message from JSON bytes, or ProtocolError saying what is wrong with it."""
+    if cls not in _DECODERS:
+        raise ProtocolError(f"{cls!r} is not a message of the protocol (robots.protocol.messages)")
     limit = _MAX_BYTES.get(cls, MAX_BYTES)
     if len(payload) > limit:
         raise ProtocolError(f"{SCHEMAS[cls]}: {len(payload)} bytes is over the {limit}-byte limit")
@@ -332,7 +334,10 @@ def decode_request(payload, cls: type):
 
 def encode(message) -> bytes:
     """JSON bytes of `message`; ProtocolError if a receiver would reject them (NaN, range, size)."""
-    payload = _ENCODER.encode(message)
+    try:
+        payload = _ENCODER.encode(message)
+    except (TypeError, ValueError, OverflowError) as e:     # a field of no JSON type, an int of 4,300 digits
+        raise ProtocolError(f"{type(message).__name__}: cannot be encoded ({e})") from None
     decode(payload, type(message))
     return payload
 

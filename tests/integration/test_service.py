@@ -100,8 +100,9 @@ def test_a_client_that_hears_no_status_still_gets_the_goals_end_by_asking(system
     its statuses never reach the client, which then asks goals/<id>/status."""
     client = system["client"]
     goal = client.invoke("pick", LIVE)
-    subscribers, _ = client._watched[goal.goal_id]
-    client._watched[goal.goal_id] = (subscribers, queue.Queue())   # its statuses go elsewhere: deaf
+    watched = (goal.robot, goal.goal_id)
+    subscribers, _ = client._watched[watched]
+    client._watched[watched] = (subscribers, queue.Queue())   # its statuses go elsewhere: deaf
     final = client.wait(goal, 120)
     assert final.state == "succeeded" and final.goal_id == goal.goal_id and final.progress == 1.0
     asked = client.query(keys.goal_status(LIVE, goal.goal_id), m.GoalStatus)

@@ -1,0 +1,97 @@
+"""The Python client given what a user's program may hand it by mistake: every misuse is a
+ServiceError or ProtocolError with a code, and the client (and the goal it waits on) stays
+usable. A real `cascade serve` and mock driver on loopback."""
+
+import pytest
+
+from robots.errors import ProtocolError
+from robots.protocol import keys
+from robots.protocol import messages as m
+from service.client import Client, GoalHandle, ServiceError
+from skills import TrainConfig, learn, read_demo
+from skills.demo_io import example_demo_path
+from tests.processes import client_settings, free_endpoint, spawn, wait_for
+
+ROBOT = "panda0"
+
+
+@pytest.fixture(scope="module")
+def system(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("client")
+    learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), tmp / "store", "pick")
+    endpoint = free_endpoint()
+    with spawn("serve", "--robot", ROBOT, "--store", str(tmp / "store"), "--log-dir", str(tmp / "logs"),
+               "--listen", endpoint, log=tmp / "serve.log"), \
+            spawn("driver", "--kind", "mock", "--robot", ROBOT, "--rate", "20", "--connect", endpoint,
+                  log=tmp / "driver.log"), \
+            Client(client_settings(endpoint)) as client:
+        wait_for(lambda: client.ready(ROBOT), 60, 0.1, "the service and its driver")
+        yield {"client": client, "endpoint": endpoint}
+
+
+@pytest.mark.parametrize("kwargs", [dict(timeout=float("nan")), dict(timeout=-1), dict(timeout="5"),
+                                    dict(connect_timeout=float("inf")), dict(timeout=True)])
+def test_a_client_timeout_that_is_no_time_is_invalid_argument(system, kwargs):
+    with pytest.raises(ServiceError) as refused:
+        Client(client_settings(system["endpoint"]), **kwargs)
+    assert refused.value.code == "INVALID_ARGUMENT"
+
+
+def test_settings_that_are_an_endpoint_string_are_invalid_argument(system):
+    with pytest.raises(ServiceError, match="ZenohSettings") as refused:
+        Client(system["endpoint"])
+    assert refused.value.code == "INVALID_ARGUMENT"
+
+
+@pytest.mark.parametrize("key, cls", [("cascade/v1/panda0/" + "x" * 65_600, m.SkillList), ("", m.SkillList),
+                                      ("a//b", m.SkillList), (5, m.SkillList),
+                                      (keys.robot_key(ROBOT, keys.SKILLS_LIST), dict)])
+def test_a_query_outside_the_protocol_is_a_protocol_error_and_the_client_goes_on(system, key, cls):
+    client = system["client"]
+    with pytest.raises(ProtocolError):
+        client.query(key, cls)
+    assert [s.name for s in client.skills(ROBOT)] == ["pick"]    # a 64 KiB key used to panic the session
+
+
+@pytest.mark.parametrize("version", [object(), 10**4400], ids=["object", "an-int-of-4400-digits"])
+def test_an_argument_no_message_can_carry_is_a_protocol_error(system, version):
+    with pytest.raises(ProtocolError, match="cannot be encoded"):
+        system["client"].invoke("pick", ROBOT, version=version)
+
+
+def test_wait_on_a_goal_it_does_not_watch_is_not_found_and_a_timeout_leaves_the_wait_open(system):
+    client = system["client"]
+    for stranger in (GoalHandle(ROBOT, "nosuchgoal", "pick", 1), "nosuchgoal"):
+        with pytest.raises(ServiceError) as unknown:
+            client.wait(stranger, 5)
+        assert unknown.value.code == "NOT_FOUND"
+    goal = client.invoke("pick", ROBOT)
+    try:
+        with pytest.raises(ServiceError) as other_robot:    # the same id under another robot is not this goal
+            client.wait(GoalHandle("panda1", goal.goal_id, goal.skill, goal.version), 5)
+        assert other_robot.value.code == "NOT_FOUND"
+        for bad in (float("nan"), -1, "1"):
+            with pytest.raises(ServiceError) as refused:
+                client.wait(goal, bad)
+            assert refused.value.code == "INVALID_ARGUMENT"
+        with pytest.raises(ServiceError) as early:
+            client.wait(goal, 0.2)
+        assert early.value.code == "TIMEOUT"
+        client.cancel(goal)
+        assert client.wait(goal, 30).state == "canceled"       # the same handle, waited on again
+    finally:
+        if client.status()[0].goal_id == goal.goal_id:
+            client.cancel(goal)
+    with pytest.raises(ServiceError) as ended:
+        client.wait(goal, 5)
+    assert ended.value.code == "NOT_FOUND"
+
+
+def test_a_closed_client_is_unavailable_and_closes_twice(system):
+    client = Client(client_settings(system["endpoint"]))
+    client.close()
+    client.close()
+    for call in (lambda: client.skills(ROBOT), lambda: client.status(), lambda: client.invoke("pick", ROBOT)):
+        with pytest.raises(ServiceError) as closed:
+            call()
+        assert closed.value.code == "UNAVAILABLE"
