@@ -55,3 +55,17 @@ def pick_store(tmp_path_factory):
     store = tmp_path_factory.mktemp("pick-store")
     learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), store, "pick")
     return store
+
+
+def rehashed(manifest_path, edit) -> None:
+    """`edit` a stored manifest (a dict, in place) and give it a matching manifest_sha256: a
+    consistent manifest, as anyone who can write the store can make one."""
+    import hashlib
+    import json
+
+    from skills.artifact import _canonical
+
+    manifest = json.loads(manifest_path.read_text())
+    edit(manifest)
+    manifest["manifest_sha256"] = hashlib.sha256(_canonical(manifest)).hexdigest()
+    manifest_path.write_text(json.dumps(manifest))

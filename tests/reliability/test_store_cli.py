@@ -1,6 +1,5 @@
 """`cascade skills` on damaged stores, and signing from the command line (in process)."""
 
-import hashlib
 import json
 
 import numpy as np
@@ -9,7 +8,7 @@ import pytest
 from skills import Demo, TrainConfig, learn
 from skills.artifact import MANIFEST
 from skills.signature import SIGNATURE, generate, key_id, load_private_key
-from tests.conftest import pick_place_positions
+from tests.conftest import pick_place_positions, rehashed
 from tools.cli import main
 
 
@@ -23,15 +22,6 @@ def cascade(capsys, *args) -> tuple[int, str, str]:
     code = main([str(a) for a in args])
     out, err = capsys.readouterr()
     return code, out, err
-
-
-def rehashed(path, edit):
-    """`edit` the manifest and give it a matching manifest_sha256: consistent, as anyone can write."""
-    m = json.loads(path.read_text())
-    edit(m)
-    body = {k: v for k, v in m.items() if k != "manifest_sha256"}
-    m["manifest_sha256"] = hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-    path.write_text(json.dumps(m))
 
 
 def without_method(path):

@@ -9,6 +9,7 @@ import pytest
 from skills import ArtifactCorrupt, Cascade, NotFound, InvalidArgument, learn
 from skills.artifact import MANIFEST, WEIGHTS
 from skills.store import list_skills
+from tests.conftest import rehashed
 
 
 @pytest.fixture(scope="module")
@@ -107,17 +108,6 @@ def test_damaged_artifacts_are_refused(tmp_path, trained, damage, message):
         Cascade.load(cascade.path)
 
 
-def rehashed(d, edit):
-    """`edit` the manifest and give it a matching manifest_sha256, as anyone who can write the store can."""
-    import hashlib
-
-    m = json.loads((d / MANIFEST).read_text())
-    edit(m)
-    body = {k: v for k, v in m.items() if k != "manifest_sha256"}
-    m["manifest_sha256"] = hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-    (d / MANIFEST).write_text(json.dumps(m))
-
-
 def _set(path: str, value):
     def edit(m):
         *parents, last = path.split(".")
@@ -147,7 +137,7 @@ def _set(path: str, value):
 ])
 def test_a_consistent_manifest_with_a_value_out_of_range_is_corrupt_not_loaded(tmp_path, trained, path, value, message):
     cascade = learn.save(trained, tmp_path, "pick")
-    rehashed(cascade.path, _set(path, value))
+    rehashed(cascade.path / MANIFEST, _set(path, value))
     with pytest.raises(ArtifactCorrupt, match=re.escape(message)):
         Cascade.load(cascade.path)
 
