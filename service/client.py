@@ -35,6 +35,12 @@ class ServiceError(Exception):
         self.code, self.message = code, message
 
 
+def _check_seconds(value, what: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= MAX_TIMEOUT_S:
+        raise ServiceError("INVALID_ARGUMENT", f"{what} must be a number of seconds in (0, {MAX_TIMEOUT_S:g}], "
+                                               f"got {value!r}")
+
+
 @dataclass(frozen=True)
 class GoalHandle:
     robot: str
@@ -47,10 +53,8 @@ class Client:
     def __init__(self, settings: ZenohSettings | None = None, timeout: float = 5.0, connect_timeout: float = 30.0):
         """`timeout`: per query (s); `connect_timeout`: how long to wait for the service to be
         reachable before Unreachable (unless `settings.wait_s` says otherwise)."""
-        for name, value in (("timeout", timeout), ("connect_timeout", connect_timeout)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= MAX_TIMEOUT_S:
-                raise ServiceError("INVALID_ARGUMENT", f"Client {name} must be a number of seconds in "
-                                                       f"(0, {MAX_TIMEOUT_S:g}], got {value!r}")
+        _check_seconds(timeout, "Client timeout")
+        _check_seconds(connect_timeout, "Client connect_timeout")
         if settings is not None and not isinstance(settings, ZenohSettings):
             raise ServiceError("INVALID_ARGUMENT", f"Client settings must be a ZenohSettings (e.g. "
                                                    f"ZenohSettings(connect=('tcp/127.0.0.1:7447',))), got {settings!r}")
@@ -164,10 +168,8 @@ class Client:
         status is asked for, and an ended goal's last status ends the wait too (a running one's
         is no news: the published ones say how it runs)."""
         self._open()
-        if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
-                                    or not 0 < timeout <= MAX_TIMEOUT_S):
-            raise ServiceError("INVALID_ARGUMENT", f"wait timeout must be None or seconds in (0, {MAX_TIMEOUT_S:g}], "
-                                                   f"got {timeout!r}")
+        if timeout is not None:
+            _check_seconds(timeout, "wait timeout")
         watched = (getattr(goal, "robot", None), getattr(goal, "goal_id", None))
         if watched not in self._watched:
             raise ServiceError("NOT_FOUND", f"{goal!r} is not a goal this client invoked and still waits on "

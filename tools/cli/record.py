@@ -62,7 +62,7 @@ def run(args) -> int:
     if args.robot is not None:
         return _from_robot(args)
     given = [f"--{name.replace('_', '-')}" for name in ROBOT_FLAGS
-             if getattr(args, name) is not None and getattr(args, name) is not False and getattr(args, name) != []]
+             if (value := getattr(args, name)) is not None and value is not False and value != []]
     if given:
         raise InvalidArgument(f"{', '.join(given)}: only with --from-robot (--task records in-process)")
     return _expert(args)
