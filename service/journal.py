@@ -9,7 +9,7 @@ open for a short grace period after the goal ends, so that the last messages of 
 flight are in it.
 
 The control path never waits on a disk. Recording only appends to a bounded queue (one short
-lock, no I/O); a writer thread owns the files and does every open, write, flush and close.
+lock, no I/O); a writer thread (service/log_writer.py) owns the files and does every open, write, flush and close.
 When the queue is full (the writer is stalled or behind) new records are dropped and counted
 rather than waited for. The writer hands the files' buffers to the OS every FLUSH_S, so a
 kill -9 loses about that much (service/recorder.py); `close` waits for it at most
@@ -28,11 +28,9 @@ streams the same channels live to the Foxglove app (service/foxglove_live.py).
 
 import collections
 import math
-import os
 import sys
 import threading
 import time
-import traceback
 from datetime import datetime
 from pathlib import Path
 
@@ -43,16 +41,12 @@ from robots.protocol import messages as m
 from robots.protocol.session import json_encoding, schema_of
 from service.config import LogPolicy
 from service.foxglove_live import LiveView
-from service.log_views import LogViews, clock_name
-from service.recorder import LogUnwritable, Recorder, create_new, make_dir, service_run_path, session_path
+from service.log_writer import GRACE_S, Answer, LogWriter
+from service.recorder import create_new
 
-GRACE_S = 0.3
-FLUSH_S = 0.05            # how often the writer hands the files' buffers to the OS: what a kill -9 loses
 PROBE_TIMEOUT_S = 1.0     # `probe` waits this long for the writer to answer
 CLOSE_TIMEOUT_S = 3.0     # `close` waits this long for the writer to finish the files
 OVERFLOW_QUIET_S = 1.0    # an overflow alarm ends this long after the last dropped record
-PROBE_BYTES = 4096        # what `probe` writes: a disk too full for it is too full for a log
-RUN = ""                  # the writer's slot of the per-run file (per-goal slots are robot ids)
 LOG_NAME = "service/log"  # the `name` of its messages on a robot's log topic (the key names the robot)
 
 
@@ -74,7 +68,7 @@ class Journal:
         self._announced = dict.fromkeys(self.robots, "")   # the alarm `tick` last published
         self.live = None if policy.foxglove_port is None else \
             LiveView(policy.foxglove_host, policy.foxglove_port, service_name)
-        self._writer = _Writer(self, opener, service_name)
+        self._writer = LogWriter(self, opener, service_name)
         self._writer.start()
         # Remote traffic only: the service's own publications are recorded by `record`.
         self._state_keys = frozenset(keys.robot_key(r, keys.STATE) for r in robots)
@@ -133,9 +127,9 @@ class Journal:
 
     def health(self, robot: str) -> tuple[str, int]:
         """(why the robot's log is not being written, "" while it is; records dropped so far)."""
-        return self._alarm(robot, time.monotonic()), self._dropped[robot]
+        return self.alarm(robot, time.monotonic()), self._dropped[robot]
 
-    def _alarm(self, robot: str, now: float) -> str:
+    def alarm(self, robot: str, now: float) -> str:
         with self._cond:
             error = self._errors.get(robot, "")
             last_drop = self._last_drop.get(robot, -math.inf)
@@ -149,7 +143,7 @@ class Journal:
     def probe(self, robot: str, timeout_s: float = PROBE_TIMEOUT_S) -> str:
         """Why a log for `robot` cannot be written now ("" when it can): the writer writes a small
         file next to the logs (and reopens a failed per-run file). A failure raises the alarm."""
-        answer = _Answer()
+        answer = Answer()
         with self._cond:
             self._push(("probe", robot, answer))
         if not answer.done.wait(timeout_s):
@@ -160,7 +154,7 @@ class Journal:
         """From the service's housekeeping: publish each change of a robot's alarm on its log
         topic (an error when one begins, a notice when it ends) and say it on stderr, once."""
         for robot in self.robots:
-            alarm = self._alarm(robot, now)
+            alarm = self.alarm(robot, now)
             if alarm == self._announced[robot]:
                 continue
             self._announced[robot] = alarm
@@ -193,7 +187,7 @@ class Journal:
 
     # -- for the writer ------------------------------------------------------------------
 
-    def _take(self, timeout: float) -> list:
+    def take(self, timeout: float) -> list:
         """Every op queued so far, waiting up to `timeout` for one."""
         with self._cond:
             if not self._ops:
@@ -201,202 +195,10 @@ class Journal:
             ops, self._ops, self._queued = list(self._ops), collections.deque(), 0
         return ops
 
-    def _set_error(self, robots, text: str) -> None:
+    def set_error(self, robots, text: str) -> None:
         with self._cond:
             for robot in robots:
                 if text:
                     self._errors[robot] = text
                 else:
                     self._errors.pop(robot, None)
-
-
-class _Answer:
-    def __init__(self):
-        self.done, self.text = threading.Event(), ""
-
-
-class _Writer(threading.Thread):
-    """The only thread that touches the log files: opens, writes, flushes, closes them."""
-
-    def __init__(self, journal: Journal, opener, service_name: str):
-        super().__init__(name="log writer", daemon=True)
-        self.journal, self.opener, self.service_name = journal, opener, service_name
-        self.per_run = journal.policy.per == "run"
-        policy = journal.policy
-        self.views = LogViews(self.per_run, policy.foxglove, policy.foxglove_hz, journal.live)
-        self.files: dict[str, Recorder] = {}            # slot -> its open file
-        self.grace: list[tuple[float, str, Recorder]] = []   # per-goal files that close at a time
-        self.handlers = {"records": self._records, "start": self._start, "end": self._end, "probe": self._probe}
-        self.lost: collections.Counter = collections.Counter()   # (op, error type) -> ops left out
-
-    def run(self) -> None:
-        # At once, so that a log directory that cannot be written shows before the first goal.
-        if self.per_run:
-            self._open_run()
-        else:
-            self._probe_dir(RUN)
-        next_flush = time.monotonic() + FLUSH_S
-        while True:
-            for op in self.journal._take(max(0.0, next_flush - time.monotonic())):
-                if op[0] == "stop":
-                    self._close_all()
-                    return
-                try:
-                    self.handlers[op[0]](*op[1:])
-                except Exception as e:     # a bug, or a record no file can hold: the writer outlives it
-                    self._lost(op[0], e)
-            now = time.monotonic()
-            for due in [g for g in self.grace if g[0] <= now]:
-                self.grace.remove(due)
-                failed = self._close(due[2])
-                if failed:
-                    self._alarm_on(due[1], failed)
-            if now >= next_flush:
-                for slot, recorder in list(self.files.items()):
-                    self._guarded(slot, recorder.flush)
-                next_flush = now + FLUSH_S
-
-    def _lost(self, what: str, error: Exception) -> None:
-        """Say on stderr what could not be logged, the first time of each kind with its traceback."""
-        kind = (what, type(error).__name__)
-        self.lost[kind] += 1
-        if self.lost[kind] == 1:
-            print(f"session log: a {what!r} failed and is left out ({kind[1]}: {error}); further ones are counted",
-                  file=sys.stderr, flush=True)
-            traceback.print_exception(error, file=sys.stderr)
-
-    def _robots(self, slot: str) -> tuple:
-        return self.journal.robots if slot == RUN else (slot,)
-
-    def _slot(self, robot: str) -> str:
-        return RUN if self.per_run else robot
-
-    def _alarm_on(self, slot: str, reason: str) -> str:
-        then = "invokes are refused" if self.journal.policy.required else "goals run unlogged"
-        text = f"cannot write session logs in {self.journal.dir}: {reason}; {then} until it can"
-        self.journal._set_error(self._robots(slot), text)
-        return text
-
-    def _guarded(self, slot: str, action, *args) -> bool:
-        """Run a file action; a failure ends that file and raises its robots' alarm."""
-        try:
-            action(*args)
-            return True
-        except LogUnwritable as e:
-            recorder = self.files.pop(slot, None)
-            if recorder is not None:
-                self.grace = [g for g in self.grace if g[2] is not recorder]
-                self._close(recorder)
-            self._alarm_on(slot, e.reason)
-            return False
-
-    def _open(self, slot: str, path_of, metadata: dict) -> Recorder | None:
-        try:
-            recorder = Recorder(path_of(), flush_interval_s=None, metadata=metadata, opener=self.opener,
-                                compression=self.journal.policy.compression)
-        except OSError as e:       # choosing a free name looks into the directory
-            self._alarm_on(slot, e.strerror or str(e))
-            return None
-        except LogUnwritable as e:
-            self._alarm_on(slot, e.reason)
-            return None
-        self.files[slot] = recorder
-        self.journal._set_error(self._robots(slot), "")
-        return recorder
-
-    def _open_run(self) -> Recorder | None:
-        metadata = {"service": self.service_name, "robots": ",".join(self.journal.robots)}
-        return self._open(RUN, lambda: service_run_path(self.journal.dir, self.service_name, datetime.now()),
-                          metadata)
-
-    def _records(self, robot: str, records: list) -> None:
-        slot = self._slot(robot)
-        recorder = self.files.get(slot)
-        if recorder is not None or self.views.live is not None:
-            self._calls(slot, recorder, self.views.process(robot, records))
-
-    def _calls(self, slot: str, recorder: Recorder | None, calls: list) -> None:
-        """Recorder calls (service/log_views.py) in order, until one fails (it ends the file)."""
-        if recorder is not None:
-            for name, *args in calls:
-                try:
-                    if not self._guarded(slot, getattr(recorder, name), *args):
-                        return
-                except Exception as e:     # this record only: the others of the batch still go in
-                    self._lost(name, e)
-
-    def _start(self, robot: str, goal, config: m.GoalConfig, started_at: datetime, log_time_ns: int) -> None:
-        """A per-goal file for the goal (the previous one keeps its grace period); per run, the
-        run's file, reopened if it had failed."""
-        slot = self._slot(robot)
-        if self.per_run:
-            recorder = self.files.get(RUN) or self._open_run()
-        else:
-            previous = self.files.pop(robot, None)
-            if previous is not None and all(g[2] is not previous for g in self.grace):
-                self.grace.append((time.monotonic() + GRACE_S, robot, previous))
-            metadata = {"robot": robot, "skill": goal.skill, "version": str(goal.version), "goal_id": goal.id,
-                        "log_time": clock_name(config)}
-            recorder = self._open(slot, lambda: session_path(self.journal.dir, robot, goal.skill, goal.id,
-                                                             started_at), metadata)
-        if recorder is not None:
-            self.journal.paths[goal.id] = recorder.path
-            if not self._guarded(slot, recorder.write_message, keys.robot_key(robot, keys.EXECUTOR_CONFIG),
-                                 config, log_time_ns):
-                recorder = None
-        self._calls(slot, recorder, self.views.goal_started(robot, goal, config, log_time_ns))
-
-    def _end(self, robot: str, deadline: float) -> None:
-        recorder = self.files.get(robot)
-        if recorder is not None:
-            self.grace.append((deadline, robot, recorder))
-
-    def _probe(self, robot: str, answer: _Answer) -> None:
-        slot = self._slot(robot)
-        try:
-            if slot == RUN and RUN not in self.files and self._open_run() is None:
-                answer.text = self.journal._alarm(robot, time.monotonic())
-            else:
-                answer.text = self._probe_dir(slot)
-        finally:
-            answer.done.set()
-
-    def _probe_dir(self, slot: str) -> str:
-        """Write a small file next to the logs: "" if that works, else the alarm it raised.
-        Success clears no alarm: only a log file that opens does."""
-        path = self.journal.dir / f".probe-{os.getpid()}"
-        try:
-            make_dir(self.journal.dir)
-            with open(path, "wb") as f:
-                f.write(bytes(PROBE_BYTES))
-                f.flush()
-            return ""
-        except LogUnwritable as e:
-            return self._alarm_on(slot, e.reason)
-        except OSError as e:
-            return self._alarm_on(slot, e.strerror or str(e))
-        finally:
-            try:
-                path.unlink(missing_ok=True)
-            except OSError:
-                pass
-
-    def _close(self, recorder: Recorder) -> str:
-        """Close a file; why it could not be finished, "" when it was. Such a file still reads
-        up to the failure, and `cascade log recover` indexes it."""
-        for slot, open_recorder in list(self.files.items()):
-            if open_recorder is recorder:
-                del self.files[slot]
-        try:
-            recorder.close()
-            return ""
-        except LogUnwritable as e:
-            return e.reason
-
-    def _close_all(self) -> None:
-        for recorder in {id(r): r for r in [*self.files.values(), *(g[2] for g in self.grace)]}.values():
-            failed = self._close(recorder)
-            if failed:
-                print(f"{recorder.path}: the session log could not be finished ({failed}); "
-                      f"`cascade log recover {recorder.path}` rebuilds its index", file=sys.stderr, flush=True)
-        self.files, self.grace = {}, []
