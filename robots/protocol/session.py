@@ -53,6 +53,7 @@ class ZenohSettings:
 
 
 def build_config(settings: ZenohSettings) -> zenoh.Config:
+    """The session's Zenoh configuration; a malformed endpoint raises ProtocolError."""
     if settings.config_file:
         path = Path(settings.config_file)
         try:
@@ -64,10 +65,13 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
         for key, value in _DEFAULTS.items():
             config.insert_json5(key, json.dumps(value))
         config.insert_json5("mode", json.dumps(settings.mode))
-    if settings.listen or not settings.config_file:
-        config.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
-    if settings.connect or not settings.config_file:
-        config.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    for flag, endpoints in (("listen", settings.listen), ("connect", settings.connect)):
+        if endpoints or not settings.config_file:
+            try:
+                config.insert_json5(f"{flag}/endpoints", json.dumps(list(endpoints)))
+            except zenoh.ZError as e:
+                found = re.search(r'msg: "(.*?) at /', str(e))
+                raise ProtocolError(f"--{flag} {' '.join(endpoints)}: {found.group(1) if found else e}") from None
     if settings.wait_s is not None:
         config.insert_json5("connect/timeout_ms", str(max(int(settings.wait_s * 1000), 1)))
     return config

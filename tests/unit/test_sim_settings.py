@@ -43,3 +43,12 @@ def test_a_rate_that_does_not_divide_the_physics_rate_is_refused(capsys):
 def test_a_rate_or_seed_out_of_range_is_refused_not_a_traceback(capsys, flags, said):
     assert main(["sim", "--robot", "panda0", *flags, "--print-config"]) == 2
     assert said in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flags, said", [(["--lockstep-timeout", "nan"], "--lockstep-timeout"),
+                                         (["--command-window", "inf"], "--command-window"),
+                                         (["--listen", "garbage"], "--listen garbage: Endpoints must be of the form")])
+def test_print_config_checks_the_node_flags_that_serving_would_refuse(capsys, flags, said):
+    assert main(["sim", "--robot", "panda0", *flags, "--print-config"]) == 2
+    captured = capsys.readouterr()
+    assert said in captured.err and captured.out == ""

@@ -7,7 +7,7 @@ from robots.admission import COMMAND_WINDOW_S
 from robots.driver import DriverError
 from robots.node import LOCKSTEP_TIMEOUT, DriverNode
 from robots.protocol import keys
-from robots.protocol.session import CONNECTOR, add_arguments, open_session, settings_from_args
+from robots.protocol.session import CONNECTOR, add_arguments, build_config, open_session, settings_from_args
 from tools.cli.errors import check_seconds
 from tools.cli.lifecycle import tune_for_latency
 
@@ -34,14 +34,21 @@ def add_node_arguments(p, default_rate: float) -> None:
     add_arguments(p)
 
 
+def check_node_arguments(args):
+    """The Zenoh settings of the node flags, once every node flag has been checked (typed errors)."""
+    settings = settings_from_args(args, CONNECTOR)
+    build_config(settings)
+    keys.check_robot(args.robot)
+    check_seconds(args.command_window, "--command-window")
+    check_seconds(args.lockstep_timeout, "--lockstep-timeout")
+    return settings
+
+
 def serve(build_driver, args) -> int:
     """Build the driver with `build_driver()`, configure (and activate) it, serve until a signal."""
     # A bad setting or an arm that does not answer (FrankaUnavailable) reaches `cascade`'s
     # main(), which prints it with its code and exits with its status (tools/cli/errors.py).
-    settings = settings_from_args(args, CONNECTOR)
-    keys.check_robot(args.robot)
-    check_seconds(args.command_window, "--command-window")
-    check_seconds(args.lockstep_timeout, "--lockstep-timeout")
+    settings = check_node_arguments(args)
     driver = build_driver()
     try:
         session = open_session(settings)

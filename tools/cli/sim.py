@@ -19,7 +19,7 @@ from robots.pybullet_panda.tasks import TASKS
 from service.config import key_named
 from skills.config import read_mapping
 from skills.errors import ConfigError
-from tools.cli.node_runner import add_node_arguments, serve
+from tools.cli.node_runner import add_node_arguments, check_node_arguments, serve
 
 
 class SimSettings(msgspec.Struct, forbid_unknown_fields=True):
@@ -81,6 +81,7 @@ def run(args) -> int:
         chosen.driver_config()
     except DriverConfigError as e:
         raise ConfigError(f"{args.config or 'command line'}: {e}") from None
+    check_node_arguments(args)
     if args.print_config:
         sys.stdout.write(yaml.safe_dump(msgspec.to_builtins(chosen), sort_keys=False))
         return 0
