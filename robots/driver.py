@@ -56,6 +56,17 @@ class DriverConfigError(ValueError):
     code = "InvalidArgument"
 
 
+def config_number(name: str, value, low: float = 0.0, high: float = math.inf, *, low_ok: bool = False) -> float:
+    """`value` as a float if it is a real number (not a bool) in (low, high], or [low, high] with
+    `low_ok`; else DriverConfigError naming the setting."""
+    inside = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
+        and (low <= value if low_ok else low < value) and value <= high
+    if not inside:
+        bounds = f"{'[' if low_ok else '('}{low:g}, {high:g}]"
+        raise DriverConfigError(f"{name} must be a finite number in {bounds}, got {value!r}")
+    return float(value)
+
+
 def urdf_sha256(urdf: str) -> str:
     return hashlib.sha256(urdf.encode()).hexdigest()
 

@@ -3,7 +3,7 @@
 import math
 from dataclasses import dataclass
 
-from robots.driver import DriverConfigError
+from robots.driver import DriverConfigError, config_number
 
 REALTIME_CONFIGS = ("enforce", "ignore")
 HAND_MAX_SPEED = 0.1        # m/s of width: the Franka Hand's 0.05 m/s per finger
@@ -14,9 +14,9 @@ READY_POSE = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)   # Franka's "ready" 
 def _thresholds(name: str, value, n: int) -> tuple[float, ...]:
     """One threshold for every axis, or one per axis; each finite and > 0."""
     values = (value,) * n if isinstance(value, (int, float)) else tuple(value)
-    if len(values) != n or not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in values):
+    if len(values) != n:
         raise DriverConfigError(f"FrankaConfig.{name} must be one finite value > 0 or {n} of them, got {value!r}")
-    return tuple(float(v) for v in values)
+    return tuple(config_number(f"FrankaConfig.{name}", v) for v in values)
 
 
 @dataclass(frozen=True)
@@ -51,14 +51,10 @@ class FrankaConfig:
             raise DriverConfigError("FrankaConfig.host is required: the robot's FCI address, e.g. 172.16.0.2")
         for name in ("rate_hz", "command_hold_s", "stop_timeout_s", "state_timeout_s", "gripper_speed",
                      "gripper_force"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise DriverConfigError(f"FrankaConfig.{name} must be finite and > 0, got {value!r}")
+            config_number(f"FrankaConfig.{name}", getattr(self, name))
         if self.rate_hz > 1000.0:
             raise DriverConfigError(f"FrankaConfig.rate_hz {self.rate_hz} is above libfranka's 1 kHz; use 1000 or less")
-        rdf = self.relative_dynamics_factor
-        if not (isinstance(rdf, (int, float)) and math.isfinite(rdf) and 0 < rdf <= 1):
-            raise DriverConfigError(f"FrankaConfig.relative_dynamics_factor must be in (0, 1], got {rdf!r}")
+        config_number("FrankaConfig.relative_dynamics_factor", self.relative_dynamics_factor, 0.0, 1.0)
         period = 1.0 / self.rate_hz
         if not 2 * period - 1e-9 <= self.command_hold_s <= 1.0:
             raise DriverConfigError(f"FrankaConfig.command_hold_s {self.command_hold_s} s must cover two control "
@@ -78,9 +74,10 @@ class FrankaConfig:
         if self.realtime_config not in REALTIME_CONFIGS:
             raise DriverConfigError(f"FrankaConfig.realtime_config must be one of {REALTIME_CONFIGS}, "
                                     f"got {self.realtime_config!r}")
-        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in self.q_rest):
-            raise DriverConfigError(f"FrankaConfig.q_rest must be finite joint positions, got {self.q_rest!r}")
-        object.__setattr__(self, "q_rest", tuple(float(v) for v in self.q_rest))
+        if not isinstance(self.gripper, bool):
+            raise DriverConfigError(f"FrankaConfig.gripper must be True or False, got {self.gripper!r}")
+        object.__setattr__(self, "q_rest", tuple(config_number("FrankaConfig.q_rest", v, -math.inf, low_ok=True)
+                                                 for v in self.q_rest))
 
     @property
     def period(self) -> float:

@@ -2,9 +2,13 @@
 
 from dataclasses import dataclass, field
 
-from robots.driver import DriverConfigError
+from robots.driver import DriverConfigError, config_number
 from robots.pybullet_panda.disturbance import DisturbanceConfig
 from robots.pybullet_panda.tasks import TASKS
+
+MAX_TIME_STEP = 0.1         # s: Bullet's contacts are meaningless at coarser steps
+MAX_GRAVITY = 1000.0        # m/s^2, any planet's and then some
+MAX_SOLVER_ITERATIONS = 10_000
 
 
 @dataclass(frozen=True)
@@ -32,6 +36,24 @@ class SimConfig:
                                         # (0 of 9 noisy episodes, 50: all); 10 broke square and wine demos
     gui: bool = False
     seed: int = 0
+
+    def __post_init__(self):
+        """Physics settings that Bullet would take and then misbehave on (a NaN gravity, a
+        negative force) are refused here; the control rate is checked with the driver's config."""
+        config_number("SimConfig.time_step", self.time_step, 0.0, MAX_TIME_STEP)
+        config_number("SimConfig.gravity", self.gravity, -MAX_GRAVITY, MAX_GRAVITY, low_ok=True)
+        for name in ("finger_force", "finger_open"):
+            config_number(f"SimConfig.{name}", getattr(self, name))
+        for force in self.arm_forces:
+            config_number("SimConfig.arm_forces", force)
+        for name in ("finger_friction", "object_friction", "spinning_friction", "table_friction"):
+            config_number(f"SimConfig.{name}", getattr(self, name), low_ok=True)
+        for name, value, most in (("solver_iterations", self.solver_iterations, MAX_SOLVER_ITERATIONS),
+                                  ("seed", self.seed, MAX_SEED)):
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= most:
+                raise DriverConfigError(f"SimConfig.{name} must be a whole number from 0 to {most}, got {value!r}")
+        if not isinstance(self.gui, bool):
+            raise DriverConfigError(f"SimConfig.gui must be True or False, got {self.gui!r}")
 
     @property
     def control_dt(self) -> float:
@@ -65,9 +87,8 @@ class PandaDriverConfig:
             raise DriverConfigError(f"task {self.task!r} is unknown; tasks: {', '.join(TASKS)}")
         if self.stepping not in ("realtime", "lockstep"):
             raise DriverConfigError(f"stepping must be 'realtime' or 'lockstep', got {self.stepping!r}")
-        for seed in (self.seed, self.sim.seed):
-            if not 0 <= seed <= MAX_SEED:
-                raise DriverConfigError(f"seed {seed}: use an integer from 0 to {MAX_SEED}")
+        if not 0 <= self.seed <= MAX_SEED:      # the scene's; the physics' own is checked by SimConfig
+            raise DriverConfigError(f"seed {self.seed}: use an integer from 0 to {MAX_SEED}")
         if not 1 <= self.sim.control_rate <= 1 / self.sim.time_step:
             raise DriverConfigError(f"rate {self.sim.control_rate} Hz: from 1 Hz up to the physics' "
                                     f"{1 / self.sim.time_step:g} Hz")

@@ -1,5 +1,6 @@
 """The PyBullet world, its five tasks' success predicates and the scripted expert, run for real."""
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,7 @@ import pybullet as p
 import pybullet_data
 import pytest
 
+from robots.driver import DriverConfigError
 from robots.pybullet_panda.config import SimConfig
 from robots.pybullet_panda.expert import record_demo
 from robots.pybullet_panda.tasks import TASKS, ObjectState
@@ -193,3 +195,13 @@ def test_sim_config_substeps():
     assert SimConfig().substeps == 12
     with pytest.raises(ValueError):
         _ = SimConfig(control_rate=7.0).substeps
+
+
+@pytest.mark.parametrize("overrides, field", [
+    (dict(gravity=math.nan), "gravity"), (dict(time_step=0.0), "time_step"), (dict(time_step=1.0), "time_step"),
+    (dict(arm_forces=(87.0,) * 6 + (-1.0,)), "arm_forces"), (dict(finger_force=math.inf), "finger_force"),
+    (dict(table_friction=-0.1), "table_friction"), (dict(solver_iterations=0.5), "solver_iterations"),
+    (dict(seed=-1), "seed"), (dict(gui="yes"), "gui")])
+def test_physics_settings_bullet_would_misbehave_on_are_refused_by_name(overrides, field):
+    with pytest.raises(DriverConfigError, match=f"SimConfig.{field}"):
+        SimConfig(**overrides)

@@ -44,6 +44,9 @@ def test_defaults_are_a_cautious_start_for_a_real_arm():
     (dict(gripper_force=500.0), "gripper_force"),
     (dict(realtime_config="sometimes"), "realtime_config"),
     (dict(q_rest=(0.0, math.inf, 0, 0, 0, 0, 0)), "q_rest"),
+    (dict(rate_hz=True), "rate_hz"),                        # a bool is not a rate, though Python counts it as 1
+    (dict(collision_force_n=(True,) * 6), "collision_force_n"),
+    (dict(gripper="no"), "gripper"),                        # any truthy value used to mean a Hand
 ])
 def test_each_bad_setting_is_refused_by_name(overrides, field):
     with pytest.raises(DriverConfigError, match=field):

@@ -39,7 +39,7 @@ def test_a_rate_that_does_not_divide_the_physics_rate_is_refused(capsys):
 
 
 @pytest.mark.parametrize("flags, said", [(["--rate", "0"], "from 1 Hz"), (["--rate", "nan"], "from 1 Hz"),
-                                         (["--rate", "1e-300"], "from 1 Hz"), (["--seed", "-1"], "seed -1")])
+                                         (["--rate", "1e-300"], "from 1 Hz"), (["--seed", "-1"], "got -1")])
 def test_a_rate_or_seed_out_of_range_is_refused_not_a_traceback(capsys, flags, said):
     assert main(["sim", "--robot", "panda0", *flags, "--print-config"]) == 2
     assert said in capsys.readouterr().err
