@@ -24,7 +24,7 @@ from service.catalog import Catalog
 from service.executor import Executor, ExecutorConfig, resumed_state
 from service.goal import observation
 from service.logfile import read_messages
-from skills.errors import InvalidArgument
+from skills.errors import InvalidArgument, NotFound
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ def _decisions(path, goal_id: str | None):
         elif key.topic == keys.EXECUTOR_TRACE:
             traces.append(m.decode(record.data, m.ExecutorTrace))
     if config is None:
-        raise InvalidArgument(f"{path}: no goal {goal_id or ''} recorded in this log".replace("  ", " "))
+        raise NotFound(f"{path}: no goal {goal_id or ''} recorded in this log".replace("  ", " "))
     return config, states, [t for t in traces if t.goal_id == config.goal_id]
 
 

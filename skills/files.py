@@ -40,6 +40,18 @@ def write_whole(path, text: str) -> Path:
     return path
 
 
+def check_new_file(path, force: bool = False, flag: str = "--out", reading=()) -> None:
+    """check_writable, and: a file already at `path` is kept unless `force`, and a file being read
+    (`reading`) is never the output, even with `force` (its export would replace it)."""
+    path = Path(path)
+    for source in reading:
+        if path.exists() and path.resolve() == Path(source).resolve():
+            raise InvalidArgument(f"{flag} {path} is the file being read; choose another {flag}")
+    if path.exists() and not force and not path.is_dir():
+        raise InvalidArgument(f"{flag} {path} exists; pass --force to overwrite it, or choose another {flag}")
+    check_writable(path, flag)
+
+
 def check_writable(path, flag: str = "--out", folder: bool = False) -> None:
     """InvalidArgument unless a file (or, with `folder`, files in a folder) can be created at
     `path`: the nearest existing folder on the way is a folder, and a file can be made in it

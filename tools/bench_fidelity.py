@@ -12,6 +12,8 @@ import numpy as np
 
 from skills import learn
 from skills.config import config_from_mapping
+from tools.cli.errors import ExpertFailed
+from tools.eval_report import seed_list
 
 TASKS = ("ketchup", "square", "wine", "bowl", "cheese")
 
@@ -23,7 +25,10 @@ def _scene(args) -> dict:
     from robots.pybullet_panda.world import PandaWorld
 
     with PandaWorld(SimConfig(seed=demo_seed)) as world:
-        demo = record_demo(task, demo_seed, world).demo
+        result = record_demo(task, demo_seed, world)
+    if not result.success:
+        raise ExpertFailed(f"the scripted expert failed on {task} (demo seed {demo_seed}); cannot measure it")
+    demo = result.demo
     start = time.perf_counter()
     trained = learn.train(demo, config_from_mapping(dict(settings), where="bench fidelity settings"))
     return {"task": task, "demo_seed": demo_seed, "seconds": time.perf_counter() - start,
@@ -41,7 +46,7 @@ def bench_fidelity(demo_seeds=range(10), settings: dict | None = None, jobs: int
     flagged = [f"{s['task']}:{s['demo_seed']}.{k} {100 * d:.1f} cm{'' if r else ' (never arrives)'}"
                for s in scenes for k, (d, r) in enumerate(zip(s["deviation_m"], s["reached"]))
                if d > cfg.fidelity_tolerance or not r]
-    return {"scenes": len(scenes), "policies": len(deviation), "demo_seeds": f"{min(demo_seeds)}-{max(demo_seeds)}",
+    return {"scenes": len(scenes), "policies": len(deviation), "demo_seeds": seed_list(sorted(demo_seeds)),
             "settings": settings or "defaults",
             "beyond_tolerance": int((deviation > cfg.fidelity_tolerance).sum()),
             "never_arrive": int((~reached).sum()), "tolerance_m": cfg.fidelity_tolerance,

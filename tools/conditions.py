@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robots.pybullet_panda import disturbance as sim_disturbance
+from skills.errors import SkillError
 
 NOISE_SIGMA = 0.01
 SHOVE_DISTANCE = 0.10         # perturbed
@@ -63,8 +64,11 @@ CONDITIONS = {c.name: c for c in (
 )}
 
 
-class StartUnreachable(RuntimeError):
-    """No drawn start of a far-start episode could be reached by the arm within tolerance."""
+class StartUnreachable(SkillError):
+    """No drawn start of a far-start episode could be reached by the arm within tolerance: the
+    evaluation cannot run the episode it drew (exit 1, not an episode scored as failed)."""
+
+    code = "Internal"
 
 
 def place_start(world, condition: Condition, rng: np.random.Generator) -> np.ndarray | None:

@@ -65,7 +65,7 @@ def _footnote(cfg, pairs) -> str:
     one_episode = f" ({', '.join(single)}: 1, since its episodes are identical)" if single else ""
     return (f"Success in %, mean ± std (population) over {_count(len(pairs), '(training seed, demo seed) pair')} "
             f"({_count(len(seeds), 'training seed')} x {_count(len(demo_seeds), 'demo seed')}: "
-            f"{_seed_list(demo_seeds)}) of each pair's success rate over its episodes, {cfg.episodes} per "
+            f"{seed_list(demo_seeds)}) of each pair's success rate over its episodes, {cfg.episodes} per "
             f"pair and condition{one_episode}; avg total: the mean of the task totals; max 1000 control "
             "steps per subgoal; a timed-out subgoal resets the scene to the demo's state there, and the "
             "task then counts as failed.")
@@ -108,7 +108,7 @@ def _by_scene(episodes, cfg, demo_seeds) -> list[str]:
     return lines
 
 
-def _seed_list(seeds: list[int]) -> str:
+def seed_list(seeds: list[int]) -> str:
     """Sorted seeds with their runs collapsed: [0, 1, 2, 5] -> '0-2, 5'."""
     runs = []
     for s in seeds:

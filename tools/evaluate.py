@@ -28,6 +28,7 @@ which time out on nearly every subgoal, from costing most of the evaluation's wa
 import json
 import math
 import multiprocessing
+import signal
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import NamedTuple
@@ -39,14 +40,16 @@ from robots.kinematics import ArmModel
 from robots.protocol.description import driver_info
 from robots.pybullet_panda.config import PandaDriverConfig, SimConfig
 from robots.pybullet_panda.driver import describe
+from robots.pybullet_panda.tasks import TASKS
 from service.config import Limits
 from service.driver_settings import executor_config
 from service.estimator import EstimatorConfig
 from service.contact import arrived_short
 from service.executor import DONE, GRIPPING, MOVING, Executor, Observation, resumed_state
 from skills import learn
-from skills.config import config_from_mapping
+from skills.config import METHODS, config_from_mapping
 from skills.files import write_whole
+from tools.cli.errors import ExpertFailed
 from tools.conditions import CONDITIONS, Disturbance, place_start
 from tools.eval_report import plot_episodes, table
 
@@ -122,7 +125,7 @@ def record(world, task: str, seed: int, path: Path | None):
                                                            # at every `cascade` start, only here
     result = record_demo(task, seed, world)
     if not result.success:
-        raise RuntimeError(f"the scripted expert failed on {task} (seed {seed}); cannot evaluate it")
+        raise ExpertFailed(f"the scripted expert failed on {task} (demo seed {seed}); cannot evaluate it")
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         result.save(path)
@@ -141,11 +144,23 @@ def skill_name(task: str, method: str, seed: int, demo_seed: int = 0) -> str:
     return f"{task}-{method}-s{seed}" + (f"-d{demo_seed}" if demo_seed else "")
 
 
-def episode_seed(unit: tuple[int, int, int, int], c_i: int, e: int) -> list[int]:
-    """The seed of episode `e`'s generator under condition `c_i` of `unit`. The demo seed enters
-    only when it is not 0, so the default evaluation draws exactly what it drew before."""
-    t_i, m_i, seed, demo_seed = unit
-    return [t_i, m_i, seed, c_i, e] + ([demo_seed] if demo_seed else [])
+def _in_default_order(defaults: tuple, names) -> tuple:
+    return defaults + tuple(name for name in names if name not in defaults)
+
+
+# Where each name sits for episode_seed: EvalConfig's defaults first, in their order, then the rest.
+SEED_TASKS = _in_default_order(EvalConfig.tasks, TASKS)
+SEED_METHODS = _in_default_order(EvalConfig.methods, METHODS)
+SEED_CONDITIONS = _in_default_order(EvalConfig.conditions, CONDITIONS)
+
+
+def episode_seed(task: str, method: str, seed: int, demo_seed: int, condition: str, e: int) -> list[int]:
+    """The seed of episode `e`'s generator, keyed by names, not by where they stand in a run's
+    lists: one cell run alone (`--conditions noisy`) draws what it draws in the whole table. For
+    the default lists the keys are the positions they always were, and the demo seed enters only
+    when it is not 0, so the default evaluation draws exactly what it drew before."""
+    keys = [SEED_TASKS.index(task), SEED_METHODS.index(method), seed, SEED_CONDITIONS.index(condition), e]
+    return keys + ([demo_seed] if demo_seed else [])
 
 
 def observation(state: dict, measured: np.ndarray) -> Observation:
@@ -308,21 +323,22 @@ def _episodes(cfg: EvalConfig, unit: tuple[int, int, int, int], world, cascade, 
     # driver: its description (driver/info) and the service's default limits.
     info = driver_info(describe(PandaDriverConfig(task, demo_seed, "lockstep", world.config)), "eval")
     model, executor_cfg, episodes = ArmModel.of(info), executor_config(Limits(), info), []
-    for c_i, condition in enumerate(cfg.conditions):
+    for condition in cfg.conditions:
         for e in range(episodes_of(cfg, condition)):
-            rng = np.random.default_rng(episode_seed(unit, c_i, e))
+            rng = np.random.default_rng(episode_seed(task, method, seed, demo_seed, condition, e))
             run = run_episode(world, model, cascade, expert, condition, rng, executor_cfg, cfg.stop_stalled)
             episodes.append(Episode(task, method, condition, seed, demo_seed, e, *run))
     return episodes
 
 
 def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[Episode]:
-    """All (task, method, demo seed) units, `jobs` at a time in worker processes (a world each)."""
+    """All (task, method, demo seed) units, `jobs` at a time in worker processes (a world each).
+    A unit that fails (or Ctrl-C) stops the others; what finished is written, marked incomplete."""
     out.mkdir(parents=True, exist_ok=True)
     by_unit, demos, subgoals = {}, {}, {}
     work = [(cfg, unit, out) for unit in units_of(cfg)]
     if jobs > 1:
-        pool = multiprocessing.get_context("spawn").Pool(min(jobs, len(work)))
+        pool = multiprocessing.get_context("spawn").Pool(min(jobs, len(work)), initializer=_leave_interrupt)
         results = pool.imap_unordered(_evaluate_unit, work)
     else:
         pool, results = None, map(_evaluate_unit, work)
@@ -333,6 +349,12 @@ def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[E
                 by_unit[unit], demos[scene], subgoals[scene] = episodes, demo, goals
                 for episode in episodes if progress else ():
                     progress(episode)
+    except BaseException as e:
+        if pool is not None:
+            pool.terminate()
+        reason = "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"
+        write_results([e for unit in sorted(by_unit) for e in by_unit[unit]], cfg, out, incomplete=reason)
+        raise
     finally:
         if pool is not None:
             pool.close()
@@ -343,11 +365,21 @@ def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[E
     return episodes
 
 
+def _leave_interrupt() -> None:
+    """A worker's: Ctrl-C is the parent's to handle (it stops the pool), not each worker's traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _evaluate_unit(args):
     return evaluate_unit(*args)
 
 
-def write_results(episodes: list[Episode], cfg: EvalConfig, out: Path) -> None:
+def write_results(episodes: list[Episode], cfg: EvalConfig, out: Path, incomplete: str = "") -> None:
+    """results.json and table.md; an `incomplete` run (why it stopped) keeps the episodes that
+    finished in results.json, and its table.md says so instead of averaging what is missing."""
     records = [{k: v for k, v in asdict(e).items() if k != "path"} for e in episodes]
-    write_whole(out / "results.json", json.dumps({"config": asdict(cfg), "episodes": records}, indent=1) + "\n")
-    write_whole(out / "table.md", table(episodes, cfg) + "\n")
+    report = {"config": asdict(cfg), "episodes": records} | ({"incomplete": incomplete} if incomplete else {})
+    write_whole(out / "results.json", json.dumps(report, indent=1) + "\n")
+    text = f"INCOMPLETE ({incomplete}): results.json holds the {len(records)} episodes that finished" \
+        if incomplete else table(episodes, cfg)
+    write_whole(out / "table.md", text + "\n")

@@ -218,8 +218,7 @@ def load_reference_results(paths, names) -> dict:
     missing = [n for n in names if n not in merged["per_shape"]]
     if missing:
         raise InvalidArgument(f"no reference figures for {', '.join(missing)} in {', '.join(map(str, paths))}")
-    merged["per_shape"] = {n: merged["per_shape"][n] for n in names}
-    return merged
+    return merged     # every shape read, not only `names`: a file written back from it loses none
 
 
 def compare(ours: dict, reference: dict) -> dict:

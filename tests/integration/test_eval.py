@@ -176,3 +176,55 @@ def test_a_split_stage_is_one_subgoal_and_an_abort_in_it_resets_to_the_next_stag
     assert aborted.success == [False] * len(expert.states) and aborted.resets == len(expert.states)
     assert not aborted.task_success and not any(aborted.by_contact)
     assert all(0 < s <= 10 for s in aborted.steps), "each stage ran only its first piece, for its half-second timeout"
+
+
+def test_a_failed_unit_keeps_what_finished_in_results_json_and_says_the_run_is_incomplete(tmp_path, monkeypatch):
+    # No scripted expert fails on any scene measured, so the second unit's failure is injected.
+    import pytest
+
+    import tools.evaluate as evaluate
+    from tools.cli.errors import ExpertFailed
+
+    real, calls = evaluate._evaluate_unit, []
+
+    def second_fails(args):
+        calls.append(args[1])
+        if len(calls) == 2:
+            raise ExpertFailed("the scripted expert failed on ketchup (demo seed 1)")
+        return real(args)
+
+    monkeypatch.setattr(evaluate, "_evaluate_unit", second_fails)
+    cfg = evaluate.EvalConfig(tasks=("ketchup",), methods=("bc",), conditions=("deterministic",), seeds=1,
+                              episodes=1, epochs=200, demo_seeds=(0, 1))
+    (tmp_path / "table.md").write_text("an earlier run's table\n")
+    with pytest.raises(ExpertFailed):
+        evaluate.evaluate(cfg, tmp_path, jobs=1)
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert results["incomplete"] == "ExpertFailed: the scripted expert failed on ketchup (demo seed 1)"
+    assert [(e["method"], e["demo_seed"]) for e in results["episodes"]] == [("bc", 0)]
+    assert (tmp_path / "table.md").read_text().startswith("INCOMPLETE (ExpertFailed:")
+
+
+def test_ctrl_c_during_a_parallel_eval_ends_in_one_line_and_an_incomplete_results_json(tmp_path):
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "eval"
+    proc = subprocess.Popen([sys.executable, "-m", "tools", "eval", "--tasks", "ketchup,square", "--methods", "ours",
+                             "--conditions", "deterministic", "--seeds", "1", "--episodes", "1", "--epochs", "100000",
+                             "--jobs", "2", "--out", str(out), "--quiet"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "demos").exists() and time.monotonic() < deadline:   # the workers are training
+            time.sleep(0.2)
+        os.killpg(proc.pid, signal.SIGINT)      # as a terminal's Ctrl-C: the whole process group
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1].startswith("interrupted")
+    assert json.loads((out / "results.json").read_text())["incomplete"] == "interrupted"

@@ -86,3 +86,21 @@ def test_an_out_that_is_no_file_is_refused_and_left_as_it_is(log, tmp_path, caps
         assert main(["log", "export", str(log), "--topic", TOPIC, "--out", out]) == 2
         assert "error [InvalidArgument]: --out" in capsys.readouterr().err
     assert stat.S_ISFIFO(fifo.stat().st_mode)
+
+
+def test_an_export_never_replaces_the_log_it_reads_nor_an_existing_file_without_force(log, tmp_path, capsys):
+    before, kept = log.read_bytes(), tmp_path / "kept.csv"
+    kept.write_text("before\n")
+    for out, force in ((log, []), (log, ["--force"]), (tmp_path / "." / "s.mcap", ["--force"]), (kept, [])):
+        assert main(["log", "export", str(log), "--topic", TOPIC, "--out", str(out), *force]) == 2
+        assert "error [InvalidArgument]: --out" in capsys.readouterr().err
+    assert log.read_bytes() == before and kept.read_text() == "before\n"
+    assert main(["log", "export", str(log), "--topic", TOPIC, "--out", str(kept), "--force"]) == 0
+    assert kept.read_text().startswith("log_time,")
+
+
+def test_export_and_recover_create_the_folder_of_their_out(log, tmp_path):
+    csv_out, mcap_out = tmp_path / "new" / "g.csv", tmp_path / "other" / "deeper" / "s.mcap"
+    assert main(["log", "export", str(log), "--topic", TOPIC, "--out", str(csv_out)]) == 0
+    assert main(["log", "recover", str(log), "--out", str(mcap_out)]) == 0
+    assert len(csv_out.read_text().splitlines()) == 4 and logfile.info(mcap_out).messages == 4

@@ -208,6 +208,8 @@ def test_cascade_train_from_libero_robosuite_and_an_inverted_file(tmp_path, caps
     assert main(["train", str(robosuite), "--name", "rs-train", "--filter-key", "train", "--demo", "0", *common]) == 0
     assert "data/demo_1, mask/train #0" in _manifest(store, "rs-train")["demo"]["source"]
     capsys.readouterr()
+    assert main(["train", str(robosuite), "--name", "empty", "--demo", "", *common]) == 2
+    assert "picked by an index (0, 1, ...) or a name" in capsys.readouterr().err and not (store / "empty").exists()
     assert main(["train", str(inverted), "--name", "bad", *common]) == 2
     err = capsys.readouterr().err
     assert "error [InvalidDemo]" in err and "disagrees" in err and not (store / "bad").exists()

@@ -42,3 +42,25 @@ def test_an_out_folder_that_cannot_be_written_is_refused_before_anything_runs(tm
 def test_counts_out_of_range_exit_2_before_anything_runs(tmp_path, capsys, flag):
     assert main(["eval", *flag, "--out", str(tmp_path)]) == 2
     assert "must be positive" in capsys.readouterr().err and not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("flag, given", [("--tasks", "ketchup,wine,ketchup"), ("--methods", "ours,ours"),
+                                         ("--conditions", "noisy,deterministic,noisy")])
+def test_a_name_given_twice_is_refused_rather_than_run_and_counted_twice(tmp_path, capsys, flag, given):
+    assert main(["eval", flag, given, "--out", str(tmp_path)]) == 2
+    assert "given more than once" in capsys.readouterr().err and not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("flags", [["--conditions", "noisy,far-start"], ["--episodes", "3"], ["--jobs", "2"],
+                                   ["--full-timeouts"]])
+def test_through_service_refuses_what_it_would_drop_without_a_word(tmp_path, capsys, flags):
+    assert main(["eval", "--tasks", "ketchup", "--methods", "ours", "--through-service", *flags,
+                 "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--through-service runs the deterministic condition alone" in err and flags[0] in err
+    assert not any(tmp_path.iterdir())
+
+
+def test_training_settings_are_refused_before_a_demo_is_recorded(tmp_path, capsys):
+    assert main(["eval", "--tasks", "ketchup", "--methods", "ours", "--eta", "-1", "--out", str(tmp_path)]) == 2
+    assert "eta" in capsys.readouterr().err and not any(tmp_path.iterdir())

@@ -5,6 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
+from skills.config import METHODS
+from tools.conditions import CONDITIONS
 from tools.evaluate import EvalConfig, demo_path, episode_seed, skill_name, units_of
 
 
@@ -25,16 +27,26 @@ def test_every_demo_seed_is_a_unit_of_its_own():
     assert [cfg.methods[u[1]] for u in units[:6]] == ["bc"] * 6     # still slowest first
 
 
-def test_demo_seed_0_draws_the_episodes_it_drew_before_demo_seeds_existed():
-    # Before: np.random.default_rng([t_i, m_i, seed, c_i, e]) for every episode.
+def test_the_default_table_draws_the_episodes_it_drew_before_demo_seeds_existed():
+    # Before: np.random.default_rng([t_i, m_i, seed, c_i, e]), the indices into EvalConfig's lists.
+    cfg = EvalConfig()
     for t_i, m_i, seed, c_i, e in [(0, 0, 0, 0, 0), (4, 3, 2, 2, 9), (1, 2, 0, 1, 3)]:
-        assert episode_seed((t_i, m_i, seed, 0), c_i, e) == [t_i, m_i, seed, c_i, e]
-        before = np.random.default_rng([t_i, m_i, seed, c_i, e]).random(4)
-        assert np.array_equal(np.random.default_rng(episode_seed((t_i, m_i, seed, 0), c_i, e)).random(4), before)
+        keys = episode_seed(cfg.tasks[t_i], cfg.methods[m_i], seed, 0, cfg.conditions[c_i], e)
+        assert keys == [t_i, m_i, seed, c_i, e]
+
+
+def test_a_cell_run_alone_draws_what_it_draws_in_the_whole_table():
+    # The seed is keyed by names: a run of `--methods bc-seg-paper --conditions far-start` gets
+    # the draws that cell gets among every method and condition.
+    whole = {(m, c): episode_seed("wine", m, 1, 7, c, 2) for m in METHODS for c in CONDITIONS}
+    assert len(set(map(tuple, whole.values()))) == len(METHODS) * len(CONDITIONS)
+    assert episode_seed("wine", "bc-seg-paper", 1, 7, "far-start", 2) == whole["bc-seg-paper", "far-start"]
+    assert episode_seed("wine", "ours", 1, 7, "strong-push", 2)[1::2] == [0, 3, 7]   # method, condition, demo seed
 
 
 def test_other_demo_seeds_draw_differently():
-    draws = {d: tuple(np.random.default_rng(episode_seed((0, 0, 0, d), 2, 1)).random(3)) for d in range(4)}
+    draws = {d: tuple(np.random.default_rng(episode_seed("ketchup", "ours", 0, d, "perturbed", 1)).random(3))
+             for d in range(4)}
     assert len(set(draws.values())) == 4
 
 

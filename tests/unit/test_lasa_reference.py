@@ -212,6 +212,19 @@ def test_stored_reference_figures_are_compared_without_training_it_again(fake, r
     assert stored["reference"]["per_shape"]["Sine"] == ref and stored["reference"]["sources"] == [str(earlier)]
 
 
+def test_a_comparison_written_over_its_own_stored_figures_keeps_the_shapes_not_asked_for(reference, tmp_path,
+                                                                                          monkeypatch, capsys):
+    import tools.cli.lasa as verb
+    ref = reference["per_shape"]["Sine"]
+    monkeypatch.setattr(verb, "benchmark", lambda *args: ours_with(ref["dtw"], ref["vel_rmse"]))
+    monkeypatch.setattr(verb, "table", lambda results: "ours' table")
+    both = reference | {"per_shape": {"Sine": ref, "GShape": ref | {"dtw": 9.0}}}
+    stored = write_comparison(both, compare(ours_with(1.0, 1.0), both), tmp_path)[1]
+    assert main(["lasa", "--shapes", "Sine", "--quiet", "--out", str(tmp_path), "--reference-results", str(stored)]) == 0
+    kept = json.loads(stored.read_text())
+    assert kept["reference"]["per_shape"]["GShape"]["dtw"] == 9.0 and list(kept["comparison"]["per_shape"]) == ["Sine"]
+
+
 def test_stored_reference_figures_must_cover_the_shapes_and_be_readable(reference, tmp_path):
     earlier = write_comparison(reference, compare(ours_with(1.0, 1.0), reference), tmp_path)[1]
     with pytest.raises(InvalidArgument, match="no reference figures for GShape"):

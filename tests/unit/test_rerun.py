@@ -13,7 +13,7 @@ from service.rerun import describe, rerun
 from service.goal import observation
 from skills import TrainConfig, learn, read_demo
 from skills.demo_io import example_demo_path
-from skills.errors import InvalidArgument
+from skills.errors import InvalidArgument, NotFound
 
 ROBOT, GOAL = "panda0", "g1"
 
@@ -82,3 +82,9 @@ def test_a_log_from_before_the_contact_test_is_rerun_without_it():
     older = {k: v for k, v in today.items() if k != "contact"}
     assert msgspec.convert(logged_settings(older), ExecutorConfig).contact.radius_factor == 0.0
     assert msgspec.convert(logged_settings(today), ExecutorConfig) == ExecutorConfig()
+
+
+def test_a_goal_the_log_does_not_hold_is_not_found(store, tmp_path):
+    log = _log(tmp_path / "d.mcap", store)
+    with pytest.raises(NotFound, match="no goal nope recorded"):
+        rerun(log, store, goal_id="nope")

@@ -3,16 +3,20 @@
 import json
 from pathlib import Path
 
-from skills.config import load_settings
+from skills.config import MAX_COUNT, load_settings
 from skills.errors import InvalidArgument
 from tools.bench import BENCHES, BY_NAME_ONLY, OPTIONS, SCENE_BENCHES, machine
+from tools.cli.errors import check_seconds
+from tools.cli.eval import parse_seeds
+
+DEFAULT_SCENES = "0-9"   # fidelity's development set
 
 
 def add_arguments(p):
     p.add_argument("which", nargs="*", metavar="BENCH",
                    help=f"any of {', '.join(BENCHES)} (default: all but {', '.join(BY_NAME_ONLY)})")
     p.add_argument("--json", action="store_true", help="print the raw numbers as JSON")
-    p.add_argument("--demo-seeds", default="0-9", help="fidelity: the scenes (default 0-9, the development set)")
+    p.add_argument("--demo-seeds", help="fidelity: the scenes (default 0-9, the development set)")
     p.add_argument("--config", type=Path, help="fidelity: YAML file of training settings to measure")
     p.add_argument("--inputs", type=int, help="fuzz: inputs fed in process (default 100,000)")
     p.add_argument("--robots", type=int, help="soak: mock drivers (default 2)")
@@ -21,23 +25,45 @@ def add_arguments(p):
     p.add_argument("--delay-ms", type=float, help="hops: tc netem delay on the link between the two routers")
 
 
+MAX_ROBOTS = 64          # soak: mock drivers, each a process
+MAX_DELAY_MS = 10_000.0  # hops: a netem delay beyond 10 s measures nothing but the timeouts
+
+
+def _options(args, names: list[str]) -> dict:
+    """Each named benchmark's options from the flags, every one checked before the first
+    benchmark runs (a bad flag must not come to light after minutes of another benchmark); a
+    flag for a benchmark that was not named is refused rather than ignored."""
+    takes = {k: n for n, keys in OPTIONS.items() for k in keys} | {k: n for n in SCENE_BENCHES
+                                                                 for k in ("demo_seeds", "config")}
+    unused = [k for k, n in takes.items() if getattr(args, k) is not None and n not in names]
+    if unused:
+        flag = "--" + unused[0].replace("_", "-")
+        raise InvalidArgument(f"{flag} is for `cascade bench {takes[unused[0]]}`, which was not named")
+    for flag, value, low, high in (("--inputs", args.inputs, 1, MAX_COUNT), ("--robots", args.robots, 1, MAX_ROBOTS),
+                                   ("--trials", args.trials, 1, MAX_COUNT)):
+        if value is not None and not low <= value <= high:
+            raise InvalidArgument(f"{flag} must be from {low} to {high:,}, got {value}")
+    if args.minutes is not None:
+        check_seconds(args.minutes * 60, "--minutes (in seconds)")
+    if args.delay_ms is not None and not 0 <= args.delay_ms <= MAX_DELAY_MS:
+        raise InvalidArgument(f"--delay-ms must be from 0 to {MAX_DELAY_MS:g} ms, got {args.delay_ms}")
+    chosen = {n: {k: getattr(args, k) for k in OPTIONS.get(n, ()) if getattr(args, k) is not None} for n in names}
+    for name in set(names) & set(SCENE_BENCHES):
+        chosen[name] = {"demo_seeds": parse_seeds(args.demo_seeds or DEFAULT_SCENES, "--demo-seeds"),
+                        "settings": load_settings(args.config) if args.config else None}
+    return chosen
+
+
 def run(args) -> int:
     everyday = [n for n in BENCHES if n not in BY_NAME_ONLY]      # each takes minutes: by name only
     names = everyday if not args.which or "all" in args.which else args.which
     unknown = [n for n in names if n not in BENCHES]
     if unknown:
         raise InvalidArgument(f"unknown benchmark {unknown[0]!r}; choose from {', '.join(BENCHES)}")
-    results = {}
+    options, results = _options(args, names), {}
     print(f"machine: {machine()}")
     for name in names:
-        if name in SCENE_BENCHES:
-            from tools.cli.eval import parse_seeds
-
-            settings = load_settings(args.config) if args.config else None
-            results[name] = BENCHES[name](parse_seeds(args.demo_seeds, "--demo-seeds"), settings)
-        else:
-            chosen = {k: getattr(args, k) for k in OPTIONS.get(name, ()) if getattr(args, k) is not None}
-            results[name] = BENCHES[name](**chosen)
+        results[name] = BENCHES[name](**options[name])
         print(f"\n## {name}")
         for key, value in results[name].items():
             print(f"{key:>34}: {value}")

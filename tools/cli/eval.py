@@ -9,7 +9,7 @@ from collections import Counter
 from pathlib import Path
 
 from robots.pybullet_panda.config import MAX_SEED
-from skills.config import MAX_COUNT, METHODS, load_settings
+from skills.config import MAX_COUNT, METHODS, config_from_mapping, load_settings
 from skills.errors import InvalidArgument
 from skills.files import check_writable
 from tools.cli.progress import Progress
@@ -18,6 +18,8 @@ from tools.evaluate import EvalConfig, episodes_of, evaluate, units_of
 
 TASKS = EvalConfig().tasks
 MAX_SEEDS = 10_000          # seeds in one run: a range of billions is a typo
+EPISODES = EvalConfig.episodes
+CONDITION = "deterministic"  # what --through-service runs
 
 
 def _choices(text: str, known, what: str) -> tuple:
@@ -25,6 +27,9 @@ def _choices(text: str, known, what: str) -> tuple:
     unknown = [c for c in chosen if c not in known]
     if unknown or not chosen:
         raise InvalidArgument(f"--{what}: unknown {unknown or text!r}; choose from {', '.join(known)} or all")
+    twice = sorted(c for c, n in Counter(chosen).items() if n > 1)
+    if twice:      # each would be trained and run again, and counted twice in the table
+        raise InvalidArgument(f"--{what}: {', '.join(twice)} given more than once in {text!r}")
     return chosen
 
 
@@ -55,11 +60,11 @@ def parse_seeds(text: str, flag: str) -> tuple[int, ...]:
 def add_arguments(p):
     p.add_argument("--tasks", default="all", help=f"comma-separated: {','.join(TASKS)} (default all)")
     p.add_argument("--methods", default="ours,bc-seg,bc,snds", help="comma-separated methods (default ours,bc-seg,bc,snds)")
-    p.add_argument("--conditions", default="deterministic,noisy,perturbed",
-                   help="comma-separated conditions (default deterministic,noisy,perturbed; also strong-push, far-start)")
+    p.add_argument("--conditions", help="comma-separated conditions (default deterministic,noisy,perturbed; "
+                                        "also strong-push, far-start)")
     p.add_argument("--seeds", type=int, default=3, help="training seeds per method")
-    p.add_argument("--episodes", type=int, default=10,
-                   help="episodes per (training seed, demo seed) and condition")
+    p.add_argument("--episodes", type=int, help=f"episodes per (training seed, demo seed) and condition "
+                                                 f"(default {EPISODES})")
     p.add_argument("--demo-seeds", default="0",
                    help="scenes: each picks the objects' placement and the expert's demo, trained and "
                         "evaluated on its own; e.g. 0-4 or 3,5,10-12 (default 0, the paper's table)")
@@ -68,8 +73,8 @@ def add_arguments(p):
     p.add_argument("--config", type=Path, help="YAML file of training settings (as for `cascade train`); "
                                                 "method, epochs, eta and seed come from this command's flags")
     p.add_argument("--out", type=Path, required=True, help="output folder: results.json, table.md, plots")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                   help="units (task, method, training seed, demo seed) evaluated in parallel processes")
+    p.add_argument("--jobs", type=int, help="units (task, method, demo seed) evaluated in parallel processes "
+                                             "(default: one per CPU)")
     p.add_argument("--through-service", action="store_true",
                    help="deterministic condition only: run every unit in-process and again through "
                         "`cascade serve` + `cascade sim --lockstep`, and compare them episode by episode")
@@ -79,14 +84,32 @@ def add_arguments(p):
     p.add_argument("--quiet", action="store_true", help="no progress (bar or lines)")
 
 
+def _through_service_flags(args) -> None:
+    """--through-service runs one deterministic episode per unit, one unit at a time: a flag that
+    asks for more would be dropped without a word, so it is refused."""
+    given = [flag for flag, value in (("--episodes", args.episodes), ("--jobs", args.jobs),
+                                      ("--full-timeouts", args.full_timeouts or None)) if value is not None]
+    if args.conditions is not None and args.conditions.strip() != CONDITION:
+        given.insert(0, f"--conditions {args.conditions}")
+    if given:
+        raise InvalidArgument(f"--through-service runs the {CONDITION} condition alone, one episode per unit, "
+                              f"every timeout out: drop {', '.join(given)}")
+
+
 def run(args) -> int:
-    if not (1 <= args.seeds <= MAX_SEEDS and 1 <= args.episodes <= MAX_COUNT and 1 <= args.epochs <= MAX_COUNT):
+    if args.through_service:
+        _through_service_flags(args)
+    episodes = EPISODES if args.episodes is None else args.episodes
+    if not (1 <= args.seeds <= MAX_SEEDS and 1 <= episodes <= MAX_COUNT and 1 <= args.epochs <= MAX_COUNT):
         raise InvalidArgument(f"--seeds (at most {MAX_SEEDS:,}), --episodes and --epochs (at most {MAX_COUNT:,}) "
-                              f"must be positive, got {args.seeds}, {args.episodes}, {args.epochs}")
+                              f"must be positive, got {args.seeds}, {episodes}, {args.epochs}")
+    conditions = args.conditions or (CONDITION if args.through_service else ",".join(EvalConfig.conditions))
     cfg = EvalConfig(_choices(args.tasks, TASKS, "tasks"), _choices(args.methods, tuple(METHODS), "methods"),
-                     _choices(args.conditions, tuple(CONDITIONS), "conditions"), args.seeds, args.episodes,
+                     _choices(conditions, tuple(CONDITIONS), "conditions"), args.seeds, episodes,
                      args.epochs, args.eta, demo_seeds=parse_seeds(args.demo_seeds, "--demo-seeds"),
                      stop_stalled=not args.full_timeouts, train=load_settings(args.config) if args.config else {})
+    for method in cfg.methods:     # the workers' training settings, refused here before any demo is written
+        config_from_mapping(dict(cfg.train, method=method, epochs=cfg.epochs, eta=cfg.eta, seed=cfg.seeds - 1))
     check_writable(args.out, folder=True)     # before minutes of training and episodes
     if args.through_service:
         return _through_service(cfg, args.out)
@@ -96,7 +119,7 @@ def run(args) -> int:
         def progress(episode):
             bar.advance(task=episode.task, method=episode.method, condition=episode.condition)
 
-        evaluate(cfg, args.out, progress, jobs=args.jobs)
+        evaluate(cfg, args.out, progress, jobs=args.jobs or os.cpu_count() or 1)
     print((args.out / "table.md").read_text())
     print(f"{total} episodes in {time.perf_counter() - start:.0f} s; "
           f"written: {args.out / 'results.json'}, {args.out / 'table.md'}, {args.out / 'plots'}/")

@@ -5,8 +5,7 @@ from datetime import datetime
 from pathlib import Path
 
 from service import logfile
-from skills.errors import InvalidArgument
-from skills.files import check_writable
+from skills.files import check_new_file
 
 
 def add_arguments(p):
@@ -26,11 +25,14 @@ def add_arguments(p):
                      help='JSON lines: one {"log_time", "publish_time", "message"} object per message, '
                           "the payload as recorded")
     export.set_defaults(format="csv")
-    export.add_argument("--out", type=Path, help="output file, written whole or not at all (default: stdout)")
+    export.add_argument("--out", type=Path, help="output file, written whole or not at all, its folder created "
+                        "(default: stdout)")
+    export.add_argument("--force", action="store_true", help="overwrite --out if it exists (default: refuse)")
     recover = actions.add_parser("recover", help="rebuild a valid, indexed file from a log whose "
                                  "writer was killed")
     recover.add_argument("file", type=Path, help="the log its writer did not finish")
-    recover.add_argument("--out", type=Path, help="output file (default: FILE with .recovered.mcap)")
+    recover.add_argument("--out", type=Path, help="output file, its folder created (default: FILE with "
+                         ".recovered.mcap); an existing one is kept")
 
 
 def run(args) -> int:
@@ -78,7 +80,8 @@ def _export(args) -> int:
     if args.out is None:
         logfile.export(args.file, args.topic, sys.stdout, args.format)
     else:
-        check_writable(args.out)
+        check_new_file(args.out, args.force, reading=(args.file,))
+        args.out.parent.mkdir(parents=True, exist_ok=True)
         rows = logfile.export(args.file, args.topic, args.out, args.format)
         print(f"{rows} {'rows' if args.format == 'csv' else 'lines'} of {args.topic} -> {args.out}")
     return 0
@@ -86,10 +89,9 @@ def _export(args) -> int:
 
 def _recover(args) -> int:
     out = args.out or args.file.with_suffix(".recovered.mcap")
-    if out.exists():
-        raise InvalidArgument(f"{out} exists; remove it or pass another --out")
-    check_writable(out)
+    check_new_file(out, reading=(args.file,))
     was_complete = logfile.is_complete(args.file)
+    out.parent.mkdir(parents=True, exist_ok=True)
     count = logfile.recover(args.file, out)
     note = " (the file was already complete)" if was_complete else ""
     print(f"recovered {count} messages{note} -> {out}")

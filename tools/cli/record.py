@@ -18,7 +18,7 @@ from robots.pybullet_panda.tasks import TASKS
 from service.client import CLI_CONNECT_TIMEOUT_S
 from skills.demo_io import HDF5_SUFFIXES, MCAP_SUFFIXES
 from skills.errors import InvalidArgument
-from skills.files import check_writable, whole
+from skills.files import check_new_file, whole
 from skills.segment import segment
 from tools.cli.errors import ExpertFailed
 from tools.cli.lifecycle import stop_on_signals
@@ -74,9 +74,7 @@ def _expert(args) -> int:
         raise InvalidArgument(f"--seed {seed}: use an integer from 0 to {MAX_SEED}")
     if out.suffix.lower() not in HDF5_SUFFIXES:
         raise InvalidArgument(f"{out}: the output must end in {' or '.join(HDF5_SUFFIXES)}")
-    if out.exists() and not args.force:
-        raise InvalidArgument(f"{out} exists; pass --force to overwrite it, or choose another --out")
-    check_writable(out)
+    check_new_file(out, args.force)
     from robots.pybullet_panda.expert import record_demo   # pybullet prints a banner on import: only here
 
     result = record_demo(args.task, seed, **FAULTS.get(args.fault, {}))
@@ -108,10 +106,7 @@ def robot_settings(args):
     if out.suffix.lower() not in MCAP_SUFFIXES:
         raise InvalidArgument(f"{out}: a recording from a robot is an MCAP file; the output must end in "
                               f"{' or '.join(MCAP_SUFFIXES)}")
-    if out.exists() and not out.is_file():
-        raise InvalidArgument(f"{out} exists and is not a file; choose another --out")
-    if out.exists() and not args.force:
-        raise InvalidArgument(f"{out} exists; pass --force to overwrite it, or choose another --out")
+    check_new_file(out, args.force)
     for flag, value in (("--duration", args.duration), ("--rate", args.rate), ("--wait", args.wait)):
         if value is not None and not (value > 0 and value < float("inf")):
             raise InvalidArgument(f"{flag} must be a positive number, got {value}")

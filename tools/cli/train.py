@@ -79,14 +79,14 @@ def read_chosen_demo(args):
     if is_lerobot_dataset(args.demo):
         if args.demo_index is not None and args.episode is not None and str(args.episode) != str(args.demo_index):
             raise InvalidArgument(f"--demo {args.demo_index} and --episode {args.episode} disagree; give one")
-        index = args.episode if args.episode is not None else (args.demo_index or 0)
+        index = args.episode if args.episode is not None else (0 if args.demo_index is None else args.demo_index)
         overrides = dict(_field_flag(f) for f in args.field)
         mapping = load_field_map(args.fields, overrides)
     else:
         if args.episode is not None or args.fields is not None or args.field:
             raise InvalidArgument(f"{args.demo}: --episode, --fields and --field are for lerobot dataset "
                                   "directories (with meta/info.json); use --demo I or --demo NAME")
-        index, mapping = args.demo_index or 0, None
+        index, mapping = 0 if args.demo_index is None else args.demo_index, None
     return read_demo_with_origin(args.demo, index, filter_key=args.filter_key, gripper_sign=args.gripper_sign,
                                  fields=mapping)
 

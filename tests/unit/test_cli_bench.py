@@ -1,0 +1,23 @@
+"""`cascade bench`: every flag is checked before the first benchmark runs, and a flag for a
+benchmark that was not named is refused rather than ignored."""
+
+import pytest
+
+from tools.cli import main
+
+
+@pytest.mark.parametrize("argv, said", [
+    (["ik", "fidelity", "--demo-seeds", "5-1"], "runs backwards"),
+    (["ik", "--inputs", "10"], "--inputs is for `cascade bench fuzz`"),
+    (["ik", "--demo-seeds", "0-2"], "--demo-seeds is for `cascade bench fidelity`"),
+    (["soak", "--robots", "0"], "--robots must be from 1"),
+    (["soak", "--minutes", "inf"], "--minutes"),
+    (["soak", "--minutes", "-1"], "--minutes"),
+    (["fuzz", "--inputs", "0"], "--inputs must be from 1"),
+    (["hops", "--delay-ms", "nan"], "--delay-ms"),
+    (["nothing"], "unknown benchmark"),
+])
+def test_a_bad_flag_exits_2_before_any_benchmark_runs(capsys, argv, said):
+    assert main(["bench", *argv]) == 2
+    captured = capsys.readouterr()
+    assert said in captured.err and "machine:" not in captured.out     # nothing was measured
