@@ -32,6 +32,7 @@ import time
 from dataclasses import dataclass
 
 from robots.errors import ProtocolError
+from robots.protocol import keys
 from robots.protocol import messages as m
 
 COMMAND_WINDOW_S = 0.5
@@ -157,6 +158,12 @@ class CommandGate:
             self.refuse("INVALID_COMMAND", f"{sample.key_expr}: {e}; command rejected, the previous command "
                         "holds until its ttl")
             return None
+        if cmd.sender:
+            try:      # a sender no liveliness token can name would hold the robot until its ttl runs out
+                keys.check_id(cmd.sender, "sender id")
+            except ProtocolError as e:
+                self.refuse("INVALID_COMMAND", f"{sample.key_expr}: {e}; command rejected")
+                return None
         if cls is m.JointVelocityCommand and len(cmd.velocity) != self.n_joints:
             self.refuse("INVALID_COMMAND", f"{sample.key_expr}: {len(cmd.velocity)} velocities for "
                         f"{self.n_joints} joints; command rejected")

@@ -65,6 +65,8 @@ STATUS_PERIOD = 1.0
 LOCKSTEP_TIMEOUT = 0.1
 HOLD_REPUBLISH_S = 0.05
 _MAX_WAIT = 0.1           # s; the loop looks at the stop flag at least this often
+MAX_REQUESTS = 64         # queued mode/reset/task queries; more are refused as busy
+ANSWERS_PER_TURN = 8      # queries the loop answers between looks at its clock: a flood cannot stall a write
 
 
 class DriverNode:
@@ -81,6 +83,7 @@ class DriverNode:
         self._counted = None                     # the last command counted in `commands`
         self._answer: m.JointVelocityCommand | None = None   # lockstep: the reply to `_awaiting`
         self._awaiting = -1                      # lockstep: the seq of the state awaiting its answer
+        self._awaiting_from = -1                 # ... or of any since this one (a hold's republished states)
         self._gripper = -1.0                     # latched gripper command, starts open
         self._requests: collections.deque = collections.deque()   # (query, answer(query)) for the loop
         self._gate = CommandGate(d.n_joints, command_window_s, on_fault=self._notify)
@@ -165,7 +168,7 @@ class DriverNode:
             self._command = (cmd, arrival)
             if cmd.gripper is not None:
                 self._gripper = cmd.gripper
-            if cmd.state_seq == self._awaiting:
+            if self._awaiting >= 0 and self._awaiting_from <= cmd.state_seq <= self._awaiting:
                 self._answer = cmd
                 self._wake.notify()
 
@@ -220,8 +223,13 @@ class DriverNode:
 
     def _enqueue(self, query, answer) -> None:
         with self._wake:   # answered from the loop, which owns the driver
-            self._requests.append((query, answer))
-            self._wake.notify()
+            busy = len(self._requests) >= MAX_REQUESTS
+            if not busy:
+                self._requests.append((query, answer))
+                self._wake.notify()
+        if busy:
+            self._reply_error(query, "INVALID_STATE", f"driver {self.robot} is busy: {MAX_REQUESTS} requests "
+                                                      "are waiting for an answer; ask again")
 
     def _reply_error(self, query, code: str, message: str, drop: bool = True) -> None:
         reply_error(query, code, message)
@@ -267,8 +275,12 @@ class DriverNode:
         """One lockstep state: publish it, wait for its answer, advance one period (or pause)."""
         active = self.driver.mode == ACTIVE
         with self._wake:
-            # Set before the state leaves: the answer can arrive before `put` returns.
+            # Set before the state leaves: the answer can arrive before `put` returns. Held, the
+            # states republished since the hold began carry one reading: an answer to any of them
+            # is the answer (a controller slower than HOLD_REPUBLISH_S answers an earlier one).
+            held_from = self._awaiting_from if self._hold and self._awaiting_from >= 0 else self._state_seq
             self._awaiting, self._answer = (self._state_seq if active else -1), None
+            self._awaiting_from = held_from if active else -1
         self._publish_state()
         if not active:                  # paused: time moves only under a controller
             self._wait(time.monotonic() + self.lockstep_timeout, until_transition=True)
@@ -304,7 +316,7 @@ class DriverNode:
                 return None
 
     def _service(self) -> None:
-        while True:
+        for _ in range(ANSWERS_PER_TURN):
             with self._wake:
                 if not self._requests:
                     break
@@ -330,7 +342,8 @@ class DriverNode:
         self._forget_command()
         # Lockstep: time stands still after a reset until a controller answers a state, so the
         # first observation of an episode is the restored scene itself (as in `cascade eval`).
-        self._reading, self._hold = None, True
+        with self._wake:
+            self._reading, self._hold, self._awaiting_from = None, True, -1
         self._resets += 1
         reply(query, self._status(True, f"reset to demo state {request.demo_state}"), self._key(keys.SIM_RESET))
 

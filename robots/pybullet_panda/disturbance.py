@@ -44,6 +44,9 @@ def shove_direction(position: np.ndarray, distance: float, low, high, rng: np.ra
     return d
 
 
+MAX_NOISE = 1.0      # m: wider than the workspace, so anything above it is a typo
+
+
 @dataclass(frozen=True)
 class DisturbanceConfig:
     noise: float = 0.0                          # m, sigma per axis
@@ -57,8 +60,8 @@ class DisturbanceConfig:
     workspace_high: tuple[float, float, float] = WORKSPACE_HIGH
 
     def __post_init__(self):
-        if not (math.isfinite(self.noise) and self.noise >= 0):
-            raise DriverConfigError(f"noise must be a finite sigma >= 0 m, got {self.noise}")
+        if not 0 <= self.noise <= MAX_NOISE:    # NaN fails too; 1e308 overflowed the readings to inf
+            raise DriverConfigError(f"noise must be a sigma from 0 to {MAX_NOISE:g} m, got {self.noise}")
         if isinstance(self.shoves, bool) or not isinstance(self.shoves, int) or self.shoves < 0:
             raise DriverConfigError(f"shoves must be a whole number >= 0, got {self.shoves}")
         for name in ("first_after", "next_after"):

@@ -100,18 +100,21 @@ class PandaSimDriver(Driver):
         """The scene as the task's scripted demo (this driver's task and seed) left it at its
         k-th saved state: 0 its start, k after its k-th gripper action. The demo is recorded in
         this world the first time, exactly as `cascade eval` records it in its own world, so an
-        evaluation through the service starts every episode from the same physics state."""
-        from robots.pybullet_panda.expert import record_demo
+        evaluation through the service starts every episode from the same physics state.
+        A state that does not exist is refused before anything moves; should the expert fail
+        while recording, the scene is rebuilt as configure left it."""
+        from robots.pybullet_panda.expert import SAVED_STATES, record_demo
 
         if self.world is None:
             raise DriverError("pybullet-panda: configure the driver before resetting its scene")
+        if not (isinstance(k, int) and 0 <= k < SAVED_STATES):
+            raise DriverError(f"demo state {k} does not exist (the demo has {SAVED_STATES})")
         if self._demo_states is None:
             result = record_demo(self.config.task, self.config.seed, self.world)
             if not result.success:
+                self.world.reset(self.config.task, self.config.seed)
                 raise DriverError(f"the scripted expert failed on {self.config.task}; no demo states")
             self._demo_states = result.states
-        if not 0 <= k < len(self._demo_states):
-            raise DriverError(f"demo state {k} does not exist (the demo has {len(self._demo_states)})")
         self.world.restore_state(self._demo_states[k])
         self._qdot = np.zeros(len(self._qdot))
 

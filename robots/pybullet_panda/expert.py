@@ -136,6 +136,9 @@ def ik(world: PandaWorld, pos, quat) -> np.ndarray:
     return np.array(q[:len(ARM)])
 
 
+SAVED_STATES = 3     # what record_demo saves: the start, after the grasp, after the release
+
+
 def record_demo(task: str, seed: int = 0, world: PandaWorld | None = None, *, drop_midway: bool = False,
                 place_shift=(0.0, 0.0, 0.0)) -> ExpertResult:
     """One scripted demonstration of `task` with placement and style drawn from `seed`.

@@ -13,6 +13,7 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
+from robots.driver import DriverConfigError
 from robots.pybullet_panda.config import SimConfig
 from robots.pybullet_panda.tasks import TASKS, ObjectState, Task, box
 
@@ -41,6 +42,10 @@ class PandaWorld:
     def __init__(self, config: SimConfig | None = None):
         self.config = config or SimConfig()
         self._substeps = self.config.substeps      # checked once: a property with a check per call
+        if self.config.gui and sys.platform.startswith("linux") and not (
+                os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            # PyBullet's GUI then says "cannot connect to X server" and hangs, deaf to Ctrl-C.
+            raise DriverConfigError("gui: no display here (DISPLAY is not set); run without --gui")
         self.client = p.connect(p.GUI if self.config.gui else p.DIRECT)
         self.task: Task | None = None
         self.bodies: dict[str, int] = {}

@@ -172,6 +172,19 @@ def test_nothing_listening_is_unavailable_with_exit_9():
         assert err.count("\n") == 1
 
 
+@pytest.mark.parametrize("verb", [("sim", "--robot", ROBOT), ("driver", "--kind", "mock", "--robot", ROBOT)])
+def test_ctrl_c_while_a_driver_waits_for_its_router_is_one_line_exit_130(verb):
+    # A driver waits for the router at --connect for ever; the wait is inside Zenoh's Rust code,
+    # where a signal handler cannot run on the thread that waits.
+    child = Child(*verb, "--connect", free_endpoint())
+    try:
+        time.sleep(3.0)       # started, and waiting
+        assert child.proc.poll() is None, child.stderr
+        assert_interrupted(child, child.interrupt(timeout=10))
+    finally:
+        child.kill()
+
+
 def listening(endpoint: str) -> bool:
     host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
     try:

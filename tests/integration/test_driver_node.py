@@ -132,11 +132,13 @@ def test_malformed_commands_fault_and_leave_the_previous_command_in_charge(tmp_p
         stamp = b'"timestamp": {"sec": 1, "nsec": 0}, "seq": 9, "ttl_s": 1.0'
         bad = [b'{' + stamp + b', "velocity": [null, 0, 0, 0, 0, 0, 0]}',     # a NaN on the wire
                b'{' + stamp + b', "velocity": [9, 9, 9]}',                     # wrong joint count
-               b'not json at all']
+               b'not json at all',
+               b'{' + stamp + b', "velocity": [0, 0, 0, 0, 0, 0, 0], "sender": "a/b*"}']   # no token can name it
         for payload in bad:
             peer.session.put(key, payload)
         faults = wait_for(lambda: len(peer.messages(keys.DRIVER_FAULT)) >= 3 and peer.messages(keys.DRIVER_FAULT),
-                          3, what="three faults")
+                          3, what="three faults (more are held back and counted)")
+        assert peer.status().refused == {"INVALID_COMMAND": 4}
         assert {f.code for f in faults} == {"INVALID_COMMAND"} and all(f.robot == ROBOT for f in faults)
         state = peer.fresh_state()
         assert state.joints.velocity[0] == pytest.approx(0.2) and not any(state.joints.velocity[1:])
@@ -172,6 +174,26 @@ def test_mode_transitions_through_the_queryable_and_an_inactive_driver_ignores_c
                                         timeout=5.0))
         assert replies[0].err is not None
         assert m.decode(replies[0].err.payload.to_bytes(), m.ErrorReply).code == "INVALID_ARGUMENT"
+
+
+def test_a_flood_of_mode_queries_gets_answers_or_busy_and_the_arm_still_obeys(tmp_path):
+    from robots.node import MAX_REQUESTS
+
+    with mock("--rate", "100", tmp_path=tmp_path) as (_, peer):
+        key, ask = keys.robot_key(ROBOT, keys.DRIVER_MODE), m.encode(m.ModeRequest())
+        pending = [peer.session.get(key, payload=ask, timeout=30.0) for _ in range(5000)]   # sent, not awaited
+        codes = []
+        for replies in pending:
+            (reply,) = list(replies)
+            if reply.ok is not None:
+                codes.append(m.decode(reply.ok.payload.to_bytes(), m.DriverStatus).mode)
+            else:
+                refused = m.decode(reply.err.payload.to_bytes(), m.ErrorReply)
+                assert refused.code == "INVALID_STATE" and f"busy: {MAX_REQUESTS} requests" in refused.message
+                codes.append(refused.code)
+        assert len(codes) == 5000 and set(codes) <= {"active", "INVALID_STATE"}
+        peer.command([0.5] + [0.0] * 6, ttl_s=1.0)
+        wait_for(lambda: peer.last_state().joints.velocity[0] > 0.4, 3, what="the command obeyed after the flood")
 
 
 def test_lockstep_without_commands_still_moves_time_with_zero_velocity(tmp_path):

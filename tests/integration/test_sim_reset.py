@@ -30,3 +30,51 @@ def test_a_reset_publishes_the_restored_scene_at_once_and_holds_it(tmp_path):
             held = wait_for(restored, LONG_WAIT_S / 4, what="the restored scene, republished")
             assert len({s.t for s in held}) == 1            # time stands still until a controller answers
             assert held[0].joints.position != first.joints.position   # demo state 1 is not the start
+
+
+SLOW_S = 0.08           # a controller slower than the held state's republishing (HOLD_REPUBLISH_S)
+
+
+def test_a_refused_reset_changes_nothing_and_a_slow_controller_ends_the_hold(tmp_path):
+    import threading
+    import time
+
+    from robots.node import HOLD_REPUBLISH_S
+
+    assert SLOW_S > HOLD_REPUBLISH_S
+    endpoint = free_endpoint()
+    with open_session(ZenohSettings("router", listen=(endpoint,))) as session:
+        peer = Peer(session)
+        with spawn("sim", "--robot", ROBOT, "--task", "ketchup", "--lockstep", "--lockstep-timeout", "2",
+                   "--connect", endpoint, log=tmp_path / "sim.log"):
+            before = wait_for(lambda: next((s for s in peer.states() if s.mode == "active"), None), 120,
+                              what="an active state")
+            replies = list(session.get(keys.robot_key(ROBOT, keys.SIM_RESET),
+                                       payload=m.encode(m.SimReset(demo_state=99)), timeout=20.0))
+            assert len(replies) == 1 and replies[0].err is not None
+            assert "demo state 99 does not exist" in replies[0].err.payload.to_bytes().decode()
+            seen = peer.states()[-1].seq
+            after = wait_for(lambda: next((s for s in peer.states() if s.seq > seen), None), 10,
+                             what="the next state (unanswered: within the 2 s lockstep timeout)")
+            # Nothing moved: the expert was not run in the live world for a state that does not exist.
+            moved = max(abs(a - b) for a, b in zip(after.joints.position, before.joints.position))
+            assert moved < 1e-3 and after.t - before.t < 1.0, (moved, after.t - before.t)   # held still: µrad
+
+            sent = [0]
+
+            def answer_late(state):
+                def answer():
+                    time.sleep(SLOW_S)
+                    sent[0] += 1
+                    peer.command([0.05] * 7, seq=sent[0], ttl_s=0.5, state_seq=state.seq)
+                threading.Thread(target=answer, daemon=True).start()
+
+            replies = list(session.get(keys.robot_key(ROBOT, keys.SIM_RESET),
+                                       payload=m.encode(m.SimReset(demo_state=0)), timeout=20.0))
+            assert replies[0].ok is not None
+            peer.on_state = answer_late
+            held_t = wait_for(lambda: (peer.states() or [None])[-1], 5, what="a state").t
+            # Each answer names a state the hold republished 50 ms earlier; it ends the hold all the same.
+            moving = wait_for(lambda: [s for s in peer.states() if s.t > held_t + 0.5] or None, 20,
+                              what="time moving on under the slow controller")
+            assert moving[-1].joints.position != before.joints.position

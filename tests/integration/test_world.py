@@ -205,3 +205,11 @@ def test_sim_config_substeps():
 def test_physics_settings_bullet_would_misbehave_on_are_refused_by_name(overrides, field):
     with pytest.raises(DriverConfigError, match=f"SimConfig.{field}"):
         SimConfig(**overrides)
+
+
+def test_a_gui_without_a_display_is_refused_before_pybullet_hangs_on_it(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    with pytest.raises(DriverConfigError, match="no display"):
+        PandaWorld(SimConfig(gui=True))

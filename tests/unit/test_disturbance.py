@@ -66,3 +66,10 @@ def test_bad_settings_are_refused():
     for shoves in (float("nan"), float("inf"), 1.5, True):
         with pytest.raises(DriverConfigError, match="whole number"):   # a count that never runs out
             DisturbanceConfig(shoves=shoves)
+
+
+@pytest.mark.parametrize("noise", [float("nan"), float("inf"), 1e308, 1.5])
+def test_a_noise_beyond_any_workspace_is_refused(noise):
+    # 1e308 m of sensor noise overflowed every reading to infinity: the sim node died on its first state
+    with pytest.raises(DriverConfigError, match="noise must be a sigma from 0 to 1 m"):
+        DisturbanceConfig(noise=noise)
