@@ -129,12 +129,13 @@ def _subgoals(episodes, task) -> int:
 
 def plot_episodes(episodes: list, demos: dict, subgoals: dict, out: Path, demo_seed: int = 0) -> list[Path]:
     """Per task, method and condition: the demo of scene (task, `demo_seed`) vs the end-effector
-    paths of its training-seed-0 episodes; one plot each, however many scenes were evaluated."""
+    paths of its training-seed-0 episodes and that cascade's subgoals (`subgoals[task, method,
+    demo seed]`: a split segment adds one); one plot each, however many scenes were evaluated."""
     files = []
     for (task, method, condition) in sorted({(e.task, e.method, e.condition) for e in episodes}):
         paths = [np.array(e.path) for e in episodes
                  if (e.task, e.method, e.condition, e.seed, e.demo_seed) == (task, method, condition, 0, demo_seed)]
         title = f"{task}: {method}, {condition} ({len(paths)} episodes, seed 0, demo seed {demo_seed})"
-        files.append(plot_paths(demos[task, demo_seed], paths, subgoals[task, demo_seed], title,
+        files.append(plot_paths(demos[task, demo_seed], paths, subgoals[task, method, demo_seed], title,
                                 out / "plots" / f"{task}_{method}_{condition}.png"))
     return files

@@ -345,8 +345,10 @@ def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[E
     try:
         for per_seed in results:
             for unit, episodes, demo, goals in per_seed:
-                scene = (cfg.tasks[unit[0]], unit[3])
-                by_unit[unit], demos[scene], subgoals[scene] = episodes, demo, goals
+                task, method, seed, demo_seed = cfg.tasks[unit[0]], cfg.methods[unit[1]], unit[2], unit[3]
+                by_unit[unit], demos[task, demo_seed] = episodes, demo
+                if seed == 0:           # the plots show training seed 0's cascade, with its own subgoals
+                    subgoals[task, method, demo_seed] = goals
                 for episode in episodes if progress else ():
                     progress(episode)
     except BaseException as e:

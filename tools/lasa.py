@@ -288,6 +288,11 @@ def evaluate(cascade: ShapeCascade, shape: Shape, seed: int) -> dict:
 
 
 def variants(cfg: TrainConfig, ablation: bool) -> dict[str, TrainConfig]:
+    """The configured settings, and with `ablation` the same at ABLATION_GAMMA; settings that
+    already have that γ have no ablation to compare with, which is refused rather than dropped."""
+    if ablation and cfg.gamma == ABLATION_GAMMA:
+        raise InvalidArgument(f"the ablation trains γ = {ABLATION_GAMMA:g} against the configured γ, which is "
+                              f"{ABLATION_GAMMA:g} already; pass --no-ablation or another gamma")
     chosen = {f"gamma={cfg.gamma:g}": cfg}
     if ablation:
         chosen[f"gamma={ABLATION_GAMMA:g}"] = replace(cfg, gamma=ABLATION_GAMMA)

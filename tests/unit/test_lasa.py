@@ -134,6 +134,14 @@ def test_lasa_verb_without_ablation_takes_settings_from_a_yaml_file_that_flags_o
     assert (recorded["tube_samples"], recorded["alpha"], recorded["epochs"]) == (0, 0.5, 50)
 
 
+def test_an_ablation_against_the_gamma_it_already_has_is_refused_not_dropped(tmp_path, capsys):
+    config, out = tmp_path / "gamma1.yaml", tmp_path / "lasa"
+    config.write_text("gamma: 1.0\n")
+    assert main(["lasa", "--shapes", "Sine", "--epochs", "50", "--config", str(config), "--quiet",
+                 "--out", str(out)]) == 2
+    assert "pass --no-ablation" in capsys.readouterr().err and not (out / "lasa.json").exists()
+
+
 def test_uphill_counts_the_demo_frames_that_v_forbids():
     """Any V here is convex with its minimum at the goal, so grad V . z >= V: a demo running
     straight out runs uphill everywhere, one running in at twice alpha's rate nowhere."""
