@@ -201,6 +201,11 @@ def _service_fault(rig: Rig, robot: str, sig: int, rng: random.Random) -> dict:
     waiter.start()
     rest = rig.at_rest_after(robot, hit)
     waiter.join(30)
+    if not exited:      # a finding, not a crash of the benchmark: the service outlived the signal
+        serve.kill()
+        serve.wait()
+        return {"rest": rest, "exit": None, "code": f"still running 30 s after signal {sig}; killed",
+                "complete": False}
     code, exit_time = exited[0]
     logs = list(rig.logs.glob(f"*_{goal.goal_id}.mcap"))
     complete = bool(logs) and info(logs[0]).complete
@@ -228,7 +233,7 @@ def bench_faults(repeats: int = 10, rate_hz: float = 20.0, robot: str = "panda0"
             result[f"{case}_commands_refused_by_driver"] = dict(collections.Counter(
                 rig.driver_status(robot).refused) - refused)
             result[f"{case}_to_arm_at_rest"] = summary([r["rest"] for r in runs])
-            result[f"{case}_to_exit"] = summary([r["exit"] for r in runs])
+            result[f"{case}_to_exit"] = summary([r["exit"] for r in runs if r["exit"] is not None])
             result[f"{case}_exit_codes"] = dict(collections.Counter(r["code"] for r in runs))
             result[f"{case}_goal_logs_complete"] = f"{sum(r['complete'] for r in runs)} of {repeats}"
         result["tracebacks_in_process_output"] = rig.tracebacks()

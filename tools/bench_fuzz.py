@@ -46,6 +46,8 @@ from tools.bench_faults import SKILL, Rig
 from tools.fuzz_inputs import ROBOT, TARGETS, Valid, fuzz_inputs
 from tools.processes import wait_for
 
+QUERIED = ("invoke", "mode", "cancel")     # the wire targets that are queries (the rest are puts)
+
 # -- in process ---------------------------------------------------------------------------------
 
 class _Sample(NamedTuple):
@@ -279,10 +281,11 @@ def bench_fuzz(inputs: int = 100_000, wire_n: int = 10_000, wire_rate_hz: float 
             driver_status = None
         result |= {"wire_inputs": wire_n, "wire_sent": dict(wire["sent"]),
                    "wire_sending_s": round(wire["sending_s"], 1),
-                   **{f"wire replies {t}": dict(c) for t, c in wire["replies"].items() if c},
+                   # every target queried is listed, one that never answered too (with {})
+                   **{f"wire replies {t}": dict(wire["replies"][t]) for t in QUERIED},
                    # a cancel naming no running goal gets no reply (the client reads it as NOT_FOUND)
-                   "wire queries with no reply": {t: wire["sent"][t] - sum(c.values())
-                                                  for t, c in wire["replies"].items() if c},
+                   "wire queries with no reply": {t: wire["sent"][t] - sum(wire["replies"][t].values())
+                                                  for t in QUERIED},
                    "service_alive_and_answering": serve.poll() is None and status is not None,
                    "driver_alive_and_answering": driver.poll() is None and driver_status is not None,
                    "service_rejected": status.rejected if status else None,
