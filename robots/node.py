@@ -31,7 +31,8 @@ Stepping (the driver's `description.stepping`):
     realtime  tick at wall-clock rate: publish state, wait for the next deadline, then write the
               live command (or zero) and advance one period.
     lockstep  publish state seq n, wait up to `lockstep_timeout` s of wall time for a command with
-              state_seq == n, write it (or zero when none came) and advance exactly one period.
+              state_seq == n (held after a sim/reset: any state since the hold began), write it
+              (or zero when none came) and advance exactly one period.
               Time moves only while active: an inactive driver is paused and republishes its
               state every `lockstep_timeout`; so does an active one after a sim/reset (from the
               moment it is served, whatever the node was waiting for), until a command answers
@@ -54,19 +55,18 @@ import numpy as np
 import zenoh
 
 from robots.admission import COMMAND_WINDOW_S, CommandGate
+from robots.node_requests import Requests, refuse
 from robots.driver import ACTIVE, UNCONFIGURED, Driver, DriverError, HardwareFault, Result
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.description import driver_info, robot_state
-from robots.protocol.session import put, reply, reply_error
+from robots.protocol.session import put, reply
 
 STATUS_PERIOD = 1.0
 LOCKSTEP_TIMEOUT = 0.1
 HOLD_REPUBLISH_S = 0.05
 _MAX_WAIT = 0.1           # s; the loop looks at the stop flag at least this often
-MAX_REQUESTS = 64         # queued mode/reset/task queries; more are refused as busy
-ANSWERS_PER_TURN = 8      # queries the loop answers between looks at its clock: a flood cannot stall a write
 
 
 class DriverNode:
@@ -85,7 +85,7 @@ class DriverNode:
         self._awaiting = -1                      # lockstep: the seq of the state awaiting its answer
         self._awaiting_from = -1                 # ... or of any since this one (a hold's republished states)
         self._gripper = -1.0                     # latched gripper command, starts open
-        self._requests: collections.deque = collections.deque()   # (query, answer(query)) for the loop
+        self._requests = Requests(self.robot, self._wake)         # queries the loop answers
         self._gate = CommandGate(d.n_joints, command_window_s, on_fault=self._notify)
         self.limited: collections.Counter = collections.Counter()   # limit -> writes it changed
         self._seq = {name: itertools.count() for name in ("status", "fault", "info", "task")}
@@ -141,10 +141,7 @@ class DriverNode:
                 self.change_mode("deactivate")
         except Exception as e:    # a broken driver must not keep the declarations alive
             self._message = f"deactivate on close failed: {e}"
-        with self._wake:
-            pending, self._requests = list(self._requests), collections.deque()
-        for query, _ in pending:
-            self._reply_error(query, "INVALID_STATE", f"driver {self.robot} is shutting down")
+        self._requests.refuse_all(f"driver {self.robot} is shutting down")
         for entity in reversed(self._entities):
             entity.undeclare()
         self._entities = []
@@ -217,24 +214,12 @@ class DriverNode:
         try:
             request = m.decode_request(query.payload, cls)
         except ProtocolError as e:
-            self._reply_error(query, "INVALID_ARGUMENT", f"{self._key(topic)}: {e}")
+            refuse(query, "INVALID_ARGUMENT", f"{self._key(topic)}: {e}")
             return
         self._enqueue(query, lambda q: answer(q, request))
 
     def _enqueue(self, query, answer) -> None:
-        with self._wake:   # answered from the loop, which owns the driver
-            busy = len(self._requests) >= MAX_REQUESTS
-            if not busy:
-                self._requests.append((query, answer))
-                self._wake.notify()
-        if busy:
-            self._reply_error(query, "INVALID_STATE", f"driver {self.robot} is busy: {MAX_REQUESTS} requests "
-                                                      "are waiting for an answer; ask again")
-
-    def _reply_error(self, query, code: str, message: str, drop: bool = True) -> None:
-        reply_error(query, code, message)
-        if drop:
-            query.drop()
+        self._requests.put(query, answer)     # answered from the loop, which owns the driver
 
     # --- the loop (one thread owns the driver) -------------------------------------------------
     def change_mode(self, transition: str) -> Result:
@@ -309,20 +294,14 @@ class DriverNode:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0 or self._stop.is_set():
                     return None
-                if not (self._requests or self._gate.pending()):
+                if not (self._requests.waiting() or self._gate.pending()):
                     self._wake.wait(min(remaining, _MAX_WAIT))
             self._service()
             if until_transition and (self.driver.mode != mode or self._resets != resets):
                 return None
 
     def _service(self) -> None:
-        for _ in range(ANSWERS_PER_TURN):
-            with self._wake:
-                if not self._requests:
-                    break
-                query, answer = self._requests.popleft()
-            answer(query)
-            query.drop()
+        self._requests.answer_some()
         for code, message in self._gate.faults():
             self._publish_fault(code, message)
         if time.monotonic() >= self._next_status:
@@ -337,7 +316,7 @@ class DriverNode:
         try:
             self.driver.restore_demo_state(request.demo_state)
         except DriverError as e:
-            return self._reply_error(query, "INVALID_STATE", str(e), drop=False)
+            return refuse(query, "INVALID_STATE", str(e), drop=False)
         self.driver.at_rest()
         self._forget_command()
         # Lockstep: time stands still after a reset until a controller answers a state, so the
@@ -349,7 +328,7 @@ class DriverNode:
 
     def _answer_task(self, query) -> None:
         if self.driver.mode == UNCONFIGURED:
-            return self._reply_error(query, "INVALID_STATE", f"driver {self.robot} is unconfigured: no scene yet",
+            return refuse(query, "INVALID_STATE", f"driver {self.robot} is unconfigured: no scene yet",
                                      drop=False)
         outcome = self.driver.task_outcome()
         report = m.TaskReport(timestamp=m.now(), seq=next(self._seq["task"]), robot=self.robot, task=outcome.task,

@@ -177,7 +177,7 @@ def test_mode_transitions_through_the_queryable_and_an_inactive_driver_ignores_c
 
 
 def test_a_flood_of_mode_queries_gets_answers_or_busy_and_the_arm_still_obeys(tmp_path):
-    from robots.node import MAX_REQUESTS
+    from robots.node_requests import MAX_REQUESTS
 
     with mock("--rate", "100", tmp_path=tmp_path) as (_, peer):
         key, ask = keys.robot_key(ROBOT, keys.DRIVER_MODE), m.encode(m.ModeRequest())

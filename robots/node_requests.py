@@ -1,0 +1,56 @@
+"""The driver node's queries (driver/mode, sim/reset, sim/task): taken on Zenoh's threads,
+answered on the loop's, which owns the driver. Bounded both ways: a flood is refused as busy
+beyond MAX_REQUESTS, and the loop answers at most ANSWERS_PER_TURN before it looks at its
+clock again, so queries cannot hold back a write (a flood of 20,000 status queries had stalled
+a 100 Hz driver's writes for 876 ms)."""
+
+import collections
+import threading
+
+from robots.protocol.session import reply_error
+
+MAX_REQUESTS = 64         # waiting queries; more are refused as busy
+ANSWERS_PER_TURN = 8      # queries answered between two looks at the loop's clock
+
+
+class Requests:
+    def __init__(self, robot: str, wake: threading.Condition):
+        self.robot, self._wake = robot, wake     # the node's condition: a query wakes its loop
+        self._queue: collections.deque = collections.deque()   # (query, answer(query))
+
+    def put(self, query, answer) -> None:
+        """From a Zenoh thread: `answer(query)` for the loop, or a busy refusal now."""
+        with self._wake:
+            busy = len(self._queue) >= MAX_REQUESTS
+            if not busy:
+                self._queue.append((query, answer))
+                self._wake.notify()
+        if busy:
+            refuse(query, "INVALID_STATE", f"driver {self.robot} is busy: {MAX_REQUESTS} requests are "
+                                           "waiting for an answer; ask again")
+
+    def waiting(self) -> bool:
+        """Whether a query waits; the caller holds the node's condition."""
+        return bool(self._queue)
+
+    def answer_some(self) -> None:
+        """From the loop: the oldest queries, ANSWERS_PER_TURN at most."""
+        for _ in range(ANSWERS_PER_TURN):
+            with self._wake:
+                if not self._queue:
+                    return
+                query, answer = self._queue.popleft()
+            answer(query)
+            query.drop()
+
+    def refuse_all(self, message: str) -> None:
+        with self._wake:
+            pending, self._queue = list(self._queue), collections.deque()
+        for query, _ in pending:
+            refuse(query, "INVALID_STATE", message)
+
+
+def refuse(query, code: str, message: str, drop: bool = True) -> None:
+    reply_error(query, code, message)
+    if drop:
+        query.drop()
