@@ -7,7 +7,6 @@ from skills.config import MAX_COUNT, load_settings
 from skills.errors import InvalidArgument
 from tools.bench import BENCHES, BY_NAME_ONLY, OPTIONS, SCENE_BENCHES, machine
 from tools.cli.errors import check_seconds
-from tools.cli.eval import parse_seeds
 
 DEFAULT_SCENES = "0-9"   # fidelity's development set
 
@@ -49,6 +48,8 @@ def _options(args, names: list[str]) -> dict:
         raise InvalidArgument(f"--delay-ms must be from 0 to {MAX_DELAY_MS:g} ms, got {args.delay_ms}")
     chosen = {n: {k: getattr(args, k) for k in OPTIONS.get(n, ()) if getattr(args, k) is not None} for n in names}
     for name in set(names) & set(SCENE_BENCHES):
+        from tools.cli.eval import parse_seeds     # imports the evaluation (pybullet): only when needed
+
         chosen[name] = {"demo_seeds": parse_seeds(args.demo_seeds or DEFAULT_SCENES, "--demo-seeds"),
                         "settings": load_settings(args.config) if args.config else None}
     return chosen
