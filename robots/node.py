@@ -229,6 +229,9 @@ class DriverNode:
             self._reading, self._fault_reported = None, ""
             self._forget_command()    # the gripper stays latched: deactivating must not drop what the hand holds
             self._gate.release()
+        if self.driver.fault and self.driver.fault != self._fault_reported:   # e.g. a reflex while stopping
+            self._hardware_fault()
+            return Result(result.ok, result.mode, f"{transition} ended in a hardware fault: {self.driver.fault}")
         self._message = result.message or f"{transition}: now {result.mode}"
         self._publish_status()
         return result

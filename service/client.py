@@ -34,6 +34,18 @@ class ServiceError(Exception):
         super().__init__(message)
         self.code, self.message = code, message
 
+    @classmethod
+    def of_reply(cls, reply, key: str) -> "ServiceError":
+        """The error of a query's error reply: the answerer's ErrorReply with its code, or Zenoh's
+        own (its b"Timeout" when nothing answered in time) as TIMEOUT or UNAVAILABLE."""
+        data = reply.err.payload.to_bytes()
+        try:
+            error = m.decode(data, m.ErrorReply)
+        except ProtocolError:
+            return cls("TIMEOUT" if data == b"Timeout" else "UNAVAILABLE",
+                       f"{key}: {data[:200].decode(errors='replace')}")
+        return cls(error.code, error.message)
+
 
 def _check_seconds(value, what: str) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= MAX_TIMEOUT_S:
@@ -101,13 +113,7 @@ class Client:
         found = []
         for reply in self.session.get(key, timeout=self.timeout, **options):
             if reply.ok is None:
-                data = reply.err.payload.to_bytes()
-                try:
-                    error = m.decode(data, m.ErrorReply)
-                except ProtocolError:         # Zenoh's own error reply, e.g. b"Timeout"
-                    raise ServiceError("TIMEOUT" if data == b"Timeout" else "UNAVAILABLE",
-                                       f"{key}: {data[:200].decode(errors='replace')}") from None
-                raise ServiceError(error.code, error.message)
+                raise ServiceError.of_reply(reply, key)
             found.append(m.decode(reply.ok.payload.to_bytes(), cls))
             if first_only:
                 break

@@ -8,6 +8,7 @@ from robots.driver import DriverConfigError, config_number
 REALTIME_CONFIGS = ("enforce", "ignore")
 HAND_MAX_SPEED = 0.1        # m/s of width: the Franka Hand's 0.05 m/s per finger
 HAND_MAX_FORCE = 140.0      # N, the Franka Hand's peak grasping force (70 N continuous)
+MAX_WAIT_S = 60.0           # the longest stop, state or connect timeout
 READY_POSE = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)   # Franka's "ready" posture
 
 
@@ -40,6 +41,7 @@ class FrankaConfig:
     command_hold_s: float = 0.1                 # each command's hold; at least 2 periods, at most 1 s
     stop_timeout_s: float = 2.0                 # deactivate waits at most this long for rest
     state_timeout_s: float = 0.5                # no new robot time for this long: the connection is lost
+    connect_timeout_s: float = 10.0             # connecting (at start, on recover) waits at most this long
     gripper: bool = True                        # False: no Franka Hand (width reads 0, commands ignored)
     gripper_speed: float = 0.05                 # m/s of width
     gripper_force: float = 20.0                 # N, grasping force
@@ -49,9 +51,10 @@ class FrankaConfig:
     def __post_init__(self):
         if not isinstance(self.host, str) or not self.host.strip():
             raise DriverConfigError("FrankaConfig.host is required: the robot's FCI address, e.g. 172.16.0.2")
-        for name in ("rate_hz", "command_hold_s", "stop_timeout_s", "state_timeout_s", "gripper_speed",
-                     "gripper_force"):
+        for name in ("rate_hz", "command_hold_s", "gripper_speed", "gripper_force"):
             config_number(f"FrankaConfig.{name}", getattr(self, name))
+        for name in ("stop_timeout_s", "state_timeout_s", "connect_timeout_s"):     # a minute would be a typo
+            config_number(f"FrankaConfig.{name}", getattr(self, name), high=MAX_WAIT_S)
         if self.rate_hz > 1000.0:
             raise DriverConfigError(f"FrankaConfig.rate_hz {self.rate_hz} is above libfranka's 1 kHz; use 1000 or less")
         config_number("FrankaConfig.relative_dynamics_factor", self.relative_dynamics_factor, 0.0, 1.0)

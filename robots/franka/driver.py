@@ -33,6 +33,9 @@ from robots.franka.description import describe
 
 
 
+CONNECT_POLL_S = 0.1      # how often a connection being made lets the caller's thread see a Ctrl-C
+
+
 class FrankaUnavailable(DriverConfigError):
     """Nothing usable answered at the configured host (no FCI, no real-time kernel, wrong
     address). A DriverConfigError, so a driver process reports it at start with its code."""
@@ -81,9 +84,37 @@ def _scheduling_kept():
 
 
 def connect_franky(config: FrankaConfig):
-    """(franky.Robot, franky.Gripper or None) at `config.host`, or FrankaUnavailable saying why."""
-    with _scheduling_kept() if config.realtime_config == "ignore" else contextlib.nullcontext():
-        return _connect_franky(config)
+    """(franky.Robot, franky.Gripper or None) at `config.host`, or FrankaUnavailable saying why,
+    within `config.connect_timeout_s`. libfranka's own timeout does not cover its handshake: a
+    host that takes the connection and never answers held the caller for good (deaf to Ctrl-C,
+    and on `recover` the node's loop with it). So the connection is made on a helper thread; one
+    that misses the deadline is left to end by itself, and what it connects is then dropped."""
+    connected: dict = {}
+    enforce = config.realtime_config == "enforce"
+
+    def run():
+        try:
+            with contextlib.nullcontext() if enforce else _scheduling_kept():
+                connected["arm"] = _connect_franky(config)
+            if enforce:     # the priority libfranka gave its caller, for the caller's thread below
+                connected["scheduling"] = os.sched_getscheduler(0), os.sched_getparam(0)
+        except BaseException as e:      # handed to the caller's thread
+            connected["error"] = e
+
+    connecting = threading.Thread(target=run, name="franka connect", daemon=True)
+    connecting.start()
+    deadline = time.monotonic() + config.connect_timeout_s
+    while connecting.is_alive() and time.monotonic() < deadline:
+        connecting.join(CONNECT_POLL_S)
+    if connecting.is_alive():
+        raise FrankaUnavailable(f"the Franka at {config.host} did not answer within {config.connect_timeout_s:g} s "
+                                "of connecting (another driver holding it? an arm that is not an FCI arm?); "
+                                "check Desk and docs/hardware.md")
+    if "error" in connected:
+        raise connected["error"]
+    if "scheduling" in connected:    # on a real arm the loop runs at what libfranka asks, as before
+        os.sched_setscheduler(0, *connected["scheduling"])
+    return connected.pop("arm")
 
 
 def _connect_franky(config: FrankaConfig):
@@ -182,6 +213,7 @@ class FrankaDriver(Driver):
         limits = (robot.joint_velocity_limit.max, robot.joint_acceleration_limit.max, robot.joint_jerk_limit.max)
         super().__init__(describe(self._arm[0], self._arm[1], *limits, config))
         self._hand: _Hand | None = None
+        self._left_hands: list[_Hand] = []    # stopped, not yet joined (see _leave_hand)
         self._moving = False            # a motion was started and not yet seen to end
         self._lost = ""                 # why the connection is gone; "" while connected
         self._last_time = None          # (robot time, wall time it was first seen), for a frozen state
@@ -274,9 +306,7 @@ class FrankaDriver(Driver):
                                                           atol=1e-9):
             raise DriverError(f"the arm now at {self.config.host} has another model or TCP than the one this driver "
                               "described: restart the driver so the service learns the new one")
-        if self._hand is not None:
-            self._hand.close(wait=False)
-            self._hand = None
+        self._leave_hand()
         self._robot, self._hand_io, self._lost = robot, gripper, ""
 
     def _connect_gripper(self):
@@ -289,8 +319,9 @@ class FrankaDriver(Driver):
             except Exception:
                 pass
         hand, self._hand, self._hand_io, self._robot = self._hand, None, None, None
-        if hand is not None:
-            hand.close()
+        for left in [*self._left_hands, *([hand] if hand is not None else [])]:
+            left.close()
+        self._left_hands = []
 
     # --- I/O -------------------------------------------------------------------------------------
     def _read(self) -> Reading:
@@ -365,8 +396,14 @@ class FrankaDriver(Driver):
 
     def _drop(self, why: str) -> None:
         self._lost, self._robot, self._moving = why, None, False
+        self._leave_hand()
+
+    def _leave_hand(self) -> None:
+        """Stop the hand's thread without waiting for it (the control loop must not); `close`
+        joins it, so that the process does not end with it still in libfranka (an abort)."""
         if self._hand is not None:
             self._hand.close(wait=False)
+            self._left_hands.append(self._hand)
             self._hand = None
 
     def hand_read_s(self) -> list[float]:

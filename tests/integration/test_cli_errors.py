@@ -230,6 +230,23 @@ def test_mode_with_a_router_but_no_driver_is_unavailable_with_exit_9(tmp_path):
     assert done.stderr.count("\n") == 1 and done.stdout == ""
 
 
+def test_mode_with_a_driver_that_does_not_answer_in_time_is_a_timeout_with_exit_12():
+    # A Franka's recover may take the query's whole timeout: Zenoh then replies b"Timeout" itself,
+    # which was decoded as the driver's ErrorReply ("JSON is malformed", exit 2).
+    from robots.protocol import keys
+    from robots.protocol.session import ZenohSettings, open_session
+
+    endpoint = free_endpoint()
+    with open_session(ZenohSettings("router", listen=(endpoint,))) as session:
+        held = []
+        queryable = session.declare_queryable(keys.robot_key(ROBOT, keys.DRIVER_MODE), held.append)   # never answers
+        done = cascade("mode", "--robot", ROBOT, "recover", "--timeout", "1", "--connect", endpoint)
+        queryable.undeclare()
+    assert done.returncode == 12, done.stdout + done.stderr
+    assert done.stderr.startswith(f"error [TIMEOUT]: {ROBOT}: cascade/v1/{ROBOT}/driver/mode: Timeout")
+    assert held and done.stderr.count("\n") == 1
+
+
 @pytest.mark.parametrize("verb", [("franka-sim", "--host", "10.0.0.1"),
                                   ("driver-check", "--robot", ROBOT, "--duration", "0")])
 def test_a_bad_flag_of_franka_sim_or_driver_check_is_invalid_argument_with_exit_2(verb):

@@ -256,3 +256,36 @@ def test_kill_9_withdraws_the_liveliness_token(tmp_path):
         proc.wait(5)
         wait_for(lambda: zenoh.SampleKind.DELETE in events, 5, what="the token to disappear")
         sub.undeclare()
+
+
+def test_a_fault_found_while_deactivating_is_published_and_the_reply_says_so():
+    # A reflex while stopping (a Franka's deactivate waits for rest) used to leave the fault in
+    # the status alone: the reply said ok and nothing came on driver/fault.
+    from robots.driver import HardwareFault
+    from robots.mock.driver import MockDriver
+    from robots.node import DriverNode
+
+    class ReflexWhileStopping(MockDriver):
+        def _on_deactivate(self) -> None:
+            self._faulted(HardwareFault("cartesian_reflex while stopping"))
+
+    endpoint = free_endpoint()
+    with open_session(ZenohSettings("router", listen=(endpoint,))) as session, \
+            open_session(ZenohSettings("client", connect=(endpoint,))) as node_session:
+        peer = Peer(session)
+        node = DriverNode(ReflexWhileStopping(), ROBOT, node_session)
+        with node:
+            assert node.change_mode("configure").ok and node.change_mode("activate").ok
+            loop = threading.Thread(target=node.run, daemon=True)
+            loop.start()
+            try:
+                status = peer.mode("deactivate")
+                assert status.mode == "inactive" and "deactivate ended in a hardware fault: cartesian_reflex" \
+                    in status.message and status.fault == "cartesian_reflex while stopping"
+                fault = wait_for(lambda: peer.faults("HARDWARE_FAULT"), 5, what="the HARDWARE_FAULT")[0]
+                assert fault.message == "cartesian_reflex while stopping" and fault.state is not None
+                refused = peer.mode("activate")
+                assert not refused.ok and "recover" in refused.message
+            finally:
+                node.stop()
+                loop.join(5)

@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -293,6 +294,25 @@ def test_a_reflex_faults_the_driver_until_recover(sim, fail):
 def test_nothing_at_the_host_is_a_clear_start_up_error():
     with pytest.raises(FrankaUnavailable, match="cannot connect to the Franka at 127.0.0.39.*franka-sim"):
         FrankaDriver(FrankaConfig(host="127.0.0.39", realtime_config="ignore"))
+
+
+def test_an_arm_that_takes_the_connection_and_never_answers_is_unavailable_within_the_timeout():
+    # libfranka's timeout does not cover its handshake: this held the driver (and Ctrl-C) for good.
+    import socket
+
+    silent = socket.create_server(("127.0.0.40", 1337))      # FCI's port, accepting and saying nothing
+    accepted = []
+    threading.Thread(target=lambda: accepted.append(silent.accept()), daemon=True).start()
+    try:
+        started = time.monotonic()
+        with pytest.raises(FrankaUnavailable, match="127.0.0.40 did not answer within 1 s"):
+            FrankaDriver(FrankaConfig(host="127.0.0.40", realtime_config="ignore", gripper=False,
+                                      connect_timeout_s=1.0))
+        assert time.monotonic() - started < 10.0 and accepted     # it was connected, then gave up
+    finally:
+        for conn, _ in accepted:
+            conn.close()
+        silent.close()
 
 
 # --- processes over Zenoh -----------------------------------------------------------------------------

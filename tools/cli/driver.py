@@ -59,7 +59,8 @@ def _franka(args):
                 "collision_force_n": _thresholds(args.collision_force, 6, "--collision-force"),
                 "relative_dynamics_factor": args.relative_dynamics_factor, "command_hold_s": args.command_hold,
                 "gripper_speed": args.gripper_speed, "gripper_force": args.gripper_force,
-                "realtime_config": args.realtime_config, "gripper": False if args.no_gripper else None}
+                "realtime_config": args.realtime_config, "gripper": False if args.no_gripper else None,
+                "connect_timeout_s": args.connect_timeout}
     return FrankaDriver(FrankaConfig(**{k: v for k, v in settings.items() if v is not None}))
 
 
@@ -89,6 +90,8 @@ def add_arguments(p):
     franka.add_argument("--no-gripper", action="store_true", help="the arm has no Franka Hand")
     franka.add_argument("--gripper-speed", type=float, metavar="M_S", help="opening/closing speed (default 0.05 m/s)")
     franka.add_argument("--gripper-force", type=float, metavar="N", help="grasping force (default 20 N)")
+    franka.add_argument("--connect-timeout", type=float, metavar="S",
+                        help="how long connecting to the arm (at start, on recover) may take (default 10 s)")
     franka.add_argument("--realtime-config", choices=("enforce", "ignore"),
                         help="enforce (default: a real arm needs a real-time kernel) or ignore (franky-sim only)")
 

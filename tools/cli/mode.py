@@ -41,7 +41,7 @@ def run(args) -> int:
                           f"{args.robot}` running and connected to the same router?")
     reply = replies[0]
     if reply.ok is None:
-        error = m.decode(reply.err.payload.to_bytes(), m.ErrorReply)
+        error = ServiceError.of_reply(reply, key)
         raise ServiceError(error.code, f"{args.robot}: {error.message}")
     status = m.decode(reply.ok.payload.to_bytes(), m.DriverStatus)
     verdict = "ok" if status.ok else "refused"
