@@ -148,7 +148,7 @@ class _Hand:
     def __init__(self, gripper, config: FrankaConfig):
         self.gripper, self.config = gripper, config
         self.max_width = float(gripper.max_width) or 0.08
-        self.width = float(gripper.width)
+        self.width = self._width()
         self.error = ""
         self.read_s: deque = deque(maxlen=256)    # how long each width read took, s
         self._wanted: float | None = None         # the latched command (OPEN / CLOSE); None: none yet
@@ -177,7 +177,7 @@ class _Hand:
                         self._future = self.gripper.move_async(self.max_width, c.gripper_speed)
                     self._started = wanted
                 t = time.perf_counter()
-                self.width = float(self.gripper.width)
+                self.width = self._width()
                 self.read_s.append(time.perf_counter() - t)
             except Exception as e:
                 self.error = _why(e)
@@ -188,6 +188,11 @@ class _Hand:
         while self._future is not None and not self._future.wait(0.1):
             pass
         self._future = None
+
+    def _width(self) -> float:
+        """The hand's width, within [0, max_width]: fingers closed on nothing may read a hair below
+        zero, and a state with a negative width cannot be sent (the node would stop on it)."""
+        return min(max(float(self.gripper.width), 0.0), self.max_width)
 
     def close(self, wait: bool = True) -> None:
         """Stop the thread; `wait` False leaves it to end by itself (a read of a dead gripper

@@ -296,6 +296,23 @@ def test_nothing_at_the_host_is_a_clear_start_up_error():
         FrankaDriver(FrankaConfig(host="127.0.0.39", realtime_config="ignore"))
 
 
+def test_a_hand_width_a_hair_below_zero_reads_as_zero():
+    # A real hand closed on nothing may read -1e-5 m: a state with a negative width cannot be sent,
+    # and the node would stop on it. franky-sim's never goes below zero, so its gripper stands in.
+    from robots.franka.driver import _Hand
+
+    class Closed:
+        max_width, width = 0.08, -1e-5
+
+    hand = _Hand(Closed(), FrankaConfig(host="h"))
+    try:
+        assert hand.width == 0.0
+        Closed.width = 0.0805                       # and never wider than the hand opens
+        wait_for(lambda: hand.width == 0.08, 2, what="the next width read")
+    finally:
+        hand.close()
+
+
 def test_an_arm_that_takes_the_connection_and_never_answers_is_unavailable_within_the_timeout():
     # libfranka's timeout does not cover its handshake: this held the driver (and Ctrl-C) for good.
     import socket
