@@ -14,7 +14,8 @@ READY_POSE = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)   # Franka's "ready" 
 
 def _thresholds(name: str, value, n: int) -> tuple[float, ...]:
     """One threshold for every axis, or one per axis; each finite and > 0."""
-    values = (value,) * n if isinstance(value, (int, float)) else tuple(value)
+    values = (value,) * n if isinstance(value, (int, float)) else tuple(value) if isinstance(value, (tuple, list)) \
+        else ()
     if len(values) != n:
         raise DriverConfigError(f"FrankaConfig.{name} must be one finite value > 0 or {n} of them, got {value!r}")
     return tuple(config_number(f"FrankaConfig.{name}", v) for v in values)
@@ -79,6 +80,8 @@ class FrankaConfig:
                                     f"got {self.realtime_config!r}")
         if not isinstance(self.gripper, bool):
             raise DriverConfigError(f"FrankaConfig.gripper must be True or False, got {self.gripper!r}")
+        if not isinstance(self.q_rest, (tuple, list)):     # its length is the arm's, checked once it is known
+            raise DriverConfigError(f"FrankaConfig.q_rest must be joint positions, got {self.q_rest!r}")
         object.__setattr__(self, "q_rest", tuple(config_number("FrankaConfig.q_rest", v, -math.inf, low_ok=True)
                                                  for v in self.q_rest))
 

@@ -47,6 +47,8 @@ def test_defaults_are_a_cautious_start_for_a_real_arm():
     (dict(rate_hz=True), "rate_hz"),                        # a bool is not a rate, though Python counts it as 1
     (dict(collision_force_n=(True,) * 6), "collision_force_n"),
     (dict(gripper="no"), "gripper"),                        # any truthy value used to mean a Hand
+    (dict(q_rest=None), "q_rest"), (dict(q_rest=5.0), "q_rest"), (dict(collision_torque_nm=None), "collision_torque"),
+    (dict(connect_timeout_s=0.0), "connect_timeout_s"), (dict(stop_timeout_s=3600.0), "stop_timeout_s"),
 ])
 def test_each_bad_setting_is_refused_by_name(overrides, field):
     with pytest.raises(DriverConfigError, match=field):
@@ -137,6 +139,10 @@ def test_gimbal_lock_orientations_survive_too(pitch):
     (["driver", "--kind", "franka", "--robot", "r0", "--host", "h", "--relative-dynamics-factor", "3"],
      "relative_dynamics_factor"),
     (["franka-sim", "--host", "10.0.0.7"], "not a loopback address"),
+    (["driver", "--kind", "franka", "--robot", "r0", "--host", "h", "--no-gripper", "--gripper-speed", "0.05"],
+     "--no-gripper says there is none"),
+    (["driver", "--kind", "franka", "--robot", "r0", "--host", "h", "--connect-timeout", "nan"], "connect_timeout_s"),
+    (["driver", "--kind", "mock", "--robot", "r0", "--connect-timeout", "5"], "only --kind franka"),
 ])
 def test_bad_flags_are_refused_with_the_reason(argv, message, capsys):
     assert main(argv) == 2

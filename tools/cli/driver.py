@@ -18,7 +18,7 @@ from tools.cli.node_runner import add_node_arguments, serve
 FRANKA_FLAGS = {"host": "host", "relative_dynamics_factor": "relative_dynamics_factor",
                 "collision_torque": "collision_torque_nm", "collision_force": "collision_force_n",
                 "command_hold": "command_hold_s", "gripper_speed": "gripper_speed", "gripper_force": "gripper_force",
-                "realtime_config": "realtime_config", "no_gripper": "gripper"}
+                "realtime_config": "realtime_config", "no_gripper": "gripper", "connect_timeout": "connect_timeout_s"}
 DEFAULT_RATES = {"mock": MockConfig().rate_hz, "franka": 50.0}
 
 
@@ -54,6 +54,10 @@ def _franka(args):
                                 "`cascade franka-sim` printed)")
     if args.stepping == "lockstep":
         raise DriverConfigError("--lockstep: a real arm moves by itself; --kind franka steps as hardware")
+    hand_flags = [f for f, v in (("--gripper-speed", args.gripper_speed), ("--gripper-force", args.gripper_force))
+                  if v is not None]
+    if args.no_gripper and hand_flags:
+        raise DriverConfigError(f"{', '.join(hand_flags)} set the Franka Hand, and --no-gripper says there is none")
     settings = {"host": args.host, "rate_hz": DEFAULT_RATES["franka"] if args.rate is None else args.rate,
                 "collision_torque_nm": _thresholds(args.collision_torque, 7, "--collision-torque"),
                 "collision_force_n": _thresholds(args.collision_force, 6, "--collision-force"),
