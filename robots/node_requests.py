@@ -1,8 +1,8 @@
 """The driver node's queries (driver/mode, sim/reset, sim/task): taken on Zenoh's threads,
 answered on the loop's, which owns the driver. Bounded both ways: a flood is refused as busy
 beyond MAX_REQUESTS, and the loop answers at most ANSWERS_PER_TURN before it looks at its
-clock again, so queries cannot hold back a write (a flood of 20,000 status queries had stalled
-a 100 Hz driver's writes for 876 ms)."""
+clock again, so queries cannot hold back a write (`cascade bench query-flood`: under 20,000
+status queries a 100 Hz driver fell silent for up to ~0.7 s before, ~30 ms now)."""
 
 import collections
 import threading

@@ -144,6 +144,12 @@ def bench_franka(trials: int = 10) -> dict:
     return run(trials)
 
 
+def bench_query_flood(queries: int = 20_000) -> dict:
+    from tools.bench_queries import bench_query_flood as run
+
+    return run(queries)
+
+
 def bench_hops(delay_ms: float = 0.0) -> dict:
     from tools.bench_hops import bench_hops as run
 
@@ -154,7 +160,8 @@ BENCHES = {"training": bench_training, "inference": bench_inference, "waypoints"
            "ik": bench_ik, "executor": bench_executor, "sim": bench_sim, "round-trip": bench_round_trip,
            "robots": bench_robots, "log-stall": bench_log_stall, "fidelity": bench_fidelity,
            "faults": bench_faults, "fuzz": bench_fuzz, "soak": bench_soak, "franka": bench_franka,
-           "hops": bench_hops}    # hops: root, network namespaces, the driver 0/1/2 routers from the service
+           "hops": bench_hops, "query-flood": bench_query_flood}    # hops: root, network namespaces, the driver 0/1/2 routers from the service
 SCENE_BENCHES = ("fidelity",)     # these take --demo-seeds and --config
-BY_NAME_ONLY = ("fidelity", "faults", "fuzz", "soak", "franka", "hops")   # minutes each, real processes: not in `all`
-OPTIONS = {"fuzz": ("inputs",), "soak": ("robots", "minutes"), "franka": ("trials",), "hops": ("delay_ms",)}   # the flags each takes
+BY_NAME_ONLY = ("fidelity", "faults", "fuzz", "soak", "franka", "hops", "query-flood")   # minutes each, real processes: not in `all`
+OPTIONS = {"fuzz": ("inputs",), "soak": ("robots", "minutes"), "franka": ("trials",), "hops": ("delay_ms",),
+           "query-flood": ("queries",)}   # the flags each takes

@@ -22,6 +22,7 @@ def add_arguments(p):
     p.add_argument("--minutes", type=float, help="soak: how long (default 2)")
     p.add_argument("--trials", type=int, help="franka: goals from held-out starts on franky-sim's FR3 (default 10)")
     p.add_argument("--delay-ms", type=float, help="hops: tc netem delay on the link between the two routers")
+    p.add_argument("--queries", type=int, help="query-flood: driver/mode queries sent at once (default 20,000)")
 
 
 MAX_ROBOTS = 64          # soak: mock drivers, each a process
@@ -39,7 +40,7 @@ def _options(args, names: list[str]) -> dict:
         flag = "--" + unused[0].replace("_", "-")
         raise InvalidArgument(f"{flag} is for `cascade bench {takes[unused[0]]}`, which was not named")
     for flag, value, low, high in (("--inputs", args.inputs, 1, MAX_COUNT), ("--robots", args.robots, 1, MAX_ROBOTS),
-                                   ("--trials", args.trials, 1, MAX_COUNT)):
+                                   ("--trials", args.trials, 1, MAX_COUNT), ("--queries", args.queries, 1, MAX_COUNT)):
         if value is not None and not low <= value <= high:
             raise InvalidArgument(f"{flag} must be from {low} to {high:,}, got {value}")
     if args.minutes is not None:
