@@ -34,7 +34,8 @@ class Catalog:
             try:
                 manifest = read_manifest(self.store / name / str(numbers[-1]))
             except ArtifactCorrupt:   # listed so the user sees it; invoking it is refused
-                found.append(SkillInfo(name, numbers, "corrupt", 0))
+                if (self.store / name).is_dir():      # else removed while listing: not listed
+                    found.append(SkillInfo(name, numbers, "corrupt", 0))
                 continue
             found.append(SkillInfo(name, numbers, manifest["method"], len(manifest["segments"])))
         return found

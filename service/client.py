@@ -142,10 +142,13 @@ class Client:
         inbox: queue.Queue = queue.Queue()
         subscribers = (
             self.session.declare_subscriber(keys.goal_status_pattern(robot), inbox.put),
-            # The service going away ends every wait on its goals (None in the inbox).
+            # The service going away ends every wait on its goals (None in the inbox). With
+            # history: Zenoh tells a subscriber of a token lost with its connection (the service
+            # killed) only if it has heard of the token, and without it one connected straight
+            # to the service never did, and waited for ever.
             self.session.liveliness().declare_subscriber(
                 keys.robot_key(robot, keys.SERVICE_ALIVE),
-                lambda s: inbox.put(None) if s.kind == SampleKind.DELETE else None),
+                lambda s: inbox.put(None) if s.kind == SampleKind.DELETE else None, history=True),
         )
         try:
             found = self._get(keys.invoke(robot, skill), m.GoalAccepted, m.InvokeRequest(version=version, start_segment=start_segment))

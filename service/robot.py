@@ -22,7 +22,6 @@ import time
 import uuid
 
 import msgspec
-import numpy as np
 
 from robots.errors import KinematicsError, ProtocolError
 from robots.kinematics import ArmModel
@@ -36,6 +35,7 @@ from service.goal import Goal, contact_note, executor_trace, goal_status, observ
 from service.inbox import Received
 from service.plausibility import Throttle, arm_model, check as check_state
 from service.refusals import Refused, check_ready, check_start, load_skill
+from service.robot_status import robot_status
 from skills.errors import SkillError
 
 STATUS_EVERY_S = 0.5          # robot time between "running" updates within a segment
@@ -68,6 +68,7 @@ class RobotLoop:
         self.sender = str(session.info.zid())
         self._lock = threading.RLock()
         self._asking, self._next_ask = False, 0.0     # a driver/info query under way; when to ask again
+        self._drivers = 0                             # liveliness declarations seen: whose info an answer is
         key = lambda topic: keys.robot_key(robot, topic)  # noqa: E731
         self._publishers = {topic: session.declare_publisher(key(topic), express=True)
                             for topic in (keys.CMD_JOINT_VELOCITY, keys.CMD_GRIPPER)}
@@ -147,11 +148,15 @@ class RobotLoop:
         alive = sample.kind != sample.kind.DELETE
         with self._lock:
             # A new driver (or none) until its first state says otherwise: the dead one's last
-            # mode and state time must not admit a goal, nor time one out at once.
+            # mode and state time must not admit a goal, nor time one out at once. A goal does
+            # not outlive the driver it ran on: declared again, the token is another driver's
+            # (its description unknown, its states refused), and nothing would time the goal out.
             self.driver_alive, self.driver_info, self.driver_info_error, self.model = alive, None, "", None
             self.driver_mode, self.last_state_wall = "unknown", None
-            if not alive and self.goal is not None:
-                self._end("aborted", "DRIVER_UNAVAILABLE: the driver's liveliness token is gone")
+            self._drivers += 1
+            if self.goal is not None:
+                self._end("aborted", "DRIVER_UNAVAILABLE: the driver's liveliness token is gone" if not alive else
+                          "DRIVER_UNAVAILABLE: a driver declared itself anew during the goal (restarted?)")
         if alive:
             self._ask_driver_info()
 
@@ -178,7 +183,9 @@ class RobotLoop:
 
     def _fetch_driver_info(self) -> None:
         """The driver's arm (URDF, limits), rate and sensor noise: the model, the IK period and
-        the estimator of every goal."""
+        the estimator of every goal. An answer that comes after another driver declared itself
+        is the earlier driver's, and is dropped (the watchdog asks the new one)."""
+        asked_of = self._drivers
         try:
             for answer in self.session.get(keys.robot_key(self.robot, keys.DRIVER_INFO), timeout=5.0):
                 if answer.ok is not None:
@@ -187,7 +194,8 @@ class RobotLoop:
                     except ProtocolError as e:
                         self._log(3, f"rejected the driver's info: {e}")
                         continue
-                    self.take_driver_info(info)
+                    if asked_of == self._drivers:
+                        self.take_driver_info(info)
                     return
         finally:
             with self._lock:
@@ -225,6 +233,8 @@ class RobotLoop:
             return reply_error(query, "INVALID_ARGUMENT", str(e))
         except Refused as e:
             return reply_error(query, e.code, str(e))
+        except OSError as e:        # the store's disk, not the skill: the client still gets an answer
+            return reply_error(query, "UNAVAILABLE", f"the skill store cannot be read: {e}")
         reply(query, accepted)
 
     def invoke(self, skill: str, version: int = 0, start_segment: int = 0) -> m.GoalAccepted:
@@ -284,27 +294,16 @@ class RobotLoop:
             reply(query, status, keys.goal_status(self.robot, goal_id))
 
     def on_list(self, query) -> None:
-        reply(query, m.SkillList(timestamp=m.now(), seq=self._next_seq(), skills=self.catalog.list()))
+        try:
+            skills = self.catalog.list()
+        except OSError as e:
+            return reply_error(query, "UNAVAILABLE", f"the skill store cannot be read: {e}")
+        reply(query, m.SkillList(timestamp=m.now(), seq=self._next_seq(), skills=skills))
 
     def on_status(self, query) -> None:
         with self._lock:
-            goal = self.goal
-            ticks = np.array(self.ticks) * 1e6 if self.ticks else np.zeros(1)
-            status = m.ServiceStatus(timestamp=m.now(), seq=self._next_seq(), robot=self.robot,
-                                     driver_alive=self.driver_alive, driver_mode=self.driver_mode,
-                                     goal_id=goal.id if goal else "", skill=goal.skill if goal else "",
-                                     state=goal.state if goal else "idle",
-                                     tick_us_p50=float(np.percentile(ticks, 50)),
-                                     tick_us_p99=float(np.percentile(ticks, 99)),
-                                     dropped=self.inbox.dropped[self.robot], rejected=self.rejected,
-                                     rejected_reasons=dict(self.rejected_reasons), clipped=dict(self.clipped),
-                                     driver_refused=self.driver_info_error[:m.MAX_TEXT],
-                                     ready=self.driver_alive and self.driver_info is not None
-                                     and self.driver_mode == "active")
-            if self.driver_info is not None:
-                status.driver = self.driver_info.driver
-                status.arm = f"{self.model.nq} joints, ee {self.model.ee_frame}"[:64]
-        status.log_alarm, status.log_dropped = self.journal.health(self.robot)
+            status = robot_status(self, self._next_seq())
+        status.log_alarm, status.log_dropped = self.journal.health(self.robot)     # outside: it takes its own
         reply(query, status, keys.robot_key(self.robot, keys.SERVICE_STATUS))
 
     # -- the goal -----------------------------------------------------------------------------

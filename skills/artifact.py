@@ -113,6 +113,8 @@ def read_manifest(directory: Path) -> dict:
         manifest = json.loads(path.read_text())
     except FileNotFoundError:
         raise ArtifactCorrupt(f"{path}: missing") from None
+    except OSError as e:                         # unreadable (permissions), a folder in its place
+        raise ArtifactCorrupt(f"{path}: cannot be read ({e.strerror or e})") from None
     except (ValueError, RecursionError) as e:    # JSONDecodeError, UnicodeDecodeError, an int too long, nesting
         raise ArtifactCorrupt(f"{path}: not valid JSON ({e}); the file is truncated or damaged") from None
     if not isinstance(manifest, dict) or manifest.get("schema") != SCHEMA:
@@ -153,6 +155,8 @@ def _verified(directory: Path) -> tuple[dict, bytes]:
             contents[name] = path.read_bytes()
         except (FileNotFoundError, IsADirectoryError):
             raise ArtifactCorrupt(f"{path}: missing") from None
+        except OSError as e:
+            raise ArtifactCorrupt(f"{path}: cannot be read ({e.strerror or e})") from None
         if hashlib.sha256(contents[name]).hexdigest() != digest:
             raise ArtifactCorrupt(f"{path}: sha256 mismatch; the file was modified or truncated")
     return manifest, contents[WEIGHTS]

@@ -45,10 +45,12 @@ def check_store(store: Path) -> Path:
 
 
 def numbered(skill_dir: Path) -> list[int]:
-    """Every version directory, complete or not, oldest first."""
-    if not skill_dir.is_dir():
+    """Every version directory, complete or not, oldest first; none for a skill directory that
+    is not there, or is removed while it is read (a running service's store is shared)."""
+    try:
+        return sorted(int(p.name) for p in skill_dir.iterdir() if is_number(p.name) and p.is_dir())
+    except (FileNotFoundError, NotADirectoryError):
         return []
-    return sorted(int(p.name) for p in skill_dir.iterdir() if is_number(p.name) and p.is_dir())
 
 
 def versions(skill_dir: Path) -> list[int]:

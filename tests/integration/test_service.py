@@ -6,6 +6,7 @@ import queue
 import signal
 import subprocess
 import sys
+import threading
 
 import pytest
 import yaml
@@ -360,3 +361,34 @@ def test_a_hand_held_back_short_of_its_grasp_grips_there_and_the_log_says_so(sto
     assert len(contact) == 1 and contact[0].startswith(f"goal {goal.goal_id}: segment 0 arrived by contact, ")
     short_mm = float(contact[0].split("contact, ")[1].split(" mm")[0])
     assert 1000 * grasp.epsilon < short_mm < 3000 * grasp.epsilon
+
+
+def test_a_client_waiting_on_a_service_killed_with_kill_9_hears_it_went_away(store, tmp_path):
+    # Connected straight to the service, as by default: Zenoh reports a token lost with its
+    # connection only to a subscriber that has heard of it, and the client's wait never ended.
+    endpoint = free_endpoint()
+    serve = ["serve", "--store", str(store), "--log-dir", str(tmp_path / "logs"), "--listen", endpoint,
+             "--robot", LIVE]
+    with spawn(*serve, log=tmp_path / "serve.log") as service, \
+            spawn("driver", "--kind", "mock", "--robot", LIVE, "--rate", "20", "--connect", endpoint,
+                  log=tmp_path / "driver.log"), \
+            Client(client_settings(endpoint)) as client:
+        wait_for(lambda: any(s.ready for s in client.status()), 60, 0.1, "the service and its driver")
+        goal = client.invoke("pick", LIVE)
+        running = queue.Queue()
+        waiter_error = []
+
+        def wait():
+            try:
+                client.wait(goal, 60, on_status=running.put)
+            except ServiceError as e:
+                waiter_error.append(e)
+
+        waiter = threading.Thread(target=wait, daemon=True)
+        waiter.start()
+        running.get(timeout=30)                  # the goal runs: its first status came
+        os.kill(service.pid, signal.SIGKILL)
+        waiter.join(20)
+        assert not waiter.is_alive(), "the wait did not hear that the service went away"
+    assert waiter_error and waiter_error[0].code == "UNAVAILABLE" and "went away" in waiter_error[0].message
+

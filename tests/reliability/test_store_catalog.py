@@ -157,3 +157,41 @@ def test_the_service_built_from_its_config_refuses_unsigned_skills(tmp_path, tra
         with pytest.raises(Refused) as refused:
             robot.invoke("signed")            # past the catalog; no driver is running
         assert refused.value.code == "DRIVER_UNAVAILABLE"
+
+
+def test_a_skill_folder_removed_and_copied_back_while_it_is_read_gives_typed_answers_only(tmp_path, trained):
+    # A store is shared: a user's rm -r raced the service's reads, and a FileNotFoundError
+    # escaped into Zenoh's callback (a traceback; the client got no answer at all).
+    import threading
+    import time
+
+    from skills.errors import NotFound
+
+    learn.save(trained, tmp_path / "source", "pick")
+    source = tmp_path / "source" / "pick"
+    store = tmp_path / "store"
+    store.mkdir()
+    catalog, stop, untyped, typed = Catalog(store), threading.Event(), [], 0
+
+    def churn():
+        while not stop.is_set():
+            shutil.rmtree(store / "pick", ignore_errors=True)
+            shutil.copytree(source, store / "pick")
+
+    churner = threading.Thread(target=churn, daemon=True)
+    churner.start()
+    try:
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            try:
+                catalog.list()
+                catalog.load("pick")
+            except (NotFound, ArtifactCorrupt):
+                typed += 1
+            except Exception as e:      # anything else would have left the client unanswered
+                untyped.append(e)
+    finally:
+        stop.set()
+        churner.join(5)
+    assert not untyped, untyped[:3]
+    assert typed > 0                     # the race was there to be lost
