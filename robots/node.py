@@ -55,9 +55,9 @@ import numpy as np
 import zenoh
 
 from robots.admission import COMMAND_WINDOW_S, CommandGate
-from robots.node_requests import Requests, refuse
 from robots.driver import ACTIVE, UNCONFIGURED, Driver, DriverError, HardwareFault, Result
 from robots.errors import ProtocolError
+from robots.node_requests import Requests, refuse
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.description import driver_info, robot_state

@@ -9,9 +9,9 @@ open for a short grace period after the goal ends, so that the last messages of 
 flight are in it.
 
 The control path never waits on a disk. Recording only appends to a bounded queue (one short
-lock, no I/O); a writer thread (service/log_writer.py) owns the files and does every open, write, flush and close.
-When the queue is full (the writer is stalled or behind) new records are dropped and counted
-rather than waited for. The writer hands the files' buffers to the OS every FLUSH_S, so a
+lock, no I/O); a writer thread (service/log_writer.py) owns the files and does every open,
+write, flush and close. When the queue is full (the writer is stalled or behind) new records
+are dropped and counted rather than waited for. The writer hands the files' buffers to the OS every FLUSH_S, so a
 kill -9 loses about that much (service/recorder.py); `close` waits for it at most
 CLOSE_TIMEOUT_S, so that a hung disk cannot keep the service from ending.
 

@@ -351,20 +351,24 @@ def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[E
                     subgoals[task, method, demo_seed] = goals
                 for episode in episodes if progress else ():
                     progress(episode)
-    except BaseException as e:
+    except BaseException as error:
         if pool is not None:
             pool.terminate()
-        reason = "interrupted" if isinstance(e, KeyboardInterrupt) else f"{type(e).__name__}: {e}"
-        write_results([e for unit in sorted(by_unit) for e in by_unit[unit]], cfg, out, incomplete=reason)
+        reason = "interrupted" if isinstance(error, KeyboardInterrupt) else f"{type(error).__name__}: {error}"
+        write_results(_in_unit_order(by_unit), cfg, out, incomplete=reason)
         raise
     finally:
         if pool is not None:
             pool.close()
             pool.join()
-    episodes = [e for unit in sorted(by_unit) for e in by_unit[unit]]
+    episodes = _in_unit_order(by_unit)
     write_results(episodes, cfg, out)
     plot_episodes(episodes, demos, subgoals, out, cfg.demo_seeds[0])
     return episodes
+
+
+def _in_unit_order(by_unit: dict) -> list[Episode]:
+    return [episode for unit in sorted(by_unit) for episode in by_unit[unit]]
 
 
 def _leave_interrupt() -> None:
