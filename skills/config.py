@@ -76,6 +76,11 @@ class TrainConfig:
 
 
 MAX_COUNT = 10_000_000      # epochs, units, samples, a seed: beyond it a typo, not a setting
+# Per policy, in values of the training's and the certificate's arrays (each several such, as
+# float32): 1,000,000 samples x 32 units ran out of memory; the defaults are 2,560 and 320,000,
+# the largest tried on LASA 589,824 (BENCHMARKS.md, the capacity row).
+MAX_TRAINING_SIZE = 10_000_000
+MAX_CERTIFICATE_SIZE = 100_000_000
 _POSITIVE_INT = ("epochs", "restarts", "select_snapshots", "horizon", "hidden", "min_hold",
                  "certificate_points", "certificate_starts")
 _POSITIVE = ("eta", "select_slack", "tube_radius", "tube_gain", "alpha", "lyapunov_eps", "lr", "lr_final",
@@ -106,6 +111,11 @@ def _validate(c: TrainConfig) -> None:
         raise ConfigError(f"gamma: must be a number in [0, 1], got {c.gamma!r}")
     if c.certificate_starts < 100 or c.certificate_points < 10_000:
         raise ConfigError("certificate_points must be >= 10000 and certificate_starts >= 100")
+    size = (c.samples + c.tube_samples) * c.hidden * c.restarts
+    if size > MAX_TRAINING_SIZE or c.certificate_points * c.hidden > MAX_CERTIFICATE_SIZE:
+        raise ConfigError(f"(samples + tube_samples) x hidden x restarts is {size:,} and certificate_points x hidden "
+                          f"{c.certificate_points * c.hidden:,}: at most {MAX_TRAINING_SIZE:,} and "
+                          f"{MAX_CERTIFICATE_SIZE:,}, as the training's arrays grow with them")
 
 
 def config_from_mapping(values: dict, base: TrainConfig | None = None, where: str = "settings") -> TrainConfig:

@@ -7,6 +7,8 @@ import numpy as np
 from skills.errors import DemoError
 
 MIN_FRAMES = 5
+MAX_FRAMES = 20_000            # the waypoint search grows with frames x frames per span: 20k took 23 s and
+                               # 3.8 GB here, 40k ran out of memory; a denser recording is resampled first
 MAX_COORDINATE = 1e6           # |x| of any position: millimetres of a big workspace still fit
 OPEN, CLOSE = -1.0, 1.0
 
@@ -30,6 +32,9 @@ class Demo:
 
     def __post_init__(self):
         check_demo(self)
+        if self.orientations is not None:      # within 1e-3 of unit: made unit, as stored subgoals must be
+            q = self.orientations
+            object.__setattr__(self, "orientations", q / np.linalg.norm(q, axis=1, keepdims=True))
 
     @property
     def frames(self) -> int:
@@ -43,6 +48,9 @@ class Demo:
 def check_frames(n: int, where: str) -> int:
     if n < MIN_FRAMES:
         raise DemoError(f"{where}: {n} frames; a demonstration needs at least {MIN_FRAMES}")
+    if n > MAX_FRAMES:
+        raise DemoError(f"{where}: {n:,} frames; at most {MAX_FRAMES:,} are learned from (the waypoint search "
+                        "grows with their square): record at a lower rate (`cascade record --rate 100`) or resample it")
     return n
 
 

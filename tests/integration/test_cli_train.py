@@ -158,3 +158,14 @@ def test_a_tolerance_that_is_not_positive_is_refused(tmp_path, source, value):
     proc = cascade(*args, check=False)
     assert proc.returncode == 2 and "fidelity_tolerance" in proc.stderr and "positive" in proc.stderr
     assert not (tmp_path / "s").exists()
+
+
+def test_a_cascade_whose_stability_certificate_fails_is_not_published(tmp_path):
+    # alpha 1e-12: V barely falls, so no rollout converges within the certificate's horizon.
+    # It used to be stored, exit 0, and `skills verify` then called it a defect.
+    config = tmp_path / "alpha.yaml"
+    config.write_text("alpha: 1.0e-12\n")
+    proc = cascade("train", example_demo_path(), "--name", "pick", "--store", tmp_path / "store", "--epochs", 200,
+                   "--config", config, "--quiet", check=False)
+    assert proc.returncode == 5 and "error [TrainingDiverged]: the stability certificate of" in proc.stderr
+    assert "nothing stored" in proc.stderr and not (tmp_path / "store").exists()

@@ -121,3 +121,11 @@ def test_service_settings_that_would_disable_a_safeguard_are_refused(tmp_path, t
     f.write_text("robots: [panda0]\n" + text)
     with pytest.raises(ConfigError, match=key):
         from_mapping(load(f))
+
+
+@pytest.mark.parametrize("values", [dict(samples=1_000_000), dict(hidden=10_000, certificate_points=100_000),
+                                    dict(samples=1000, tube_samples=1000, hidden=1000, restarts=10)])
+def test_settings_whose_arrays_would_not_fit_are_refused_before_training(values):
+    # samples 1,000,000 used to end in a MemoryError traceback minutes in
+    with pytest.raises(ConfigError, match="as the training's arrays grow with them"):
+        config_from_mapping(values)

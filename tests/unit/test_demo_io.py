@@ -338,3 +338,24 @@ def test_any_few_flipped_bytes_in_a_demo_file_read_or_are_a_demo_error(tmp_path,
         except DemoError:
             continue
         assert demo.frames == N
+
+
+def test_a_demo_made_in_python_keeps_unit_quaternions_and_trains_into_a_storable_skill(tmp_path):
+    # Off unit length by 5e-4 (within what is accepted) it trained, and saving it then failed: a
+    # stored subgoal orientation must be a unit quaternion.
+    from skills import TrainConfig, learn
+    from tests.conftest import pick_place_positions
+
+    positions, gripper = pick_place_positions()
+    demo = Demo(positions, np.tile([0.0, 0.0, 0.0, 1.0005], (len(positions), 1)), gripper, 0.05)
+    np.testing.assert_allclose(np.linalg.norm(demo.orientations, axis=1), 1.0)
+    cascade = learn.save(learn.train(demo, TrainConfig(epochs=50)), tmp_path, "pick")
+    assert all(abs(np.linalg.norm(s["orientation"]) - 1.0) < 1e-12 for s in cascade.manifest["segments"])
+
+
+def test_a_demo_longer_than_the_waypoint_search_can_take_is_refused_saying_how_to_shorten_it():
+    from skills.demo import MAX_FRAMES
+
+    n = MAX_FRAMES + 1
+    with pytest.raises(DemoError, match=r"20,001 frames.*cascade record --rate"):
+        Demo(np.linspace([0.0, 0.0, 0.0], [0.3, 0.2, 0.1], n), None, -np.ones(n), 0.001)

@@ -30,7 +30,7 @@ STATUSES = (
     (3, "not found: a stored skill or version, a session log, a topic or a goal", ("NotFound", "NOT_FOUND")),
     (4, "corrupt: a stored skill (hash, schema, signature) or a session log",
      ("ArtifactCorrupt", "LogCorrupt", "ARTIFACT_CORRUPT")),
-    (5, "training diverged", ("TrainingDiverged",)),
+    (5, "training diverged, or its stability certificate fails (nothing stored)", ("TrainingDiverged",)),
     (6, "`invoke --wait`: the goal aborted", ("GoalAborted",)),
     (7, "`invoke --wait`: the goal was canceled", ("GoalCanceled",)),
     (8, "`train --strict`: a segment strays from its demonstration", ("FidelityExceeded",)),

@@ -21,6 +21,7 @@ from skills.fidelity import Fidelity
 from skills.files import check_writable
 from skills.signature import key_id, load_private_key
 from skills.store import check_name, check_store
+from skills.train import TrainingDiverged
 from tools.cli.progress import Progress
 
 FLAGS = ("method", "eta", "epochs", "gamma", "seed", "fidelity_tolerance", "fidelity_splits")
@@ -118,8 +119,10 @@ def run(args) -> int:
             bar.update_to(epoch, loss=f"{losses.max():.4f}")
 
         trained = learn.train(demo, cfg, progress)
+    preview = learn.manifest_of(trained, args.name, None, origin.file, origin.index)
+    _refuse_uncertified(preview)
     if args.strict:
-        _refuse_unfaithful(learn.manifest_of(trained, args.name, None, origin.file, origin.index))
+        _refuse_unfaithful(preview)
     cascade = learn.save(trained, args.store, args.name, origin.file, origin.index, signing_key)
     print(render_summary(cascade.manifest))
     print_fidelity_warnings(cascade.manifest)
@@ -127,6 +130,20 @@ def run(args) -> int:
         print(f"signed: ed25519 key {key_id(signing_key.public_key())}")
     print(f"artifact: {cascade.path}")
     return 0
+
+
+def _refuse_uncertified(preview: dict) -> None:
+    """A stable method's policy whose certificate fails carries no guarantee: not published
+    (`skills verify` would call it a defect, and the service would run it all the same)."""
+    stable = preview["structure"]["stable"]
+    failed = [(k, p["certificate"]) for k, p in enumerate(preview["policies"]) if not passed(p["certificate"], stable)]
+    if failed:
+        k, c = failed[0]
+        raise TrainingDiverged(f"the stability certificate of {len(failed)} of {len(preview['policies'])} policies "
+                               f"does not pass (policy {k}: converged fraction {c['converged_fraction']:.2f}, "
+                               f"dV/dt + alpha V at most {c['max_decrease_violation']:.3g}, min V away "
+                               f"{c['min_lyapunov_away']:.3g}); nothing stored. A demo far from metres in scale "
+                               "or extreme settings (alpha) do this")
 
 
 def _refuse_unfaithful(preview: dict) -> None:
