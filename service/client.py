@@ -13,6 +13,7 @@ DRIVER_UNAVAILABLE, INVALID_ARGUMENT, ARTIFACT_CORRUPT); no answer at all raises
 `ServiceError("UNAVAILABLE")`.
 """
 
+import math
 import queue
 import time
 from dataclasses import dataclass, replace
@@ -165,12 +166,14 @@ class Client:
     def cancel(self, goal: GoalHandle | str) -> None:
         key = keys.goal_cancel(goal.robot, goal.goal_id) if isinstance(goal, GoalHandle) \
             else keys.cancel_any_robot(goal)
-        if not self._get(key, m.GoalAccepted):
+        if not self._get(key, m.GoalAccepted):     # only the goal's own robot answers a cancel
+            if not self.status():
+                raise ServiceError("UNAVAILABLE", "no service answers: is `cascade serve` running and reachable?")
             raise ServiceError("NOT_FOUND", f"no running goal {getattr(goal, 'goal_id', goal)}")
 
     def wait(self, goal: GoalHandle, timeout: float | None = None, on_status=None) -> m.GoalStatus:
         """Block until the goal ends; `on_status(GoalStatus)` sees every update on the way.
-        TIMEOUT after `timeout` s without a status published for the goal.
+        TIMEOUT when it has not ended within `timeout` s (it runs on, and can be waited on again).
 
         A published status can miss this client: its subscription may reach the service (through
         routers) only after a short goal has ended. So after ASK_AFTER_S without one, the goal's
@@ -184,15 +187,14 @@ class Client:
             raise ServiceError("NOT_FOUND", f"{goal!r} is not a goal this client invoked and still waits on "
                                             "(its wait ended with the goal)")
         inbox = self._watched[watched][1]
-        heard = time.monotonic()
+        deadline = math.inf if timeout is None else time.monotonic() + timeout
         while True:
-            wait_s = ASK_AFTER_S if timeout is None else min(ASK_AFTER_S, heard + timeout - time.monotonic())
             try:
-                sample = inbox.get(timeout=max(0.0, wait_s))
+                sample = inbox.get(timeout=max(0.0, min(ASK_AFTER_S, deadline - time.monotonic())))
             except queue.Empty:
                 status = self._asked_status(goal)
                 if status is None or status.state not in m.TERMINAL:     # news only if it ended
-                    if timeout is not None and time.monotonic() - heard >= timeout:   # the goal runs on: wait again
+                    if time.monotonic() >= deadline:     # the goal runs on: it can be waited on again
                         raise ServiceError("TIMEOUT", f"goal {goal.goal_id} did not end within {timeout} s") \
                             from None
                     continue
@@ -206,7 +208,10 @@ class Client:
                     continue
                 if status.goal_id != goal.goal_id:
                     continue
-            heard = time.monotonic()
+            if status.state not in m.TERMINAL and time.monotonic() >= deadline:
+                if on_status is not None:
+                    on_status(status)
+                raise ServiceError("TIMEOUT", f"goal {goal.goal_id} did not end within {timeout} s")
             if status.state in m.TERMINAL:
                 self._forget(watched)
             if on_status is not None:

@@ -52,6 +52,9 @@ class RerunReport:
 
 
 def _decisions(path, goal_id: str | None):
+    """The goal's config and its decisions, each (trace, the state it answered or None). A state
+    is the newest of its seq before the trace in the file: a driver restarted between the goals
+    of a per-run log counts its seqs from 0 again."""
     config, states, traces = None, {}, []
     for record in read_messages(path):
         try:
@@ -66,10 +69,15 @@ def _decisions(path, goal_id: str | None):
             state = m.decode(record.data, m.RobotState)
             states[(key.robot, state.seq)] = state
         elif key.topic == keys.EXECUTOR_TRACE:
-            traces.append(m.decode(record.data, m.ExecutorTrace))
+            trace = m.decode(record.data, m.ExecutorTrace)
+            traces.append((trace, states.get((key.robot, trace.state_seq))))
     if config is None:
         raise NotFound(f"{path}: no goal {goal_id or ''} recorded in this log".replace("  ", " "))
-    return config, states, [t for t in traces if t.goal_id == config.goal_id]
+    decisions = [(t, state) for t, state in traces if t.goal_id == config.goal_id]
+    if not decisions:      # else "0 decisions compared: every command matches", of a log cut short
+        raise NotFound(f"{path}: goal {config.goal_id} has no decision in this log (it ended before its first "
+                       "state, or the log was cut short: `cascade log info` says)")
+    return config, decisions
 
 
 def _decision(segment, phase, gripper, qdot, abort="") -> dict:
@@ -101,7 +109,7 @@ def logged_settings(executor: dict) -> dict:
 
 def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> RerunReport:
     tolerance = check_tolerance(tolerance)
-    config, states, traces = _decisions(path, goal_id)
+    config, decisions = _decisions(path, goal_id)
     cascade = Catalog(store).load(config.skill, config.version)
     # The arm the goal ran on, from the driver's description the service logged with it.
     model = ArmModel.of(config.driver) if config.driver is not None else ArmModel.panda()
@@ -109,9 +117,8 @@ def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> Re
     if config.start_segment:
         executor.state = resumed_state(cascade, config.start_segment)
     largest = 0.0
-    for n, trace in enumerate(traces):
+    for n, (trace, state) in enumerate(decisions):
         logged = _decision(trace.segment, trace.phase, trace.gripper, trace.qdot, trace.abort)
-        state = states.get((config.robot, trace.state_seq))
         if state is None:
             return RerunReport(config.goal_id, config.skill, config.version, n,
                                Divergence(n, trace.t, trace.state_seq, logged, {"missing": "state not in the log"}))
@@ -122,7 +129,7 @@ def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> Re
             return RerunReport(config.goal_id, config.skill, config.version, n + 1,
                                Divergence(n, state.t, state.seq, logged, now), tolerance, largest)
         largest = max(largest, difference)
-    return RerunReport(config.goal_id, config.skill, config.version, len(traces), None, tolerance, largest)
+    return RerunReport(config.goal_id, config.skill, config.version, len(decisions), None, tolerance, largest)
 
 
 def describe(report: RerunReport) -> str:

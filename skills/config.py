@@ -109,6 +109,8 @@ def _validate(c: TrainConfig) -> None:
             raise ConfigError(f"{name}: must be a {kind} finite number, got {v!r}")
     if isinstance(c.gamma, bool) or not isinstance(c.gamma, (int, float)) or not 0.0 <= c.gamma <= 1.0:
         raise ConfigError(f"gamma: must be a number in [0, 1], got {c.gamma!r}")
+    if c.lr_final > c.lr:      # "decayed" to a larger rate: it would rise through the training
+        raise ConfigError(f"lr_final {c.lr_final} is above lr {c.lr}; the rate decays from lr to lr_final")
     if c.certificate_starts < 100 or c.certificate_points < 10_000:
         raise ConfigError("certificate_points must be >= 10000 and certificate_starts >= 100")
     size = (c.samples + c.tube_samples) * c.hidden * c.restarts

@@ -1,5 +1,5 @@
 import sys
 
-from tools.cli import main
+from tools.entry import main
 
 sys.exit(main())

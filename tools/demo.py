@@ -13,7 +13,6 @@ The settings are checked before anything is created. Every file appears whole or
 demonstration is recorded removes the folder it created.
 """
 
-import math
 import shutil
 import time
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ import numpy as np
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings
+from robots.pybullet_panda.disturbance import MAX_NOISE
 from robots.pybullet_panda.tasks import TASKS
 from service.client import Client
 from skills import Cascade, TrainConfig, learn, read_demo
@@ -55,8 +55,8 @@ class DemoSettings:
         """InvalidArgument / ConfigError for a setting the run would fail on later."""
         if self.task not in TASKS:
             raise InvalidArgument(f"--task {self.task}: no such task; one of {', '.join(TASKS)}")
-        if not (math.isfinite(self.noise) and self.noise >= 0):
-            raise InvalidArgument(f"--noise {self.noise}: must be a finite number of metres >= 0")
+        if not 0 <= self.noise <= MAX_NOISE:      # the sim's own bound: it would refuse it after training
+            raise InvalidArgument(f"--noise {self.noise}: must be from 0 to {MAX_NOISE:g} m")
         check_writable(self.out, folder=True)
         self.train_config()
 

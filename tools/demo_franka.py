@@ -31,9 +31,13 @@ from service.client import Client
 from service.logfile import info, read_messages
 from service.rerun import rerun
 from skills import Cascade, TrainConfig, learn, read_demo
+from skills.errors import SkillError
+from skills.files import check_writable, write_whole
+from tools.cli.errors import Unavailable
 from tools.plot_run import read_goal
 from tools.plots import plot_paths
 from tools.processes import free_endpoint, spawn, wait_for
+from tools.teach import TeachFailed
 
 ROBOT = "fr3"
 SKILL = "fr3-pick"
@@ -80,19 +84,31 @@ def free_loopback_host() -> str:
             except OSError:
                 continue
         return str(ipaddress.ip_address(host))
-    raise RuntimeError(f"no loopback host with port {LIBFRANKA_PORT} free for franky-sim")
+    raise Unavailable(f"no loopback host with port {LIBFRANKA_PORT} free for franky-sim")
 
 
 def teach(out: Path, endpoint: str, say) -> Path:
+    """The taught demo: reused when a whole one is there (a run stopped after teaching), else
+    taught now (`record --force` replaces a broken one only once the new one is whole)."""
     script, demo = out / "teach.yaml", out / "demos" / "fr3.mcap"
-    script.write_text(yaml.safe_dump(TEACH, sort_keys=False))
+    if demo.is_file() and _whole(demo):
+        say(f"taught      {demo} (reused)")
+        return demo
+    write_whole(script, yaml.safe_dump(TEACH, sort_keys=False))
     with spawn("record", "--from-robot", ROBOT, "--script", str(script), "--out", str(demo), "--force",
                "--connect", endpoint, log=out / "record.log") as proc:
         code = proc.wait(180)
     if code != 0:
-        raise RuntimeError(f"teaching on the FR3 failed (exit {code}); see {out / 'record.log'}")
+        raise TeachFailed(f"teaching on the FR3 failed (exit {code}); see {out / 'record.log'}")
     say(f"taught      {demo} ({len(TEACH['waypoints'])} waypoints, a close and an open, on the arm)")
     return demo
+
+
+def _whole(recording: Path) -> bool:
+    try:
+        return info(recording).complete
+    except SkillError:      # unreadable: taught again
+        return False
 
 
 def judge(log: Path, cascade: Cascade, goal_id: str) -> tuple[list, bool]:
@@ -154,6 +170,8 @@ def goal_log(logs: Path, goal_id: str) -> Path | None:
 
 def run_franka_demo(out: Path, epochs: int, say=print) -> FrankaDemoResult:
     started = time.monotonic()
+    check_writable(out, "--out", folder=True)     # both before franky-sim, the service and a teach start
+    TrainConfig(epochs=epochs)
     out.mkdir(parents=True, exist_ok=True)
     with franka_rig(out, say) as (client, endpoint, store, logs):
         cascade, demo_file = teach_and_train(client, endpoint, out, store, epochs, say)

@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 
 from skills.cascade import Cascade
 from skills.errors import InvalidArgument
+from skills.files import whole
 from skills.policy import Policy
 from skills.rollout import rollout_cascade
 
@@ -169,6 +170,8 @@ def plot_segment_fields(cascade: Cascade, out_dir) -> list[Path]:
 
 
 def _save(fig: Figure, path: Path) -> Path:
+    """Written whole or not at all: a Ctrl-C half way left a truncated PNG under its name."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    with whole(path) as partial:
+        fig.savefig(partial)
     return path

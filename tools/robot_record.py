@@ -24,6 +24,7 @@ ends the recording (`--duration`) and stamps the log.
 import itertools
 import json
 import math
+import os
 import sys
 import threading
 import time
@@ -226,7 +227,11 @@ def record(session, settings: RecordSettings, stop: threading.Event) -> RecordSu
             raise DriverUnavailable(f"robot {settings.robot}: the driver's description ({info.driver}) cannot be "
                                     f"used to move it: {wrong}")
     sender = f"record-{session.info.zid()}"[:64]
-    recorder = Recorder(settings.out, metadata=_metadata(settings, info), opener=_opener(settings.force))
+    # --force over an existing recording: the new one is written beside it and replaces it only once
+    # it is whole, so a teach that fails does not cost the good recording that was there.
+    writing = settings.out.with_name(f".{settings.out.stem}.{os.getpid()}.partial{settings.out.suffix}") \
+        if settings.force and settings.out.exists() else settings.out
+    recorder = Recorder(writing, metadata=_metadata(settings, info), opener=create_new)
     ended, failure = "", None
     try:
         recorder.write_message(keys.robot_key(settings.robot, keys.DRIVER_INFO), info, time.time_ns())
@@ -246,15 +251,26 @@ def record(session, settings: RecordSettings, stop: threading.Event) -> RecordSu
             recording.close()
     finally:
         recorder.close()
-    summary = RecordSummary(settings.out, info, recording.states, recording.messages + 1, recording.gripper_changes,
+    kept = _put_in_place(writing, settings.out, whole=failure is None and recording.states > 0)
+    summary = RecordSummary(kept, info, recording.states, recording.messages + 1, recording.gripper_changes,
                             (recording.last_t or 0.0) - (recording.first_t or 0.0), ended)
     if failure is not None:
-        print(f"{render(summary)}\nrecording kept, up to the failure: {settings.out}", file=sys.stderr)
+        print(f"{render(summary)}\nrecording kept, up to the failure: {kept}", file=sys.stderr)
         raise failure
     if not recording.states:
         raise DriverUnavailable(f"robot {settings.robot}: no state arrived while recording ({ended}); "
-                                f"{settings.out} holds the driver's description only")
+                                f"{kept} holds the driver's description only")
     return summary
+
+
+def _put_in_place(writing: Path, out: Path, whole: bool) -> Path:
+    """Where the recording is now: `out`, or beside it as <name>.incomplete.mcap when it failed
+    while replacing an earlier recording (which stays)."""
+    if writing == out:
+        return out
+    kept = out if whole else out.with_name(f"{out.stem}.incomplete{out.suffix}")
+    os.replace(writing, kept)
+    return kept
 
 
 def _listen(recording: RobotRecording, settings: RecordSettings, info: m.DriverInfo, stop: threading.Event) -> str:
@@ -327,11 +343,6 @@ def _send(session, recording, key, qdot, seq, sender, gripper, state_seq, releas
                                  state_seq=state_seq, gripper=gripper, sender=sender, release=release)
     put(session, key, cmd)
     recording.sent(key, cmd)
-
-
-def _opener(force: bool):
-    """Exclusive creation, as for every log; --force truncates an existing file instead."""
-    return (lambda path: open(path, "wb")) if force else create_new
 
 
 def _metadata(settings: RecordSettings, info: m.DriverInfo) -> dict:

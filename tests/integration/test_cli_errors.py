@@ -153,6 +153,17 @@ def test_cancel_of_no_such_goal_is_the_services_not_found_with_exit_3(service):
     assert done.stderr.count("\n") == 1 and done.stdout == ""
 
 
+def test_cancel_with_no_service_behind_the_router_is_unavailable_not_not_found(tmp_path):
+    # Only a goal's own robot answers a cancel: no answer at all read as "no such goal" (exit 3),
+    # which an operator takes for "it ended", while nothing was there to ask.
+    endpoint = free_endpoint()
+    with spawn("router", "--listen", endpoint, log=tmp_path / "router.log"):
+        wait_for(lambda: listening(endpoint), 20, 0.1, "the router")
+        done = cascade("cancel", "somegoal", "--connect", endpoint)
+    assert done.returncode == 9, done.stdout + done.stderr
+    assert done.stderr.startswith("error [UNAVAILABLE]: no service answers") and done.stderr.count("\n") == 1
+
+
 def test_invoke_of_no_such_skill_is_the_services_not_found_with_exit_3(service):
     done = subprocess.run([sys.executable, "-m", "tools.cli", "invoke", "nothing", "--robot", ROBOT,
                            "--connect", service["endpoint"]],
@@ -310,3 +321,16 @@ def test_an_expert_recording_with_a_negative_seed_is_refused_before_any_scene(tm
     done = cascade("record", "--task", "ketchup", "--out", str(tmp_path / "x.hdf5"), "--seed", "-1")
     assert done.returncode == 2 and done.stderr == "error [InvalidArgument]: --seed -1: use an integer from 0 to " \
                                                    "4294967295\n", done.stderr
+
+
+@pytest.mark.parametrize("after_s", [0.15, 0.4])
+def test_ctrl_c_while_cascade_is_still_starting_is_one_line_exit_130(after_s):
+    # `cascade` imports numpy and scipy before any verb runs (its error vocabulary): a Ctrl-C in
+    # that second printed Python's traceback and the process died of SIGINT.
+    proc = subprocess.Popen([sys.executable, "-m", "tools", "status", "--connect", free_endpoint()], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(after_s)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == "interrupted"

@@ -77,6 +77,10 @@ def test_wait_on_a_goal_it_does_not_watch_is_not_found_and_a_timeout_leaves_the_
         with pytest.raises(ServiceError) as early:
             client.wait(goal, 0.2)
         assert early.value.code == "TIMEOUT"
+        heard = []
+        with pytest.raises(ServiceError) as running:     # statuses keep coming: the timeout is the whole wait's
+            client.wait(goal, 1.5, on_status=heard.append)
+        assert running.value.code == "TIMEOUT" and heard and heard[-1].state == "running"
         client.cancel(goal)
         assert client.wait(goal, 30).state == "canceled"       # the same handle, waited on again
     finally:

@@ -160,3 +160,18 @@ def test_no_driver_is_a_typed_error_and_writes_nothing(router, tmp_path):
     assert proc.returncode == 9     # Unavailable (tools/cli/errors.py)
     assert "error [DriverUnavailable]: no driver description for robot 'nobody'" in proc.stderr
     assert "Traceback" not in proc.stderr and not out.exists()
+
+
+def test_a_forced_recording_that_fails_keeps_the_one_it_would_have_replaced(router, mock, tmp_path):
+    # --force used to truncate the good recording first; a failed teach then left a stub there.
+    endpoint, _ = router
+    out = tmp_path / "good.mcap"
+    assert record(endpoint, mock, out, "--duration", "0.5").returncode == 0
+    good = out.read_bytes()
+    (tmp_path / "hasty.yaml").write_text(TEACH.replace("speed: 0.15\n", "speed: 0.15\ntimeout_s: 0.05\n"))
+    failed = record(endpoint, mock, out, "--script", tmp_path / "hasty.yaml", "--force")
+    assert failed.returncode == 13 and "TeachFailed" in failed.stderr, failed.stderr
+    incomplete = tmp_path / "good.incomplete.mcap"
+    assert out.read_bytes() == good and f"recording kept, up to the failure: {incomplete}" in failed.stderr
+    assert logfile.info(incomplete).complete
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.incomplete.mcap", "good.mcap", "hasty.yaml"]

@@ -9,6 +9,8 @@ from tools.cli import main
     (["--task", "banana"], ["--task banana", "ketchup"]),
     (["--noise", "-0.1"], ["--noise -0.1"]),
     (["--noise", "nan"], ["--noise nan"]),
+    (["--noise", "2"], ["--noise 2.0", "from 0 to 1 m"]),        # the sim would refuse it after training
+    (["--driver", "franka-sim", "--epochs", "0"], ["epochs"]),     # before franky-sim and a teach start
     (["--epochs", "0"], ["epochs"]),
     (["--driver", "franka-sim", "--task", "square"], ["--task", "only with --driver pybullet"]),
 ])
@@ -21,8 +23,9 @@ def test_a_setting_it_cannot_run_is_a_typed_error_and_nothing_is_created(tmp_pat
     assert not out.exists()
 
 
-def test_a_file_in_the_way_of_the_folder_is_refused(tmp_path, capsys):
+@pytest.mark.parametrize("driver", ["pybullet", "franka-sim"])
+def test_a_file_in_the_way_of_the_folder_is_refused(tmp_path, capsys, driver):
     out = tmp_path / "demo"
     out.write_text("mine")
-    assert main(["demo", "--out", str(out)]) == 2
+    assert main(["demo", "--out", str(out), "--driver", driver]) == 2
     assert "a file is in the way" in capsys.readouterr().err and out.read_text() == "mine"

@@ -123,6 +123,11 @@ def test_service_settings_that_would_disable_a_safeguard_are_refused(tmp_path, t
         from_mapping(load(f))
 
 
+def test_a_final_learning_rate_above_the_first_is_refused():
+    with pytest.raises(ConfigError, match="lr_final 0.1 is above lr 0.01"):
+        config_from_mapping(dict(lr_final=0.1))
+
+
 @pytest.mark.parametrize("values", [dict(samples=1_000_000), dict(hidden=10_000, certificate_points=100_000),
                                     dict(samples=1000, tube_samples=1000, hidden=1000, restarts=10)])
 def test_settings_whose_arrays_would_not_fit_are_refused_before_training(values):

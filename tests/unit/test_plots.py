@@ -95,3 +95,13 @@ def test_plot_verb_writes_both_kinds_and_accepts_a_version(store, tmp_path, caps
 def test_plot_verb_reports_a_missing_skill(tmp_path, capsys):
     assert main(["plot", "nothing", "--store", str(tmp_path), "--out", str(tmp_path / "o")]) == 3
     assert "NotFound" in capsys.readouterr().err
+
+
+def test_plot_verb_refuses_an_out_that_is_a_file_before_drawing_and_leaves_no_partial(store, tmp_path, capsys):
+    taken = tmp_path / "taken"
+    taken.write_text("mine")
+    assert main(["plot", "pick-ours/1", "--store", str(store), "--out", str(taken)]) == 2
+    assert "a file is in the way" in capsys.readouterr().err and taken.read_text() == "mine"
+    out = tmp_path / "out"
+    assert main(["plot", "pick-ours/1", "--store", str(store), "--out", str(out)]) == 0
+    assert not [p for p in out.iterdir() if "partial" in p.name]      # each PNG written whole, then renamed

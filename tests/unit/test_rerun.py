@@ -25,9 +25,10 @@ def store(tmp_path_factory):
     return store
 
 
-def _log(path, store, nudge: float = 0.0, at: int = 5):
+def _log(path, store, nudge: float = 0.0, at: int = 5, then_restarted: bool = False):
     """A goal's config, 10 states at the rest posture and the executor's decisions on them,
-    decision `at` with its first joint velocity nudged by `nudge` rad/s."""
+    decision `at` with its first joint velocity nudged by `nudge` rad/s; `then_restarted`: then
+    10 states of a restarted driver, its seqs from 0 again, elsewhere (as a per-run log holds)."""
     model, config = ArmModel.panda(), ExecutorConfig()
     executor = Executor(Catalog(store).load("pick", 0), model, config)
     pos, quat = model.fk(model.q_rest)
@@ -50,12 +51,24 @@ def _log(path, store, nudge: float = 0.0, at: int = 5):
                 timestamp=m.now(), seq=n + 1, goal_id=GOAL, state_seq=n, t=state.t, segment=command.segment,
                 phase=command.phase, estimate=command.estimate.tolist(), ee_velocity=command.ee_velocity.tolist(),
                 qdot=qdot, gripper=command.gripper), n + 1)
+        for n in range(10 if then_restarted else 0):
+            moved = (model.q_rest + 0.1).tolist()
+            rec.write_message(keys.robot_key(ROBOT, keys.STATE), m.RobotState(
+                timestamp=m.now(), seq=n, t=0.05 * n, joints=m.JointStates([f"panda_joint{i + 1}" for i in range(7)],
+                                                                           moved, [0.0] * 7),
+                ee_pose=m.PoseInFrame(m.now(), "world", m.Pose(m.Vector3(*pos.tolist()), m.Quaternion(*quat.tolist()))),
+                gripper_width=0.08, mode="active"), 100 + n)
     return path
 
 
 def test_the_same_decisions_match_exactly(store, tmp_path):
     report = rerun(_log(tmp_path / "a.mcap", store), store)
     assert report.matches and report.steps == 10 and report.largest_difference == 0.0
+
+
+def test_a_driver_restarted_after_the_goal_does_not_replace_the_states_it_answered(store, tmp_path):
+    report = rerun(_log(tmp_path / "r.mcap", store, then_restarted=True), store)
+    assert report.matches and report.steps == 10
 
 
 def test_a_difference_in_the_last_bits_diverges_unless_a_tolerance_accepts_it(store, tmp_path):
@@ -88,3 +101,14 @@ def test_a_goal_the_log_does_not_hold_is_not_found(store, tmp_path):
     log = _log(tmp_path / "d.mcap", store)
     with pytest.raises(NotFound, match="no goal nope recorded"):
         rerun(log, store, goal_id="nope")
+
+
+def test_a_goal_without_a_decision_is_not_found_rather_than_a_match(store, tmp_path):
+    # a log cut before the first decision read "0 decisions compared: every command matches"
+    path = tmp_path / "cut.mcap"
+    with Recorder(path) as rec:
+        rec.write_message(keys.robot_key(ROBOT, keys.EXECUTOR_CONFIG), m.GoalConfig(
+            timestamp=m.now(), seq=0, robot=ROBOT, goal_id=GOAL, skill="pick", version=1,
+            executor=msgspec.to_builtins(ExecutorConfig())), 0)
+    with pytest.raises(NotFound, match=f"goal {GOAL} has no decision in this log"):
+        rerun(path, store)

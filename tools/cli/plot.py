@@ -6,6 +6,7 @@ from pathlib import Path
 
 from skills.cascade import Cascade
 from skills.errors import InvalidArgument
+from skills.files import check_writable
 from tools.plots import plot_rollouts, plot_segment_fields
 
 
@@ -18,6 +19,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
+    check_writable(args.out, folder=True)      # before the plots are drawn, not after
     if args.name.endswith(".mcap"):
         from tools.plot_run import plot_run
 
