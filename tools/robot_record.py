@@ -46,7 +46,7 @@ from tools.teach import Teacher, TeachFailed, TeachScript
 
 TEACH_RATE_HZ = 100.0       # the teacher's commands to a realtime or hardware driver, at most
 TEACH_TTL_S = 0.2           # each command holds this long after arrival; then the driver stops the arm
-STATE_SILENCE_S = 5.0       # a teaching run with no state for this long fails
+STATE_SILENCE_S = 5.0       # a recording with no state for this long fails: the driver is gone
 QUERY_TIMEOUT_S = 1.0
 RELEASE_LINGER_S = 0.05     # the liveliness token outlives the last command by this much at least
 
@@ -115,6 +115,7 @@ class RobotRecording:
         self._fault_key = keys.robot_key(robot, keys.DRIVER_FAULT)
         self._cond = threading.Condition()
         self.newest: m.RobotState | None = None
+        self.newest_at = time.monotonic()   # when it came (from the start, before the first)
         self.states = self.messages = self.gripper_changes = 0
         self.first_t = self.last_t = None
         self.failure: LogUnwritable | None = None
@@ -160,7 +161,7 @@ class RobotRecording:
                 self.states += 1
                 self.first_t = state.t if self.first_t is None else self.first_t
                 self.last_t = state.t
-            self.newest = state
+            self.newest, self.newest_at = state, time.monotonic()
             self._cond.notify_all()
 
     def _note_gripper(self, value: float | None) -> None:
@@ -283,6 +284,9 @@ def _listen(recording: RobotRecording, settings: RecordSettings, info: m.DriverI
             raise recording.failure
         if time.monotonic() >= deadline:
             return f"--duration {settings.duration_s:g} s"
+        if time.monotonic() - recording.newest_at > STATE_SILENCE_S:     # a paused driver still publishes
+            raise DriverUnavailable(f"robot {settings.robot}: no state for {STATE_SILENCE_S:g} s while recording: "
+                                    "the driver is gone")
     return "stopped (signal)"
 
 

@@ -175,3 +175,25 @@ def test_a_forced_recording_that_fails_keeps_the_one_it_would_have_replaced(rout
     assert out.read_bytes() == good and f"recording kept, up to the failure: {incomplete}" in failed.stderr
     assert logfile.info(incomplete).complete
     assert sorted(p.name for p in tmp_path.iterdir()) == ["good.incomplete.mcap", "good.mcap", "hasty.yaml"]
+
+
+def test_a_recording_whose_driver_is_killed_fails_as_unavailable_and_keeps_what_it_recorded(router, tmp_path):
+    # Without --script it recorded silence to its --duration and suggested training on it.
+    import os
+
+    endpoint, _ = router
+    out = tmp_path / "cut.mcap"
+    with spawn("driver", "--kind", "mock", "--robot", "mock2", "--rate", "100", "--connect", endpoint,
+               log=tmp_path / "driver.log") as driver:
+        proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "record", "--from-robot", "mock2", "--out",
+                                 str(out), "--connect", endpoint, "--wait", "60", "--duration", "60"], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            wait_for(lambda: states_in(out, keys.robot_key("mock2", keys.STATE)) >= 20, 60, 0.1, "states")
+            os.kill(driver.pid, signal.SIGKILL)
+            _, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == 9 and "no state for 5 s while recording: the driver is gone" in err, err
+    assert f"recording kept, up to the failure: {out}" in err and logfile.info(out).complete
