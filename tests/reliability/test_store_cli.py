@@ -99,5 +99,7 @@ def test_skills_verbs_name_what_they_miss(tmp_path, capsys):
     assert cascade(capsys, "skills", "keygen")[0] == 2
     code, _, err = cascade(capsys, "skills", "list")
     assert code == 2 and "--store" in err
+    code, _, err = cascade(capsys, "skills", "list", "--store", tmp_path / "typo")   # not an empty store
+    assert code == 3 and f"no store at {tmp_path / 'typo'}" in err and not (tmp_path / "typo").exists()
     code, _, err = cascade(capsys, "skills", "sign", "pick", "--store", tmp_path)
     assert code == 2 and "--key" in err

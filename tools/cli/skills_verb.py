@@ -9,7 +9,7 @@ import numpy as np
 from skills import Cascade
 from skills.artifact import MANIFEST, read_manifest
 from skills.certificate import passed
-from skills.errors import ArtifactCorrupt, InvalidArgument
+from skills.errors import ArtifactCorrupt, InvalidArgument, NotFound
 from skills.signature import check, encode, generate, key_id, load_private_key, public_path, sign, trusted_keys
 from skills.store import check_store, clean, numbered, resolve_version, skill_dirs
 from tools.cli.train import print_fidelity_warnings, render_summary
@@ -66,6 +66,8 @@ def _list(store: Path) -> int:
     skills = [(d.name, numbered(d)) for d in skill_dirs(store)]
     skills = [(name, found) for name, found in skills if found]
     if not skills:
+        if not Path(store).exists():      # a mistyped --store would otherwise read as an empty one
+            raise NotFound(f"no store at {store}: `cascade train ... --store {store}` makes one")
         print(f"no skills in {store}")
         return 0
     print(f"{'name':<24} {'versions':<12} {'method':<7} {'segments':>8}  created")
