@@ -41,6 +41,9 @@ def check_store(store: Path) -> Path:
     store = Path(store)
     if store.exists() and not store.is_dir():
         raise InvalidArgument(f"store {store}: not a directory")
+    blocking = next((p for p in store.parents if p.exists() and not p.is_dir()), None)
+    if blocking is not None:        # it could never be made: nothing would ever be stored or served there
+        raise InvalidArgument(f"store {store}: {blocking} is a file, not a folder")
     return store
 
 

@@ -216,13 +216,15 @@ def test_a_port_in_use_is_an_io_error_with_exit_11_that_names_it(tmp_path):
     assert done.stderr.count("\n") == 1
 
 
-def test_a_store_that_is_a_file_is_refused_at_start_with_exit_2(tmp_path):
+@pytest.mark.parametrize("under, said", [("", "not a directory"), ("sub", "is a file, not a folder")])
+def test_a_store_that_is_a_file_is_refused_at_start_with_exit_2(tmp_path, under, said):
     (tmp_path / "store").write_text("not a store")
-    done = subprocess.run([sys.executable, "-m", "tools.cli", "serve", "--robot", ROBOT, "--store", str(tmp_path / "store"),
+    store = tmp_path / "store" / under if under else tmp_path / "store"     # under a file: it could never be made
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "serve", "--robot", ROBOT, "--store", str(store),
                            "--log-dir", str(tmp_path / "logs"), "--listen", free_endpoint()],
                           cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
     assert done.returncode == 2, done.stdout + done.stderr
-    assert done.stderr == f"error [InvalidArgument]: store {tmp_path / 'store'}: not a directory\n"
+    assert done.stderr.startswith(f"error [InvalidArgument]: store {store}: ") and said in done.stderr
     assert (tmp_path / "store").read_text() == "not a store" and not (tmp_path / "logs").exists()
 
 
