@@ -27,13 +27,11 @@ from collections import deque
 
 import numpy as np
 
+from robots import interruptible
 from robots.driver import ACTIVE, CLOSE, Driver, DriverConfigError, DriverError, HardwareFault, Reading
 from robots.franka.config import FrankaConfig
 from robots.franka.description import describe
 
-
-
-CONNECT_POLL_S = 0.1      # how often a connection being made lets the caller's thread see a Ctrl-C
 
 
 class FrankaUnavailable(DriverConfigError):
@@ -89,32 +87,23 @@ def connect_franky(config: FrankaConfig):
     host that takes the connection and never answers held the caller for good (deaf to Ctrl-C,
     and on `recover` the node's loop with it). So the connection is made on a helper thread; one
     that misses the deadline is left to end by itself, and what it connects is then dropped."""
-    connected: dict = {}
     enforce = config.realtime_config == "enforce"
 
-    def run():
-        try:
-            with contextlib.nullcontext() if enforce else _scheduling_kept():
-                connected["arm"] = _connect_franky(config)
-            if enforce:     # the priority libfranka gave its caller, for the caller's thread below
-                connected["scheduling"] = os.sched_getscheduler(0), os.sched_getparam(0)
-        except BaseException as e:      # handed to the caller's thread
-            connected["error"] = e
+    def connect():
+        with contextlib.nullcontext() if enforce else _scheduling_kept():
+            arm = _connect_franky(config)
+        # On a real arm, the priority libfranka gave its caller, for the caller's thread below.
+        return arm, (os.sched_getscheduler(0), os.sched_getparam(0)) if enforce else None
 
-    connecting = threading.Thread(target=run, name="franka connect", daemon=True)
-    connecting.start()
-    deadline = time.monotonic() + config.connect_timeout_s
-    while connecting.is_alive() and time.monotonic() < deadline:
-        connecting.join(CONNECT_POLL_S)
-    if connecting.is_alive():
+    try:
+        arm, scheduling = interruptible.call(connect, config.connect_timeout_s, "franka connect")
+    except TimeoutError:
         raise FrankaUnavailable(f"the Franka at {config.host} did not answer within {config.connect_timeout_s:g} s "
                                 "of connecting (another driver holding it? an arm that is not an FCI arm?); "
-                                "check Desk and docs/hardware.md")
-    if "error" in connected:
-        raise connected["error"]
-    if "scheduling" in connected:    # on a real arm the loop runs at what libfranka asks, as before
-        os.sched_setscheduler(0, *connected["scheduling"])
-    return connected.pop("arm")
+                                "check Desk and docs/hardware.md") from None
+    if scheduling is not None:       # the loop runs at what libfranka asks, as before
+        os.sched_setscheduler(0, *scheduling)
+    return arm
 
 
 def _connect_franky(config: FrankaConfig):

@@ -16,18 +16,17 @@ these flags with `add_arguments`.
 import argparse
 import json
 import re
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
+from robots import interruptible
 from robots.errors import CannotListen, ProtocolError, Unreachable
 from robots.protocol.messages import MAX_TEXT, ErrorReply, encode, schema_name
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LISTENER, CONNECTOR = "listener", "connector"
-OPEN_POLL_S = 0.1        # how often a session being opened lets the main thread see a Ctrl-C
 ROLE_MODES = {LISTENER: "router", CONNECTOR: "client"}
 _DEFAULTS = {
     "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
@@ -82,7 +81,8 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
 def open_session(settings: ZenohSettings) -> zenoh.Session:
     """An open session; use it as a context manager so it is closed on every path."""
     try:
-        return _interruptible_open(build_config(settings))
+        config = build_config(settings)
+        return interruptible.call(lambda: zenoh.open(config), name="zenoh open")   # Ctrl-C still ends a wait
     except zenoh.ZError as e:
         if "Timeout" in str(e):
             within = "" if settings.wait_s is None else f" within {settings.wait_s:g} s"   # else the file's timeout
@@ -93,27 +93,6 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
         if "listener" in str(e):
             raise CannotListen(_listen_failure(str(e), settings)) from None
         raise ProtocolError(f"cannot open a Zenoh session ({settings}): {e}") from None
-
-
-def _interruptible_open(config: zenoh.Config) -> zenoh.Session:
-    """zenoh.open on a helper thread. Waiting for a `connect` endpoint (for ever by default) it
-    blocks inside Rust, where Python's signal handlers cannot run: on the main thread a Ctrl-C
-    would wait for the router. Here the main thread waits in short joins, so it still ends."""
-    opened: dict = {}
-
-    def run():
-        try:
-            opened["session"] = zenoh.open(config)
-        except BaseException as e:      # handed to the caller's thread
-            opened["error"] = e
-
-    opener = threading.Thread(target=run, name="zenoh open", daemon=True)
-    opener.start()
-    while opener.is_alive():
-        opener.join(OPEN_POLL_S)
-    if "error" in opened:
-        raise opened["error"]
-    return opened["session"]
 
 
 def _listen_failure(error: str, settings: ZenohSettings) -> str:
