@@ -229,7 +229,8 @@ def record(session, settings: RecordSettings, stop: threading.Event) -> RecordSu
                                     f"used to move it: {wrong}")
     sender = f"record-{session.info.zid()}"[:64]
     # --force over an existing recording: the new one is written beside it and replaces it only once
-    # it is whole, so a teach that fails does not cost the good recording that was there.
+    # it is whole, so a teach that fails does not cost the good recording that was there. A new one is
+    # written under its name, where it can be watched, and moved aside if it fails (_put_in_place).
     writing = settings.out.with_name(f".{settings.out.stem}.{os.getpid()}.partial{settings.out.suffix}") \
         if settings.force and settings.out.exists() else settings.out
     recorder = Recorder(writing, metadata=_metadata(settings, info), opener=create_new)
@@ -265,13 +266,22 @@ def record(session, settings: RecordSettings, stop: threading.Event) -> RecordSu
 
 
 def _put_in_place(writing: Path, out: Path, whole: bool) -> Path:
-    """Where the recording is now: `out`, or beside it as <name>.incomplete.mcap when it failed
-    while replacing an earlier recording (which stays)."""
-    if writing == out:
-        return out
-    kept = out if whole else out.with_name(f"{out.stem}.incomplete{out.suffix}")
-    os.replace(writing, kept)
+    """Where the recording is now: `out`, or beside it as <name>.incomplete.mcap when it failed, so
+    that a failed teach is never trained as if it were whole (and an earlier recording under --force stays)."""
+    kept = out if whole else _unused(out.with_name(f"{out.stem}.incomplete{out.suffix}"))
+    if writing != kept:
+        os.replace(writing, kept)
     return kept
+
+
+def _unused(path: Path) -> Path:
+    """`path`, or <stem>-2, -3, ... when an earlier failed recording holds that name."""
+    n = 1
+    candidate = path
+    while candidate.exists():
+        n += 1
+        candidate = path.with_name(f"{path.stem}-{n}{path.suffix}")
+    return candidate
 
 
 def _listen(recording: RobotRecording, settings: RecordSettings, info: m.DriverInfo, stop: threading.Event) -> str:

@@ -177,6 +177,21 @@ def test_a_forced_recording_that_fails_keeps_the_one_it_would_have_replaced(rout
     assert sorted(p.name for p in tmp_path.iterdir()) == ["good.incomplete.mcap", "good.mcap", "hasty.yaml"]
 
 
+def test_a_new_recording_that_fails_is_kept_aside_and_a_second_failure_does_not_replace_the_first(router, mock,
+                                                                                                    tmp_path):
+    # A failed teach stayed under its name and trained without a word.
+    endpoint, _ = router
+    out = tmp_path / "new.mcap"
+    (tmp_path / "hasty.yaml").write_text(TEACH.replace("speed: 0.15\n", "speed: 0.15\ntimeout_s: 0.05\n"))
+    for kept in ("new.incomplete.mcap", "new.incomplete-2.mcap"):
+        failed = record(endpoint, mock, out, "--script", tmp_path / "hasty.yaml")
+        assert failed.returncode == 13 and "TeachFailed" in failed.stderr, failed.stderr
+        assert f"recording kept, up to the failure: {tmp_path / kept}" in failed.stderr
+        assert logfile.info(tmp_path / kept).complete and not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["hasty.yaml", "new.incomplete-2.mcap",
+                                                          "new.incomplete.mcap"]
+
+
 def test_a_recording_whose_driver_is_killed_fails_as_unavailable_and_keeps_what_it_recorded(router, tmp_path):
     # Without --script it recorded silence to its --duration and suggested training on it.
     import os
@@ -196,4 +211,6 @@ def test_a_recording_whose_driver_is_killed_fails_as_unavailable_and_keeps_what_
             if proc.poll() is None:
                 proc.kill()
     assert proc.returncode == 9 and "no state for 5 s while recording: the driver is gone" in err, err
-    assert f"recording kept, up to the failure: {out}" in err and logfile.info(out).complete
+    kept = tmp_path / "cut.incomplete.mcap"      # not under its name: it would train as a whole demo
+    assert f"recording kept, up to the failure: {kept}" in err and logfile.info(kept).complete
+    assert not out.exists()
