@@ -169,3 +169,17 @@ def test_a_cascade_whose_stability_certificate_fails_is_not_published(tmp_path):
                    "--config", config, "--quiet", check=False)
     assert proc.returncode == 5 and "error [TrainingDiverged]: the stability certificate of" in proc.stderr
     assert "nothing stored" in proc.stderr and not (tmp_path / "store").exists()
+
+
+def test_a_switch_radius_that_swallows_a_segment_is_warned_about(tmp_path):
+    # A switch_radius as large as the demo was accepted without a word; the skill then skips every segment.
+    config = tmp_path / "wide.yaml"
+    config.write_text("switch_radius: 1.0\nfidelity_splits: 0\n")
+    proc = cascade("train", example_demo_path(), "--name", "pick", "--store", tmp_path / "s", "--config", config,
+                   "--epochs", 50, "--quiet")
+    for k in range(3):
+        assert f"WARNING segment {k}: it starts " in proc.stderr
+    assert "within the switch radius (100 cm)" in proc.stderr
+    default = cascade("train", example_demo_path(), "--name", "pick", "--store", tmp_path / "s", "--epochs", 50,
+                      "--fidelity-splits", 0, "--quiet")
+    assert "switch radius" not in default.stderr

@@ -9,6 +9,7 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from skills import learn
@@ -126,6 +127,8 @@ def run(args) -> int:
     cascade = learn.save(trained, args.store, args.name, origin.file, origin.index, signing_key)
     print(render_summary(cascade.manifest))
     print_fidelity_warnings(cascade.manifest)
+    for line in skipped_warnings(trained):
+        print(line, file=sys.stderr)
     if signing_key is not None:
         print(f"signed: ed25519 key {key_id(signing_key.public_key())}")
     print(f"artifact: {cascade.path}")
@@ -213,6 +216,22 @@ def fidelity_warnings(m: dict) -> list[str]:
         if not f.reached:
             lines.append(f"WARNING {who}: its rollout does not reach its subgoal (stops "
                          f"{100 * f.final_distance_m:.1f} cm from it)")
+    return lines
+
+
+def skipped_warnings(trained) -> list[str]:
+    """A segment that starts within the switch radius of its subgoal is switched past at once; said
+    when its demo travels farther than min_length there (a switch_radius as large as the demo skips
+    every segment)."""
+    cfg, positions, lines = trained.config, trained.demo.positions, []
+    for k, s in enumerate(trained.segments):
+        part = positions[s.start:s.end + 1]
+        start_away = float(np.linalg.norm(part[0] - s.subgoal))
+        travel = float(np.max(np.linalg.norm(part - part[0], axis=1)))
+        if start_away <= cfg.switch_radius and travel > cfg.min_length:
+            lines.append(f"WARNING segment {k}: it starts {100 * start_away:.1f} cm from its subgoal, within the "
+                         f"switch radius ({100 * cfg.switch_radius:g} cm), so the controller switches past it at "
+                         f"once; its demo travels {100 * travel:.1f} cm there (a smaller switch_radius keeps it)")
     return lines
 
 
