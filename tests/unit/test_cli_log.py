@@ -104,3 +104,21 @@ def test_export_and_recover_create_the_folder_of_their_out(log, tmp_path):
     assert main(["log", "export", str(log), "--topic", TOPIC, "--out", str(csv_out)]) == 0
     assert main(["log", "recover", str(log), "--out", str(mcap_out)]) == 0
     assert len(csv_out.read_text().splitlines()) == 4 and logfile.info(mcap_out).messages == 4
+
+
+def test_a_reader_that_leaves_early_is_exit_141_in_one_piece(tmp_path):
+    # A broken pipe was exit 0, so `cascade invoke --wait | head -1` read as success with the goal running on.
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    path = tmp_path / "many.mcap"
+    with Recorder(path) as rec:
+        for i in range(20_000):           # ~1 MB of CSV: far more than a pipe holds
+            rec.write_message(TOPIC, m.GripperCommand(timestamp=m.Time(1_700_000_000, i), seq=i, command=1.0), T0 + i)
+    proc = subprocess.Popen([sys.executable, "-m", "tools", "log", "export", str(path), "--topic", TOPIC],
+                            cwd=Path(__file__).resolve().parents[2], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout.readline().startswith(b"log_time,")
+    proc.stdout.close()                   # as `head -1` does
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 141 and b"Traceback" not in err and b"Exception ignored" not in err, err

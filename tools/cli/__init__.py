@@ -13,8 +13,8 @@ import os
 import signal
 import sys
 
-from tools.cli.errors import (EXIT_CODES, INTERRUPTED, exit_status, install_interrupt, interrupt_caught,
-                             render_statuses, restore_interrupt)
+from tools.cli.errors import (BROKEN_PIPE, EXIT_CODES, INTERRUPTED, exit_status, install_interrupt,
+                             interrupt_caught, render_statuses, restore_interrupt)
 
 __all__ = ["EXIT_CODES", "VERBS", "main", "parser", "version"]
 
@@ -101,9 +101,9 @@ def main(argv=None) -> int:
         previous = (signal.SIG_IGN, previous[1])       # a second Ctrl-C while exiting: no traceback
         print("interrupted", file=sys.stderr)
         return INTERRUPTED
-    except BrokenPipeError:   # `cascade log export ... | head`: the reader has what it wanted
+    except BrokenPipeError:   # `cascade invoke --wait | head -1`: the reader left before the outcome
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
+        return BROKEN_PIPE
     except Exception as e:
         code = _code_of(e)
         if code is None:

@@ -19,6 +19,7 @@ from skills.errors import InvalidArgument, SkillError
 FAILED = 1            # the command ran and the answer is no; or a code this table does not know
 USAGE = 2             # what argparse exits with for a command line it rejects: the same as InvalidArgument
 INTERRUPTED = 130     # Ctrl-C (128 + SIGINT, as shells report it)
+BROKEN_PIPE = 141     # the reader of stdout went away (128 + SIGPIPE, what `cat` exits with then)
 
 # (exit status, what it means, the codes that map to it: ours, then the wire's spelling)
 STATUSES = (
@@ -44,6 +45,7 @@ STATUSES = (
      ("Timeout", "TIMEOUT")),
     (13, "a scripted expert or teacher did not achieve its task", ("ExpertFailed", "TeachFailed")),
     (INTERRUPTED, "interrupted (Ctrl-C); nothing half-written is left", ("Interrupted",)),
+    (BROKEN_PIPE, "the reader of stdout went away (piped into `head`): the outcome is unknown", ()),
 )
 
 EXIT_CODES = {code: status for status, _, codes in STATUSES for code in codes}
