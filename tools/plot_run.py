@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
 from service.logfile import GoalInfo, info, note_goal, read_messages
@@ -42,18 +43,22 @@ class GoalRun:
 
 def read_goal(log: Path, goal_id: str | None = None) -> GoalRun:
     """The (first, or `goal_id`'s) goal of a session log, tick by tick."""
-    runs, states, goals = {}, {}, {}
+    runs, states, goals = {}, {}, {}     # states by (robot, seq), the newest so far, as rerun pairs them
     for record in read_messages(log):
         note_goal(goals, record)
-        if record.topic.endswith("/" + keys.EXECUTOR_CONFIG):
+        try:
+            key = keys.parse(record.topic)
+        except ProtocolError:
+            continue
+        if key.topic == keys.EXECUTOR_CONFIG:
             config = m.decode(record.data, m.GoalConfig)
             runs.setdefault(config.goal_id, GoalRun(config))
-        elif record.topic.endswith("/" + keys.STATE) and record.topic.startswith("cascade/v1/"):
+        elif key.topic == keys.STATE:
             state = m.decode(record.data, m.RobotState)
-            states[state.seq] = state
-        elif record.topic.endswith("/" + keys.EXECUTOR_TRACE):
+            states[(key.robot, state.seq)] = state
+        elif key.topic == keys.EXECUTOR_TRACE:
             trace = m.decode(record.data, m.ExecutorTrace)
-            run, state = runs.get(trace.goal_id), states.get(trace.state_seq)
+            run, state = runs.get(trace.goal_id), states.get((key.robot, trace.state_seq))
             if run is None or state is None:
                 continue
             p = state.ee_pose.pose.position

@@ -25,10 +25,11 @@ def store(tmp_path_factory):
     return store
 
 
-def _log(path, store, nudge: float = 0.0, at: int = 5, then_restarted: bool = False):
+def _log(path, store, nudge: float = 0.0, at: int = 5, then_restarted: bool = False, beside: bool = False):
     """A goal's config, 10 states at the rest posture and the executor's decisions on them,
     decision `at` with its first joint velocity nudged by `nudge` rad/s; `then_restarted`: then
-    10 states of a restarted driver, its seqs from 0 again, elsewhere (as a per-run log holds)."""
+    10 states of a restarted driver, its seqs from 0 again, elsewhere (as a per-run log holds);
+    `beside`: each state followed by one of another robot with the same seq, 10 cm higher."""
     model, config = ArmModel.panda(), ExecutorConfig()
     executor = Executor(Catalog(store).load("pick", 0), model, config)
     pos, quat = model.fk(model.q_rest)
@@ -47,6 +48,11 @@ def _log(path, store, nudge: float = 0.0, at: int = 5, then_restarted: bool = Fa
             qdot = command.qdot.tolist()
             qdot[0] += nudge if n == at else 0.0
             rec.write_message(keys.robot_key(ROBOT, keys.STATE), state, n + 1)
+            if beside:
+                higher = m.Pose(m.Vector3(float(pos[0]), float(pos[1]), float(pos[2]) + 0.1),
+                                state.ee_pose.pose.orientation)
+                rec.write_message(keys.robot_key("other", keys.STATE), msgspec.structs.replace(
+                    state, ee_pose=m.PoseInFrame(m.now(), "world", higher)), n + 1)
             rec.write_message(keys.robot_key(ROBOT, keys.EXECUTOR_TRACE), m.ExecutorTrace(
                 timestamp=m.now(), seq=n + 1, goal_id=GOAL, state_seq=n, t=state.t, segment=command.segment,
                 phase=command.phase, estimate=command.estimate.tolist(), ee_velocity=command.ee_velocity.tolist(),
@@ -69,6 +75,17 @@ def test_the_same_decisions_match_exactly(store, tmp_path):
 def test_a_driver_restarted_after_the_goal_does_not_replace_the_states_it_answered(store, tmp_path):
     report = rerun(_log(tmp_path / "r.mcap", store, then_restarted=True), store)
     assert report.matches and report.steps == 10
+
+
+def test_a_second_robot_with_the_same_seqs_changes_neither_the_rerun_nor_the_plot(store, tmp_path):
+    from tools.plot_run import read_goal
+
+    log = _log(tmp_path / "two.mcap", store, beside=True)
+    report = rerun(log, store)
+    assert report.matches and report.steps == 10
+    run = read_goal(log)          # it took the other robot's state of the same seq, written after this one
+    pos, _ = ArmModel.panda().fk(ArmModel.panda().q_rest)
+    assert len(run.measured) == 10 and all(x == pytest.approx(pos.tolist()) for x in run.measured)
 
 
 def test_a_difference_in_the_last_bits_diverges_unless_a_tolerance_accepts_it(store, tmp_path):
