@@ -56,6 +56,7 @@ class RobotLoop:
         self.driver_info: m.DriverInfo | None = None
         self.driver_info_error = ""     # why the driver's description was refused, "" if it was not
         self.last_state_wall: float | None = None
+        self._last_watchdog: float | None = None   # when the watchdog last ran: a long gap is the service's own
         self.last_t: float | None = None
         self.rejected = 0
         self.rejected_reasons: collections.Counter = collections.Counter()
@@ -147,6 +148,7 @@ class RobotLoop:
     def on_driver_alive(self, sample) -> None:
         alive = sample.kind != sample.kind.DELETE
         with self._lock:
+            stalled = self._stalled(time.monotonic())      # judged on the timeout of the driver it knew
             # A new driver (or none) until its first state says otherwise: the dead one's last
             # mode and state time must not admit a goal, nor time one out at once. A goal does
             # not outlive the driver it ran on: declared again, the token is another driver's
@@ -155,8 +157,9 @@ class RobotLoop:
             self.driver_mode, self.last_state_wall = "unknown", None
             self._drivers += 1
             if self.goal is not None:
-                self._end("aborted", "DRIVER_UNAVAILABLE: the driver's liveliness token is gone" if not alive else
-                          "DRIVER_UNAVAILABLE: a driver declared itself anew during the goal (restarted?)")
+                self._end("aborted", stalled or (
+                    "DRIVER_UNAVAILABLE: the driver's liveliness token is gone" if not alive else
+                    "DRIVER_UNAVAILABLE: a driver declared itself anew during the goal (restarted?)"))
         if alive:
             self._ask_driver_info()
 
@@ -216,11 +219,25 @@ class RobotLoop:
         with self._lock:
             if self.driver_alive and self.driver_info is None and not self.driver_info_error and now >= self._next_ask:
                 self._ask_driver_info()
+            stalled, self._last_watchdog = self._stalled(now), now
             if self.goal is None or self.last_state_wall is None:
                 return
             silent = now - self.last_state_wall
-            if silent > state_timeout(self.config.limits.state_timeout_s, self.driver_info):
-                self._end("aborted", f"DRIVER_UNAVAILABLE: no state from the driver for {silent:.3f} s")
+            if silent > self._state_timeout():
+                self._end("aborted", stalled or f"DRIVER_UNAVAILABLE: no state from the driver for {silent:.3f} s")
+
+    def _state_timeout(self) -> float:
+        return state_timeout(self.config.limits.state_timeout_s, self.driver_info)
+
+    def _stalled(self, now: float) -> str:
+        """Why a goal ends when the service itself did not run for longer than the state timeout
+        (SIGSTOP, a starved CPU): then the driver's silence, or its lapsed session, is the
+        service's doing. "" when the watchdog ran on time."""
+        since = now - (self._last_watchdog or now)
+        if since <= self._state_timeout():
+            return ""
+        return (f"UNAVAILABLE: the service itself did not run for {since:.3f} s (stopped or starved of CPU), "
+                "so it read no state and sent no command")
 
     # -- queryables ---------------------------------------------------------------------------
 

@@ -21,6 +21,7 @@ from tools.bench_service import resting_state
 
 ROBOT = "panda0"
 STATE_SCHEMA = "application/json;cascade.RobotState"
+STOPPED_S = 1.5
 
 
 @pytest.fixture(scope="module")
@@ -108,6 +109,33 @@ def test_a_hung_driver_is_caught_by_the_state_timeout_not_the_liveliness_lease(s
             os.kill(driver.pid, signal.SIGCONT)
     assert final.state == "aborted", final
     assert final.reason.startswith("DRIVER_UNAVAILABLE: no state from the driver"), final.reason
+
+
+def test_a_service_stopped_mid_goal_does_not_blame_the_driver(store, tmp_path):
+    # After SIGSTOP / SIGCONT of the service the goal aborted as "no state from the driver".
+    endpoint = free_endpoint()
+    with spawn("serve", "--robot", ROBOT, "--store", str(store), "--log-dir", str(tmp_path / "logs"),
+               "--listen", endpoint, log=tmp_path / "serve.log") as service, \
+            spawn("driver", "--kind", "mock", "--robot", ROBOT, "--connect", endpoint, "--rate", "20",
+                  log=tmp_path / "driver.log"), \
+            Client(client_settings(endpoint)) as client:
+        wait_for(lambda: driver_active(client), 60, 0.1, "the driver")
+        goal = client.invoke("pick", ROBOT)
+        wait_for(lambda: status(client).state == "running", 10, 0.02, "the goal to run")
+        os.kill(service.pid, signal.SIGSTOP)
+        time.sleep(STOPPED_S)
+        os.kill(service.pid, signal.SIGCONT)
+
+        def ended():
+            try:
+                final = client.query(keys.goal_status(ROBOT, goal.goal_id), m.GoalStatus)
+            except Exception:
+                return None
+            return final if final.state in m.TERMINAL else None
+
+        final = wait_for(ended, 30, 0.1, "the goal to end")
+    assert final.state == "aborted", final
+    assert final.reason.startswith("UNAVAILABLE: the service itself did not run for"), final.reason
 
 
 def test_a_hardware_fault_with_the_longest_message_ends_the_goal_announced_and_logged(store, tmp_path):
