@@ -359,7 +359,8 @@ def _build(where, n, pos, quat, qpos, actions, gripper, dt, sign="check", qpos_k
 
 
 def _opening(qpos: np.ndarray) -> np.ndarray:
-    return qpos[:, 0] if qpos.shape[1] == 1 else np.abs(qpos[:, 0] - qpos[:, 1])
+    """The hand's width: robosuite reports the fingers as (q, -q), franka_ros as (q, q)."""
+    return qpos[:, 0] if qpos.shape[1] == 1 else np.abs(qpos[:, 0]) + np.abs(qpos[:, 1])
 
 
 def _command_from_qpos(qpos: np.ndarray) -> np.ndarray:
@@ -377,15 +378,21 @@ def _check_gripper_sign(command, qpos, sign, where, qpos_key, actions_key) -> No
     if _opening(qpos).max() - _opening(qpos).min() < MIN_WIDTH_RANGE:
         return
     said = command > 0
-    agree = float(np.mean(said == fingers))
-    if agree >= MIN_AGREEMENT:
+    # Each of the fingers' states on its own: a command that never closes agrees with the open
+    # frames alone, which are most of a pick-and-place.
+    closed_agree = float(np.mean(said[fingers])) if fingers.any() else 1.0
+    open_agree = float(np.mean(~said[~fingers])) if (~fingers).any() else 1.0
+    if min(closed_agree, open_agree) >= MIN_AGREEMENT:
         return
     flipped = " (after --gripper-sign invert)" if sign == "invert" else ""
+    looks = ("the action's gripper sign looks inverted (training would open the hand at the grasp)"
+             if max(closed_agree, open_agree) < MIN_AGREEMENT else
+             "the action does not follow the fingers (training would not grasp where the demo did)")
     raise DemoError(
         f"{where}: the gripper command in {actions_key}[:, -1]{flipped} (+1 close) disagrees with the finger "
         f"opening {qpos_key}: the action says closed on {int(said.sum())} of {len(said)} frames, the fingers "
-        f"are closed on {int(fingers.sum())}, and they agree on only {100 * agree:.0f} % of frames; the "
-        "action's gripper sign looks inverted (training would open the hand at the grasp). "
+        f"are closed on {int(fingers.sum())}; it says closed on {100 * closed_agree:.0f} % of the fingers' closed "
+        f"frames and open on {100 * open_agree:.0f} % of their open ones; {looks}. "
         + ("Check the data, or pass --gripper-sign trust to use the action unchecked"
            if sign == "invert" else
            "Pass --gripper-sign invert to flip it (gripper_sign='invert'), or --gripper-sign trust to use it "

@@ -131,7 +131,10 @@ def read_lerobot_episode(root, episode: int, mapping: FieldMap | None = None):
         table = pq.read_table(path)
     except (pa.ArrowException, OSError) as e:
         raise DemoError(f"{where}: not a readable parquet file ({e})") from None
-    table = _ordered(table, episode, where)
+    fps = info.get("fps")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or fps <= 0:
+        raise DemoError(f"{root / 'meta' / 'info.json'}: fps must be a positive number, got {fps!r}")
+    table = _ordered(table, episode, 1.0 / float(fps), where)
     pos = _field(table, mapping.position, "position", where, want=3)
     quat = None
     if mapping.orientation is not None:
@@ -147,9 +150,6 @@ def read_lerobot_episode(root, episode: int, mapping: FieldMap | None = None):
             quat = continuous(quat / np.where(np.abs(norms - 1) <= 1e-3, norms, 1.0))
     fingers = None if mapping.fingers is None else _field(table, mapping.fingers, "fingers", where, want=(1, 2))
     actions = None if mapping.action is None else _field(table, mapping.action, "action", where)
-    fps = info.get("fps")
-    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or fps <= 0:
-        raise DemoError(f"{root / 'meta' / 'info.json'}: fps must be a positive number, got {fps!r}")
     return where, pos, quat, fingers, actions, 1.0 / float(fps), str(path)
 
 
@@ -195,15 +195,37 @@ def _summary(episodes: list[int]) -> str:
     return f"episodes {shown}"
 
 
-def _ordered(table: pa.Table, episode: int, where: str) -> pa.Table:
+TIMESTAMP_SLACK = 0.1      # of a period: timestamps further from frame_index / fps are another rate, or gaps
+
+
+def _ordered(table: pa.Table, episode: int, dt: float, where: str) -> pa.Table:
+    """The episode's frames in order, each once: frames missing, repeated, or timed at another
+    rate than fps would train a demo whose time and path are not the recording's."""
     names = table.column_names
+    if table.num_rows == 0:
+        raise DemoError(f"{where}: the episode has 0 frames")
     if "episode_index" in names:
         found = np.unique(np.asarray(table.column("episode_index").to_numpy(zero_copy_only=False)))
         if found.tolist() != [episode]:
             raise DemoError(f"{where}: the file's episode_index column holds {found.tolist()[:5]}, not {episode}")
     if "frame_index" in names:
-        order = np.argsort(np.asarray(table.column("frame_index").to_numpy(zero_copy_only=False)), kind="stable")
-        table = table.take(pa.array(order))
+        index = np.asarray(table.column("frame_index").to_numpy(zero_copy_only=False))
+        order = np.argsort(index, kind="stable")
+        table, index = table.take(pa.array(order)), index[order]
+        if not np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+            step = np.diff(index)
+            bad = int(np.flatnonzero(step != 1)[0])
+            raise DemoError(f"{where}: frame_index must count up by one; after frame {index[bad]} comes "
+                            f"{index[bad + 1]} ({len(index)} rows: frames missing or repeated, or several "
+                            "episodes in one file without an episode_index column)")
+    if "timestamp" in names:
+        t = np.asarray(table.column("timestamp").to_numpy(zero_copy_only=False), dtype=float)
+        off = np.abs(np.diff(t) - dt) > TIMESTAMP_SLACK * dt
+        if not np.all(np.isfinite(t)) or off.any():
+            bad = int(np.flatnonzero(off)[0]) if off.any() else int(np.flatnonzero(~np.isfinite(t))[0])
+            raise DemoError(f"{where}: timestamps are not 1 / fps = {dt:g} s apart (frame {bad}: "
+                            f"{t[bad]:g} s, then {t[min(bad + 1, len(t) - 1)]:g} s): meta/info.json's fps "
+                            "is not the recording's rate, or frames are missing")
     return table
 
 

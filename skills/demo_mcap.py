@@ -29,7 +29,7 @@ import numpy as np
 
 from skills.demo import CLOSE, OPEN, Demo
 from skills.errors import DemoError, SkillError
-from skills.mcap_file import read_messages
+from skills.mcap_file import McapFile, message
 
 STATE_SCHEMA = "cascade.RobotState"
 GRIPPER_SCHEMA = "cascade.GripperCommand"
@@ -72,12 +72,17 @@ def _collect(path: Path):
     states: dict[str, list] = {}
     topics: dict[str, str] = {}
     pending = []                  # (index of the message in the file, topic, schema, data)
-    for n, msg in enumerate(read_messages(path)):
+    log = McapFile(path)
+    for n, msg in enumerate(message(*record) for record in log.records()):
         topics.setdefault(msg.topic, msg.schema_name)
         if msg.schema_name == STATE_SCHEMA:
             states.setdefault(msg.topic, []).append((n, msg))
         elif msg.schema_name in (GRIPPER_SCHEMA, VELOCITY_SCHEMA):
             pending.append((n, msg))
+    if log.damage:      # a teach cut short would train as if the demo ended there
+        raise DemoError(f"{path}: {log.damage}; the recording is cut short (its recorder was killed?). "
+                        f"`cascade log recover {path}` writes what is there as a whole file, to train on "
+                        "if it holds the demo you want")
     if not states:
         found = ", ".join(f"{t} ({s or 'no schema'})" for t, s in sorted(topics.items())) or "none"
         raise DemoError(f"{path}: no state messages ({STATE_SCHEMA}); topics found: {found}")

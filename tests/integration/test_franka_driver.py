@@ -209,13 +209,13 @@ def test_zero_and_silence_both_stop_the_arm(sim):
 def test_the_gripper_closes_and_opens_with_the_width_read_back(sim):
     with franka(sim) as driver:
         opened = settle(driver, 0.1).gripper_width
-        deadline = time.monotonic() + 3.0
+        deadline = time.monotonic() + 10.0   # the hand takes ~1 s; a loaded machine more
         while (r := run(driver, np.zeros(7), 0.1, CLOSE)[1]).gripper_width > 0.005 and time.monotonic() < deadline:
             pass
         assert r.gripper_width < 0.005, (opened, r.gripper_width)
         written = driver.write(np.zeros(7), OPEN)
         assert written.gripper_sent == OPEN
-        deadline = time.monotonic() + 3.0
+        deadline = time.monotonic() + 10.0   # the hand takes ~1 s; a loaded machine more
         while (r := run(driver, np.zeros(7), 0.1, OPEN)[1]).gripper_width < 0.07 and time.monotonic() < deadline:
             pass
         assert r.gripper_width > 0.07

@@ -171,6 +171,26 @@ def test_inverted_gripper_sign_is_refused_naming_both_keys(tmp_path):
         read_demo(right, gripper_sign="invert")                  # the override is checked too
 
 
+@pytest.mark.parametrize("convention", [(1, -1), (1, 1)])     # robosuite's (q, -q); franka_ros's (q, q)
+def test_an_inverted_or_never_closing_action_is_refused_whichever_sign_the_fingers_have(tmp_path, convention):
+    # With both finger joints positive the opening read 0, and an inverted action trained. An
+    # action that never closed agreed with the open frames, most of the demo, and passed.
+    for name, command, says in (("inverted", -GRIP, "sign looks inverted"),
+                                ("never", np.full(N, OPEN), "does not follow the fingers")):
+        path = tmp_path / f"{name}{convention[1]}.hdf5"
+        with h5py.File(path, "w") as f:
+            f.create_dataset("data/demo_0/obs/robot0_eef_pos", data=POS)
+            f.create_dataset("data/demo_0/obs/robot0_gripper_qpos", data=fingers(GRIP) * convention)
+            f.create_dataset("data/demo_0/actions", data=actions(command))
+        with pytest.raises(DemoError, match=says):
+            read_demo(path)
+    with h5py.File(tmp_path / "fine.hdf5", "w") as f:
+        f.create_dataset("data/demo_0/obs/robot0_eef_pos", data=POS)
+        f.create_dataset("data/demo_0/obs/robot0_gripper_qpos", data=fingers(GRIP) * convention)
+    late = np.r_[np.full(LAG, GRIP[0]), GRIP[:-LAG]]
+    np.testing.assert_array_equal(read_demo(tmp_path / "fine.hdf5").gripper, late)      # from the fingers alone
+
+
 def test_gripper_check_tolerates_lag_and_still_fingers(tmp_path):
     lagging = fingers(GRIP, lag=6)
     still = np.full((N, 2), 0.04) * [1, -1]

@@ -153,6 +153,31 @@ def test_inverted_action_is_refused_in_a_lerobot_episode(tmp_path):
     np.testing.assert_array_equal(read_demo(root, gripper_sign="invert").gripper, GRIP)
 
 
+@pytest.mark.parametrize("change, says", [
+    ("gap", "after frame 19 comes 40"),
+    ("repeated", "after frame 0 comes 0"),
+    ("two episodes, no episode_index", "after frame 0 comes 0"),
+    ("another rate", "timestamps are not 1 / fps = 0.05 s apart"),
+])
+def test_frames_missing_repeated_or_at_another_rate_are_refused(tmp_path, change, says):
+    # Each used to train: a 31 cm jump, a demo at half speed, two episodes interleaved.
+    root = lerobot_dataset(tmp_path / "d", episodes=1, shuffle=False)
+    path = root / "data" / "chunk-000" / "episode_000000.parquet"
+    table = pq.read_table(path)
+    if change == "gap":
+        table = table.take(pa.array([i for i in range(N) if not 20 <= i < 40]))
+    elif change == "repeated":
+        table = table.take(pa.array(np.repeat(np.arange(N), 2)))
+    elif change == "two episodes, no episode_index":
+        table = pa.concat_tables([table, table]).drop(["episode_index"])
+    else:
+        table = table.set_column(table.column_names.index("timestamp"), "timestamp",
+                                 pa.array((np.arange(N) / (FPS / 2)).astype(np.float32)))
+    pq.write_table(table, path)
+    with pytest.raises(DemoError, match=re.escape(says)):
+        read_demo(root)
+
+
 def test_cascade_train_from_a_lerobot_episode(tmp_path, capsys):
     root = lerobot_dataset(tmp_path / "libero", state="libero")
     store = tmp_path / "store"

@@ -154,14 +154,21 @@ def test_other_unusable_recordings_are_typed_errors(tmp_path):
         read_demo(tmp_path / "text.mcap")
 
 
-def test_a_recording_cut_short_reads_up_to_the_cut(tmp_path):
-    """A recorder killed with kill -9 leaves a file without its summary: what is there is read."""
+def test_a_recording_cut_short_is_refused_and_reads_up_to_the_cut_once_recovered(tmp_path):
+    """A recorder killed with kill -9 leaves a file without its summary. It used to train as if
+    the demo ended at the cut; `cascade log recover` makes that choice explicit."""
+    from service.logfile import recover
+
     full = write(tmp_path / "rec.mcap", path_x(), chunk_every=10)
     with open(full, "rb") as f:
         third_chunk = make_reader(f).get_summary().chunk_indexes[2].chunk_start_offset
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(full.read_bytes()[:third_chunk + 5])     # + 5: inside the third chunk
-    demo = read_demo(cut)
+    with pytest.raises(DemoError, match=r"cut\.mcap: reading stopped near byte \d+: the file is truncated.*"
+                                        r"cascade log recover"):
+        read_demo(cut)
+    recover(cut, tmp_path / "recovered.mcap")
+    demo = read_demo(tmp_path / "recovered.mcap")
     assert 10 < demo.frames < 42
     np.testing.assert_allclose(demo.positions[0, 0], 0.3)
 
