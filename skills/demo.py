@@ -9,7 +9,8 @@ from skills.errors import DemoError
 MIN_FRAMES = 5
 MAX_FRAMES = 20_000            # the waypoint search grows with frames x frames per span: 20k took 23 s and
                                # 3.8 GB here, 40k ran out of memory; a denser recording is resampled first
-MAX_COORDINATE = 1e6           # |x| of any position: millimetres of a big workspace still fit
+MAX_COORDINATE = 1e6           # |x| of any position, in any dimension: beyond it the geometry overflows
+MAX_ARM_SPAN = 10.0            # m an arm's (3-D) demo may span: millimetres read as metres span hundreds
 OPEN, CLOSE = -1.0, 1.0
 
 
@@ -66,6 +67,10 @@ def check_demo(demo: Demo) -> None:
     if np.abs(pos).max() > MAX_COORDINATE:
         raise DemoError(f"{where}: a position coordinate reaches {np.abs(pos).max():.3g}, beyond {MAX_COORDINATE:g}: "
                         "in metres that is no workspace (and its geometry overflows); check the units")
+    span = float(np.max(np.ptp(pos, axis=0)))
+    if pos.shape[1] == 3 and span > MAX_ARM_SPAN:    # the switch radius, tube and limits are metres
+        raise DemoError(f"{where}: the demo spans {span:.3g} m, more than the {MAX_ARM_SPAN:g} m an arm reaches; "
+                        "positions are metres: are these millimetres (divide by 1000)?")
     if demo.orientations is not None:
         q = demo.orientations
         if q.shape != (n, 4):

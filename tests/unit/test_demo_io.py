@@ -183,6 +183,7 @@ def _bad_hdf5_cases():
         "quat_not_unit": ({0: {"obs/robot0_eef_pos": _positions(), "obs/robot0_eef_quat": _quats() * 2}}, "unit"),
         "too_few": ({0: {"obs/robot0_eef_pos": _positions(n=3)}}, "at least"),
         "huge_pos": ({0: {"obs/robot0_eef_pos": _positions() * 1e306}}, "check the units"),
+        "millimetres": ({0: {"obs/robot0_eef_pos": _positions() * 1000}}, "are these millimetres"),
         "bad_dt": ({0: {"obs/robot0_eef_pos": _positions(), "attrs": {"dt": -1.0}}}, "dt"),
     }
 
