@@ -315,7 +315,8 @@ class RobotLoop:
             skills = self.catalog.list()
         except OSError as e:
             return reply_error(query, "UNAVAILABLE", f"the skill store cannot be read: {e}")
-        reply(query, m.SkillList(timestamp=m.now(), seq=self._next_seq(), skills=skills))
+        reply(query, m.SkillList(timestamp=m.now(), seq=self._next_seq(), skills=skills),
+              keys.robot_key(self.robot, keys.SKILLS_LIST))      # a wildcard query hears every robot
 
     def on_status(self, query) -> None:
         with self._lock:

@@ -134,6 +134,26 @@ def test_invocations_that_cannot_run_get_a_coded_refusal(system, robot, skill, c
     assert refused.value.code == code
 
 
+def test_a_store_that_cannot_be_read_is_an_unavailable_refusal_not_silence(system):
+    # The code UNAVAILABLE was not in ErrorReply's vocabulary: encoding the refusal failed, and
+    # the client heard nothing, which reads as no service at all.
+    looped = system["store"] / "looped"
+    looped.symlink_to(looped)                     # reading it fails: too many levels of symbolic links
+    try:
+        with pytest.raises(ServiceError) as refused:
+            system["client"].invoke("looped", LIVE)
+        assert refused.value.code == "UNAVAILABLE" and "the skill store cannot be read" in str(refused.value)
+    finally:
+        looped.unlink()
+
+
+def test_a_wildcard_skills_query_hears_every_robot_on_its_own_key(system):
+    # Each robot answered on the query's own wildcard key, and Zenoh kept one of the four replies.
+    replies = list(system["client"].session.get("cascade/v1/*/skills/list", timeout=5))
+    robots = sorted(keys.parse(str(r.ok.key_expr)).robot for r in replies if r.ok is not None)
+    assert robots == sorted([LIVE, SPARE, NO_DRIVER, INACTIVE])
+
+
 def test_a_malformed_invoke_payload_is_refused(system):
     client = system["client"]
     replies = list(client.session.get(keys.invoke(LIVE, "pick"), payload=b'{"version": "newest"}', timeout=5))
