@@ -27,8 +27,10 @@ def load_skill(catalog, skill: str, version: int) -> Cascade:
 
 
 def check_ready(robot: str, goal: Goal | None, alive: bool, info: m.DriverInfo | None, info_error: str,
-                mode: str) -> None:
-    """Refused unless the robot is idle (`goal` None) and its driver alive, described and active."""
+                mode: str, silence: str = "", refused_states: str = "") -> None:
+    """Refused unless the robot is idle (`goal` None) and its driver alive, described, active and
+    heard from (`silence`: why not, "" if it was); `refused_states` says why a driver alive but of
+    unknown mode is: its states are refused."""
     if goal is not None:
         raise Refused("INVALID_STATE", f"{robot} is busy with goal {goal.id} ({goal.skill})")
     if not alive:
@@ -38,8 +40,11 @@ def check_ready(robot: str, goal: Goal | None, alive: bool, info: m.DriverInfo |
     if info is None:
         raise Refused("INVALID_STATE", f"the driver of {robot} has not described itself yet (driver/info): "
                                        "its arm is unknown")
+    if silence:
+        raise Refused("DRIVER_UNAVAILABLE", f"the driver of {robot} is alive but {silence}")
     if mode != "active":
-        raise Refused("INVALID_STATE", f"the driver of {robot} is {mode}, not active")
+        because = f": its states are refused ({refused_states})" if mode == "unknown" and refused_states else ""
+        raise Refused("INVALID_STATE", f"the driver of {robot} is {mode}, not active{because}")
 
 
 def check_start(skill: str, cascade: Cascade, start_segment: int) -> None:

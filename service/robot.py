@@ -172,6 +172,7 @@ class RobotLoop:
             return      # the journal logs what arrived; a malformed fault changes nothing here
         if fault.code == "HARDWARE_FAULT":
             with self._lock:
+                self.driver_mode = "inactive"      # so the driver is, until recovered (its states may have stopped)
                 if self.goal is not None:
                     self._end("aborted", f"HARDWARE_FAULT: {fault.message}")
 
@@ -226,6 +227,16 @@ class RobotLoop:
             if silent > self._state_timeout():
                 self._end("aborted", stalled or f"DRIVER_UNAVAILABLE: no state from the driver for {silent:.3f} s")
 
+    def silence(self, now: float) -> str:
+        """Why the driver is not heard from ("no state for 9.2 s"), or "": a driver that lost its
+        arm (a Franka's cut connection) stays alive but sends nothing, and its last mode is stale."""
+        if self.last_state_wall is None or now - self.last_state_wall <= self._state_timeout():
+            return ""
+        return f"sent no state for {now - self.last_state_wall:.1f} s"
+
+    def _refused_states(self) -> str:
+        return ", ".join(f"{code} x{n}" for code, n in self.rejected_reasons.most_common(3))
+
     def _state_timeout(self) -> float:
         return state_timeout(self.config.limits.state_timeout_s, self.driver_info)
 
@@ -262,7 +273,7 @@ class RobotLoop:
                 raise Refused("LOG_UNAVAILABLE", f"log.required is set: {unwritable}")
         with self._lock:
             check_ready(self.robot, self.goal, self.driver_alive, self.driver_info, self.driver_info_error,
-                        self.driver_mode)
+                        self.driver_mode, self.silence(time.monotonic()), self._refused_states())
             check_start(skill, cascade, start_segment)
             try:
                 settings = executor_config(self.config.limits, self.driver_info)

@@ -1,5 +1,7 @@
 """What `service/status` answers for one robot: its loop's goal, driver and counters."""
 
+import time
+
 import numpy as np
 
 from robots.protocol import messages as m
@@ -17,7 +19,8 @@ def robot_status(loop, seq: int) -> m.ServiceStatus:
                              dropped=loop.inbox.dropped[loop.robot], rejected=loop.rejected,
                              rejected_reasons=dict(loop.rejected_reasons), clipped=dict(loop.clipped),
                              driver_refused=loop.driver_info_error[:m.MAX_TEXT],
-                             ready=loop.driver_alive and loop.driver_info is not None and loop.driver_mode == "active")
+                             ready=loop.driver_alive and loop.driver_info is not None and loop.driver_mode == "active"
+                             and not loop.silence(time.monotonic()))
     if loop.driver_info is not None:
         status.driver = loop.driver_info.driver
         status.arm = f"{loop.model.nq} joints, ee {loop.model.ee_frame}"[:64]

@@ -14,7 +14,7 @@ from robots.protocol.description import declare_info
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import open_session
-from service.client import Client
+from service.client import Client, ServiceError
 from service.logfile import info
 from tests.processes import client_settings, free_endpoint, spawn, wait_for
 from tools.bench_service import resting_state
@@ -170,3 +170,41 @@ def test_a_hardware_fault_with_the_longest_message_ends_the_goal_announced_and_l
     assert final.state == "aborted" and final.reason.startswith("HARDWARE_FAULT: rrr"), final.reason[:40]
     assert len(final.reason) == m.MAX_TEXT and asked.state == "aborted"
     assert info(log).goals[-1].state == "aborted"
+
+
+def test_a_driver_that_faulted_or_fell_silent_is_not_ready_and_refuses_goals(store, tmp_path):
+    # A Franka whose connection was cut stays alive but sends no state: the service still showed it
+    # active and ready, took the goal, and aborted it 12 s later for the silence.
+    endpoint = free_endpoint()
+    with spawn("serve", "--robot", ROBOT, "--store", str(store), "--log-dir", str(tmp_path / "logs"),
+               "--listen", endpoint, log=tmp_path / "serve.log"), \
+            open_session(client_settings(endpoint)) as driver, Client(client_settings(endpoint)) as client:
+        subs = [declare_info(driver, ROBOT, MockDriver().description)]
+        token = driver.liveliness().declare_token(keys.robot_key(ROBOT, keys.DRIVER_ALIVE))
+        publisher, model = driver.declare_publisher(keys.robot_key(ROBOT, keys.STATE)), ArmModel.panda()
+        seq = iter(range(10**6))
+
+        def ready():
+            publisher.put(m.encode(resting_state(model, next(seq), 0.05 * next(seq))), encoding=STATE_SCHEMA)
+            return driver_active(client)
+
+        wait_for(ready, 60, 0.1, "the service to see the driver")
+        time.sleep(2.0)                        # silence: the unknown driver's timeout is at most 1 s
+        silent = status(client)
+        with pytest.raises(ServiceError) as refused:
+            client.invoke("pick", ROBOT)
+        assert not silent.ready and silent.driver_mode == "active"
+        assert refused.value.code == "DRIVER_UNAVAILABLE" and "is alive but sent no state for" in str(refused.value)
+
+        wait_for(ready, 10, 0.1, "the driver heard again")
+        fault = m.DriverFault(timestamp=m.now(), seq=0, robot=ROBOT, code="HARDWARE_FAULT", message="reflex")
+        driver.put(keys.robot_key(ROBOT, keys.DRIVER_FAULT), m.encode(fault))
+        faulted = wait_for(lambda: (s := status(client)) is not None and s.driver_mode == "inactive" and s, 10, 0.05,
+                           "the fault to make the driver inactive")
+        with pytest.raises(ServiceError) as refused:
+            client.invoke("pick", ROBOT)
+        token.undeclare()
+        for s in subs:
+            s.undeclare()
+    assert not faulted.ready
+    assert refused.value.code == "INVALID_STATE" and "is inactive, not active" in str(refused.value)
