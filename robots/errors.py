@@ -42,3 +42,10 @@ class CannotListen(OSError):
     """A Zenoh session cannot listen on its endpoint (the port is held, the address is not this host's)."""
 
     code = "IOError"
+
+
+class Occupied(RuntimeError):
+    """Another live process already holds a robot's role: a second service or driver for one
+    robot id would command, or answer for, the same arm."""
+
+    code = "InvalidState"

@@ -10,7 +10,8 @@ aborts its goal) and closes finished per-goal log files.
 import threading
 import time
 
-from robots.protocol.session import open_session
+from robots.protocol import keys
+from robots.protocol.session import claim, open_session
 from service.catalog import Catalog
 from service.config import ServiceConfig
 from service.inbox import Inbox, Poller
@@ -25,6 +26,8 @@ class Service:
         self.config = config
         self.session = open_session(config.zenoh.settings())
         try:
+            for robot in config.robots:     # before anything is written: two services would both run every goal
+                claim(self.session, keys.robot_key(robot, keys.SERVICE_ALIVE), "service")
             self.catalog = Catalog(config.store, config.skills)
             self.journal = Journal(self.session, config.robots, config.log, name)
             self.robots: dict[str, RobotLoop] = {}

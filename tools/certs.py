@@ -11,6 +11,7 @@ under the same names.
 
 import datetime
 import ipaddress
+import os
 import re
 from pathlib import Path
 
@@ -33,12 +34,19 @@ def make_certs(out: Path, names, hosts=DEFAULT_HOSTS, days: int = 365) -> list[P
     out = Path(out)
     for name in names:
         check_id(name, "certificate name")
-        if (out / f"{name}.pem").exists():
-            raise ProfileError(f"{out / name}.pem exists: remove it to issue a new one")
+        if name == "ca":
+            raise ProfileError("certificate name 'ca': ca.pem and ca.key are the CA's own; name the role")
+        for suffix in (".pem", ".key"):
+            if (out / f"{name}{suffix}").exists():
+                raise ProfileError(f"{out / name}{suffix} exists: remove it to issue a new one")
+    if (out / "ca.pem").exists() != (out / "ca.key").exists():
+        held, missing = ("ca.pem", "ca.key") if (out / "ca.pem").exists() else ("ca.key", "ca.pem")
+        raise ProfileError(f"{out} holds {held} without {missing}: make-certs issues only from a CA whose key it "
+                           f"has, and never replaces one; use another --out, or put {missing} beside it")
     hosts = [_host(h) for h in hosts if h.strip()]     # all checked before anything is written
     if not hosts:
         raise ProfileError("--hosts names no host: give the addresses or names the router is reached at")
-    out.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True, mode=0o700)      # it holds private keys
     written = []
     if (out / "ca.key").exists():
         ca_key, ca = _existing_ca(out)
@@ -103,9 +111,16 @@ def _existing_ca(out: Path):
 def _host(host: str) -> x509.GeneralName:
     host = host.strip()
     try:
-        return x509.IPAddress(ipaddress.ip_address(host))
+        address = ipaddress.ip_address(host)
     except ValueError:
-        pass
+        address = None
+    if address is not None and address.is_unspecified:
+        raise ProfileError(f"--hosts {host!r}: a listening wildcard, which nobody dials; give the address the "
+                           "others connect to")
+    if address is not None:
+        return x509.IPAddress(address)
+    if all(label.isdigit() for label in host.split(".")):
+        raise ProfileError(f"--hosts {host!r}: not an IP address (each of its four numbers is at most 255)")
     try:
         name = host.encode("idna").decode("ascii")
     except UnicodeError:
@@ -121,6 +136,11 @@ def _private(key) -> bytes:
 
 
 def _write(path: Path, data: bytes, secret: bool = False) -> Path:
-    path.touch(mode=0o600 if secret else 0o644)
-    path.write_bytes(data)
+    """A new file (never over an old one), a key readable by its owner alone whatever the umask."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600 if secret else 0o644)
+    try:
+        os.fchmod(fd, 0o600 if secret else 0o644)
+        os.write(fd, data)
+    finally:
+        os.close(fd)
     return path

@@ -16,13 +16,14 @@ these flags with `add_arguments`.
 import argparse
 import json
 import re
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 
 from robots import interruptible
-from robots.errors import CannotListen, ProtocolError, Unreachable
+from robots.errors import CannotListen, Occupied, ProtocolError, Unreachable
 from robots.protocol.messages import MAX_TEXT, ErrorReply, encode, schema_name
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -149,3 +150,19 @@ def reply(query, message, key=None) -> None:
 def reply_error(query, code: str, message: str) -> None:
     """Refuse `query` with an ErrorReply (`code` from the protocol's vocabulary)."""
     query.reply_err(encode(ErrorReply(code=code, message=message[:MAX_TEXT])), encoding=json_encoding(ErrorReply))
+
+
+# A process killed with kill -9 keeps its liveliness token until its lease (1 s) runs out and the
+# router notices: a restart waits that long for it before calling the role taken.
+CLAIM_WAIT_S = 3.0
+
+
+def claim(session, key: str, role: str, wait_s: float = CLAIM_WAIT_S) -> None:
+    """Occupied when another live process holds the liveliness token `key` (two services, or two
+    drivers, for one robot id); returns once nobody does."""
+    deadline = time.monotonic() + wait_s
+    while any(reply.ok is not None for reply in session.liveliness().get(key, timeout=1.0)):
+        if time.monotonic() >= deadline:
+            raise Occupied(f"{role}: another live process holds {key} (a {role} already runs for this robot "
+                           "id); stop it, or give this one another robot id")
+        time.sleep(0.2)

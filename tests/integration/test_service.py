@@ -154,6 +154,17 @@ def test_a_wildcard_skills_query_hears_every_robot_on_its_own_key(system):
     assert robots == sorted([LIVE, SPARE, NO_DRIVER, INACTIVE])
 
 
+@pytest.mark.parametrize("verb", [("serve", "--store", "STORE"), ("driver", "--kind", "mock")])
+def test_a_second_service_or_driver_for_a_robot_id_is_refused(system, verb):
+    # Both used to start: two services ran every goal, two drivers both took the commands.
+    args = [a.replace("STORE", str(system["store"])) for a in verb]
+    proc = subprocess.run([sys.executable, "-m", "tools", *args, "--robot", LIVE, "--connect", system["endpoint"]],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 10, proc.stderr        # InvalidState
+    assert f"another live process holds cascade/v1/{LIVE}/" in proc.stderr and "Traceback" not in proc.stderr
+    assert {s.robot: s for s in system["client"].status()}[LIVE].ready
+
+
 def test_a_malformed_invoke_payload_is_refused(system):
     client = system["client"]
     replies = list(client.session.get(keys.invoke(LIVE, "pick"), payload=b'{"version": "newest"}', timeout=5))

@@ -171,6 +171,36 @@ def test_make_certs_refuses_a_ca_it_cannot_use_and_hosts_that_are_none_before_wr
     assert make_certs(tmp_path / "idn", ["driver"], hosts=["ü.example"])      # as its A-label, xn--tda.example
 
 
+def test_make_certs_never_replaces_a_ca_or_a_key_and_keeps_keys_private(tmp_path):
+    # It wrote a new ca.pem over an operator's own (whose key was kept offline), wrote over a
+    # key file keeping its old mode (0644), and `--names ca` replaced the CA with a leaf.
+    make_certs(tmp_path / "own", ["driver"])
+    (tmp_path / "own" / "ca.key").unlink()
+    before = (tmp_path / "own" / "ca.pem").read_bytes()
+    with pytest.raises(ProfileError, match="holds ca.pem without ca.key"):
+        make_certs(tmp_path / "own", ["operator"])
+    assert (tmp_path / "own" / "ca.pem").read_bytes() == before and not (tmp_path / "own" / "operator.pem").exists()
+    (tmp_path / "loose").mkdir()
+    (tmp_path / "loose" / "driver.key").write_text("someone's key")
+    with pytest.raises(ProfileError, match=r"driver\.key exists"):
+        make_certs(tmp_path / "loose", ["driver"])
+    assert (tmp_path / "loose" / "driver.key").read_text() == "someone's key"
+    with pytest.raises(ProfileError, match="the CA's own"):
+        make_certs(tmp_path / "named", ["ca"])
+    for host, says in (("10.0.0.256", "not an IP address"), ("0.0.0.0", "nobody dials"), ("::", "nobody dials")):
+        with pytest.raises(ProfileError, match=says):
+            make_certs(tmp_path / "hosts", ["driver"], hosts=[host])
+    assert not (tmp_path / "named").exists() and not (tmp_path / "hosts").exists()
+    import os
+    old = os.umask(0)
+    try:
+        make_certs(tmp_path / "umask", ["driver"])
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "umask" / "driver.key").stat().st_mode) == 0o600
+    assert stat.S_IMODE((tmp_path / "umask" / "ca.key").stat().st_mode) == 0o600
+
+
 @pytest.mark.parametrize("listen", ["garbage", "tcp/127.0.0.1", "tcp/127.0.0.1:7447\n", "http://x:1"])
 def test_a_profile_endpoint_that_is_no_endpoint_is_refused(listen):
     with pytest.raises(ProfileError, match="an endpoint is"):
