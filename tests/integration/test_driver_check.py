@@ -132,3 +132,13 @@ def test_the_franka_driver_on_franky_sim_passes_every_check(tmp_path):
             report = check_driver(session, ROBOT, duration=1.0, wait_s=WAIT_S)
     assert (report.driver, report.stepping) == ("franka", "hardware"), report.text()
     assert set(statuses(report).values()) == {PASS}, report.text() + "\n" + (tmp_path / "franka.log").read_text()
+
+
+def test_a_zenoh_config_whose_router_never_answers_is_unavailable_within_the_wait(tmp_path):
+    # The wait bounded only --connect: with a --zenoh-config (a profile whose login is refused) it hung.
+    config = tmp_path / "client.json5"
+    config.write_text(json.dumps({"mode": "client", "connect": {"endpoints": [free_endpoint()]},
+                                  "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}))
+    proc = subprocess.run([sys.executable, "-m", "tools", "driver-check", "--robot", "panda0", "--zenoh-config",
+                           str(config), "--wait", "2"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 9 and "error [Unavailable]" in proc.stderr, proc.stderr

@@ -32,7 +32,7 @@ def run(args) -> int:
     check_seconds(args.duration, "--duration")
     check_seconds(args.wait, "--wait")
     role = CONNECTOR if (args.connect or args.zenoh_config) and not args.listen else LISTENER
-    settings = dataclasses.replace(settings_from_args(args, role), wait_s=args.wait if args.connect else None)
+    settings = dataclasses.replace(settings_from_args(args, role), wait_s=args.wait if role == CONNECTOR else None)
     with open_session(settings) as session:
         report = check_driver(session, args.robot, duration=args.duration, wait_s=args.wait)
     print(report.json() if args.json else report.text())
