@@ -89,6 +89,15 @@ def info(path) -> LogInfo:
                    tuple(goals.values()), log.metadata())
 
 
+def decoded(record: LogMessage, cls):
+    """The record as `cls`, or None: a state the service refused as malformed was logged as it
+    came, and is no more a decision's state when read back than it was when it arrived."""
+    try:
+        return messages.decode(record.data, cls)
+    except ProtocolError:
+        return None
+
+
 def note_goal(goals: dict, m: LogMessage) -> None:
     """Fold a `goals/<id>/status` message into the goal's entry; other messages are ignored."""
     try:

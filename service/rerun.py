@@ -23,7 +23,7 @@ from robots.protocol import messages as m
 from service.catalog import Catalog
 from service.executor import Executor, ExecutorConfig, resumed_state
 from service.goal import observation
-from service.logfile import read_messages
+from service.logfile import decoded, read_messages
 from skills.errors import InvalidArgument, NotFound
 
 
@@ -66,11 +66,13 @@ def _decisions(path, goal_id: str | None):
             if goal_id in (None, candidate.goal_id):
                 config = candidate
         elif key.topic == keys.STATE:
-            state = m.decode(record.data, m.RobotState)
-            states[(key.robot, state.seq)] = state
+            state = decoded(record, m.RobotState)
+            if state is not None:
+                states[(key.robot, state.seq)] = state
         elif key.topic == keys.EXECUTOR_TRACE:
-            trace = m.decode(record.data, m.ExecutorTrace)
-            traces.append((trace, states.get((key.robot, trace.state_seq))))
+            trace = decoded(record, m.ExecutorTrace)
+            if trace is not None:
+                traces.append((trace, states.get((key.robot, trace.state_seq))))
     if config is None:
         raise NotFound(f"{path}: no goal {goal_id or ''} recorded in this log".replace("  ", " "))
     decisions = [(t, state) for t, state in traces if t.goal_id == config.goal_id]

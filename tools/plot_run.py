@@ -20,7 +20,7 @@ import numpy as np
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
-from service.logfile import GoalInfo, info, note_goal, read_messages
+from service.logfile import GoalInfo, decoded, info, note_goal, read_messages
 from skills.cascade import Cascade
 from skills.errors import NotFound
 from tools.plots import AXES, DEMO, ROLLOUT, SUBGOAL, _save, new_figure, plot_paths
@@ -54,10 +54,13 @@ def read_goal(log: Path, goal_id: str | None = None) -> GoalRun:
             config = m.decode(record.data, m.GoalConfig)
             runs.setdefault(config.goal_id, GoalRun(config))
         elif key.topic == keys.STATE:
-            state = m.decode(record.data, m.RobotState)
-            states[(key.robot, state.seq)] = state
+            state = decoded(record, m.RobotState)
+            if state is not None:
+                states[(key.robot, state.seq)] = state
         elif key.topic == keys.EXECUTOR_TRACE:
-            trace = m.decode(record.data, m.ExecutorTrace)
+            trace = decoded(record, m.ExecutorTrace)
+            if trace is None:
+                continue
             run, state = runs.get(trace.goal_id), states.get((key.robot, trace.state_seq))
             if run is None or state is None:
                 continue

@@ -9,6 +9,7 @@ from robots.protocol import messages as m
 from service.executor import Executor, ExecutorConfig
 from service.catalog import Catalog
 from service.recorder import Recorder
+from service.logfile import read_messages
 from service.rerun import describe, rerun
 from service.goal import observation
 from skills import TrainConfig, learn, read_demo
@@ -86,6 +87,24 @@ def test_a_second_robot_with_the_same_seqs_changes_neither_the_rerun_nor_the_plo
     run = read_goal(log)          # it took the other robot's state of the same seq, written after this one
     pos, _ = ArmModel.panda().fk(ArmModel.panda().q_rest)
     assert len(run.measured) == 10 and all(x == pytest.approx(pos.tolist()) for x in run.measured)
+
+
+def test_a_malformed_state_the_service_refused_neither_fails_the_rerun_nor_the_plot(store, tmp_path):
+    # One such state in a log made it un-rerunnable and un-plottable ("unknown field `not`", exit 2).
+    from tools.plot_run import read_goal
+
+    log = _log(tmp_path / "m.mcap", store)
+    with_bad = tmp_path / "bad.mcap"
+    records = list(read_messages(log))
+    with Recorder(with_bad) as rec:
+        for n, r in enumerate(records):
+            if n == len(records) // 2:
+                rec.write(keys.robot_key(ROBOT, keys.STATE), "cascade.RobotState", b'{"not": "a state"}',
+                          r.log_time_ns)
+            rec.write(r.topic, r.schema_name, r.data, r.log_time_ns)
+    report = rerun(with_bad, store)
+    assert report.matches and report.steps == 10
+    assert len(read_goal(with_bad).measured) == 10
 
 
 def test_a_difference_in_the_last_bits_diverges_unless_a_tolerance_accepts_it(store, tmp_path):
