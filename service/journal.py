@@ -42,6 +42,7 @@ from robots.protocol.session import json_encoding, schema_of
 from service.config import LogPolicy
 from service.foxglove_live import LiveView
 from service.log_writer import GRACE_S, Answer, LogWriter
+from service.logfile import gap_note
 from service.recorder import create_new
 
 PROBE_TIMEOUT_S = 1.0     # `probe` waits this long for the writer to answer
@@ -63,6 +64,7 @@ class Journal:
         self._closing = False
         self._until: dict[str, float] = {}        # per goal: robot -> monotonic time its logging stops
         self._dropped: collections.Counter = collections.Counter()
+        self._unnoted: collections.Counter = collections.Counter()   # dropped since the last gap note
         self._last_drop: dict[str, float] = {}
         self._errors: dict[str, str] = {}         # robot -> why its log is not written (the writer's)
         self._announced = dict.fromkeys(self.robots, "")   # the alarm `tick` last published
@@ -95,11 +97,22 @@ class Journal:
                 return
             if self._queued + len(records) > self.policy.queue:
                 self._dropped[robot] += len(records)
+                self._unnoted[robot] += len(records)
                 self._last_drop[robot] = time.monotonic()
                 return
+            self._note_gap(robot)
             self._ops.append(("records", robot, records))
             self._queued += len(records)
             self._cond.notify()
+
+    def _note_gap(self, robot: str) -> None:
+        """Where records were dropped, a note in their place (past the queue's limit, as a goal's
+        start is): a rerun then knows its states stop there, and `log info` counts them."""
+        if self._unnoted[robot]:
+            key = keys.robot_key(robot, keys.LOG)
+            note = (key, m.schema_name(m.Log), m.encode(gap_note(self._unnoted[robot])), time.time_ns())
+            self._ops.append(("records", robot, [note]))
+            self._unnoted[robot] = 0
 
     def _logging(self, robot: str) -> bool:
         return self._writer.per_run or time.monotonic() < self._until.get(robot, -math.inf)
@@ -112,6 +125,7 @@ class Journal:
 
     def goal_ended(self, robot: str, goal) -> None:
         with self._cond:
+            self._note_gap(robot)
             if not self._writer.per_run:
                 deadline = time.monotonic() + GRACE_S
                 self._until[robot] = deadline
@@ -175,6 +189,8 @@ class Journal:
         for subscriber in self._subscribers:
             subscriber.undeclare()
         with self._cond:
+            for robot in self.robots:
+                self._note_gap(robot)
             self._push(("stop",))
             self._closing = True
         self._writer.join(CLOSE_TIMEOUT_S)

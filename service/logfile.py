@@ -13,6 +13,7 @@ writes (CSV and JSON lines exports, recover).
 
 import csv
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
@@ -61,6 +62,7 @@ class LogInfo:
     end_ns: int
     goals: tuple[GoalInfo, ...]
     metadata: dict = field(default_factory=dict)
+    dropped: int = 0        # records the service dropped (its writer behind), as its gap notes count them
 
     @property
     def duration_s(self) -> float:
@@ -77,16 +79,36 @@ def info(path) -> LogInfo:
     log = McapFile(path)
     counts: dict[tuple[str, str], int] = {}
     goals: dict[tuple[str, str], GoalInfo] = {}
-    start = end = 0
+    start = end = dropped = 0
     for n, (schema, channel, msg) in enumerate(log.records()):
         m = _message(schema, channel, msg)
         counts[(m.topic, m.schema_name)] = counts.get((m.topic, m.schema_name), 0) + 1
         start = m.log_time_ns if n == 0 else min(start, m.log_time_ns)
         end = max(end, m.log_time_ns)
         note_goal(goals, m)
+        dropped += lost_records(m)
     return LogInfo(log.path, log.complete, log.damage, sum(counts.values()),
                    tuple(TopicInfo(t, s, c) for (t, s), c in counts.items()), start, end,
-                   tuple(goals.values()), log.metadata())
+                   tuple(goals.values()), log.metadata(), dropped)
+
+
+GAP_LOG_NAME = "service/log-gap"     # the `name` of the note the journal writes where records were dropped
+_GAP = re.compile(r"^(\d+) records? of this robot")
+
+
+def gap_note(count: int) -> messages.Log:
+    """What the journal writes where it dropped `count` records (its writer was behind)."""
+    return messages.Log(timestamp=messages.now(), level=4, name=GAP_LOG_NAME,
+                        message=f"{count} records of this robot were dropped here: the log writer was behind")
+
+
+def lost_records(record: LogMessage) -> int:
+    """How many records a gap note says were dropped where it stands; 0 for any other message."""
+    if not record.topic.endswith("/" + keys.LOG):
+        return 0
+    note = decoded(record, messages.Log)
+    found = _GAP.match(note.message) if note is not None and note.name == GAP_LOG_NAME else None
+    return int(found[1]) if found else 0
 
 
 def decoded(record: LogMessage, cls):

@@ -23,7 +23,8 @@ from robots.protocol import messages as m
 from service.catalog import Catalog
 from service.executor import Executor, ExecutorConfig, resumed_state
 from service.goal import observation
-from service.logfile import decoded, read_messages
+from skills.mcap_file import McapFile, message
+from service.logfile import decoded, lost_records
 from skills.errors import InvalidArgument, NotFound
 
 
@@ -45,6 +46,8 @@ class RerunReport:
     divergence: Divergence | None
     tolerance: float = 0.0
     largest_difference: float = 0.0   # rad/s, over the joint velocities of the matching decisions
+    dropped: int = 0      # records the service dropped during the goal: decisions are compared up to the first gap
+    log_damage: str = ""  # where the log's reading stopped ("" read to its end)
 
     @property
     def matches(self) -> bool:
@@ -55,12 +58,17 @@ def _decisions(path, goal_id: str | None):
     """The goal's config and its decisions, each (trace, the state it answered or None). A state
     is the newest of its seq before the trace in the file: a driver restarted between the goals
     of a per-run log counts its seqs from 0 again."""
-    config, states, traces = None, {}, []
-    for record in read_messages(path):
+    config, states, traces, gap, dropped = None, {}, [], None, 0
+    log = McapFile(path)
+    for record in (message(*r) for r in log.records()):
         try:
             key = keys.parse(record.topic)
         except ProtocolError:
             continue
+        lost = lost_records(record)
+        if lost and config is not None and key.robot == config.robot:
+            # The states and decisions after it no longer follow from the ones before.
+            gap, dropped = len(traces) if gap is None else gap, dropped + lost
         if key.topic == keys.EXECUTOR_CONFIG and config is None:
             candidate = m.decode(record.data, m.GoalConfig)
             if goal_id in (None, candidate.goal_id):
@@ -75,11 +83,14 @@ def _decisions(path, goal_id: str | None):
                 traces.append((trace, states.get((key.robot, trace.state_seq))))
     if config is None:
         raise NotFound(f"{path}: no goal {goal_id or ''} recorded in this log".replace("  ", " "))
-    decisions = [(t, state) for t, state in traces if t.goal_id == config.goal_id]
-    if not decisions:      # else "0 decisions compared: every command matches", of a log cut short
+    ours = [(t, state) for t, state in traces if t.goal_id == config.goal_id]
+    if not ours:      # else "0 decisions compared: every command matches", of a log cut short
         raise NotFound(f"{path}: goal {config.goal_id} has no decision in this log (it ended before its first "
                        "state, or the log was cut short: `cascade log info` says)")
-    return config, decisions
+    if gap is not None and not any(t.goal_id == config.goal_id for t, _ in traces[gap:]):
+        dropped = 0      # the gap came after the goal's last decision
+    decisions = ours if gap is None else [(t, s) for t, s in traces[:gap] if t.goal_id == config.goal_id]
+    return config, decisions, dropped, log.damage
 
 
 def _decision(segment, phase, gripper, qdot, abort="") -> dict:
@@ -111,7 +122,7 @@ def logged_settings(executor: dict) -> dict:
 
 def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> RerunReport:
     tolerance = check_tolerance(tolerance)
-    config, decisions = _decisions(path, goal_id)
+    config, decisions, dropped, damage = _decisions(path, goal_id)
     cascade = Catalog(store).load(config.skill, config.version)
     # The arm the goal ran on, from the driver's description the service logged with it.
     model = ArmModel.of(config.driver) if config.driver is not None else ArmModel.panda()
@@ -123,18 +134,36 @@ def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> Re
         logged = _decision(trace.segment, trace.phase, trace.gripper, trace.qdot, trace.abort)
         if state is None:
             return RerunReport(config.goal_id, config.skill, config.version, n,
-                               Divergence(n, trace.t, trace.state_seq, logged, {"missing": "state not in the log"}))
+                               Divergence(n, trace.t, trace.state_seq, logged, {"missing": "state not in the log"}),
+                               dropped=dropped, log_damage=damage)
         command = executor.step(observation(state))
         now = _decision(command.segment, command.phase, command.gripper, command.qdot.tolist(), command.abort)
         same, difference = _same(logged, now, tolerance)
         if not same:
             return RerunReport(config.goal_id, config.skill, config.version, n + 1,
-                               Divergence(n, state.t, state.seq, logged, now), tolerance, largest)
+                               Divergence(n, state.t, state.seq, logged, now), tolerance, largest, dropped, damage)
         largest = max(largest, difference)
-    return RerunReport(config.goal_id, config.skill, config.version, len(decisions), None, tolerance, largest)
+    return RerunReport(config.goal_id, config.skill, config.version, len(decisions), None, tolerance, largest,
+                       dropped, damage)
 
 
 def describe(report: RerunReport) -> str:
+    return "\n".join([_verdict(report), *_notes(report)])
+
+
+def _notes(report: RerunReport) -> list[str]:
+    """What the verdict does not cover: decisions past a gap, a log read short of its end."""
+    notes = []
+    if report.dropped:
+        notes.append(f"note: the service dropped {report.dropped} records of this goal (its log writer was "
+                     f"behind); only the {report.steps} decisions before the first gap were compared")
+    if report.log_damage:
+        notes.append(f"note: the log is cut short or damaged ({report.log_damage}); only what was read before "
+                     "that was compared")
+    return notes
+
+
+def _verdict(report: RerunReport) -> str:
     head = f"goal {report.goal_id}: {report.skill} v{report.version}, {report.steps} decisions compared"
     if report.matches and report.tolerance == 0:
         return f"{head}: every command matches the log"

@@ -174,6 +174,11 @@ def test_a_stalled_flush_never_holds_up_the_control_path_and_overflow_is_counted
     # What was queued before the queue filled, in order, each state followed by its command.
     steps = [(r.topic, msgspec.json.decode(r.data)["n"]) for r in recorded if r.topic in (STATE, COMMAND)]
     assert steps == [(topic, n) for n in range(11) for topic in (STATE, COMMAND)]
+    # Where they were dropped, a note says how many (a rerun used to read on as if nothing was missing).
+    gaps = [(n, logfile.lost_records(r)) for n, r in enumerate(recorded) if logfile.lost_records(r)]
+    last_step = max(n for n, r in enumerate(recorded) if r.topic in (STATE, COMMAND))
+    assert len(gaps) == 1 and gaps[0][0] > last_step and gaps[0][1] == journal.health(ROBOT)[1]
+    assert logfile.info(path).dropped == journal.health(ROBOT)[1]
 
 
 def test_a_record_no_file_can_hold_is_left_out_and_said_and_the_writer_goes_on(session, tmp_path, capfd):

@@ -107,6 +107,28 @@ def test_a_malformed_state_the_service_refused_neither_fails_the_rerun_nor_the_p
     assert len(read_goal(with_bad).measured) == 10
 
 
+def test_records_the_service_dropped_end_the_comparison_at_the_gap_and_the_cli_says_so(store, tmp_path, capsys):
+    # States 0-32 lost to a writer that was behind gave "first divergence at decision 0", exit 1.
+    from service.logfile import gap_note
+    from tools.cli import main
+
+    log = _log(tmp_path / "g.mcap", store)
+    gapped = tmp_path / "gapped.mcap"
+    records = list(read_messages(log))
+    cut = next(n for n, r in enumerate(records) if r.topic.endswith("/state") and m.decode(r.data, m.RobotState).seq == 6)
+    with Recorder(gapped) as rec:
+        for n, r in enumerate(records[:cut] + records[cut + 3:]):     # state 6, its trace and state 7 dropped
+            if n == cut:
+                rec.write_message(keys.robot_key(ROBOT, keys.LOG), gap_note(3), r.log_time_ns)
+            rec.write(r.topic, r.schema_name, r.data, r.log_time_ns)
+    report = rerun(gapped, store)
+    assert report.matches and report.steps == 6 and report.dropped == 3
+    assert "only the 6 decisions before the first gap were compared" in describe(report)
+    assert main(["replay", str(gapped), "--rerun", "--store", str(store)]) == 4
+    out = capsys.readouterr()
+    assert "6 decisions compared" in out.out and "error [LogCorrupt]" in out.err and "dropped 3 records" in out.err
+
+
 def test_a_difference_in_the_last_bits_diverges_unless_a_tolerance_accepts_it(store, tmp_path):
     log = _log(tmp_path / "b.mcap", store, nudge=1e-13)
     exact = rerun(log, store)

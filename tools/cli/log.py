@@ -51,6 +51,9 @@ def render_info(log: logfile.LogInfo) -> str:
     else:
         lines.append(f"INCOMPLETE (its writer did not finish; {log.damage}); counts are what was "
                      f"salvaged; `cascade log recover {log.path}` writes a valid copy")
+    if log.dropped:
+        lines.append(f"GAPS: the service dropped {log.dropped} records (its log writer was behind); a goal's "
+                     "last status may be among them, and `replay --rerun` compares decisions up to the first gap")
     if log.messages:
         lines.append(f"{log.messages} messages over {log.duration_s:.3f} s, "
                      f"{_clock(log.start_ns)} to {_clock(log.end_ns)}")

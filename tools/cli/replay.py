@@ -6,6 +6,8 @@ the Zenoh flags choose another.
 --rerun feeds a goal's recorded states through the stored skill's executor, offline, and
 prints the first decision that differs from the logged one (exit 1), if any; `--tolerance`
 accepts joint velocities within R rad/s (for logs of another release; default: bit for bit).
+A log where the service dropped records (its writer behind) is compared up to the first gap,
+then refused as LogCorrupt (exit 4) if nothing differed before it.
 """
 
 import time
@@ -75,6 +77,9 @@ def _wait_for_peer(session, settings) -> None:
 def _rerun(args) -> int:
     report = rerun(args.file, args.store, args.goal, args.tolerance)
     print(describe(report))
+    if report.matches and report.dropped:      # a match up to a gap is no verdict on the goal
+        raise logfile.LogCorrupt(f"{args.file}: the service dropped {report.dropped} records during goal "
+                                 f"{report.goal_id}: only its first {report.steps} decisions could be rerun")
     return 0 if report.matches else 1
 
 
