@@ -63,6 +63,8 @@ class LogInfo:
     goals: tuple[GoalInfo, ...]
     metadata: dict = field(default_factory=dict)
     dropped: int = 0        # records the service dropped (its writer behind), as its gap notes count them
+    metadata_records: tuple = ()   # (name, data) of every metadata record, in order (`metadata`: the last by name)
+    attachments: int = 0
 
     @property
     def duration_s(self) -> float:
@@ -89,7 +91,8 @@ def info(path) -> LogInfo:
         dropped += lost_records(m)
     return LogInfo(log.path, log.complete, log.damage, sum(counts.values()),
                    tuple(TopicInfo(t, s, c) for (t, s), c in counts.items()), start, end,
-                   tuple(goals.values()), log.metadata(), dropped)
+                   tuple(goals.values()), log.metadata(), dropped, tuple(log.metadata_records()),
+                   len(log.attachments()))
 
 
 GAP_LOG_NAME = "service/log-gap"     # the `name` of the note the journal writes where records were dropped
@@ -109,6 +112,17 @@ def lost_records(record: LogMessage) -> int:
     note = decoded(record, messages.Log)
     found = _GAP.match(note.message) if note is not None and note.name == GAP_LOG_NAME else None
     return int(found[1]) if found else 0
+
+
+def reading_note(path) -> str:
+    """A line for a tool that read `path`: where reading stopped, or "" when it read to the end."""
+    log = McapFile(path)
+    for _ in log.records():
+        pass
+    if not log.damage:
+        return ""
+    return (f"note: {log.path} is cut short or damaged ({log.damage}); what follows is what was read before "
+            f"that (`cascade log info {log.path}`)")
 
 
 def decoded(record: LogMessage, cls):
@@ -244,13 +258,15 @@ def recover(path, out) -> int:
     if out.resolve() == log.path.resolve():
         raise InvalidArgument(f"recover {log.path}: the output must be another file (e.g. --out "
                               f"{log.path.with_suffix('.recovered.mcap')})")
-    header, metadata = log.header(), log.metadata()
+    header, metadata, attachments = log.header(), log.metadata_records(), log.attachments()
     count = 0
     with whole(out) as partial, open(partial, "wb") as f:
         writer = Writer(f)
         writer.start(header.profile, header.library)
-        for name, data in metadata.items():
+        for name, data in metadata:
             writer.add_metadata(name, data)
+        for a in attachments:
+            writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
         schema_ids, channel_ids = {0: 0}, {}
         for schema, channel, msg in log.records():
             if schema is not None and schema.id not in schema_ids:

@@ -107,8 +107,18 @@ class McapFile:
             yield from self._guarded(self._reader(f).iter_messages(log_time_order=False), f)
 
     def metadata(self) -> dict[str, dict[str, str]]:
+        """By name; a name written twice (a per-run log's `clock` per goal) keeps its last record."""
+        return dict(self.metadata_records())
+
+    def metadata_records(self) -> list[tuple[str, dict[str, str]]]:
+        """Every metadata record, in file order."""
         with open(self.path, "rb") as f:
-            return {m.name: dict(m.metadata) for m in self._guarded(self._reader(f, seeking=True).iter_metadata(), f)}
+            return [(m.name, dict(m.metadata)) for m in self._guarded(self._reader(f, seeking=True).iter_metadata(), f)]
+
+    def attachments(self) -> list:
+        """Every attachment record (e.g. a driver's URDF), in file order."""
+        with open(self.path, "rb") as f:
+            return list(self._guarded(self._reader(f, seeking=True).iter_attachments(), f))
 
     def header(self) -> Header:
         with open(self.path, "rb") as f:

@@ -199,3 +199,29 @@ def test_replay_cli_refuses_a_bad_speed(tmp_path, speed):
     path = tmp_path / "s.mcap"
     recorded_session(path, n=3)
     assert main(["replay", str(path), "--republish", "--speed", speed]) == 2
+
+
+def test_recover_keeps_every_metadata_record_and_attachment_and_says_where_reading_stopped(tmp_path, capsys):
+    # A per-run log's metadata records of one name (a `clock` per goal) collapsed to the last, its
+    # URDF attachments were dropped, and a damaged file was said to be "already complete".
+    path = tmp_path / "run.mcap"
+    with Recorder(path, metadata={"robots": "panda0"}) as rec:
+        for goal in ("g1", "g2"):
+            rec.add_metadata("clock", {"goal": goal, "offset_ns": "12"})
+            rec.attach(f"{goal}.urdf", "application/xml", b"<robot/>", 1)
+            for n in range(20):
+                rec.write(f"cascade/v1/{ROBOT}/state", "test.Counter", b'{"n": %d}' % n, n + 1)
+    out = tmp_path / "copy.mcap"
+    assert main(["log", "recover", str(path), "--out", str(out)]) == 0
+    assert "(the file was already complete)" in capsys.readouterr().out
+    original, copy = logfile.info(path), logfile.info(out)
+    assert copy.metadata_records == original.metadata_records and copy.attachments == original.attachments == 2
+    assert [n for n, _ in copy.metadata_records].count("clock") == 2
+    assert main(["log", "info", str(out)]) == 0
+    assert capsys.readouterr().out.count("clock: goal=") == 2
+
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(path.read_bytes()[:len(path.read_bytes()) // 2])
+    assert main(["log", "recover", str(damaged), "--out", str(out), "--force"]) == 0
+    said = capsys.readouterr().out
+    assert "reading stopped there" in said and "already complete" not in said

@@ -122,3 +122,19 @@ def test_a_reader_that_leaves_early_is_exit_141_in_one_piece(tmp_path):
     proc.stdout.close()                   # as `head -1` does
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 141 and b"Traceback" not in err and b"Exception ignored" not in err, err
+
+
+def test_an_export_of_a_log_cut_short_says_so_beside_the_rows(tmp_path, capsys):
+    # It exported half a damaged log with exit 0 and not a word.
+    path = tmp_path / "long.mcap"
+    with Recorder(path, flush_interval_s=None) as rec:
+        for i in range(2000):
+            rec.write_message(TOPIC, m.GripperCommand(timestamp=m.Time(1_700_000_000, i), seq=i, command=1.0), T0 + i)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:len(path.read_bytes()) // 2])
+    assert main(["log", "export", str(cut), "--topic", TOPIC]) == 0
+    out = capsys.readouterr()
+    assert f"note: {cut} is cut short or damaged (reading stopped near byte" in out.err
+    assert 1 < len(out.out.splitlines()) <= 2001       # the rows read before the cut
+    assert main(["log", "export", str(path), "--topic", TOPIC]) == 0
+    assert "note:" not in capsys.readouterr().err

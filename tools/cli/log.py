@@ -1,4 +1,4 @@
-"""cascade log info FILE | export FILE --topic T [--csv | --jsonl] [--out OUT] | recover FILE [--out OUT]."""
+"""cascade log info FILE | export FILE --topic T [--csv | --jsonl] [--out OUT] | recover FILE [--out OUT] [--force]."""
 
 import sys
 from datetime import datetime
@@ -32,7 +32,8 @@ def add_arguments(p):
                                  "writer was killed")
     recover.add_argument("file", type=Path, help="the log its writer did not finish")
     recover.add_argument("--out", type=Path, help="output file, its folder created (default: FILE with "
-                         ".recovered.mcap); an existing one is kept")
+                         ".recovered.mcap); an existing one is kept unless --force")
+    recover.add_argument("--force", action="store_true", help="overwrite --out if it exists (never FILE itself)")
 
 
 def run(args) -> int:
@@ -59,8 +60,10 @@ def render_info(log: logfile.LogInfo) -> str:
                      f"{_clock(log.start_ns)} to {_clock(log.end_ns)}")
     else:
         lines.append("no messages")
-    for name, data in log.metadata.items():
+    for name, data in log.metadata_records:
         lines.append(f"{name}: " + ", ".join(f"{k}={v}" for k, v in data.items()))
+    if log.attachments:
+        lines.append(f"{log.attachments} attachments (e.g. the driver's URDF)")
     if log.topics:
         lines.append("")
         lines.append(f"{'messages':>9}  {'schema':<28} topic")
@@ -80,6 +83,9 @@ def _clock(ns: int) -> str:
 
 
 def _export(args) -> int:
+    note = logfile.reading_note(args.file)
+    if note:
+        print(note, file=sys.stderr)
     if args.out is None:
         logfile.export(args.file, args.topic, sys.stdout, args.format)
     else:
@@ -92,11 +98,14 @@ def _export(args) -> int:
 
 def _recover(args) -> int:
     out = args.out or args.file.with_suffix(".recovered.mcap")
-    check_new_file(out, reading=(args.file,))
-    was_complete = logfile.is_complete(args.file)
+    check_new_file(out, args.force, reading=(args.file,))
+    before = logfile.info(args.file)
     out.parent.mkdir(parents=True, exist_ok=True)
     count = logfile.recover(args.file, out)
-    note = " (the file was already complete)" if was_complete else ""
+    if before.damage:
+        note = f" (reading stopped there: {before.damage}; what followed is not in the copy)"
+    else:
+        note = " (the file was already complete)" if before.complete else ""
     print(f"recovered {count} messages{note} -> {out}")
     return 0
 

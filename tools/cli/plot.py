@@ -2,6 +2,7 @@
 policy's streamlines with contours of V. cascade plot LOG.mcap --out DIR [--store DIR] [--goal ID]:
 one goal of a session log, its path and its signals against robot time (tools/plot_run.py)."""
 
+import sys
 from pathlib import Path
 
 from skills.cascade import Cascade
@@ -21,9 +22,13 @@ def add_arguments(p):
 def run(args) -> int:
     check_writable(args.out, folder=True)      # before the plots are drawn, not after
     if args.name.endswith(".mcap"):
+        from service.logfile import reading_note
         from tools.plot_run import plot_run
 
         files = plot_run(Path(args.name), args.out, args.store, args.goal)
+        note = reading_note(Path(args.name))
+        if note:
+            print(note, file=sys.stderr)
     else:
         if args.store is None:
             raise InvalidArgument(f"plotting the skill {args.name!r} needs --store (or give a LOG.mcap)")
