@@ -169,7 +169,8 @@ class Client:
         if not self._get(key, m.GoalAccepted):     # only the goal's own robot answers a cancel
             if not self.status():
                 raise ServiceError("UNAVAILABLE", "no service answers: is `cascade serve` running and reachable?")
-            raise ServiceError("NOT_FOUND", f"no running goal {getattr(goal, 'goal_id', goal)}")
+            raise ServiceError("NOT_FOUND", f"no running goal {getattr(goal, 'goal_id', goal)} answered the cancel "
+                                            "(with a security profile, only the operator role may cancel)")
 
     def wait(self, goal: GoalHandle, timeout: float | None = None, on_status=None) -> m.GoalStatus:
         """Block until the goal ends; `on_status(GoalStatus)` sees every update on the way.

@@ -70,6 +70,7 @@ def generate(out: Path) -> Ed25519PublicKey:
     """A new key pair: the private key in `out` (0600, never over an existing file), the
     public key in `out`.pub."""
     out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True, mode=0o700)     # as record and log export create theirs
     private = Ed25519PrivateKey.generate()
     pem = private.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                                 serialization.NoEncryption())

@@ -313,6 +313,16 @@ def test_a_time_flag_that_is_not_a_time_is_invalid_argument_before_any_connectio
     assert done.stderr.startswith("error [InvalidArgument]: --") and "must be more than 0 s" in done.stderr
 
 
+@pytest.mark.parametrize("verb, says", [(("invoke", "pick", "--robot", "a/b"), "robot id 'a/b'"),
+                                        (("invoke", "pick", "--robot", "*"), "robot id '*'"),
+                                        (("invoke", "pi*ck", "--robot", ROBOT), "skill name 'pi*ck'"),
+                                        (("cancel", "x/y"), "goal id 'x/y'")])
+def test_an_id_that_is_no_id_is_invalid_argument_before_any_connection(verb, says):
+    # With no service up these were exit 9, "no service", or hung past 8 s.
+    done = cascade(*verb, "--connect", "tcp/127.0.0.1:1")
+    assert done.returncode == 2 and done.stderr.startswith(f"error [InvalidArgument]: {says}"), done.stderr
+
+
 def test_a_from_robot_flag_of_0_is_still_refused_for_an_expert_recording(tmp_path):
     done = cascade("record", "--task", "ketchup", "--out", str(tmp_path / "x.hdf5"), "--wait", "0")
     assert done.returncode == 2 and "--wait: only with --from-robot" in done.stderr, done.stderr

@@ -136,3 +136,13 @@ def test_an_operating_system_refusal_is_IOError(tmp_path, capsys):
     code = main(["log", "recover", str(source), "--out", str(path)])
     err = capsys.readouterr().err
     assert code == 11 and err.startswith("error [IOError]:") and "Traceback" not in err
+
+
+def test_the_root_help_names_every_benchmark_run_by_name_only(capsys):
+    from tools.bench import BY_NAME_ONLY
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())            # argparse wraps the line
+    named = text.split("by name: ", 1)[1].split(" record ", 1)[0]
+    assert [name for name in BY_NAME_ONLY if name not in named] == [], named

@@ -141,3 +141,11 @@ def test_no_key_keygen_makes_is_of_small_order(tmp_path):
 def test_a_trusted_key_file_that_is_no_regular_file_is_refused_not_read_for_ever():
     with pytest.raises(InvalidArgument, match="not a regular file"):
         public_key("/dev/zero")
+
+
+def test_keygen_creates_the_folder_of_its_key(tmp_path, capsys):
+    # `cascade skills keygen --out keys/k` with no keys/ was a raw "[Errno 2] No such file" (exit 11).
+    from tools.cli import main
+
+    assert main(["skills", "keygen", "--out", str(tmp_path / "keys" / "k")]) == 0
+    assert (tmp_path / "keys" / "k").is_file() and (tmp_path / "keys" / "k.pub").is_file()

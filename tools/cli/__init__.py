@@ -34,7 +34,7 @@ VERBS = {
     "plot": ("plot", "plot a stored cascade (demo vs rollouts, streamlines, V) or one goal of a session log"),
     "lasa": ("lasa", "the LASA handwriting benchmark, single-shot"),
     "bench": ("bench", "benchmarks: training, inference, waypoints, ik, executor, sim, round-trip, robots, log-stall; "
-              "by name: fidelity, faults, fuzz, soak, franka, hops"),
+              "by name: fidelity, faults, fuzz, soak, franka, hops, query-flood"),
     "record": ("record", "record a demonstration: a scripted expert in PyBullet, or a robot over Zenoh (MCAP)"),
     "eval": ("eval", "the paper's evaluation in PyBullet: tasks x methods x conditions"),
     "serve": ("serve", "the long-running service: skills over Zenoh, every session logged to MCAP"),

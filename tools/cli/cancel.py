@@ -1,6 +1,7 @@
 """cascade cancel GOAL: stop a running goal (the robot that runs it answers). No such goal is
 NOT_FOUND (exit 3); other refusals map to their exit status as well (tools/cli/errors.py)."""
 
+from robots.protocol import keys
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, settings_from_args
 from service.client import CLI_CONNECT_TIMEOUT_S, Client
 
@@ -11,6 +12,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
+    keys.check_id(args.goal, "goal id")           # before connecting: a bad id is exit 2, not "no service"
     with Client(settings_from_args(args, CONNECTOR), connect_timeout=CLI_CONNECT_TIMEOUT_S) as client:
         client.cancel(args.goal)
     print(f"canceled {args.goal}")

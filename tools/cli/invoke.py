@@ -6,6 +6,7 @@ A refusal is the service's typed error, printed and mapped to its exit status by
 
 import sys
 
+from robots.protocol import keys
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, settings_from_args
 from service.client import CLI_CONNECT_TIMEOUT_S, Client, ServiceError
 from tools.cli.errors import INTERRUPTED, check_seconds, exit_status, interrupt_caught
@@ -31,6 +32,8 @@ def describe(status) -> str:
 
 
 def run(args) -> int:
+    keys.check_robot(args.robot)                  # before connecting: a bad id is exit 2, not "no service"
+    keys.check_id(args.name, "skill name")
     check_seconds(args.timeout, "--timeout")
     with Client(settings_from_args(args, CONNECTOR), connect_timeout=CLI_CONNECT_TIMEOUT_S) as client:
         goal = client.invoke(args.name, args.robot, args.version)
