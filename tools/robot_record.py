@@ -48,6 +48,8 @@ TEACH_RATE_HZ = 100.0       # the teacher's commands to a realtime or hardware d
 TEACH_TTL_S = 0.2           # each command holds this long after arrival; then the driver stops the arm
 STATE_SILENCE_S = 5.0       # a recording with no state for this long fails: the driver is gone
 QUERY_TIMEOUT_S = 1.0
+# What a recording holds of the robot's traffic (and the driver's description, asked for once).
+RECORDED = (keys.STATE, keys.DRIVER_STATUS, keys.DRIVER_FAULT, keys.CMD_JOINT_VELOCITY, keys.CMD_GRIPPER, keys.LOG)
 RELEASE_LINGER_S = 0.05     # the liveliness token outlives the last command by this much at least
 
 
@@ -121,9 +123,12 @@ class RobotRecording:
         self.failure: LogUnwritable | None = None
         self.refused = ""                   # the driver's last refusal of this sender's commands
         self._gripper: float | None = None
-        # Remote traffic only: what this process sends is recorded as it goes out (`sent`).
-        self._subscriber = session.declare_subscriber(keys.robot_tree(robot), self._on_sample,
-                                                      allowed_origin=zenoh.Locality.REMOTE)
+        # Remote traffic only: what this process sends is recorded as it goes out (`sent`). Key by
+        # key, not the robot's whole tree: a security profile's roles may subscribe to these alone
+        # (a viewer to no command: its recording takes the gripper from the finger width).
+        self._subscribers = [session.declare_subscriber(keys.robot_key(robot, topic), self._on_sample,
+                                                        allowed_origin=zenoh.Locality.REMOTE)
+                             for topic in RECORDED]
 
     def _on_sample(self, sample) -> None:
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
@@ -206,7 +211,8 @@ class RobotRecording:
         return state if state is not None and state.seq != after_seq else None
 
     def close(self) -> None:
-        self._subscriber.undeclare()
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
 
 
 def _gripper_of(payload: bytes, cls) -> float | None:

@@ -35,6 +35,13 @@ operator:
           "*/driver/info", "*/driver/mode", "*/sim/**"]
   watch: ["*/service/alive/**", "*/driver/alive"]
 
+teacher:                                    # a command sender other than the service: `record --script`, `driver-check`
+  publish: ["*/cmd/**"]
+  subscribe: ["*/state", "*/driver/status", "*/driver/fault", "*/cmd/**", "*/log"]
+  query: ["*/driver/info", "*/driver/mode", "*/sim/**"]
+  token: ["*/service/alive/*"]              # its own sender token: the driver frees the robot when it goes
+  watch: ["*/service/alive/**", "*/driver/alive"]
+
 viewer:
   subscribe: ["*/state", "*/driver/status", "*/driver/fault", "*/goals/*/status", "*/log", "replay/**"]
   query: ["*/skills/list", "*/goals/*/status", "*/service/status", "*/driver/info"]

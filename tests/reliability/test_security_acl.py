@@ -160,3 +160,37 @@ def test_behind_a_separate_router_the_roles_hold_the_same(store, tmp_path):
         with Client(role(profile, "driver"), timeout=1.0) as as_driver, pytest.raises(ServiceError) as refused:
             as_driver.invoke("pick", ROBOT)
         assert refused.value.code == "UNAVAILABLE"
+
+
+def test_a_teacher_records_a_scripted_demo_and_checks_the_driver_and_a_viewer_can_do_neither(system):
+    # Neither role file worked with `record`: it subscribed to the robot's whole tree, which no
+    # role may, and a scripted teach needs to command the arm, which only the service could.
+    import subprocess
+    import sys
+
+    from skills.demo_io import read_demo
+    from tests.integration.test_record_from_robot import TEACH
+    from tests.processes import ROOT
+
+    tmp, profile = system["tmp"], system["profile"]
+    (tmp / "teach.yaml").write_text(TEACH)
+
+    def record(who, *flags):
+        return subprocess.run([sys.executable, "-m", "tools", "record", "--from-robot", ROBOT, "--out",
+                               str(tmp / f"{who}.mcap"), "--zenoh-config", str(profile / f"{who}.json5"), *flags],
+                              cwd=ROOT, capture_output=True, text=True, timeout=180)
+
+    taught = record("teacher", "--script", str(tmp / "teach.yaml"))
+    assert taught.returncode == 0, taught.stderr
+    demo = read_demo(tmp / "teacher.mcap")
+    assert demo.frames > 20 and {-1.0, 1.0} <= set(demo.gripper.tolist())
+    counts = {t.topic: t.messages for t in info(tmp / "teacher.mcap").topics}
+    assert counts[keys.robot_key(ROBOT, keys.CMD_JOINT_VELOCITY)] > 20       # its own commands, as they went out
+    assert record("viewer", "--script", str(tmp / "teach.yaml")).returncode != 0     # a viewer commands nothing
+
+    def driver_check(who):
+        return subprocess.run([sys.executable, "-m", "tools", "driver-check", "--robot", ROBOT, "--zenoh-config",
+                               str(profile / f"{who}.json5")], cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+    checked = driver_check("teacher")
+    assert checked.returncode == 0 and "FAIL " not in checked.stdout, checked.stdout + checked.stderr

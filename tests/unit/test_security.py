@@ -47,6 +47,11 @@ def acl():
     ("operator", "ingress", "put", keys.robot_key(ROBOT, keys.STATE), False),
     ("operator", "ingress", "put", keys.replayed(keys.robot_key(ROBOT, keys.STATE)), True),
     ("operator", "ingress", "liveliness_token", keys.robot_key(ROBOT, keys.DRIVER_ALIVE), False),
+    ("teacher", "ingress", "put", keys.robot_key(ROBOT, keys.CMD_JOINT_VELOCITY), True),
+    ("teacher", "ingress", "liveliness_token", keys.sender_alive(ROBOT, "record-1"), True),
+    ("teacher", "ingress", "liveliness_token", keys.robot_key(ROBOT, keys.SERVICE_ALIVE), False),
+    ("teacher", "ingress", "put", keys.robot_key(ROBOT, keys.STATE), False),
+    ("teacher", "ingress", "query", keys.invoke(ROBOT, "pick"), False),
     ("viewer", "egress", "put", keys.robot_key(ROBOT, keys.STATE), True),
     ("viewer", "ingress", "query", keys.robot_key(ROBOT, keys.DRIVER_MODE), False),
     ("viewer", "ingress", "query", keys.invoke(ROBOT, "pick"), False),
@@ -88,7 +93,7 @@ def _config(path) -> dict:
 def test_a_profile_is_one_secret_zenoh_file_per_role_with_scouting_off(tmp_path):
     written = write_profile(Profile(load_roles(), listen="tcp/127.0.0.1:7500"), tmp_path / "p")
     names = {p.name for p in written}
-    assert names == {"service.json5", "driver.json5", "operator.json5", "viewer.json5", PASSWORDS}
+    assert names == {"service.json5", "driver.json5", "operator.json5", "teacher.json5", "viewer.json5", PASSWORDS}
     for path in written:
         assert stat.S_IMODE(path.stat().st_mode) == 0o600
     configs = {p.stem: _config(p) for p in written if p.suffix == ".json5"}
