@@ -147,9 +147,16 @@ class Profile:
             if endpoint is not None and not ENDPOINT.match(endpoint):
                 raise ProfileError(f"{flag} {endpoint!r}: an endpoint is <tcp|tls|udp|quic>/<host>:<port>, e.g. "
                                    f"{DEFAULT_ENDPOINT}")
-        if self.listen.startswith("tls/") != (self.certs is not None):
-            raise ProfileError(f"--listen {self.listen}: a TLS profile (--certs) listens on tls/<host>:<port>, "
-                               "and only a TLS profile does")
+        for flag, endpoint in (("--listen", self.listen), ("--connect", self.connect)):
+            if endpoint is None:
+                continue
+            port = int(endpoint.rsplit(":", 1)[1]) if endpoint.rsplit(":", 1)[1].isdigit() else -1
+            if not 1 <= port <= 65535:
+                raise ProfileError(f"{flag} {endpoint!r}: the port must be 1 to 65535")
+            tls = endpoint.startswith("tls/")
+            if (self.certs is not None and not tls) or (self.certs is None and (tls or endpoint.startswith("quic/"))):
+                raise ProfileError(f"{flag} {endpoint}: a TLS profile (--certs) listens and connects on "
+                                   "tls/<host>:<port>, and only a TLS profile does (quic needs certificates too)")
         if self.hub and HUB in self.roles:
             raise ProfileError(f"--hub: the role table has a role named {HUB!r}, the name of the hub's own file")
         host = self.listen.split("/", 1)[-1].rsplit(":", 1)[0]
@@ -212,15 +219,37 @@ def write_profile(profile: Profile, out: Path) -> list[Path]:
     if out.exists() and any(out.iterdir()):
         raise ProfileError(f"{out} is not empty: a new profile's passwords would not match the files "
                            "already handed out; choose another --out or remove it")
-    out.mkdir(parents=True, exist_ok=True)
     passwords = {role: secrets.token_urlsafe(24) for role in profile.roles}
-    dictionary = _write_secret(out / PASSWORDS, "".join(f"{r}:{p}\n" for r, p in passwords.items()))
-    configs = {profile.listener: listener_config(profile, dictionary)}
-    for role, password in passwords.items():
+    dictionary = out / PASSWORDS
+    configs = {profile.listener: listener_config(profile, dictionary)}     # built first: a missing
+    for role, password in passwords.items():                              # certificate writes nothing
         if role != profile.listener:
             configs[role] = connector_config(profile, role, password)
+    if profile.certs:
+        check_hosts(profile)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_secret(dictionary, "".join(f"{r}:{p}\n" for r, p in passwords.items()))
     written = [_write_secret(out / f"{name}.json5", _json5(name, config)) for name, config in configs.items()]
     return written + [dictionary]
+
+
+def check_hosts(profile: Profile) -> None:
+    """The host the roles dial must be one the listener's certificate names, or every TLS
+    handshake fails and each role reports only that nothing answered."""
+    from cryptography import x509
+
+    host = profile.connect_to.split("/", 1)[1].rsplit(":", 1)[0].strip("[]")
+    path = profile.certs / f"{profile.listener}.pem"
+    try:
+        names = x509.load_pem_x509_certificate(path.read_bytes()).extensions.get_extension_for_class(
+            x509.SubjectAlternativeName).value
+    except (ValueError, x509.ExtensionNotFound) as e:
+        raise ProfileError(f"{path}: not a certificate with the hosts it is valid for ({e})") from None
+    valid = [str(v) for v in names.get_values_for_type(x509.DNSName) + names.get_values_for_type(x509.IPAddress)]
+    if host not in valid:
+        raise ProfileError(f"{profile.connect_to}: the roles would dial {host}, which {path.name} is not valid for "
+                           f"(its hosts: {', '.join(valid)}); make the certificates with --hosts {host},... "
+                           "or connect to one of those")
 
 
 def _json5(name: str, config: dict) -> str:

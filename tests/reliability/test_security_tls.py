@@ -44,7 +44,7 @@ def _without_certificate(config):
 def system(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("tls")
     endpoint, profile = free_endpoint().replace("tcp/", "tls/"), tmp / "profile"
-    assert main(["security", "make-certs", "--out", str(tmp / "pki"), "--names", "service,driver,operator,viewer"]) == 0
+    assert main(["security", "make-certs", "--out", str(tmp / "pki"), "--names", "service,driver,operator,teacher,viewer"]) == 0
     make_certs(tmp / "other-ca", ["operator"])
     assert main(["security", "make-profile", "--out", str(profile), "--certs", str(tmp / "pki"),
                  "--listen", endpoint]) == 0

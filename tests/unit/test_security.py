@@ -3,6 +3,7 @@ files `make-profile` writes and the certificates of `make-certs` (the routers th
 them are in tests/reliability/test_security_*.py)."""
 
 import json
+import re
 import stat
 
 import pytest
@@ -133,10 +134,31 @@ def test_a_tls_profile_inlines_the_certificates_and_names_a_missing_one(tmp_path
     assert driver["transport"]["link"]["tls"]["enable_mtls"] is True
     assert {"root_ca_certificate_base64", "connect_certificate_base64", "connect_private_key_base64"} \
         <= set(driver["transport"]["link"]["tls"])
-    with pytest.raises(ProfileError, match="listens on tls/"):
+    with pytest.raises(ProfileError, match="listens and connects on tls/"):
         Profile(roles, listen="tcp/127.0.0.1:7500", certs=tmp_path / "pki")
     with pytest.raises(ProfileError, match="operator.pem.*make-certs"):
         write_profile(Profile(load_roles(), listen="tls/127.0.0.1:7500", certs=tmp_path / "pki"), tmp_path / "q")
+    assert not (tmp_path / "q").exists()        # a retry after make-certs is not "not empty"
+
+
+@pytest.mark.parametrize("listen, connect, says", [
+    ("tls/127.0.0.1:7500", "tcp/127.0.0.1:7500", "--connect tcp/127.0.0.1:7500: a TLS profile"),
+    ("tcp/127.0.0.1:7500", None, "--listen tcp/127.0.0.1:7500: a TLS profile"),
+    ("tls/127.0.0.1:0", None, "the port must be 1 to 65535"),
+    ("tls/127.0.0.1:99999", None, "the port must be 1 to 65535"),
+    ("tls/10.0.0.9:7500", None, "the roles would dial 10.0.0.9, which service.pem is not valid for"),
+])
+def test_a_tls_profile_that_could_never_connect_is_refused_and_writes_nothing(tmp_path, listen, connect, says):
+    # Each of these wrote a profile with exit 0 whose roles then reported only "nothing answered".
+    make_certs(tmp_path / "pki", ["service", "driver", "operator", "teacher", "viewer"])
+    with pytest.raises(ProfileError, match=re.escape(says)):
+        write_profile(Profile(load_roles(), listen=listen, connect=connect, certs=tmp_path / "pki"), tmp_path / "p")
+    assert not (tmp_path / "p").exists()
+
+
+def test_quic_without_certificates_is_refused():
+    with pytest.raises(ProfileError, match="quic needs certificates"):
+        Profile(load_roles(), listen="quic/127.0.0.1:7500")
 
 
 def test_make_certs_names_each_role_in_its_certificate_and_reuses_its_ca(tmp_path):
