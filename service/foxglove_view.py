@@ -114,6 +114,9 @@ class RobotView:
         self.goal_id = ""
         self.segments = 0
         self.trace: m.ExecutorTrace | None = None
+        # A state's views wait for its decision (the trace logged right after it), so that the
+        # estimate, segment and phase shown with a state are those computed from it.
+        self._pending: tuple[m.RobotState, int] | None = None
         self.gripper_width = 0.0
         self.last_view_t = self.last_scene_t = -np.inf
         self.segment_shown = -1
@@ -149,10 +152,12 @@ class RobotView:
         """What one logged record adds to the views (`state`: the record's RobotState if the
         caller decoded it already). Malformed payloads raise ProtocolError."""
         if schema_name == "cascade.RobotState":
-            return self._state(state or m.decode(payload, m.RobotState), log_ns)
+            out = self._flush()                      # a state no decision answered: shown as it was
+            self._pending = (state or m.decode(payload, m.RobotState), log_ns)
+            return out
         if schema_name == "cascade.ExecutorTrace":
             self.trace = m.decode(payload, m.ExecutorTrace)
-            return []
+            return self._flush() if self._pending and self._pending[0].seq == self.trace.state_seq else []
         if schema_name == "cascade.GoalStatus":
             return self._status(m.decode(payload, m.GoalStatus), log_ns)
         if schema_name == "foxglove.Log":
@@ -163,6 +168,12 @@ class RobotView:
         return []
 
     # -- the views ----------------------------------------------------------------------------
+
+    def _flush(self) -> list[Out]:
+        if self._pending is None:
+            return []
+        (state, log_ns), self._pending = self._pending, None
+        return self._state(state, log_ns)
 
     def _state(self, state: m.RobotState, log_ns: int) -> list[Out]:
         self.gripper_width = state.gripper_width

@@ -4,10 +4,11 @@ Foxglove views derived from it (service/foxglove_view.py), for the file and the 
 Log times. A realtime or hardware driver's records are logged at the wall clock (when they
 arrived or went out). A lockstep driver's world advances only as fast as the service answers,
 so its wall clock says nothing about the robot (10.6 s of simulated time used to play back as
-1.36 s): each state is logged at its robot time `t`, shifted by an offset fixed at the robot's
+1.36 s): each state is logged at its robot time `t`, shifted by an offset fixed at the goal's
 first state (its arrival time minus `t`, so that log times stay near the wall clock the file was
-made at), and every other record at the time of the last state, which it answers. A robot time
-that goes back (a simulated reset) moves the offset so that log times never do. The file says
+made at, and in a per-run log near the other robots' records), and every other record at the
+time of the last state, which it answers. A robot time that goes back (a simulated reset) moves
+the offset so that log times never do. The file says
 which clock it uses: per goal in its "session" metadata (`log_time`), and with a "clock"
 metadata record once the offset is fixed.
 
@@ -75,6 +76,8 @@ class LogViews:
         clock = self.clocks.get(robot)
         if clock is None or not self.per_run or clock.robot_time != robot_time:
             self.clocks[robot] = Clock(robot, robot_time)
+        else:       # a per-run log: fixed again at this goal's first state, so time idle between goals
+            clock.offset = None     # passes as on the wall clock the other robots are logged at
         calls = []
         if self.per_run:
             calls.append(("add_metadata", "clock", {"robot": robot, "goal_id": config.goal_id,

@@ -61,7 +61,8 @@ def run_goal(journal: Journal, stepping: str, steps: int, dt: float, pace_s: flo
             (STATE, "cascade.RobotState", m.encode(state(k * dt, seq=k)), now),
             (COMMAND, "cascade.JointVelocityCommand", m.encode(m.JointVelocityCommand(
                 timestamp=m.now(), seq=k, velocity=[0.0] * 7, ttl_s=0.2, state_seq=k)), now),
-            (TRACE, "cascade.ExecutorTrace", m.encode(trace(k * dt, segment=int(k >= steps // 2))), now)])
+            (TRACE, "cascade.ExecutorTrace", m.encode(trace(k * dt, segment=int(k >= steps // 2), state_seq=k)),
+             now)])
         time.sleep(pace_s)
     journal.record(ROBOT, keys.goal_status(ROBOT, "g1"), "cascade.GoalStatus", m.encode(status("succeeded")))
     journal.goal_ended(ROBOT, goal)
@@ -154,7 +155,9 @@ def test_the_live_view_advertises_the_channels_and_streams_a_goal(session, tmp_p
             assert receive_json(ws, "serverInfo")["name"] == "service"
             goal = a_goal()
             journal.goal_started(ROBOT, goal, goal_config("lockstep"))
-            journal.record_many(ROBOT, [(STATE, "cascade.RobotState", m.encode(state(0.0)), time.time_ns())])
+            # A state's views wait for its decision, or for the next state when none comes.
+            journal.record_many(ROBOT, [(STATE, "cascade.RobotState", m.encode(state(0.0)), time.time_ns()),
+                                        (STATE, "cascade.RobotState", m.encode(state(0.05, seq=1)), time.time_ns())])
             channels = advertised(ws, {f"/{ROBOT}/joint_states", f"/{ROBOT}/tf", f"/{ROBOT}/log"})
             assert channels[f"/{ROBOT}/tf"]["schemaName"] == "foxglove.FrameTransforms"
             assert channels[f"/{ROBOT}/tf"]["encoding"] == "protobuf"
@@ -164,7 +167,7 @@ def test_the_live_view_advertises_the_channels_and_streams_a_goal(session, tmp_p
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                 {"id": 1, "channelId": channels[f"/{ROBOT}/joint_states"]["id"]}]}))
             time.sleep(0.2)            # the subscription reaches the server
-            for k in range(1, 40):
+            for k in range(2, 40):
                 journal.record_many(ROBOT, [(STATE, "cascade.RobotState", m.encode(state(k * 0.05, seq=k)),
                                              time.time_ns())])
                 time.sleep(0.005)

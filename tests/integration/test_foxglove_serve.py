@@ -47,8 +47,17 @@ def test_serve_streams_the_live_view_during_a_goal_and_logs_it_indexed_at_robot_
             # server can send a channel's advertise before it takes subscriptions to it, and a
             # subscribe that comes at once is then refused ("unknown channel"; seen once in CI).
             first = client.invoke("pick", ROBOT)
-            channels = advertised(ws, {f"/{ROBOT}/tf", f"/{ROBOT}/joint_states", f"/{ROBOT}/scene"}, timeout=30)
+            channels = advertised(ws, {f"/{ROBOT}/tf", f"/{ROBOT}/joint_states", f"/{ROBOT}/scene",
+                                       f"/{ROBOT}/robot_description"}, timeout=30)
             assert client.wait(first, 120).state == "succeeded"
+            # The URDF is logged once, at the goal's start, before any client could subscribe to
+            # its new channel: a subscription gets the channel's last message all the same.
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": 3, "channelId": channels[f"/{ROBOT}/robot_description"]["id"]}]}))
+            latched = ws.recv(timeout=10)
+            while not isinstance(latched, bytes):
+                latched = ws.recv(timeout=10)
+            assert int.from_bytes(latched[1:5], "little") == 3 and b"<robot" in latched
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                 {"id": 7, "channelId": channels[f"/{ROBOT}/tf"]["id"]}]}))
             started = time.monotonic()

@@ -63,10 +63,16 @@ def state(t: float, q=None, seq: int = 0) -> m.RobotState:
                         gripper_width=0.04, mode="active")
 
 
-def trace(t: float, segment: int = 0) -> m.ExecutorTrace:
-    return m.ExecutorTrace(timestamp=m.now(), seq=1, goal_id="g1", state_seq=0, t=t, segment=segment,
-                           phase="reach", estimate=[0.41, 0.01, 0.31], ee_velocity=[0.0, 0.0, 0.0],
+def trace(t: float, segment: int = 0, state_seq: int = 0, estimate=(0.41, 0.01, 0.31)) -> m.ExecutorTrace:
+    return m.ExecutorTrace(timestamp=m.now(), seq=1, goal_id="g1", state_seq=state_seq, t=t, segment=segment,
+                           phase="reach", estimate=list(estimate), ee_velocity=[0.0, 0.0, 0.0],
                            qdot=[0.0] * 7, gripper=-1.0)
+
+
+def step(view, t: float, seq: int = 0, q=None, log_ns: int = T0, **decision) -> list:
+    """A state and the decision on it, as the journal logs them: the state's views come with its decision."""
+    return (view.record("cascade.RobotState", m.encode(state(t, q, seq)), log_ns)
+            + view.record("cascade.ExecutorTrace", m.encode(trace(t, state_seq=seq, **decision)), log_ns))
 
 
 def status(goal_state: str, reason: str = "") -> m.GoalStatus:
@@ -81,8 +87,7 @@ def by_topic(outs) -> dict:
 def test_every_derived_message_decodes_with_foxglove_s_own_schema():
     view = RobotView(ROBOT, rate_hz=50)
     outs = view.goal_started(a_goal(), goal_config(), T0)
-    outs += view.record("cascade.ExecutorTrace", m.encode(trace(0.0)), T0)
-    outs += view.record("cascade.RobotState", m.encode(state(0.0)), T0)
+    outs += step(view, 0.0)
     outs += view.record("cascade.GoalStatus", m.encode(status("succeeded")), T0 + 1)
     protobuf = [o for o in outs if o.encoding == "protobuf"]
     assert {o.schema.name for o in protobuf} == {
@@ -100,7 +105,7 @@ def test_frames_are_the_fk_of_the_measured_joints_and_the_joint_states_foxglove_
     view = RobotView(ROBOT, rate_hz=50)
     view.goal_started(a_goal(), goal_config(), T0)
     q = np.array(DESCRIPTION.q_rest) + 0.1
-    outs = by_topic(view.record("cascade.RobotState", m.encode(state(0.0, q)), T0 + 5))
+    outs = by_topic(step(view, 0.0, q=q, log_ns=T0 + 5))
     tf = outs[topic(ROBOT, "tf")]
     frames = decode_foxglove(tf.schema.name, tf.schema.data, tf.payload)
     children = {f.child_frame_id: f for f in frames.transforms}
@@ -122,10 +127,9 @@ def test_frames_are_the_fk_of_the_measured_joints_and_the_joint_states_foxglove_
 def test_views_are_paced_by_robot_time_and_the_scene_shows_subgoals_demo_and_executed_path():
     view = RobotView(ROBOT, rate_hz=50)
     view.goal_started(a_goal(), goal_config(), T0)
-    shown = [bool(view.record("cascade.RobotState", m.encode(state(k * 0.005)), T0)) for k in range(100)]
+    shown = [bool(step(view, k * 0.005, seq=k)) for k in range(100)]
     assert sum(shown) == 25           # 0.5 s of robot time at 200 Hz, viewed at 50 Hz
-    view.record("cascade.ExecutorTrace", m.encode(trace(0.5, segment=1)), T0)
-    outs = by_topic(view.record("cascade.RobotState", m.encode(state(0.52)), T0))
+    outs = by_topic(step(view, 0.52, seq=100, segment=1))
     scene = outs[topic(ROBOT, "scene")]      # the segment changed: the scene at once
     update = decode_foxglove(scene.schema.name, scene.schema.data, scene.payload)
     entities = {e.id: e for e in update.entities}
@@ -153,6 +157,21 @@ def test_every_goal_logs_its_start_and_its_end_once(outcome, reason, level):
     decoded = [decode_foxglove("foxglove.Log", o.schema.data, o.payload) for o in logs]
     assert [d.message for d in decoded] == ["goal g1 started: pick v1 on panda0, from segment 0 of 2", text, "other"]
     assert decoded[1].level == level
+
+
+def test_a_state_is_shown_with_the_decision_made_on_it_not_the_one_before():
+    # Every estimate, segment and phase shown was the previous decision's: 50 ms late at 20 Hz.
+    view = RobotView(ROBOT, rate_hz=50)
+    view.goal_started(a_goal(), goal_config(), T0)
+    step(view, 0.0, seq=1, estimate=(0.1, 0.1, 0.1))
+    outs = by_topic(step(view, 0.1, seq=2, estimate=(0.2, 0.2, 0.2), segment=1))
+    point = decode_foxglove("foxglove.Point3InFrame", outs[topic(ROBOT, "estimate")].schema.data,
+                            outs[topic(ROBOT, "estimate")].payload).point
+    assert [point.x, point.y, point.z] == pytest.approx([0.2, 0.2, 0.2])
+    assert json.loads(outs[topic(ROBOT, "executor")].payload)["segment"] == 1
+    # A state no decision answers (between goals) is still shown, once the next one comes.
+    view.record("cascade.RobotState", m.encode(state(0.2, seq=3)), T0)
+    assert topic(ROBOT, "tf") in by_topic(view.record("cascade.RobotState", m.encode(state(0.3, seq=4)), T0))
 
 
 def test_a_lockstep_clock_is_the_robot_s_time_and_never_goes_back():
@@ -195,8 +214,20 @@ def test_the_layout_in_the_repo_is_built_from_the_view_s_topics():
         "regenerate it: python -m service.foxglove_layout > config/foxglove/layout.json"
     view = RobotView(ROBOT, rate_hz=50)
     outs = view.goal_started(a_goal(), goal_config(), T0)
-    outs += view.record("cascade.ExecutorTrace", m.encode(trace(0.0)), T0)
-    outs += view.record("cascade.RobotState", m.encode(state(0.0)), T0)
+    outs += step(view, 0.0)
     derived = {o.topic for o in outs}
     referenced = set(re.findall(rf'"(/{ROBOT}/[a-z_]+)', committed))
     assert referenced and referenced <= derived
+
+
+def test_a_per_run_log_fixes_a_lockstep_clock_again_at_each_goal():
+    # The offset of the first goal was kept: a goal after 20 s idle (its driver restarted, t from
+    # 0 again) was logged 20 s in the past, behind the other robots' records of the same run.
+    views = LogViews(per_run=True, foxglove=False, rate_hz=50)
+    first = [("k/state", "cascade.RobotState", m.encode(state(t, seq=i)), T0 + i) for i, t in enumerate([0.0, 0.1])]
+    views.goal_started(ROBOT, a_goal(), goal_config("lockstep", "g1"), T0)
+    assert [c[-1] for c in views.process(ROBOT, first) if c[0] == "write"] == [T0, T0 + 100_000_000]
+    later = T0 + 20_000_000_000
+    views.goal_started(ROBOT, a_goal(), goal_config("lockstep", "g2"), later)
+    again = [("k/state", "cascade.RobotState", m.encode(state(t, seq=i)), later + i) for i, t in enumerate([0.0, 0.1])]
+    assert [c[-1] for c in views.process(ROBOT, again) if c[0] == "write"] == [later, later + 100_000_000]
