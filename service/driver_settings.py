@@ -42,3 +42,22 @@ def state_timeout(configured: float | None, info: m.DriverInfo | None) -> float:
         return LOCKSTEP_STATE_TIMEOUT_S
     return max(STALE_PERIODS / info.rate_hz, MIN_STATE_TIMEOUT_S)
 
+
+
+def silence(last_state_wall: float | None, now: float, timeout: float) -> str:
+    """Why a live driver is not heard from ("sent no state for 9.2 s"), or "": a driver that lost
+    its arm (a Franka's cut connection) stays alive but sends nothing, and its last mode is stale."""
+    if last_state_wall is None or now - last_state_wall <= timeout:
+        return ""
+    return f"sent no state for {now - last_state_wall:.1f} s"
+
+
+def stalled(last_watchdog: float | None, now: float, timeout: float) -> str:
+    """Why a goal ends when the service itself did not run for longer than the state timeout
+    (SIGSTOP, a starved CPU): then the driver's silence, or its lapsed session, is the service's
+    doing. "" when the watchdog ran on time."""
+    since = now - (last_watchdog or now)
+    if since <= timeout:
+        return ""
+    return (f"UNAVAILABLE: the service itself did not run for {since:.3f} s (stopped or starved of CPU), "
+            "so it read no state and sent no command")

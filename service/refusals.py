@@ -51,3 +51,8 @@ def check_start(skill: str, cascade: Cascade, start_segment: int) -> None:
     if start_segment >= len(cascade.segments):
         raise Refused("INVALID_ARGUMENT", f"start_segment {start_segment}: {skill} has "
                                           f"{len(cascade.segments)} segments")
+
+
+def refused_states(reasons) -> str:
+    """The commonest codes of the states a robot refused (a Counter), for a refusal's message."""
+    return ", ".join(f"{code} x{n}" for code, n in reasons.most_common(3))

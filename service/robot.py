@@ -27,14 +27,15 @@ from robots.errors import KinematicsError, ProtocolError
 from robots.kinematics import ArmModel
 from robots.protocol import keys
 from robots.protocol import messages as m
+from robots.protocol.description import ask_info
 from robots.protocol.session import json_encoding, reply, reply_error
 from service.config import ServiceConfig
-from service.driver_settings import executor_config, state_timeout
+from service.driver_settings import executor_config, silence, stalled, state_timeout
 from service.executor import DONE, GRIPPING, MOVING, Executor, resumed_state
 from service.goal import Goal, contact_note, executor_trace, goal_status, observation, progress, same_observation
 from service.inbox import Received
 from service.plausibility import Throttle, arm_model, check as check_state
-from service.refusals import Refused, check_ready, check_start, load_skill
+from service.refusals import Refused, check_ready, check_start, load_skill, refused_states
 from service.robot_status import robot_status
 from skills.errors import SkillError
 
@@ -191,16 +192,11 @@ class RobotLoop:
         is the earlier driver's, and is dropped (the watchdog asks the new one)."""
         asked_of = self._drivers
         try:
-            for answer in self.session.get(keys.robot_key(self.robot, keys.DRIVER_INFO), timeout=5.0):
-                if answer.ok is not None:
-                    try:
-                        info = m.decode(answer.ok.payload.to_bytes(), m.DriverInfo)
-                    except ProtocolError as e:
-                        self._log(3, f"rejected the driver's info: {e}")
-                        continue
-                    if asked_of == self._drivers:
-                        self.take_driver_info(info)
-                    return
+            info, why = ask_info(self.session, self.robot, timeout=5.0)
+            if info is None and why.startswith("a description"):
+                self._log(3, f"rejected the driver's info: {why}")
+            if info is not None and asked_of == self._drivers:
+                self.take_driver_info(info)
         finally:
             with self._lock:
                 self._asking = False
@@ -228,27 +224,13 @@ class RobotLoop:
                 self._end("aborted", stalled or f"DRIVER_UNAVAILABLE: no state from the driver for {silent:.3f} s")
 
     def silence(self, now: float) -> str:
-        """Why the driver is not heard from ("no state for 9.2 s"), or "": a driver that lost its
-        arm (a Franka's cut connection) stays alive but sends nothing, and its last mode is stale."""
-        if self.last_state_wall is None or now - self.last_state_wall <= self._state_timeout():
-            return ""
-        return f"sent no state for {now - self.last_state_wall:.1f} s"
-
-    def _refused_states(self) -> str:
-        return ", ".join(f"{code} x{n}" for code, n in self.rejected_reasons.most_common(3))
+        return silence(self.last_state_wall, now, self._state_timeout())
 
     def _state_timeout(self) -> float:
         return state_timeout(self.config.limits.state_timeout_s, self.driver_info)
 
     def _stalled(self, now: float) -> str:
-        """Why a goal ends when the service itself did not run for longer than the state timeout
-        (SIGSTOP, a starved CPU): then the driver's silence, or its lapsed session, is the
-        service's doing. "" when the watchdog ran on time."""
-        since = now - (self._last_watchdog or now)
-        if since <= self._state_timeout():
-            return ""
-        return (f"UNAVAILABLE: the service itself did not run for {since:.3f} s (stopped or starved of CPU), "
-                "so it read no state and sent no command")
+        return stalled(self._last_watchdog, now, self._state_timeout())
 
     # -- queryables ---------------------------------------------------------------------------
 
@@ -273,7 +255,7 @@ class RobotLoop:
                 raise Refused("LOG_UNAVAILABLE", f"log.required is set: {unwritable}")
         with self._lock:
             check_ready(self.robot, self.goal, self.driver_alive, self.driver_info, self.driver_info_error,
-                        self.driver_mode, self.silence(time.monotonic()), self._refused_states())
+                        self.driver_mode, self.silence(time.monotonic()), refused_states(self.rejected_reasons))
             check_start(skill, cascade, start_segment)
             try:
                 settings = executor_config(self.config.limits, self.driver_info)

@@ -38,6 +38,7 @@ import zenoh
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
+from robots.protocol.description import ask_info
 from robots.protocol.session import put, schema_of
 from service.plausibility import arm_model
 from service.recorder import LogUnwritable, Recorder, create_new
@@ -87,14 +88,9 @@ def driver_description(session, robot: str, wait_s: float, stop: threading.Event
     key = keys.robot_key(robot, keys.DRIVER_INFO)
     deadline, why = time.monotonic() + wait_s, "nothing answered"
     while not stop.is_set():
-        for reply in session.get(key, timeout=QUERY_TIMEOUT_S):
-            if reply.ok is None:
-                why = f"an error reply: {reply.err.payload.to_bytes()[:200]!r}"
-                continue
-            try:
-                return m.decode(reply.ok.payload.to_bytes(), m.DriverInfo)
-            except ProtocolError as e:
-                why = f"a description that does not decode: {e}"
+        info, why = ask_info(session, robot, QUERY_TIMEOUT_S)
+        if info is not None:
+            return info
         if time.monotonic() >= deadline:
             break
         stop.wait(0.2)

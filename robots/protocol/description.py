@@ -1,8 +1,9 @@
 """A driver's `Description` as the `driver/info` message, its `Reading` as the `state` message,
-and a queryable that serves the description for a program that plays a driver itself (a
-benchmark's or a test's fake robots)."""
+a queryable that serves the description for a program that plays a driver itself (a
+benchmark's or a test's fake robots), and the query that asks a driver for it."""
 
 from robots.driver import Description, Reading
+from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import reply
@@ -33,3 +34,17 @@ def declare_info(session, robot: str, description: Description, mode: str = "act
     def answer(query):
         reply(query, driver_info(description, robot, mode=mode), keys.robot_key(robot, keys.DRIVER_INFO))
     return session.declare_queryable(keys.robot_key(robot, keys.DRIVER_INFO), answer)
+
+
+def ask_info(session, robot: str, timeout: float) -> tuple[m.DriverInfo | None, str]:
+    """One query of the robot's `driver/info`: (its description, "") or (None, why not)."""
+    why = "nothing answered"
+    for answer in session.get(keys.robot_key(robot, keys.DRIVER_INFO), timeout=timeout):
+        if answer.ok is None:
+            why = f"an error reply: {answer.err.payload.to_bytes()[:200]!r}"
+            continue
+        try:
+            return m.decode(answer.ok.payload.to_bytes(), m.DriverInfo), ""
+        except ProtocolError as e:
+            why = f"a description that does not decode: {e}"
+    return None, why

@@ -183,3 +183,15 @@ def test_a_switch_radius_that_swallows_a_segment_is_warned_about(tmp_path):
     default = cascade("train", example_demo_path(), "--name", "pick", "--store", tmp_path / "s", "--epochs", 50,
                       "--fidelity-splits", 0, "--quiet")
     assert "switch radius" not in default.stderr
+
+
+def test_a_demo_without_a_gripper_event_is_warned_about(tmp_path):
+    from tests.conftest import pick_place_positions
+
+    positions, _ = pick_place_positions()
+    np.savez(tmp_path / "reach.npz", positions=positions, dt=0.05)        # no gripper: a reach
+    proc = cascade("train", tmp_path / "reach.npz", "--name", "reach", "--store", tmp_path / "s", "--epochs", 50,
+                   "--quiet")
+    assert "WARNING the demo has no gripper event" in proc.stderr
+    assert "no gripper event" not in cascade("train", example_demo_path(), "--name", "pick", "--store",
+                                             tmp_path / "s", "--epochs", 50, "--quiet").stderr

@@ -127,7 +127,7 @@ def run(args) -> int:
     cascade = learn.save(trained, args.store, args.name, origin.file, origin.index, signing_key)
     print(render_summary(cascade.manifest))
     print_fidelity_warnings(cascade.manifest)
-    for line in skipped_warnings(trained):
+    for line in segment_warnings(trained):
         print(line, file=sys.stderr)
     if signing_key is not None:
         print(f"signed: ed25519 key {key_id(signing_key.public_key())}")
@@ -219,11 +219,15 @@ def fidelity_warnings(m: dict) -> list[str]:
     return lines
 
 
-def skipped_warnings(trained) -> list[str]:
-    """A segment that starts within the switch radius of its subgoal is switched past at once; said
-    when its demo travels farther than min_length there (a switch_radius as large as the demo skips
-    every segment)."""
+def segment_warnings(trained) -> list[str]:
+    """A demo without a gripper event (a reach, no grasp); a segment that starts within the switch
+    radius of its subgoal, which the controller switches past at once, when its demo travels
+    farther than min_length there (a switch_radius as large as the demo skips every segment)."""
     cfg, positions, lines = trained.config, trained.demo.positions, []
+    if all(s.gripper == 0.0 for s in trained.segments):
+        lines.append("WARNING the demo has no gripper event (the hand never opens or closes in it): the skill "
+                     "is a reach to its last frame, with no grasp; if the hand did move, check how the demo "
+                     "records it (--field, --gripper-sign)")
     for k, s in enumerate(trained.segments):
         part = positions[s.start:s.end + 1]
         start_away = float(np.linalg.norm(part[0] - s.subgoal))
