@@ -8,6 +8,7 @@ Unavailable (9), an error reply exits with the status of its code (tools/cli/err
 looking at the arm; `activate` follows it.
 """
 
+import argparse
 from dataclasses import replace
 
 from robots.protocol import keys
@@ -19,9 +20,15 @@ from tools.cli.errors import Unavailable, check_seconds
 TRANSITIONS = ("configure", "activate", "deactivate", "recover")
 
 
+def _transition(text: str) -> str:
+    if text not in TRANSITIONS:
+        raise argparse.ArgumentTypeError(f"{text!r}: choose one of {', '.join(TRANSITIONS)}, or none to ask")
+    return text
+
+
 def add_arguments(p):
     p.add_argument("--robot", required=True, help="robot id: the <robot> in cascade/v1/<robot>/...")
-    p.add_argument("transition", nargs="?", default="", choices=("",) + TRANSITIONS, metavar="TRANSITION",
+    p.add_argument("transition", nargs="?", default="", type=_transition, metavar="TRANSITION",
                    help=f"one of {', '.join(TRANSITIONS)}; none: only report the mode")
     p.add_argument("--timeout", type=float, default=10.0, metavar="S",
                    help="how long to wait for the driver's answer (default 10 s; a Franka's recover may "
