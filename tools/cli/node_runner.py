@@ -68,7 +68,14 @@ def serve(build_driver, args) -> int:
                     raise DriverError(f"{args.robot}: {result.message}")
             d = driver.description
             print(f"{d.driver} driver {args.robot} ready: {d.stepping} at {d.rate_hz:g} Hz, {driver.mode}, "
-                  f"state on {keys.robot_key(args.robot, keys.STATE)}, zenoh listen={list(settings.listen)} "
-                  f"connect={list(settings.connect)}", flush=True)
+                  f"state on {keys.robot_key(args.robot, keys.STATE)}, zenoh {_where(settings)}", flush=True)
             node.run()
     return 0
+
+
+def _where(settings) -> str:
+    """Where the session listens and connects, as the flags (or the --zenoh-config file) say."""
+    flags = f"listen={list(settings.listen)} connect={list(settings.connect)}"
+    if settings.config_file and not (settings.listen or settings.connect):
+        return f"as {settings.config_file} says"
+    return f"{flags} (over {settings.config_file})" if settings.config_file else flags
