@@ -19,14 +19,14 @@ service:
   query: ["*/driver/info", "*/driver/mode"]
   answer: ["*/skills/*/invoke", "*/skills/list", "*/goals/*/cancel", "*/goals/*/status", "*/service/status"]
   token: ["*/service/alive/**"]             # service/alive and service/alive/<sender>
-  watch: ["*/driver/alive"]
+  watch: ["*/driver/alive", "*/service/alive"]   # the latter: a second service for a robot is refused
 
 driver:
   publish: ["*/state", "*/driver/status", "*/driver/fault"]
   subscribe: ["*/cmd/**"]
   answer: ["*/driver/info", "*/driver/mode", "*/sim/**"]
   token: ["*/driver/alive"]
-  watch: ["*/service/alive/**"]             # a command sender's going frees the robot
+  watch: ["*/service/alive/**", "*/driver/alive"]   # a sender's going frees the robot; a second driver is refused
 
 operator:
   publish: ["replay/**"]                    # `cascade replay --republish`: never taken for live data

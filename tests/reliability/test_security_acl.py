@@ -194,3 +194,16 @@ def test_a_teacher_records_a_scripted_demo_and_checks_the_driver_and_a_viewer_ca
 
     checked = driver_check("teacher")
     assert checked.returncode == 0 and "FAIL " not in checked.stdout, checked.stdout + checked.stderr
+
+
+def test_a_second_driver_for_the_robot_is_refused_under_the_profile_too(system):
+    # The driver role could not ask who held driver/alive: the check passed, and both drivers ran.
+    import subprocess
+    import sys
+
+    from tests.processes import ROOT
+
+    proc = subprocess.run([sys.executable, "-m", "tools", "driver", "--kind", "mock", "--robot", ROBOT,
+                           "--zenoh-config", str(system["profile"] / "driver.json5")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 10 and "another live process holds" in proc.stderr, proc.stderr

@@ -146,3 +146,8 @@ def test_the_root_help_names_every_benchmark_run_by_name_only(capsys):
     text = " ".join(capsys.readouterr().out.split())            # argparse wraps the line
     named = text.split("by name: ", 1)[1].split(" record ", 1)[0]
     assert [name for name in BY_NAME_ONLY if name not in named] == [], named
+
+
+def test_mode_without_a_transition_only_asks():
+    # A type check of the transition refused its own default, "": `cascade mode --robot R` was exit 2.
+    assert parser(["mode"]).parse_args(["mode", "--robot", "panda0"]).transition == ""

@@ -48,6 +48,8 @@ def acl():
     ("operator", "ingress", "put", keys.robot_key(ROBOT, keys.STATE), False),
     ("operator", "ingress", "put", keys.replayed(keys.robot_key(ROBOT, keys.STATE)), True),
     ("operator", "ingress", "liveliness_token", keys.robot_key(ROBOT, keys.DRIVER_ALIVE), False),
+    ("driver", "ingress", "liveliness_query", keys.robot_key(ROBOT, keys.DRIVER_ALIVE), True),   # claim
+    ("service", "ingress", "liveliness_query", keys.robot_key(ROBOT, keys.SERVICE_ALIVE), True),
     ("teacher", "ingress", "put", keys.robot_key(ROBOT, keys.CMD_JOINT_VELOCITY), True),
     ("teacher", "ingress", "liveliness_token", keys.sender_alive(ROBOT, "record-1"), True),
     ("teacher", "ingress", "liveliness_token", keys.robot_key(ROBOT, keys.SERVICE_ALIVE), False),

@@ -21,7 +21,7 @@ TRANSITIONS = ("configure", "activate", "deactivate", "recover")
 
 
 def _transition(text: str) -> str:
-    if text not in TRANSITIONS:
+    if text and text not in TRANSITIONS:      # "" (the default): only ask
         raise argparse.ArgumentTypeError(f"{text!r}: choose one of {', '.join(TRANSITIONS)}, or none to ask")
     return text
 
