@@ -120,6 +120,7 @@ class Journal:
     def goal_started(self, robot: str, goal, config: m.GoalConfig) -> None:
         """Start the goal's file (per-goal policy) and record what it runs with (`config`)."""
         with self._cond:
+            self._note_gap(robot)     # records dropped in the last goal's grace: its file's, not this one's
             self._until[robot] = math.inf
             self._push(("start", robot, goal, config, datetime.now(), time.time_ns()))
 

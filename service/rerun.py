@@ -58,7 +58,7 @@ def _decisions(path, goal_id: str | None):
     """The goal's config and its decisions, each (trace, the state it answered or None). A state
     is the newest of its seq before the trace in the file: a driver restarted between the goals
     of a per-run log counts its seqs from 0 again."""
-    config, states, traces, gap, dropped = None, {}, [], None, 0
+    config, states, traces, gaps = None, {}, [], []     # gaps: (decisions before it, records it lost)
     log = McapFile(path)
     for record in (message(*r) for r in log.records()):
         try:
@@ -67,8 +67,7 @@ def _decisions(path, goal_id: str | None):
             continue
         lost = lost_records(record)
         if lost and config is not None and key.robot == config.robot:
-            # The states and decisions after it no longer follow from the ones before.
-            gap, dropped = len(traces) if gap is None else gap, dropped + lost
+            gaps.append((len(traces), lost))    # what follows no longer follows from what came before
         if key.topic == keys.EXECUTOR_CONFIG and config is None:
             candidate = m.decode(record.data, m.GoalConfig)
             if goal_id in (None, candidate.goal_id):
@@ -87,10 +86,10 @@ def _decisions(path, goal_id: str | None):
     if not ours:      # else "0 decisions compared: every command matches", of a log cut short
         raise NotFound(f"{path}: goal {config.goal_id} has no decision in this log (it ended before its first "
                        "state, or the log was cut short: `cascade log info` says)")
-    if gap is not None and not any(t.goal_id == config.goal_id for t, _ in traces[gap:]):
-        dropped = 0      # the gap came after the goal's last decision
-    decisions = ours if gap is None else [(t, s) for t, s in traces[:gap] if t.goal_id == config.goal_id]
-    return config, decisions, dropped, log.damage
+    last = max(n for n, (t, _) in enumerate(traces) if t.goal_id == config.goal_id)
+    gaps = [(at, lost) for at, lost in gaps if at <= last]       # within the goal, not a later one's
+    decisions = ours if not gaps else [(t, s) for t, s in traces[:gaps[0][0]] if t.goal_id == config.goal_id]
+    return config, decisions, sum(lost for _, lost in gaps), log.damage
 
 
 def _decision(segment, phase, gripper, qdot, abort="") -> dict:

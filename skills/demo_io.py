@@ -54,6 +54,7 @@ MCAP_SUFFIXES = (".mcap",)
 DEFAULT_DT = 0.05
 QPOS_OPEN, QPOS_CLOSED = (0.04, -0.04), (0.0, 0.0)
 MIN_WIDTH_RANGE = 0.002
+MIN_GRASP_RANGE = 0.01    # m of finger travel that is a grasp, not fingertips deflected by a push
 GRIPPER_SIGNS = ("check", "invert", "trust")
 MIN_AGREEMENT = 0.5   # "check": the action's open/close must match the fingers' on at least this fraction
 
@@ -382,7 +383,9 @@ def _check_gripper_sign(command, qpos, sign, where, qpos_key, actions_key) -> No
     # frames alone, which are most of a pick-and-place.
     closed_agree = float(np.mean(said[fingers])) if fingers.any() else 1.0
     open_agree = float(np.mean(~said[~fingers])) if (~fingers).any() else 1.0
-    if min(closed_agree, open_agree) >= MIN_AGREEMENT:
+    travel = float(_opening(qpos).max() - _opening(qpos).min())
+    if min(closed_agree, open_agree) >= MIN_AGREEMENT or (
+            max(closed_agree, open_agree) >= MIN_AGREEMENT and travel < MIN_GRASP_RANGE):
         return
     flipped = " (after --gripper-sign invert)" if sign == "invert" else ""
     looks = ("the action's gripper sign looks inverted (training would open the hand at the grasp)"

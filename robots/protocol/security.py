@@ -18,6 +18,7 @@ base64, so one file is all a host needs: each is secret (mode 0600).
 
 import base64
 import copy
+import ipaddress
 import json
 import re
 import secrets
@@ -233,6 +234,20 @@ def write_profile(profile: Profile, out: Path) -> list[Path]:
     return written + [dictionary]
 
 
+def _valid_for(host: str, dns: list[str], ips: list) -> bool:
+    """Whether a certificate naming `dns` and `ips` is valid for `host`, as a TLS client judges it:
+    names without regard to case, a leftmost `*.` label for one label, addresses by value."""
+    try:
+        return ipaddress.ip_address(host) in ips
+    except ValueError:
+        pass
+    host = host.lower().rstrip(".")
+    for name in (n.lower().rstrip(".") for n in dns):
+        if name == host or (name.startswith("*.") and "." in host and host.split(".", 1)[1] == name[2:]):
+            return True
+    return False
+
+
 def check_hosts(profile: Profile) -> None:
     """The host the roles dial must be one the listener's certificate names, or every TLS
     handshake fails and each role reports only that nothing answered."""
@@ -245,8 +260,9 @@ def check_hosts(profile: Profile) -> None:
             x509.SubjectAlternativeName).value
     except (ValueError, x509.ExtensionNotFound) as e:
         raise ProfileError(f"{path}: not a certificate with the hosts it is valid for ({e})") from None
-    valid = [str(v) for v in names.get_values_for_type(x509.DNSName) + names.get_values_for_type(x509.IPAddress)]
-    if host not in valid:
+    dns, ips = names.get_values_for_type(x509.DNSName), names.get_values_for_type(x509.IPAddress)
+    valid = [*dns, *map(str, ips)]
+    if not _valid_for(host, dns, ips):
         raise ProfileError(f"{profile.connect_to}: the roles would dial {host}, which {path.name} is not valid for "
                            f"(its hosts: {', '.join(valid)}); make the certificates with --hosts {host},... "
                            "or connect to one of those")

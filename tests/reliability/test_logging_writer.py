@@ -342,3 +342,32 @@ def test_a_journal_killed_with_kill_9_loses_at_most_the_last_100_ms(tmp_path):
     salvaged = list(logfile.read_messages(path))
     assert [msgspec.json.decode(r.data)["n"] for r in salvaged] == list(range(len(salvaged)))
     assert (last_ns - salvaged[-1].log_time_ns) / 1e6 <= 100
+
+
+def test_records_dropped_after_a_goal_ended_are_not_noted_in_the_next_goals_file(session, tmp_path):
+    # Drops in a goal's grace period were noted at the head of the next goal's file, whose rerun
+    # then compared nothing and called the log gapped.
+    gate = Gate()
+    journal = Journal(session, [ROBOT], LogPolicy(dir=str(tmp_path), queue=10 * RECORDS_PER_STEP, compression="none"),
+                      opener=lambda path: StallingFile(path, gate))
+    first, second = Goal("g1"), Goal("g2")
+    try:
+        journal.goal_started(ROBOT, first, config(first))
+        journal.record_many(ROBOT, step(0))
+        journal.record(ROBOT, MARKS, "test.Mark", STALL_MARK)
+        assert gate.inside.wait(10), "the writer never reached the stalling flush"
+        journal.goal_ended(ROBOT, first)
+        for n in range(1, 101):                 # still arriving in the grace period, the writer stalled
+            journal.record_many(ROBOT, step(n))
+        assert journal.health(ROBOT)[1] > 0
+        gate.release.set()
+        journal.probe(ROBOT)
+        journal.goal_started(ROBOT, second, config(second))
+        for n in range(200, 210):
+            journal.record_many(ROBOT, step(n))
+        journal.goal_ended(ROBOT, second)
+    finally:
+        gate.release.set()
+        journal.close()
+    assert logfile.info(journal.paths[second.id]).dropped == 0
+    assert states_in(journal.paths[second.id]) == list(range(200, 210))

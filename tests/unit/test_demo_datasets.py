@@ -191,6 +191,17 @@ def test_an_inverted_or_never_closing_action_is_refused_whichever_sign_the_finge
     np.testing.assert_array_equal(read_demo(tmp_path / "fine.hdf5").gripper, late)      # from the fingers alone
 
 
+def test_fingertips_deflected_by_a_push_are_no_grasp_the_action_missed(tmp_path):
+    # 3 mm of deflection over a fifth of the frames was refused as an action that never closes.
+    deflected = np.where(np.arange(N) % 5 == 0, 0.077, 0.08)
+    qpos = np.stack([deflected / 2, -deflected / 2], axis=1)
+    with h5py.File(tmp_path / "push.hdf5", "w") as f:
+        f.create_dataset("data/demo_0/obs/robot0_eef_pos", data=POS)
+        f.create_dataset("data/demo_0/obs/robot0_gripper_qpos", data=qpos)
+        f.create_dataset("data/demo_0/actions", data=actions(np.full(N, OPEN)))
+    assert set(read_demo(tmp_path / "push.hdf5").gripper.tolist()) == {OPEN}
+
+
 def test_gripper_check_tolerates_lag_and_still_fingers(tmp_path):
     lagging = fingers(GRIP, lag=6)
     still = np.full((N, 2), 0.04) * [1, -1]

@@ -158,6 +158,14 @@ def test_a_tls_profile_that_could_never_connect_is_refused_and_writes_nothing(tm
     assert not (tmp_path / "p").exists()
 
 
+@pytest.mark.parametrize("hosts, listen", [(["Cascade-Server"], "tls/cascade-server:7500"),
+                                           (["*.lab.example"], "tls/robot-pc.lab.example:7500"),
+                                           (["::1"], "tls/[0:0:0:0:0:0:0:1]:7500")])
+def test_a_host_the_certificate_names_in_another_spelling_is_accepted(tmp_path, hosts, listen):
+    make_certs(tmp_path / "pki", ["service", "driver", "operator", "teacher", "viewer"], hosts=hosts)
+    assert write_profile(Profile(load_roles(), listen=listen, certs=tmp_path / "pki"), tmp_path / "p")
+
+
 def test_quic_without_certificates_is_refused():
     with pytest.raises(ProfileError, match="quic needs certificates"):
         Profile(load_roles(), listen="quic/127.0.0.1:7500")
