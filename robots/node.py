@@ -61,7 +61,7 @@ from robots.node_requests import Requests, refuse
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.description import driver_info, robot_state
-from robots.protocol.session import claim, put, reply
+from robots.protocol.session import put, reply
 
 STATUS_PERIOD = 1.0
 LOCKSTEP_TIMEOUT = 0.1
@@ -110,7 +110,6 @@ class DriverNode:
 
     def start(self) -> "DriverNode":
         s = self.session
-        claim(s, self._key(keys.DRIVER_ALIVE), "driver")   # two drivers of one id would both take the commands
         # express: a state goes out at once instead of waiting to be batched (the 1 kHz loop)
         self._state_pub = s.declare_publisher(self._key(keys.STATE), express=True)
         self._status_pub = s.declare_publisher(self._key(keys.DRIVER_STATUS))

@@ -43,6 +43,8 @@ STATUS_EVERY_S = 0.5          # robot time between "running" updates within a se
 TICKS_KEPT = 10_000           # goal steps whose duration service/status summarises
 ENDED_KEPT = 64               # ended goals whose last status a goals/<id>/status query still gets
 INFO_RETRY_S = 1.0            # how often a live driver that has not described itself is asked again
+STALL_MIN_S = 0.5             # the watchdog this late: the service itself stood still (SIGSTOP), not a busy CPU
+STALL_MEMORY_S = 3.0          # ... and is blamed for an abort this long after (a lapsed 1 s lease, a reconnect)
 
 
 class RobotLoop:
@@ -58,9 +60,11 @@ class RobotLoop:
         self.driver_info_error = ""     # why the driver's description was refused, "" if it was not
         self.last_state_wall: float | None = None
         self._last_watchdog: float | None = None   # when the watchdog last ran: a long gap is the service's own
+        self._stall = ("", -math.inf)              # the last such gap's reason, and when it was seen
         self.last_t: float | None = None
         self.rejected = 0
         self.rejected_reasons: collections.Counter = collections.Counter()
+        self._rejected_before: collections.Counter = collections.Counter()   # ... of the drivers before this one
         self.clipped: collections.Counter = collections.Counter()   # limit name -> commands it changed
         self._rejections = Throttle()
         self.ticks: collections.deque = collections.deque(maxlen=TICKS_KEPT)   # s per goal step
@@ -157,6 +161,7 @@ class RobotLoop:
             self.driver_alive, self.driver_info, self.driver_info_error, self.model = alive, None, "", None
             self.driver_mode, self.last_state_wall = "unknown", None
             self._drivers += 1
+            self._rejected_before = collections.Counter(self.rejected_reasons)   # the earlier driver's
             if self.goal is not None:
                 self._end("aborted", stalled or (
                     "DRIVER_UNAVAILABLE: the driver's liveliness token is gone" if not alive else
@@ -230,7 +235,13 @@ class RobotLoop:
         return state_timeout(self.config.limits.state_timeout_s, self.driver_info)
 
     def _stalled(self, now: float) -> str:
-        return stalled(self._last_watchdog, now, self._state_timeout())
+        """Why the service itself stood still, seen now or within STALL_MEMORY_S: a state queued
+        while it stood may reach it first, and the silence or lapsed session it caused ends the
+        goal a moment later."""
+        reason = stalled(self._last_watchdog, now, max(self._state_timeout(), STALL_MIN_S))
+        if reason:
+            self._stall = (reason, now)
+        return self._stall[0] if now - self._stall[1] <= STALL_MEMORY_S else ""
 
     # -- queryables ---------------------------------------------------------------------------
 
@@ -255,7 +266,7 @@ class RobotLoop:
                 raise Refused("LOG_UNAVAILABLE", f"log.required is set: {unwritable}")
         with self._lock:
             check_ready(self.robot, self.goal, self.driver_alive, self.driver_info, self.driver_info_error,
-                        self.driver_mode, self.silence(time.monotonic()), refused_states(self.rejected_reasons))
+                        self.driver_mode, self.silence(time.monotonic()), refused_states(self.rejected_reasons - self._rejected_before))
             check_start(skill, cascade, start_segment)
             try:
                 settings = executor_config(self.config.limits, self.driver_info)

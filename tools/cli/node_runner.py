@@ -7,7 +7,7 @@ from robots.admission import COMMAND_WINDOW_S
 from robots.driver import DriverError
 from robots.node import LOCKSTEP_TIMEOUT, DriverNode
 from robots.protocol import keys
-from robots.protocol.session import CONNECTOR, add_arguments, build_config, open_session, settings_from_args
+from robots.protocol.session import CONNECTOR, add_arguments, build_config, claim, open_session, settings_from_args
 from tools.cli.errors import check_seconds
 from tools.cli.lifecycle import tune_for_latency
 
@@ -56,6 +56,11 @@ def serve(build_driver, args) -> int:
         driver.close()
         raise
     with session:
+        try:     # two drivers of one robot id would both take the service's commands
+            claim(session, keys.robot_key(args.robot, keys.DRIVER_ALIVE), "driver")
+        except Exception:
+            driver.close()
+            raise
         node = DriverNode(driver, args.robot, session, lockstep_timeout=args.lockstep_timeout,
                           command_window_s=args.command_window)
         for sig in (signal.SIGINT, signal.SIGTERM):
