@@ -153,7 +153,7 @@ class RobotLoop:
     def on_driver_alive(self, sample) -> None:
         alive = sample.kind != sample.kind.DELETE
         with self._lock:
-            stalled = self._stalled(time.monotonic())      # judged on the timeout of the driver it knew
+            blame = self._stalled(time.monotonic())      # judged on the timeout of the driver it knew
             # A new driver (or none) until its first state says otherwise: the dead one's last
             # mode and state time must not admit a goal, nor time one out at once. A goal does
             # not outlive the driver it ran on: declared again, the token is another driver's
@@ -163,7 +163,7 @@ class RobotLoop:
             self._drivers += 1
             self._rejected_before = collections.Counter(self.rejected_reasons)   # the earlier driver's
             if self.goal is not None:
-                self._end("aborted", stalled or (
+                self._end("aborted", blame or (
                     "DRIVER_UNAVAILABLE: the driver's liveliness token is gone" if not alive else
                     "DRIVER_UNAVAILABLE: a driver declared itself anew during the goal (restarted?)"))
         if alive:
@@ -221,12 +221,12 @@ class RobotLoop:
         with self._lock:
             if self.driver_alive and self.driver_info is None and not self.driver_info_error and now >= self._next_ask:
                 self._ask_driver_info()
-            stalled, self._last_watchdog = self._stalled(now), now
+            blame, self._last_watchdog = self._stalled(now), now
             if self.goal is None or self.last_state_wall is None:
                 return
             silent = now - self.last_state_wall
             if silent > self._state_timeout():
-                self._end("aborted", stalled or f"DRIVER_UNAVAILABLE: no state from the driver for {silent:.3f} s")
+                self._end("aborted", blame or f"DRIVER_UNAVAILABLE: no state from the driver for {silent:.3f} s")
 
     def silence(self, now: float) -> str:
         return silence(self.last_state_wall, now, self._state_timeout())
@@ -266,7 +266,8 @@ class RobotLoop:
                 raise Refused("LOG_UNAVAILABLE", f"log.required is set: {unwritable}")
         with self._lock:
             check_ready(self.robot, self.goal, self.driver_alive, self.driver_info, self.driver_info_error,
-                        self.driver_mode, self.silence(time.monotonic()), refused_states(self.rejected_reasons - self._rejected_before))
+                        self.driver_mode, self.silence(time.monotonic()),
+                        refused_states(self.rejected_reasons - self._rejected_before))
             check_start(skill, cascade, start_segment)
             try:
                 settings = executor_config(self.config.limits, self.driver_info)
