@@ -208,6 +208,12 @@ def load_reference_results(paths, names) -> dict:
             raise InvalidArgument(f"{path}: not a lasa_reference.json of `cascade lasa --reference` ({e})") from None
         if not isinstance(per_shape, dict) or not all(isinstance(v, dict) for v in per_shape.values()):
             raise InvalidArgument(f"{path}: its per_shape is not a mapping of shape -> figures")
+        if not isinstance(run["settings"], dict):
+            raise InvalidArgument(f"{path}: its settings are not a mapping of name -> value")
+        unfigured = [(shape, key) for shape, figures in per_shape.items() for key, _ in COMPARED
+                     if isinstance(figures.get(key), bool) or not isinstance(figures.get(key), (int, float))]
+        if unfigured:      # found now, not by the comparison after minutes of training
+            raise InvalidArgument(f"{path}: shape {unfigured[0][0]} has no number for {unfigured[0][1]!r}")
         if merged is None:
             merged, first = {**run, "per_shape": {}, "sources": []}, key
         elif key != first:

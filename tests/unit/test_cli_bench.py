@@ -16,8 +16,19 @@ from tools.cli import main
     (["fuzz", "--inputs", "0"], "--inputs must be from 1"),
     (["hops", "--delay-ms", "nan"], "--delay-ms"),
     (["nothing"], "unknown benchmark"),
+    (["ik", "ik"], "named more than once"),
 ])
 def test_a_bad_flag_exits_2_before_any_benchmark_runs(capsys, argv, said):
     assert main(["bench", *argv]) == 2
     captured = capsys.readouterr()
-    assert said in captured.err and "machine:" not in captured.out     # nothing was measured
+    assert said in captured.err and "machine:" not in captured.out + captured.err     # nothing was measured
+
+
+def test_json_is_all_that_stdout_holds(capsys):
+    # The machine line and the table came first on stdout: `json.load` failed at character 0.
+    import json
+
+    assert main(["bench", "ik", "--json"]) == 0
+    captured = capsys.readouterr()
+    results = json.loads(captured.out)
+    assert set(results) == {"machine", "ik"} and "## ik" in captured.err

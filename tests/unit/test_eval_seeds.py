@@ -64,3 +64,19 @@ def test_through_service_refuses_what_it_would_drop_without_a_word(tmp_path, cap
 def test_training_settings_are_refused_before_a_demo_is_recorded(tmp_path, capsys):
     assert main(["eval", "--tasks", "ketchup", "--methods", "ours", "--eta", "-1", "--out", str(tmp_path)]) == 2
     assert "eta" in capsys.readouterr().err and not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("earlier", ["results.json", "service_comparison.json"])
+def test_an_out_that_holds_an_earlier_run_is_refused_without_force(tmp_path, capsys, earlier):
+    # A rerun into it replaced a finished 48-episode results.json (and its demos) without a word.
+    (tmp_path / earlier).write_text('{"episodes": []}')
+    assert main(["eval", "--tasks", "ketchup", "--methods", "ours", "--out", str(tmp_path)]) == 2
+    assert f"holds an earlier run ({earlier})" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == [earlier]
+    assert (tmp_path / earlier).read_text() == '{"episodes": []}'
+
+
+@pytest.mark.parametrize("jobs", ["0", "-1", "100000000"])
+def test_jobs_out_of_range_are_refused(tmp_path, capsys, jobs):
+    assert main(["eval", "--tasks", "ketchup", "--methods", "ours", "--jobs", jobs, "--out", str(tmp_path)]) == 2
+    assert "--jobs must be 1 to 64" in capsys.readouterr().err and not any(tmp_path.iterdir())

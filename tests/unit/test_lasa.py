@@ -165,3 +165,13 @@ def test_cascade_lasa_refuses_an_unknown_setting_before_it_writes_anything(tmp_p
     config.write_text("tube_gian: 1\n")
     assert main(["lasa", "--shapes", "Sine", "--config", str(config), "--quiet", "--out", str(out)]) != 0
     assert "tube_gian" in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.parametrize("argv, said", [(["--shapes", "__class__"], "LASA has no shape '__class__'"),
+                                        (["--shapes", "Sine", "Sine"], "Sine given more than once"),
+                                        (["--reference-epochs", "0"], "--reference-epochs is for --reference")])
+def test_lasa_flags_that_name_nothing_or_twice_are_refused(tmp_path, capsys, argv, said):
+    from tools.cli import main
+
+    assert main(["lasa", *argv, "--out", str(tmp_path / "out")]) == 2
+    assert said in capsys.readouterr().err

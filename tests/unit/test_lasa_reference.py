@@ -240,6 +240,13 @@ def test_stored_reference_figures_must_cover_the_shapes_and_be_readable(referenc
         (tmp_path / name).write_text(json.dumps(stored))
         with pytest.raises(InvalidArgument, match=f"{name}: its per_shape is not a mapping"):
             load_reference_results([tmp_path / name], ["Sine"])
+    # Well-formed but without the figures: a KeyError, AttributeError or TypeError traceback after training.
+    for name, change in (("empty.json", {"per_shape": {"Sine": {}}}), ("settings.json", {"settings": []}),
+                         ("text-dtw.json", {"per_shape": {"Sine": {"dtw": "x", "vel_rmse": 1.0,
+                                                                   "converged_at_demo_rate": 1.0}}})):
+        (tmp_path / name).write_text(json.dumps({"reference": reference | change}))
+        with pytest.raises(InvalidArgument, match=f"{name}: (shape Sine has no number|its settings are not)"):
+            load_reference_results([tmp_path / name], ["Sine"])
     (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(InvalidArgument, match="deep.json: not a lasa_reference.json"):
         load_reference_results([tmp_path / "deep.json"], ["Sine"])

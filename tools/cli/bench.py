@@ -1,6 +1,7 @@
 """cascade bench [training|inference|...|fidelity|all]: measure and print."""
 
 import json
+import sys
 from pathlib import Path
 
 from skills.config import MAX_COUNT, load_settings
@@ -62,13 +63,17 @@ def run(args) -> int:
     unknown = [n for n in names if n not in BENCHES]
     if unknown:
         raise InvalidArgument(f"unknown benchmark {unknown[0]!r}; choose from {', '.join(BENCHES)}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InvalidArgument(f"benchmark {twice[0]!r} named more than once (it would run twice, one result kept)")
     options, results = _options(args, names), {}
-    print(f"machine: {machine()}")
+    text = sys.stderr if args.json else sys.stdout     # --json: stdout is the JSON alone, for a program
+    print(f"machine: {machine()}", file=text, flush=True)
     for name in names:
         results[name] = BENCHES[name](**options[name])
-        print(f"\n## {name}")
+        print(f"\n## {name}", file=text)
         for key, value in results[name].items():
-            print(f"{key:>34}: {value}")
+            print(f"{key:>34}: {value}", file=text, flush=True)
     if args.json:
-        print(json.dumps(results, indent=2))
+        print(json.dumps({"machine": machine(), **results}, indent=2))
     return 0

@@ -22,6 +22,10 @@ EPISODES = EvalConfig.episodes
 CONDITION = "deterministic"  # what --through-service runs
 
 
+MAX_JOBS = 64
+RUN_FILES = ("results.json", "table.md", "service_comparison.json")    # what a run leaves in --out
+
+
 def _choices(text: str, known, what: str) -> tuple:
     chosen = tuple(known) if text == "all" else tuple(t.strip() for t in text.split(",") if t.strip())
     unknown = [c for c in chosen if c not in known]
@@ -74,7 +78,8 @@ def add_arguments(p):
                                                 "method, epochs, eta and seed come from this command's flags")
     p.add_argument("--out", type=Path, required=True, help="output folder: results.json, table.md, plots")
     p.add_argument("--jobs", type=int, help="units (task, method, demo seed) evaluated in parallel processes "
-                                             "(default: one per CPU)")
+                                             f"(default: one per CPU; at most {MAX_JOBS})")
+    p.add_argument("--force", action="store_true", help="replace an earlier run in --out (default: refuse)")
     p.add_argument("--through-service", action="store_true",
                    help="deterministic condition only: run every unit in-process and again through "
                         "`cascade serve` + `cascade sim --lockstep`, and compare them episode by episode")
@@ -110,7 +115,13 @@ def run(args) -> int:
                      stop_stalled=not args.full_timeouts, train=load_settings(args.config) if args.config else {})
     for method in cfg.methods:     # the workers' training settings, refused here before any demo is written
         config_from_mapping(dict(cfg.train, method=method, epochs=cfg.epochs, eta=cfg.eta, seed=cfg.seeds - 1))
+    if args.jobs is not None and not 1 <= args.jobs <= MAX_JOBS:
+        raise InvalidArgument(f"--jobs must be 1 to {MAX_JOBS} (processes), got {args.jobs}")
     check_writable(args.out, folder=True)     # before minutes of training and episodes
+    earlier = [name for name in RUN_FILES if (args.out / name).exists()]
+    if earlier and not args.force:      # its results, its demos and its store would be mixed with this run's
+        raise InvalidArgument(f"--out {args.out} holds an earlier run ({', '.join(earlier)}); choose another "
+                              "--out, or pass --force to replace it")
     if args.through_service:
         return _through_service(cfg, args.out)
     total = len(units_of(cfg)) * cfg.seeds * sum(episodes_of(cfg, c) for c in cfg.conditions)

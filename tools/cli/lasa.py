@@ -33,7 +33,7 @@ def add_arguments(p):
     p.add_argument("--reference-results", type=Path, nargs="+", metavar="FILE",
                    help="compare with the reference's figures in these lasa_reference.json files "
                         "(written by earlier --reference runs) instead of training it again")
-    p.add_argument("--reference-epochs", type=int, default=REFERENCE_EPOCHS, metavar="N",
+    p.add_argument("--reference-epochs", type=int, metavar="N",
                    help=f"training epochs of the reference (default {REFERENCE_EPOCHS}, its own default)")
     p.add_argument("--quiet", action="store_true", help="no progress (bar or lines)")
 
@@ -50,6 +50,12 @@ def run(args) -> int:
 
     if args.reference is not None and args.reference_results:
         raise InvalidArgument("--reference trains the reference, --reference-results reads it: give one")
+    if args.reference_epochs is not None and args.reference is None:
+        raise InvalidArgument("--reference-epochs is for --reference (training the reference here)")
+    args.reference_epochs = REFERENCE_EPOCHS if args.reference_epochs is None else args.reference_epochs
+    twice = sorted({s for s in args.shapes if args.shapes.count(s) > 1})
+    if twice:
+        raise InvalidArgument(f"--shapes: {twice[0]} given more than once (it would be trained twice, one kept)")
     check_writable(args.out, folder=True)
     if args.reference is not None:
         checked_reference(args.reference, args.reference_epochs)
