@@ -104,7 +104,7 @@ def _through_service_flags(args) -> None:
 def run(args) -> int:
     if args.through_service:
         _through_service_flags(args)
-    episodes = EPISODES if args.episodes is None else args.episodes
+    episodes = 1 if args.through_service else EPISODES if args.episodes is None else args.episodes
     if not (1 <= args.seeds <= MAX_SEEDS and 1 <= episodes <= MAX_COUNT and 1 <= args.epochs <= MAX_COUNT):
         raise InvalidArgument(f"--seeds (at most {MAX_SEEDS:,}), --episodes and --epochs (at most {MAX_COUNT:,}) "
                               f"must be positive, got {args.seeds}, {episodes}, {args.epochs}")
