@@ -175,3 +175,12 @@ def test_lasa_flags_that_name_nothing_or_twice_are_refused(tmp_path, capsys, arg
 
     assert main(["lasa", *argv, "--out", str(tmp_path / "out")]) == 2
     assert said in capsys.readouterr().err
+
+
+def test_an_out_that_holds_an_earlier_lasa_run_is_refused_without_force(tmp_path, capsys):
+    from tools.cli import main
+
+    (tmp_path / "lasa.json").write_text("{}")
+    assert main(["lasa", "--shapes", "Sine", "--out", str(tmp_path)]) == 2
+    assert "holds an earlier run (lasa.json)" in capsys.readouterr().err
+    assert (tmp_path / "lasa.json").read_text() == "{}"

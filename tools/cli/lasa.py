@@ -35,6 +35,8 @@ def add_arguments(p):
                         "(written by earlier --reference runs) instead of training it again")
     p.add_argument("--reference-epochs", type=int, metavar="N",
                    help=f"training epochs of the reference (default {REFERENCE_EPOCHS}, its own default)")
+    p.add_argument("--force", action="store_true", help="replace an earlier run's lasa.json in --out (default: "
+                                                         "refuse; its lasa_reference.json is kept either way)")
     p.add_argument("--quiet", action="store_true", help="no progress (bar or lines)")
 
 
@@ -57,6 +59,9 @@ def run(args) -> int:
     if twice:
         raise InvalidArgument(f"--shapes: {twice[0]} given more than once (it would be trained twice, one kept)")
     check_writable(args.out, folder=True)
+    if (args.out / "lasa.json").exists() and not args.force:     # minutes of training a shape, replaced unasked
+        raise InvalidArgument(f"--out {args.out} holds an earlier run (lasa.json); choose another --out, or pass "
+                              "--force to replace it")
     if args.reference is not None:
         checked_reference(args.reference, args.reference_epochs)
     stored = load_reference_results(args.reference_results, args.shapes) if args.reference_results else None
