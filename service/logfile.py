@@ -134,6 +134,27 @@ def decoded(record: LogMessage, cls):
         return None
 
 
+class Decisions:
+    """Each executor decision of a log with the state it answered: the newest state of its robot
+    and seq before it in the file (a driver restarted within a per-run log counts its seqs from 0
+    again). A record that does not decode is skipped, as the service skipped it."""
+
+    def __init__(self):
+        self._states: dict[tuple[str, int], messages.RobotState] = {}
+
+    def take(self, key, record: LogMessage):
+        """(trace, its state or None) when `record` (on parsed `key`) is a decision, else None."""
+        if key.topic == keys.STATE:
+            state = decoded(record, messages.RobotState)
+            if state is not None:
+                self._states[(key.robot, state.seq)] = state
+        elif key.topic == keys.EXECUTOR_TRACE:
+            trace = decoded(record, messages.ExecutorTrace)
+            if trace is not None:
+                return trace, self._states.get((key.robot, trace.state_seq))
+        return None
+
+
 def note_goal(goals: dict, m: LogMessage) -> None:
     """Fold a `goals/<id>/status` message into the goal's entry; other messages are ignored."""
     try:

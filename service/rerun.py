@@ -24,7 +24,7 @@ from service.catalog import Catalog
 from service.executor import Executor, ExecutorConfig, resumed_state
 from service.goal import observation
 from skills.mcap_file import McapFile, message
-from service.logfile import decoded, lost_records
+from service.logfile import Decisions, lost_records
 from skills.errors import InvalidArgument, NotFound
 
 
@@ -55,10 +55,9 @@ class RerunReport:
 
 
 def _decisions(path, goal_id: str | None):
-    """The goal's config and its decisions, each (trace, the state it answered or None). A state
-    is the newest of its seq before the trace in the file: a driver restarted between the goals
-    of a per-run log counts its seqs from 0 again."""
-    config, states, traces, gaps = None, {}, [], []     # gaps: (decisions before it, records it lost)
+    """The goal's config and its decisions, each (trace, the state it answered or None), up to the
+    first gap the service noted within the goal; the records it lost there; the log's damage."""
+    config, decisions, traces, gaps = None, Decisions(), [], []     # gaps: (decisions before it, records lost)
     log = McapFile(path)
     for record in (message(*r) for r in log.records()):
         try:
@@ -72,14 +71,8 @@ def _decisions(path, goal_id: str | None):
             candidate = m.decode(record.data, m.GoalConfig)
             if goal_id in (None, candidate.goal_id):
                 config = candidate
-        elif key.topic == keys.STATE:
-            state = decoded(record, m.RobotState)
-            if state is not None:
-                states[(key.robot, state.seq)] = state
-        elif key.topic == keys.EXECUTOR_TRACE:
-            trace = decoded(record, m.ExecutorTrace)
-            if trace is not None:
-                traces.append((trace, states.get((key.robot, trace.state_seq))))
+        elif (decision := decisions.take(key, record)) is not None:
+            traces.append(decision)
     if config is None:
         raise NotFound(f"{path}: no goal {goal_id or ''} recorded in this log".replace("  ", " "))
     ours = [(t, state) for t, state in traces if t.goal_id == config.goal_id]

@@ -20,7 +20,7 @@ import numpy as np
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
-from service.logfile import GoalInfo, decoded, info, note_goal, read_messages
+from service.logfile import Decisions, GoalInfo, info, note_goal, read_messages
 from skills.cascade import Cascade
 from skills.errors import NotFound
 from tools.plots import AXES, DEMO, ROLLOUT, SUBGOAL, _save, new_figure, plot_paths
@@ -43,7 +43,7 @@ class GoalRun:
 
 def read_goal(log: Path, goal_id: str | None = None) -> GoalRun:
     """The (first, or `goal_id`'s) goal of a session log, tick by tick."""
-    runs, states, goals = {}, {}, {}     # states by (robot, seq), the newest so far, as rerun pairs them
+    runs, decisions, goals = {}, Decisions(), {}
     for record in read_messages(log):
         note_goal(goals, record)
         try:
@@ -53,15 +53,9 @@ def read_goal(log: Path, goal_id: str | None = None) -> GoalRun:
         if key.topic == keys.EXECUTOR_CONFIG:
             config = m.decode(record.data, m.GoalConfig)
             runs.setdefault(config.goal_id, GoalRun(config))
-        elif key.topic == keys.STATE:
-            state = decoded(record, m.RobotState)
-            if state is not None:
-                states[(key.robot, state.seq)] = state
-        elif key.topic == keys.EXECUTOR_TRACE:
-            trace = decoded(record, m.ExecutorTrace)
-            if trace is None:
-                continue
-            run, state = runs.get(trace.goal_id), states.get((key.robot, trace.state_seq))
+        elif (decision := decisions.take(key, record)) is not None:
+            trace, state = decision
+            run = runs.get(trace.goal_id)
             if run is None or state is None:
                 continue
             p = state.ee_pose.pose.position
