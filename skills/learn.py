@@ -129,7 +129,10 @@ def _strays(extra: list[tuple[int, float]]) -> str:
             "there, so the segment was split and trained again (skills/loops.py)")
 
 
-def manifest_of(t: Trained, name: str, version: int, demo_file: Path | None, demo_index: int) -> dict:
+def manifest_of(t: Trained, name: str, version: int, demo_file: Path | None, demo_index: int,
+                reading: dict | None = None) -> dict:
+    """The manifest of `t`; `reading`: how the demo file was read (gripper sign, field map), kept
+    so that the same demo can be read again the same way."""
     cfg = t.config
     segs = []
     for k, s in enumerate(t.segments):
@@ -161,20 +164,21 @@ def manifest_of(t: Trained, name: str, version: int, demo_file: Path | None, dem
         "config": cfg.to_dict(),
         "demo": {"source": t.demo.source, "file": None if demo_file is None else str(demo_file),
                  "index": demo_index, "sha256": None if demo_file is None else sha256_file(demo_file),
-                 "frames": t.demo.frames, "dt": t.demo.dt, "segmentation": t.summary},
+                 "frames": t.demo.frames, "dt": t.demo.dt, "segmentation": t.summary, "reading": reading or {}},
         "training": {"seconds": t.seconds, "epochs": cfg.epochs},
         "segments": segs,
         "policies": policies,
     }
 
 
-def save(t: Trained, store, name: str, demo_file=None, demo_index: int = 0, signing_key=None) -> Cascade:
+def save(t: Trained, store, name: str, demo_file=None, demo_index: int = 0, signing_key=None,
+         reading: dict | None = None) -> Cascade:
     """Write a new version of `name` into `store` (signed with `signing_key`, an
     Ed25519PrivateKey, if given) and load it back (verified)."""
     demo_file = None if demo_file is None else Path(demo_file)
 
     def write(directory: Path, version: int):
-        write_artifact(directory, manifest_of(t, name, version, demo_file, demo_index), t.policies,
+        write_artifact(directory, manifest_of(t, name, version, demo_file, demo_index, reading), t.policies,
                        t.demo.positions, t.demo.gripper, signing_key)
 
     return load_cascade(publish(Path(store), name, write))

@@ -191,6 +191,12 @@ def test_cascade_train_from_a_lerobot_episode(tmp_path, capsys):
     assert m["demo"]["index"] == 1 and m["demo"]["file"] == str(episode)
     assert m["demo"]["sha256"] == hashlib.sha256(episode.read_bytes()).hexdigest()
     assert m["demo"]["dt"] == pytest.approx(1 / FPS) and len(m["segments"]) == 3
+    # How it was read, to read it again the same way (the manifest kept neither).
+    assert m["demo"]["reading"]["gripper_sign"] == "check"
+    assert m["demo"]["reading"]["fields"] == {"position": "observation.state[0:3]",
+                                              "orientation": "observation.state[3:6]",
+                                              "orientation_format": "axis_angle",
+                                              "fingers": "observation.state[6:8]", "action": "action"}
     capsys.readouterr()
     assert main(["train", str(root), "--name", "x", "--field", "gripper=action", *common]) == 2
     assert "expected NAME=SPEC" in capsys.readouterr().err

@@ -6,7 +6,7 @@ prints the effective training settings (the YAML, then the flags on top) and exi
 """
 
 import sys
-from dataclasses import fields
+from dataclasses import asdict, fields
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +77,7 @@ def effective_config(args) -> TrainConfig:
 
 
 def read_chosen_demo(args):
-    """(Demo, DemoOrigin) of the demo the arguments pick."""
+    """(Demo, DemoOrigin, how it was read: the manifest's demo.reading) of the demo the arguments pick."""
     if is_lerobot_dataset(args.demo):
         if args.demo_index is not None and args.episode is not None and str(args.episode) != str(args.demo_index):
             raise InvalidArgument(f"--demo {args.demo_index} and --episode {args.episode} disagree; give one")
@@ -89,8 +89,11 @@ def read_chosen_demo(args):
             raise InvalidArgument(f"{args.demo}: --episode, --fields and --field are for lerobot dataset "
                                   "directories (with meta/info.json); use --demo I or --demo NAME")
         index, mapping = 0 if args.demo_index is None else args.demo_index, None
-    return read_demo_with_origin(args.demo, index, filter_key=args.filter_key, gripper_sign=args.gripper_sign,
-                                 fields=mapping)
+    demo, origin = read_demo_with_origin(args.demo, index, filter_key=args.filter_key,
+                                         gripper_sign=args.gripper_sign, fields=mapping)
+    reading = {"gripper_sign": args.gripper_sign, "filter_key": args.filter_key,
+               "fields": None if mapping is None else asdict(mapping)}
+    return demo, origin, reading
 
 
 def _field_flag(text: str) -> tuple[str, str]:
@@ -113,18 +116,18 @@ def run(args) -> int:
     check_store(args.store)
     check_writable(args.store, "--store", folder=True)   # not minutes of training lost to a read-only store
     signing_key = load_private_key(args.sign) if args.sign else None
-    demo, origin = read_chosen_demo(args)
+    demo, origin, reading = read_chosen_demo(args)
     print(f"demo: {demo.source}, {demo.frames} frames at {1 / demo.dt:g} Hz")
     with Progress(cfg.epochs, f"train {cfg.method}", "epoch", args.quiet) as bar:
         def progress(epoch, losses):    # epochs count again when a segment is split where its flow strayed
             bar.update_to(epoch, loss=f"{losses.max():.4f}")
 
         trained = learn.train(demo, cfg, progress)
-    preview = learn.manifest_of(trained, args.name, None, origin.file, origin.index)
+    preview = learn.manifest_of(trained, args.name, None, origin.file, origin.index, reading)
     _refuse_uncertified(preview)
     if args.strict:
         _refuse_unfaithful(preview)
-    cascade = learn.save(trained, args.store, args.name, origin.file, origin.index, signing_key)
+    cascade = learn.save(trained, args.store, args.name, origin.file, origin.index, signing_key, reading)
     print(render_summary(cascade.manifest))
     print_fidelity_warnings(cascade.manifest)
     for line in segment_warnings(trained):
