@@ -1,9 +1,17 @@
-"""Episodes of a lerobot dataset (the v2.x layout), read with pyarrow.
+"""Episodes of a lerobot dataset (the v2.x and v3.0 layouts), read with pyarrow.
 
     DIR/meta/info.json           codebase_version "v2.0" / "v2.1", fps, chunks_size, data_path
                                  (default data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet)
     DIR/meta/episodes.jsonl      one {"episode_index": i, "length": n, ...} per line (optional)
     DIR/data/chunk-000/episode_000000.parquet   one episode: a row per frame
+
+v3.0 packs many episodes into each data file and says where each is in meta/episodes:
+
+    DIR/meta/info.json           codebase_version "v3.0", fps, data_path
+                                 (default data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet)
+    DIR/meta/episodes/chunk-000/file-000.parquet   a row per episode: episode_index,
+                                 data/chunk_index, data/file_index (its data file), ...
+    DIR/data/chunk-000/file-000.parquet            the rows of several episodes (episode_index)
 
 Which columns hold what is a FieldMap: each field names a column, optionally with a slice of
 its per-frame vector (``observation.state[3:7]``), or ``none``. The defaults are the layout of
@@ -19,7 +27,7 @@ gripper_qpos (2) and ``action`` (7, the last column the gripper, -1 open / +1 cl
 (LIBERO on the Hub, ``observation.state`` = eef_pos + axis-angle + gripper_qpos:
 ``orientation: observation.state[3:6]``, ``orientation_format: axis_angle``,
 ``fingers: observation.state[6:8]``.) The time step is 1 / fps. Frames are ordered by
-``frame_index`` when the file has it. The v3.0 layout (many episodes per file) is refused.
+``frame_index`` when the file has it.
 """
 
 import json
@@ -37,6 +45,8 @@ from skills.errors import DemoError
 from skills.files import is_number
 
 DEFAULT_DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
+DEFAULT_V3_DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+V3_LOCATOR = ("episode_index", "data/chunk_index", "data/file_index")    # meta/episodes: where each episode is
 ORIENTATION_FORMATS = {"quat_xyzw": 4, "quat_wxyz": 4, "axis_angle": 3}
 _SPEC = re.compile(r"^(?P<column>[^\[\]]+?)(?:\[(?P<start>\d*):(?P<stop>\d*)\]|\[(?P<one>\d+)\])?\Z")
 
@@ -104,14 +114,21 @@ def episode_file(root, episode: int) -> Path:
     episodes = _episodes(root, info)
     if episode not in episodes:
         raise DemoError(f"{root}: no episode {episode}; the dataset has {_summary(episodes)}")
-    template, size = info.get("data_path", DEFAULT_DATA_PATH), info.get("chunks_size", 1000)
-    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
-        raise DemoError(f"{root / 'meta' / 'info.json'}: chunks_size must be a positive integer, got {size!r}")
+    if _is_v3(info):
+        chunk, file = _v3_locators(root)[episode]
+        template, names, wanted = info.get("data_path", DEFAULT_V3_DATA_PATH), \
+            {"chunk_index": chunk, "file_index": file}, "{chunk_index}/{file_index}"
+    else:
+        size = info.get("chunks_size", 1000)
+        if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+            raise DemoError(f"{root / 'meta' / 'info.json'}: chunks_size must be a positive integer, got {size!r}")
+        template, names, wanted = info.get("data_path", DEFAULT_DATA_PATH), \
+            {"episode_chunk": episode // size, "episode_index": episode}, "{episode_chunk}/{episode_index}"
     try:
-        path = root / template.format(episode_chunk=episode // size, episode_index=episode)
+        path = root / template.format(**names)
     except (KeyError, IndexError, ValueError, AttributeError) as e:
-        raise DemoError(f"{root / 'meta' / 'info.json'}: data_path {template!r} is not a "
-                        f"{{episode_chunk}}/{{episode_index}} template ({e})") from None
+        raise DemoError(f"{root / 'meta' / 'info.json'}: data_path {template!r} is not a {wanted} template "
+                        f"({e})") from None
     if not path.resolve().is_relative_to(root.resolve()):
         raise DemoError(f"{root / 'meta' / 'info.json'}: data_path {template!r} leads out of the dataset ({path})")
     if not path.is_file():
@@ -131,6 +148,11 @@ def read_lerobot_episode(root, episode: int, mapping: FieldMap | None = None):
         table = pq.read_table(path)
     except (pa.ArrowException, OSError) as e:
         raise DemoError(f"{where}: not a readable parquet file ({e})") from None
+    if _is_v3(info):           # the file holds several episodes: this one's rows
+        if "episode_index" not in table.column_names:
+            raise DemoError(f"{where}: a v3.0 data file without an episode_index column")
+        mine = np.asarray(table.column("episode_index").to_numpy(zero_copy_only=False)) == episode
+        table = table.filter(pa.array(mine))
     fps = info.get("fps")
     if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or fps <= 0:
         raise DemoError(f"{root / 'meta' / 'info.json'}: fps must be a positive number, got {fps!r}")
@@ -164,13 +186,37 @@ def _info(root: Path) -> dict:
     if not isinstance(info, dict):
         raise DemoError(f"{path}: expected a JSON object, got {type(info).__name__}")
     version = str(info.get("codebase_version", ""))
-    if not version.startswith("v2"):
-        raise DemoError(f"{path}: codebase_version {version or '(none)'!r}: only the lerobot v2.x layout "
-                        "(one parquet file per episode) is read; convert the dataset to v2.1")
+    if not version.startswith(("v2", "v3")):
+        raise DemoError(f"{path}: codebase_version {version or '(none)'!r}: the lerobot v2.x and v3.0 layouts "
+                        "are read")
     return info
 
 
+def _is_v3(info: dict) -> bool:
+    return str(info.get("codebase_version", "")).startswith("v3")
+
+
+def _v3_locators(root: Path) -> dict[int, tuple[int, int]]:
+    """Episode -> (chunk, file) of its data file, from every meta/episodes parquet file."""
+    files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    if not files:
+        raise DemoError(f"{root}: a v3.0 dataset without meta/episodes/chunk-*/file-*.parquet")
+    found = {}
+    for path in files:
+        try:
+            table = pq.read_table(path, columns=list(V3_LOCATOR))
+        except (pa.ArrowException, OSError, KeyError) as e:
+            raise DemoError(f"{path}: not the episode table of a v3.0 dataset ({', '.join(V3_LOCATOR)}: {e})") \
+                from None
+        columns = [np.asarray(table.column(c).to_numpy(zero_copy_only=False)) for c in V3_LOCATOR]
+        for episode, chunk, file in zip(*columns):
+            found[int(episode)] = (int(chunk), int(file))
+    return found
+
+
 def _episodes(root: Path, info: dict) -> list[int]:
+    if _is_v3(info):
+        return sorted(_v3_locators(root))
     listed = root / "meta" / "episodes.jsonl"
     if listed.is_file():
         found = []

@@ -115,8 +115,11 @@ def test_errors_name_the_columns_and_episodes_there_are(tmp_path):
         read_demo(root, 5)
     with pytest.raises(DemoError, match=r"picked by its episode index"):
         read_demo(root, "demo_0")
-    v3 = lerobot_dataset(tmp_path / "v3", version="v3.0")
-    with pytest.raises(DemoError, match=r"codebase_version 'v3.0': only the lerobot v2.x layout"):
+    v1 = lerobot_dataset(tmp_path / "v1", version="v1.6")
+    with pytest.raises(DemoError, match=r"codebase_version 'v1.6': the lerobot v2.x and v3.0 layouts are read"):
+        read_demo(v1)
+    v3 = lerobot_dataset(tmp_path / "v3", version="v3.0")          # v3.0 without its episode table
+    with pytest.raises(DemoError, match=r"a v3.0 dataset without meta/episodes"):
         read_demo(v3)
     (tmp_path / "plain").mkdir()
     with pytest.raises(DemoError, match=r"plain: a directory but not a lerobot dataset \(no meta/info.json\)"):
@@ -202,3 +205,46 @@ def test_cascade_train_from_a_lerobot_episode(tmp_path, capsys):
     assert "expected NAME=SPEC" in capsys.readouterr().err
     assert main(["train", str(tmp_path / "libero" / "meta" / "info.json"), "--name", "x", "--episode", "0",
                  *common]) == 2
+
+
+def as_v3(root):
+    """The v2.1 dataset at `root` rewritten as lerobot v3.0 writes it: every episode's rows in one
+    data file, and an episode table saying where each is."""
+    info = json.loads((root / "meta" / "info.json").read_text())
+    files = sorted((root / "data" / "chunk-000").glob("episode_*.parquet"))
+    tables = [pq.read_table(f) for f in files]
+    for f in files:
+        f.unlink()
+    (root / "meta" / "episodes.jsonl").unlink()
+    pq.write_table(pa.concat_tables(tables), root / "data" / "chunk-000" / "file-000.parquet")
+    starts = np.cumsum([0] + [t.num_rows for t in tables])
+    (root / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
+    pq.write_table(pa.table({"episode_index": pa.array(range(len(tables)), pa.int64()),
+                             "tasks": [["lift the can"]] * len(tables),
+                             "length": pa.array([t.num_rows for t in tables], pa.int64()),
+                             "data/chunk_index": pa.array([0] * len(tables), pa.int64()),
+                             "data/file_index": pa.array([0] * len(tables), pa.int64()),
+                             "dataset_from_index": pa.array(starts[:-1], pa.int64()),
+                             "dataset_to_index": pa.array(starts[1:], pa.int64())}),
+                   root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    info.update(codebase_version="v3.0", data_path="data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet")
+    (root / "meta" / "info.json").write_text(json.dumps(info, indent=2))
+    return root
+
+
+def test_a_v3_dataset_reads_each_episode_from_the_shared_file(tmp_path, capsys):
+    # Current Hub datasets are v3.0 (many episodes per file); they were refused.
+    v2 = lerobot_dataset(tmp_path / "v2", episodes=3)
+    v3 = as_v3(lerobot_dataset(tmp_path / "v3", episodes=3))
+    for episode in range(3):
+        a, b = read_demo(v2, episode), read_demo(v3, episode)
+        np.testing.assert_array_equal(a.positions, b.positions)
+        np.testing.assert_array_equal(a.gripper, b.gripper)
+        assert b.dt == pytest.approx(1 / FPS)
+    with pytest.raises(DemoError, match=r"no episode 7; the dataset has episodes 0..2"):
+        read_demo(v3, 7)
+    store = tmp_path / "store"
+    assert main(["train", str(v3), "--name", "hub", "--episode", "2", "--store", str(store), "--epochs", "20",
+                 "--quiet"]) == 0
+    m = json.loads((store / "hub" / "1" / "manifest.json").read_text())
+    assert m["demo"]["file"] == str(v3 / "data" / "chunk-000" / "file-000.parquet") and m["demo"]["index"] == 2
