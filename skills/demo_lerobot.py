@@ -111,11 +111,12 @@ def episode_file(root, episode: int) -> Path:
     """The parquet file of `episode`; a DemoError listing the episodes there are when it has none."""
     root = Path(root)
     info = _info(root)
-    episodes = _episodes(root, info)
+    located = _v3_locators(root) if _is_v3(info) else None      # read once: Hub tables list thousands
+    episodes = sorted(located) if located is not None else _episodes(root)
     if episode not in episodes:
         raise DemoError(f"{root}: no episode {episode}; the dataset has {_summary(episodes)}")
-    if _is_v3(info):
-        chunk, file = _v3_locators(root)[episode]
+    if located is not None:
+        chunk, file = located[episode]
         template, names, wanted = info.get("data_path", DEFAULT_V3_DATA_PATH), \
             {"chunk_index": chunk, "file_index": file}, "{chunk_index}/{file_index}"
     else:
@@ -214,9 +215,8 @@ def _v3_locators(root: Path) -> dict[int, tuple[int, int]]:
     return found
 
 
-def _episodes(root: Path, info: dict) -> list[int]:
-    if _is_v3(info):
-        return sorted(_v3_locators(root))
+def _episodes(root: Path) -> list[int]:
+    """The episodes of a v2.x dataset: from meta/episodes.jsonl, else from the data files' names."""
     listed = root / "meta" / "episodes.jsonl"
     if listed.is_file():
         found = []
