@@ -11,8 +11,9 @@ from service.executor import ExecutorConfig
 from service.limits import Box, JointLimits
 
 STALE_PERIODS = 2             # driver periods without a state that abort a goal (realtime, hardware)
-MIN_STATE_TIMEOUT_S = 0.1     # ... but never less: a loaded 2-core host running franky-sim's 1 kHz
-                              # loop next to the driver went 48 ms without a 50 Hz state
+MIN_STATE_TIMEOUT_S = 0.25    # ... but never less: on a loaded 2-core CI host, a Franka driver next to
+                              # franky-sim's 1 kHz loop went 117 ms without a 50 Hz state (0.1 s aborted
+                              # the goal); the driver's own command TTL stops the arm meanwhile
 LOCKSTEP_STATE_TIMEOUT_S = 0.5   # lockstep states come when the simulator has stepped, not by the clock
 UNKNOWN_DRIVER_STATE_TIMEOUT_S = 1.0
 
@@ -32,7 +33,7 @@ def executor_config(limits: Limits, info: m.DriverInfo) -> ExecutorConfig:
 
 def state_timeout(configured: float | None, info: m.DriverInfo | None) -> float:
     """How long a goal survives without a state: the configured time, else a few periods of
-    the driver's rate (a hung driver is caught within ~0.1 s at 20 Hz, long before the
+    the driver's rate (a hung driver is caught within ~0.25 s, long before the
     liveliness lease notices); lockstep states are paced by the simulator's work, not a clock."""
     if configured is not None:
         return configured

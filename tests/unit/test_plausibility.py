@@ -92,8 +92,9 @@ def test_the_state_timeout_is_a_few_driver_periods_unless_configured():
     def info(rate, stepping):
         return msgspec.structs.replace(_info(), rate_hz=rate, stepping=stepping)
 
-    assert state_timeout(None, info(20.0, "realtime")) == pytest.approx(0.1)
-    assert state_timeout(None, info(1000.0, "hardware")) == pytest.approx(0.1)      # the jitter floor
+    assert state_timeout(None, info(5.0, "realtime")) == pytest.approx(0.4)         # two periods
+    assert state_timeout(None, info(20.0, "realtime")) == pytest.approx(0.25)       # the jitter floor
+    assert state_timeout(None, info(1000.0, "hardware")) == pytest.approx(0.25)
     assert state_timeout(None, info(20.0, "lockstep")) == pytest.approx(0.5)
     assert state_timeout(None, None) == pytest.approx(1.0)                          # no description yet
     assert state_timeout(0.3, info(20.0, "realtime")) == pytest.approx(0.3)
