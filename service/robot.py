@@ -28,7 +28,7 @@ from robots.kinematics import ArmModel
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.description import ask_info
-from robots.protocol.session import json_encoding, reply, reply_error
+from robots.protocol.session import json_encoding
 from service.config import ServiceConfig
 from service.driver_settings import executor_config, silence, stalled, state_timeout
 from service.executor import DONE, GRIPPING, MOVING, Executor, resumed_state
@@ -36,6 +36,7 @@ from service.goal import Goal, contact_note, executor_trace, goal_status, observ
 from service.inbox import Received
 from service.plausibility import Throttle, arm_model, check as check_state
 from service.refusals import Refused, check_ready, check_start, load_skill, refused_states
+from service import robot_queries
 from service.robot_status import robot_status
 from skills.errors import SkillError
 
@@ -85,11 +86,7 @@ class RobotLoop:
             session.liveliness().declare_subscriber(key(keys.DRIVER_ALIVE), self.on_driver_alive,
                                                     history=True),
             session.declare_subscriber(key(keys.DRIVER_FAULT), self.on_driver_fault),
-            session.declare_queryable(keys.invoke_pattern(robot), self.on_invoke),
-            session.declare_queryable(keys.cancel_pattern(robot), self.on_cancel),
-            session.declare_queryable(keys.goal_status_pattern(robot), self.on_goal_status),
-            session.declare_queryable(key(keys.SKILLS_LIST), self.on_list),
-            session.declare_queryable(key(keys.SERVICE_STATUS), self.on_status),
+            *robot_queries.declare(session, self),
             session.liveliness().declare_token(key(keys.SERVICE_ALIVE)),
             session.liveliness().declare_token(keys.sender_alive(robot, self.sender)),
         ]
@@ -243,20 +240,7 @@ class RobotLoop:
             self._stall = (reason, now)
         return self._stall[0] if now - self._stall[1] <= STALL_MEMORY_S else ""
 
-    # -- queryables ---------------------------------------------------------------------------
-
-    def on_invoke(self, query) -> None:
-        try:
-            skill = keys.parse(str(query.key_expr)).name
-            request = m.decode_request(query.payload, m.InvokeRequest)
-            accepted = self.invoke(skill, request.version, request.start_segment)
-        except ProtocolError as e:
-            return reply_error(query, "INVALID_ARGUMENT", str(e))
-        except Refused as e:
-            return reply_error(query, e.code, str(e))
-        except OSError as e:        # the store's disk, not the skill: the client still gets an answer
-            return reply_error(query, "UNAVAILABLE", f"the skill store cannot be read: {e}")
-        reply(query, accepted)
+    # -- what the queryables ask (service/robot_queries.py) ----------------------------------
 
     def invoke(self, skill: str, version: int = 0, start_segment: int = 0) -> m.GoalAccepted:
         cascade = load_skill(self.catalog, skill, version)
@@ -280,54 +264,34 @@ class RobotLoop:
                         segment=start_segment, steps=[0] * len(cascade.segments))
             self.goal = goal
             self.journal.goal_started(self.robot, goal, m.GoalConfig(
-                timestamp=m.now(), seq=self._next_seq(), robot=self.robot, goal_id=goal.id, skill=skill,
+                timestamp=m.now(), seq=self.next_seq(), robot=self.robot, goal_id=goal.id, skill=skill,
                 version=goal.version, executor=msgspec.to_builtins(settings), start_segment=start_segment,
                 driver=self.driver_info))
             self._publish_status(goal)
             return m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version)
 
-    def on_cancel(self, query) -> None:
-        try:
-            goal_id = keys.queried_goal(str(query.key_expr), "cancel")
-        except ProtocolError as e:
-            return reply_error(query, "INVALID_ARGUMENT", str(e))
+    def cancel(self, goal_id: str) -> m.GoalAccepted | None:
+        """Cancel the running goal if it is `goal_id`; None if it is not this robot's."""
         with self._lock:
             if self.goal is None or self.goal.id != goal_id:
-                return   # not ours: the goal's robot answers (cancel goes to every robot)
+                return None
             goal = self.goal
             self._end("canceled", "canceled on request")
-        reply(query, m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version),
-               keys.goal_cancel(self.robot, goal.id))
+        return m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version)
 
-    def on_goal_status(self, query) -> None:
-        """What a client that missed the published statuses (a subscription not yet routed, a
-        lost sample) asks: the running goal's status, an ended one's last; nothing for others."""
-        try:
-            goal_id = keys.queried_goal(str(query.key_expr), "status")
-        except ProtocolError as e:
-            return reply_error(query, "INVALID_ARGUMENT", str(e))
+    def goal_status(self, goal_id: str) -> m.GoalStatus | None:
+        """The running goal's status, an ended one's last; None for a goal this robot never ran."""
         with self._lock:
             goal = self.goal
             if goal is not None and goal.id == goal_id:
-                status = goal_status(goal, self.robot, self._next_seq(), self.last_t or 0.0)
-            else:
-                status = self.ended.get(goal_id)
-        if status is not None:
-            reply(query, status, keys.goal_status(self.robot, goal_id))
+                return goal_status(goal, self.robot, self.next_seq(), self.last_t or 0.0)
+            return self.ended.get(goal_id)
 
-    def on_list(self, query) -> None:
-        try:
-            skills = self.catalog.list()
-        except OSError as e:
-            return reply_error(query, "UNAVAILABLE", f"the skill store cannot be read: {e}")
-        reply(query, m.SkillList(timestamp=m.now(), seq=self._next_seq(), skills=skills),
-              keys.robot_key(self.robot, keys.SKILLS_LIST))      # a wildcard query hears every robot
-
-    def on_status(self, query) -> None:
+    def status(self) -> m.ServiceStatus:
         with self._lock:
-            status = robot_status(self, self._next_seq())
+            status = robot_status(self, self.next_seq())
         status.log_alarm, status.log_dropped = self.journal.health(self.robot)     # outside: it takes its own
-        reply(query, status, keys.robot_key(self.robot, keys.SERVICE_STATUS))
+        return status
 
     # -- the goal -----------------------------------------------------------------------------
 
@@ -338,7 +302,7 @@ class RobotLoop:
         until one is answered; stepping the executor again on the same observation would make
         the run differ from `cascade eval`'s, so it gets the previous answer again."""
         if goal.answered is not None and same_observation(goal.answered[0], state):
-            again = msgspec.structs.replace(goal.answered[1], timestamp=m.now(), seq=self._next_seq(),
+            again = msgspec.structs.replace(goal.answered[1], timestamp=m.now(), seq=self.next_seq(),
                                             state_seq=state.seq)
             self._publish(keys.CMD_JOINT_VELOCITY, again, records)
             return
@@ -358,15 +322,15 @@ class RobotLoop:
             goal.segment, goal.last_status_t = command.segment, -math.inf
         if command.gripper != goal.gripper:
             goal.gripper = command.gripper
-            self._publish(keys.CMD_GRIPPER, m.GripperCommand(timestamp=m.now(), seq=self._next_seq(),
+            self._publish(keys.CMD_GRIPPER, m.GripperCommand(timestamp=m.now(), seq=self.next_seq(),
                                                              command=command.gripper, sender=self.sender), records)
         answer = m.JointVelocityCommand(
-            timestamp=m.now(), seq=self._next_seq(), velocity=command.qdot.tolist(),
+            timestamp=m.now(), seq=self.next_seq(), velocity=command.qdot.tolist(),
             ttl_s=self.config.limits.command_ttl_s, state_seq=state.seq, gripper=command.gripper,
             sender=self.sender)
         self._publish(keys.CMD_JOINT_VELOCITY, answer, records)
         goal.answered = (state, answer)
-        trace = executor_trace(goal, state, command, self._next_seq())
+        trace = executor_trace(goal, state, command, self.next_seq())
         records.append((keys.robot_key(self.robot, keys.EXECUTOR_TRACE), m.schema_name(m.ExecutorTrace),
                         m.encode(trace), time.time_ns()))
         goal.state, goal.progress = "running", progress(goal.executor)
@@ -383,7 +347,7 @@ class RobotLoop:
     def _end(self, outcome: str, reason: str, state_seq: int = -1, records: list | None = None) -> None:
         """Stop the arm (a zero command, answering the last state in lockstep) and finish the goal."""
         goal, self.goal = self.goal, None
-        stop = m.JointVelocityCommand(timestamp=m.now(), seq=self._next_seq(),
+        stop = m.JointVelocityCommand(timestamp=m.now(), seq=self.next_seq(),
                                       velocity=[0.0] * goal.executor.plan.model.nq,
                                       ttl_s=self.config.limits.command_ttl_s, state_seq=state_seq, sender=self.sender,
                                       release=True)
@@ -397,7 +361,7 @@ class RobotLoop:
         self.journal.goal_ended(self.robot, goal)
 
     def _publish_status(self, goal: Goal, records: list | None = None) -> None:
-        status = goal_status(goal, self.robot, self._next_seq(), self.last_t or 0.0)
+        status = goal_status(goal, self.robot, self.next_seq(), self.last_t or 0.0)
         if status.state in m.TERMINAL:
             self.ended[goal.id] = status
             while len(self.ended) > ENDED_KEPT:
@@ -426,6 +390,6 @@ class RobotLoop:
         else:
             records.append(record)
 
-    def _next_seq(self) -> int:
+    def next_seq(self) -> int:
         return next(self._seqs)
 

@@ -2,7 +2,7 @@
 
 Each input is a valid message of its target's type broken in one of KINDS ways (or left valid).
 In process, it goes to the handler that takes it in the real service or driver, called directly
-so that every outcome is seen: the service's robot loop (handle_state, on_invoke, on_cancel, and
+so that every outcome is seen: the service's robot loop (handle_state, service/robot_queries.py's on_invoke and on_cancel, and
 a driver description installed as _fetch_driver_info does, then used for a goal), a driver node
 (_on_velocity and _on_gripper, each accepted velocity written to the mock arm, whose motion must
 stay within v_max; _on_mode; sim/reset's decode_request), and to the decoder of every message
@@ -38,6 +38,7 @@ from robots.node import DriverNode
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.session import ZenohSettings, json_encoding, open_session
+from service import robot_queries
 from service.client import ServiceError
 from service.config import from_mapping
 from service.inbox import Received
@@ -118,7 +119,7 @@ class InProcess:
             key = keys.invoke(ROBOT, SKILL) if target == "invoke" else \
                 f"{keys.PREFIX}/{ROBOT}/goals/{payload.decode('utf-8', 'surrogatepass')}/cancel"
             query = _Query(key, payload if target == "invoke" else None)
-            (self.loop.on_invoke if target == "invoke" else self.loop.on_cancel)(query)
+            (robot_queries.on_invoke if target == "invoke" else robot_queries.on_cancel)(self.loop, query)
             return query.outcome()
         if target == "driver_info":
             return self._driver_info(payload, valid)
