@@ -9,9 +9,12 @@
    value sigma_min of J is below `singular_threshold`, else damping^2 (Chiaverini's scheme);
    in that damped case z is first projected onto the exact null space of J. The eigenvalue is
    only computed when a cheaper test cannot prove sigma_min >= singular_threshold (see _dls).
-2. Joint limits: within dt no joint may cross [q_min + margin, q_max - margin], and a joint
-   already outside that band may not move further out. Joints that would are locked at their
-   bound and the task is re-solved with the free joints, until no free joint would.
+2. Joint limits: no joint may move so fast toward [q_min + margin, q_max - margin]'s edge that
+   it could not stop there: travelling dt at qdot and then braking at `braking` (rad/s^2; with
+   none given, within dt), |qdot| dt + qdot^2 / (2 braking) <= the room left. A joint already
+   outside that band may not move further out. Joints that would are locked at their bound and
+   the task is re-solved with the free joints, until no free joint would. (A caller slewing
+   within acceleration limits cannot stop a joint in one period: the executor sets `braking`.)
 3. Uniform scaling of the whole qdot so that |qdot_i| <= v_max_i; the achieved twist keeps its
    direction. The joint-limit bounds contain 0, so scaling never breaks step 2. The result is
    within the velocity limits exactly (not to rounding): callers need not clip it again.
@@ -47,6 +50,7 @@ class IKConfig:
     null_gain: float = 0.5             # 1/s, pull toward the rest posture inside the null space
     orientation_gain: float = 2.0      # 1/s, rotation error -> angular velocity; used by the caller
     dt: float = 0.01                   # s, the control period of the limit look-ahead
+    braking: tuple[float, ...] = ()    # rad/s^2 per joint each can be relied on to brake at; () = in dt
 
     def __post_init__(self):
         for name in ("damping", "singular_threshold", "dt"):
@@ -57,6 +61,10 @@ class IKConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise KinematicsError(f"IKConfig.{name} must be finite and >= 0, got {value}")
+        braking = tuple(float(b) for b in self.braking)
+        if not all(math.isfinite(b) and b > 0 for b in braking):
+            raise KinematicsError(f"IKConfig.braking needs finite values > 0, got {self.braking}")
+        object.__setattr__(self, "braking", braking)
         # Per-tick constants of _solve and _dls, made once (not fields: they follow from the
         # fields). The matrices are Fortran-ordered like dsyrk's result: numpy's loop over two
         # arrays of different orders, and f2py's conversion to Fortran order, cost twice as much.
@@ -68,6 +76,7 @@ class IKConfig:
         object.__setattr__(self, "_max_trace", eps2 * _MARGIN / _ROUNDING)
         object.__setattr__(self, "_lambda0", math.sqrt(lam2))
         object.__setattr__(self, "_null_gain", np.array(self.null_gain))
+        object.__setattr__(self, "_half_inv_braking", 0.5 / np.array(braking) if braking else 0.0)
 
 
 class IKResult(NamedTuple):
@@ -138,11 +147,20 @@ def _capped(v: np.ndarray) -> tuple[np.ndarray, bool]:
     return v * (_TWIST_CAP / math.hypot(*v.tolist())), True
 
 
+def stoppable(room: np.ndarray, dt: float, braking) -> np.ndarray:
+    """The largest speeds v >= 0 that travel `room` (rad, clipped at 0) or less when held for
+    dt and then braked at `braking`: v dt + v^2 / (2 braking) = room; room / dt with none."""
+    room = np.maximum(room, 0.0)
+    if not braking:
+        return room / dt
+    b = np.asarray(braking)
+    return b * (np.sqrt(dt * dt + 2.0 * room / b) - dt)
+
+
 def _respect_limits(model, q, J, v, z, qdot, config) -> tuple[np.ndarray, tuple]:
     """Lock the joints that would leave the band at their bound and re-solve with the rest."""
-    inv_dt = 1.0 / config.dt
-    lower = np.minimum((model.q_min + config.limit_margin - q) * inv_dt, 0.0)
-    upper = np.maximum((model.q_max - config.limit_margin - q) * inv_dt, 0.0)
+    lower = -stoppable(q - model.q_min - config.limit_margin, config.dt, config.braking)
+    upper = stoppable(model.q_max - config.limit_margin - q, config.dt, config.braking)
     outside = (qdot < lower) | (qdot > upper)
     free = np.ones(model.nq, dtype=bool)
     while outside.any():
@@ -168,15 +186,16 @@ def _velocity_scale(model: ArmModel, qdot: np.ndarray) -> float:
 
 
 def _may_leave_band(model: ArmModel, q: np.ndarray, qdot: np.ndarray, config: IKConfig) -> bool:
-    """False only if no joint can leave [q_min + margin, q_max - margin] within dt, for a qdot
-    within the velocity limits. Cheapest test first, on q alone in Python floats: a joint
-    inside `clear_band` cannot leave at any velocity the scaling lets through, which settles
-    most ticks; then q + qdot dt itself."""
-    lower, upper = model.clear_band(config.limit_margin, config.dt)
+    """False only if no joint, moving dt at qdot and then braking, can leave [q_min + margin,
+    q_max - margin], for a qdot within the velocity limits. Cheapest test first, on q alone in
+    Python floats: a joint inside `clear_band` cannot leave at any velocity the scaling lets
+    through, which settles most ticks; then the stopping point itself."""
+    lower, upper = model.clear_band(config.limit_margin, config.dt, config.braking)
     q_list = q.tolist()
     if all(map(operator.lt, lower, q_list)) and all(map(operator.lt, q_list, upper)):
         return False
-    overshoot = max((np.abs(q + qdot * config.dt - model.q_mid) - model.q_half_range).tolist())
+    stop = q + qdot * config.dt + qdot * np.abs(qdot) * config._half_inv_braking
+    overshoot = max((np.abs(stop - model.q_mid) - model.q_half_range).tolist())
     return overshoot > -config.limit_margin
 
 

@@ -111,14 +111,16 @@ class ArmModel:
         """`jacobian` for a `q` that `check_q` already accepted (the IK hot path)."""
         return pin.computeFrameJacobian(self.model, self.data, q, self.ee_frame_id, _LWA)
 
-    def clear_band(self, margin: float, dt: float) -> tuple[list, list]:
+    def clear_band(self, margin: float, dt: float, braking: tuple = ()) -> tuple[list, list]:
         """(lower, upper) joint positions, as lists, strictly between which no joint gets within
-        `margin` of its limits in `dt` at any velocity within v_max (1e-9 rad to spare, for
-        rounding). Memoised per (margin, dt): the IK tests every tick's q against it."""
-        band = self._bands.get((margin, dt))
+        `margin` of its limits moving dt at any velocity within v_max and then braking at
+        `braking` (rad/s^2 per joint; () = not braking) (1e-9 rad to spare, for rounding).
+        Memoised per (margin, dt, braking): the IK tests every tick's q against it."""
+        band = self._bands.get((margin, dt, braking))
         if band is None:
-            reach = margin + self.v_max * (dt * (1.0 + 1e-9)) + 1e-9
-            band = self._bands[(margin, dt)] = ((self.q_min + reach).tolist(), (self.q_max - reach).tolist())
+            stop = self.v_max * self.v_max / (2.0 * np.asarray(braking)) if braking else 0.0
+            reach = margin + self.v_max * (dt * (1.0 + 1e-9)) + stop * (1.0 + 1e-9) + 1e-9
+            band = self._bands[(margin, dt, braking)] = ((self.q_min + reach).tolist(), (self.q_max - reach).tolist())
         return band
 
     def within_limits(self, q, tolerance: float = 0.0) -> bool:

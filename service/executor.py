@@ -50,6 +50,7 @@ VERDICTS = (SEGMENT_TIMEOUT, POLICY_NONFINITE, POLICY_DIVERGED, SINGULAR)
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False
 _TIME_ROUNDING = 1e-6    # s: robot times are sums of periods; far below any period
+BRAKING_SHARE = 0.5      # of a_max, the deceleration the IK's joint-limit look-ahead counts on
 
 
 @dataclass(frozen=True)
@@ -136,6 +137,14 @@ class Plan:
         object.__setattr__(self, "_v_max", self.model.v_max.tolist())
         object.__setattr__(self, "_rest", (0.0,) * nq)
         object.__setattr__(self, "_watched", cfg.divergence.windows > 0)
+        # The IK locks a joint once it could no longer stop before its limit band braking at a
+        # share of a_max: the slew that follows it keeps the rest for bringing an acceleration
+        # down at the jerk limit, and for the measured joints lagging the commanded ones.
+        braking = tuple(BRAKING_SHARE * a for a in cfg.joints.a_max)
+        object.__setattr__(self, "_ik", replace(cfg.ik, braking=braking) if braking else cfg.ik)
+        margin = cfg.ik.limit_margin
+        object.__setattr__(self, "_band", ((self.model.q_min + margin).tolist(), (self.model.q_max - margin).tolist()))
+        object.__setattr__(self, "_half_inv_braking", [0.5 / b for b in braking] or [0.0] * nq)
 
 
 def check_observation(obs: Observation, nq: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -186,12 +195,12 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
     state = _with(state, estimate=estimate)
     x = estimate.position
     if state.abort:
-        return _send(plan, state, x, None, _ZERO3, (), dt)
+        return _send(plan, state, x, None, _ZERO3, (), dt, q)
     if state.phase == GRIPPING:
         settled = abs(obs.gripper_width - state.last_width) < cfg.grip_settle_width
         waited = obs.t - state.grip_since
         if not ((waited >= cfg.grip_min_s and settled) or waited >= cfg.grip_timeout_s):
-            return _hold(plan, replace(state, last_width=obs.gripper_width), x, obs.t, dt)
+            return _hold(plan, replace(state, last_width=obs.gripper_width), x, q, obs.t, dt)
         # The tick that ends the gripping counts to the segment that gripped: the next one's
         # clock starts with the next period, as the service and the evaluator count steps.
         state = _begin(plan, replace(state, segment=state.segment + 1, phase=MOVING), x, quat, obs.t + cfg.ik.dt)
@@ -206,7 +215,7 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
         if seg.gripper != 0.0:
             state = replace(state, phase=GRIPPING, gripper=seg.gripper, grip_since=obs.t,
                             last_width=obs.gripper_width, contact=None)
-            return _hold(plan, state, x, obs.t, dt)
+            return _hold(plan, state, x, q, obs.t, dt)
         if state.segment + 1 == len(segments):
             state = replace(state, phase=DONE)
         else:   # a subgoal with no gripper action (a split, skills/loops.py): switch at once
@@ -216,7 +225,7 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
     if state.phase != DONE:
         reason = _timeout(plan, state, obs.t)
         if reason:
-            return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (), dt)
+            return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (), dt, q)
     return _follow(plan, state, seg, x, distance, q, quat, J, obs.t, dt, v)
 
 
@@ -281,12 +290,12 @@ def _follow(plan: Plan, state: ExecutorState, seg, x: np.ndarray, distance: floa
     vx, vy, vz = v.tolist()
     if not math.isfinite(vx + vy + vz):
         reason = f"{POLICY_NONFINITE}: segment {state.segment + 1}'s policy returned {v.tolist()} at {x.tolist()}"
-        return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (), dt)
+        return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (), dt, q)
     if state.phase == MOVING and plan._watched and seg.policy.stable:
         window, reason = watch(cfg.divergence, state.watch, seg.policy, x, state.estimate.variance, t)
         if reason:
             reason = f"{POLICY_DIVERGED}: segment {state.segment + 1}: {reason}"
-            return _send(plan, _with(state, watch=window, abort=reason), x, None, _ZERO3, (), dt)
+            return _send(plan, _with(state, watch=window, abort=reason), x, None, _ZERO3, (), dt, q)
         if window is not state.watch:
             state = _with(state, watch=window)
     clipped = ()
@@ -309,22 +318,24 @@ def _follow(plan: Plan, state: ExecutorState, seg, x: np.ndarray, distance: floa
     if sigma < cfg.singularity.halt_below:
         reason = (f"{SINGULAR}: sigma_min of the Jacobian is {sigma:.4f}, below {cfg.singularity.halt_below:g}: "
                   f"the arm is (nearly) stretched out or folded; move it away before invoking again")
-        return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (SINGULARITY,), dt)
+        return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (SINGULARITY,), dt, q)
     if factor < 1.0:
         vx, vy, vz, wx, wy, wz = vx * factor, vy * factor, vz * factor, wx * factor, wy * factor, wz * factor
         clipped += (SINGULARITY,)
-    qdot = _finite(joint_velocities(plan.model, q, np.array((vx, vy, vz, wx, wy, wz)), J, cfg.ik))
-    return _send(plan, state, x, qdot, np.array((vx, vy, vz)), clipped, dt)
+    qdot = _within_caps(_finite(joint_velocities(plan.model, q, np.array((vx, vy, vz, wx, wy, wz)), J, plan._ik)),
+                        J, cfg)
+    return _send(plan, state, x, qdot, np.array((vx, vy, vz)), clipped, dt, q)
 
 
-def _hold(plan: Plan, state: ExecutorState, x: np.ndarray, t: float, dt: float) -> tuple[ExecutorState, Command]:
+def _hold(plan: Plan, state: ExecutorState, x: np.ndarray, q: np.ndarray, t: float, dt: float
+          ) -> tuple[ExecutorState, Command]:
     """Holding still while the fingers act; the segment's clock runs on."""
     reason = _timeout(plan, state, t)
-    return _send(plan, replace(state, abort=reason) if reason else state, x, None, _ZERO3, (), dt)
+    return _send(plan, replace(state, abort=reason) if reason else state, x, None, _ZERO3, (), dt, q)
 
 
 def _send(plan: Plan, state: ExecutorState, x: np.ndarray, qdot: np.ndarray | None, v: np.ndarray,
-          clipped: tuple, dt: float) -> tuple[ExecutorState, Command]:
+          clipped: tuple, dt: float, q: np.ndarray) -> tuple[ExecutorState, Command]:
     """The command toward `qdot` (None: rest) within the joint limits, and the state that remembers it."""
     limits = plan.config.joints
     if limits.none:
@@ -333,7 +344,8 @@ def _send(plan: Plan, state: ExecutorState, x: np.ndarray, qdot: np.ndarray | No
         previous, acceleration = state.qdot or plan._rest, state.acceleration or plan._rest
         if dt > 0.0:
             desired = plan._rest if qdot is None else qdot.tolist()
-            values, acceleration, held = slew(desired, previous, acceleration, dt, plan._v_max, limits)
+            values, acceleration, held = slew(desired, previous, acceleration, dt, plan._v_max, limits,
+                                              _braking(plan, q, previous))
             clipped += held
         else:
             values = previous
@@ -342,6 +354,30 @@ def _send(plan: Plan, state: ExecutorState, x: np.ndarray, qdot: np.ndarray | No
     return state, frozen(Command, {"qdot": qdot, "gripper": state.gripper, "segment": state.segment,
                                    "phase": state.phase, "ee_velocity": v, "estimate": x, "clipped": clipped,
                                    "abort": state.abort})
+
+
+def _braking(plan: Plan, q: np.ndarray, previous: tuple) -> frozenset:
+    """The joints whose last command, held a period and then braked as the IK counts on, would
+    carry them out of the IK's limit band: each brakes as hard as its own limits allow, not at
+    the pace the other joints' limits set for a command that keeps its direction."""
+    out = ()
+    for i, (qi, v, lo, hi, k) in enumerate(zip(q.tolist(), previous, *plan._band, plan._half_inv_braking)):
+        stop = qi + v * plan.config.ik.dt + v * abs(v) * k
+        if stop > hi or stop < lo:
+            out += (i,)
+    return frozenset(out)
+
+
+def _within_caps(qdot: np.ndarray, J: np.ndarray, cfg: ExecutorConfig) -> np.ndarray:
+    """`qdot` scaled down, if need be, so that the twist it achieves is within the speed caps:
+    with joints locked at a position limit the IK cannot give the twist asked, and what it
+    gives instead may be faster (0.32 m/s against 0.25). Scaling keeps every joint's bounds."""
+    (vx, vy, vz, wx, wy, wz) = J.dot(qdot).tolist()
+    linear, angular = math.hypot(vx, vy, vz), math.hypot(wx, wy, wz)
+    if linear <= cfg.max_speed and angular <= cfg.max_angular_speed:
+        return qdot
+    return qdot * min(cfg.max_speed / linear if linear > cfg.max_speed else 1.0,
+                      cfg.max_angular_speed / angular if angular > cfg.max_angular_speed else 1.0)
 
 
 def _finite(qdot: np.ndarray) -> np.ndarray:

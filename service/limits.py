@@ -81,37 +81,61 @@ def _reach(d: float, dt: float, j: float) -> float:
 
 
 def slew(desired: list, previous: tuple, acceleration: tuple, dt: float, v_max: list,
-         limits: JointLimits) -> tuple[list, list, tuple]:
+         limits: JointLimits, alone: frozenset = frozenset()) -> tuple[list, list, tuple]:
     """The joint velocities to command one period `dt` after `previous` (whose acceleration was
     `acceleration`), as close to `desired` (within v_max) as the limits allow; their
-    acceleration; the names of the limits that held the command back (ACCELERATION, JERK)."""
-    qdot, accel, by_acceleration, by_jerk = [], [], False, False
+    acceleration; the names of the limits that held the command back (ACCELERATION, JERK).
+
+    Every joint goes the same fraction of the way from `previous` to `desired`, the largest
+    that suits them all: the command stays on the line between two commands that each obeyed
+    the Cartesian speed caps, so it obeys them too (to the Jacobian's change over a period).
+    Joints held back each by its own limit left that line, and the null-space pull of the IK
+    leaked into the task: 0.30 m/s against a 0.25 m/s cap on a start from rest. The joints in
+    `alone` (indices: those braking for a position limit) and, where no fraction suits every
+    joint (an acceleration still being brought down at the jerk limit, at high rates), all
+    joints go each as close to its own target as it can."""
     inv_dt = 1.0 / dt
     a_max = limits.a_max or repeat(_INF)
     j_max = limits.j_max or repeat(_INF)
-    for vd, v0, a0, v_lim, a_lim, j in zip(desired, previous, acceleration, v_max, a_max, j_max):
-        jdt = j * dt
-        a = (vd - v0) * inv_dt
-        # The common case: the desired velocity is reachable this tick, and the acceleration
-        # that reaches it can be dropped to zero next tick (|a| <= j dt).
-        if -a_lim <= a <= a_lim and -jdt <= a - a0 <= jdt and -jdt <= a <= jdt and -v_lim <= vd <= v_lim:
-            qdot.append(vd)
-            accel.append(a)
-            continue
-        e = vd - v0
+    rows = list(zip(desired, previous, acceleration, v_max, a_max, j_max))
+    # The common case: every desired velocity is reachable this tick, and the acceleration that
+    # reaches it can be dropped to zero next tick (|a| <= j dt).
+    for vd, v0, a0, v_lim, a_lim, j in rows:
+        a, jdt = (vd - v0) * inv_dt, j * dt
+        if not (-a_lim <= a <= a_lim and -jdt <= a - a0 <= jdt and -jdt <= a <= jdt and -v_lim <= vd <= v_lim):
+            break
+    else:
+        return list(desired), [(vd - v0) * inv_dt for vd, v0 in zip(desired, previous)], ()
+    bounds, lowest, highest = [], 0.0, 1.0
+    for i, (vd, v0, a0, v_lim, a_lim, j) in enumerate(rows):
+        jdt, e = j * dt, vd - v0
         target = _reach(e, dt, j) if e >= 0.0 else -_reach(-e, dt, j)
         hi = min(a_lim, a0 + jdt, _reach(max(v_lim - v0, 0.0), dt, j))
         lo = max(-a_lim, a0 - jdt, -_reach(max(v_lim + v0, 0.0), dt, j))
-        a = min(max(target, lo), hi)
+        bounds.append(min(max(target, lo), hi))
+        # the fractions f whose acceleration f e / dt is within [lo, hi] and short of the target
+        if i in alone:
+            continue
+        if e > 0.0:
+            lowest, highest = max(lowest, lo * dt / e), min(highest, min(target, hi) * dt / e)
+        elif e < 0.0:
+            lowest, highest = max(lowest, hi * dt / e), min(highest, max(target, lo) * dt / e)
+        elif not lo <= 0.0 <= hi:
+            lowest = _INF
+    together = lowest <= highest
+    qdot, accel, by_acceleration, held = [], [], False, False
+    for i, ((vd, v0, _, v_lim, a_lim, _), own) in enumerate(zip(rows, bounds)):
+        a = highest * (vd - v0) * inv_dt if together and i not in alone else own
         v = min(max(v0 + a * dt, -v_lim), v_lim)   # only rounding (or an inconsistent start) clips here
         a = (v - v0) * inv_dt
         if v != vd:
-            if abs(a) >= a_lim * (1.0 - 1e-12):
-                by_acceleration = True
-            else:
-                by_jerk = True
+            held = True
+            by_acceleration |= abs(a) >= a_lim * (1.0 - 1e-12)
         qdot.append(v)
         accel.append(a)
+    # Held back, but no joint at its acceleration limit: the jerk limit (or braking at it) held them.
+    by_jerk = held and (not by_acceleration or any(
+        abs(a - a0) >= j * dt * (1.0 - 1e-12) for a, (_, _, a0, _, _, j) in zip(accel, rows)))
     return qdot, accel, _NAMES[by_acceleration, by_jerk]
 
 

@@ -225,3 +225,11 @@ def test_a_jacobian_passed_in_gives_the_same_command():
         a = solve(MODEL, q, v, w, config)
         b = solve(MODEL, q, v, w, config, jacobian=MODEL.jacobian(q))
         assert np.array_equal(a.qdot, b.qdot) and a.locked == b.locked
+
+
+def test_stoppable_speeds_travel_exactly_the_room_left_when_held_then_braked():
+    from robots.ik import stoppable
+    room, dt, braking = np.array([0.0, 0.01, 0.3, -0.2]), 0.05, (4.0, 4.0, 10.0, 4.0)
+    v = stoppable(room, dt, braking)
+    assert np.allclose(v * dt + v * v / (2.0 * np.array(braking)), np.maximum(room, 0.0))
+    assert np.array_equal(stoppable(room, dt, ()), np.maximum(room, 0.0) / dt)    # not braking: one period

@@ -208,6 +208,49 @@ def test_every_command_sequence_is_within_the_joint_limits(model, panda, cascade
     assert np.all(np.abs(commands[0]) <= np.asarray(panda.a_max) * dt + TOL)
 
 
+def exact_arm(model, cascade, config, q, seconds: float):
+    """A kinematic arm that moves exactly as commanded (q += qdot dt, nothing clips it), seen
+    exactly; (q, command) before each step's motion, until the goal ends."""
+    executor, dt, qd = Executor(cascade, model, config), config.ik.dt, np.zeros(model.nq)
+    for n in range(int(seconds / dt)):
+        pos, quat = model.fk(q)
+        command = executor.step(Observation(n * dt, q, qd, pos, quat, 0.08))
+        yield q, command
+        if command.abort or command.phase != MOVING:
+            return
+        qd = command.qdot
+        q = q + dt * qd
+
+
+@pytest.mark.parametrize("rate", [20.0, 100.0])
+def test_joints_brake_in_time_for_their_position_limits(model, panda, cascade, rate):
+    """Starts far from rest (some near a limit): the IK locks a joint at the band's edge, and
+    the slew must still be able to stop it there. With a look-ahead of one period, joints ran
+    up to 0.11 rad past their limits (the IK asked 0, the slew could only brake at a_max)."""
+    rng, deepest = np.random.default_rng(7), -np.inf
+    for _ in range(40):
+        start = np.clip(model.q_rest + rng.normal(0.0, 2.0, 7), model.q_min + 0.06, model.q_max - 0.06)
+        for q, _ in exact_arm(model, cascade, config_at(rate, panda), start, 10.0):
+            deepest = max(deepest, np.max(np.maximum(q - model.q_max, model.q_min - q)))
+    assert deepest <= 0.0, f"a joint went {deepest * 1000:.1f} mrad past its limit"
+
+
+def test_the_commands_sent_keep_the_end_effector_within_the_speed_caps(model, panda, cascade):
+    """Starts from rest: each joint held back by its own acceleration limit left the line from
+    the last command to the IK's answer, and the end effector moved at 0.30 m/s under a 0.25 m/s
+    cap (1.25x from these starts); the command sent, not only the twist asked of the IK, must be
+    within the caps."""
+    rng, cfg, fastest, turning = np.random.default_rng(8), config_at(20.0, panda), 0.0, 0.0
+    for _ in range(40):
+        start = np.clip(model.q_rest + rng.normal(0.0, 1.0, 7), model.q_min, model.q_max)
+        for q, command in exact_arm(model, cascade, cfg, start, 3.0):
+            twist = model.jacobian(q) @ command.qdot
+            fastest = max(fastest, np.linalg.norm(twist[:3]) / cfg.max_speed)
+            turning = max(turning, np.linalg.norm(twist[3:]) / cfg.max_angular_speed)
+    assert fastest <= 1.01 and turning <= 1.01, (fastest, turning)
+    assert fastest > 0.9      # the caps were reached
+
+
 def at_rest(model, t: float, q=None, width: float = 0.08) -> Observation:
     q = model.q_rest if q is None else q
     pos, quat = model.fk(q)
