@@ -335,11 +335,13 @@ def test_an_expert_recording_with_a_negative_seed_is_refused_before_any_scene(tm
                                                    "4294967295\n", done.stderr
 
 
+@pytest.mark.parametrize("module", ["tools", "tools.cli"])
 @pytest.mark.parametrize("after_s", [0.15, 0.4])
-def test_ctrl_c_while_cascade_is_still_starting_is_one_line_exit_130(after_s):
+def test_ctrl_c_while_cascade_is_still_starting_is_one_line_exit_130(after_s, module):
     # `cascade` imports numpy and scipy before any verb runs (its error vocabulary): a Ctrl-C in
-    # that second printed Python's traceback and the process died of SIGINT.
-    proc = subprocess.Popen([sys.executable, "-m", "tools", "status", "--connect", free_endpoint()], cwd=ROOT,
+    # that second printed Python's traceback and the process died of SIGINT. `python -m
+    # tools.cli` did so still: it imports the package before its __main__ can set a handler.
+    proc = subprocess.Popen([sys.executable, "-m", module, "status", "--connect", free_endpoint()], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(after_s)
     proc.send_signal(signal.SIGINT)

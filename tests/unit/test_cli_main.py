@@ -11,7 +11,7 @@ import pytest
 from robots.errors import ProtocolError
 from robots.protocol import messages
 from skills.errors import SkillError
-from tools.cli import DESCRIPTION, VERBS, main, parser
+from tools.cli.command import DESCRIPTION, VERBS, main, parser
 from tools.cli.errors import EXIT_CODES, STATUSES, exit_status
 
 # Every module that defines a typed error (a class with a string `code`), so that the walk

@@ -7,8 +7,8 @@ Every typed error carries a stable `code`: `skills.errors.SkillError` and its ki
 `cascade` prints any of them as `error [<code>]: <message>` on stderr, the code unchanged, and
 exits with the status STATUSES gives that code; a code it does not know exits 1.
 
-This module is light on purpose (no numpy, torch or zenoh): `cascade` imports it before any verb,
-so that even an early Ctrl-C ends in one line.
+`cascade` imports it before any verb (and, through skills.errors, the skills package with numpy
+and torch): under tools/entry.py's early handler, so that a Ctrl-C then still ends in one line.
 """
 
 import signal
