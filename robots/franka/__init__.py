@@ -1,6 +1,7 @@
-"""A Franka Research 3 (or Panda) through franky-control / libfranka, as a hardware driver.
+"""A Franka Research 3 through franky-control / libfranka, as a hardware driver.
 
     config.py  FrankaConfig      description.py  describe (URDF + TCP, limits)      driver.py  FrankaDriver
+    fr3.py     the FR3's documented limits (franky reports the Panda's)
 
 Tested against franky-sim (a MuJoCo FR3 speaking libfranka's protocol, `cascade franka-sim`);
 running it on a real arm: docs/hardware.md. Nothing is imported here, so the config loads

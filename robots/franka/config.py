@@ -1,9 +1,10 @@
-"""Settings of the Franka driver (FR3 or Panda through franky-control / libfranka)."""
+"""Settings of the Franka driver (a Franka Research 3 through franky-control / libfranka)."""
 
 import math
 from dataclasses import dataclass
 
 from robots.driver import DriverConfigError, config_number
+from robots.franka.fr3 import COLLISION_MAX
 
 REALTIME_CONFIGS = ("enforce", "ignore")
 HAND_MAX_SPEED = 0.1        # m/s of width: the Franka Hand's 0.05 m/s per finger
@@ -13,12 +14,12 @@ READY_POSE = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)   # Franka's "ready" 
 
 
 def _thresholds(name: str, value, n: int) -> tuple[float, ...]:
-    """One threshold for every axis, or one per axis; each finite and > 0."""
+    """One threshold for every axis, or one per axis; each finite, > 0 and at most COLLISION_MAX."""
     values = (value,) * n if isinstance(value, (int, float)) else tuple(value) if isinstance(value, (tuple, list)) \
         else ()
     if len(values) != n:
         raise DriverConfigError(f"FrankaConfig.{name} must be one finite value > 0 or {n} of them, got {value!r}")
-    return tuple(config_number(f"FrankaConfig.{name}", v) for v in values)
+    return tuple(config_number(f"FrankaConfig.{name}", v, high=COLLISION_MAX) for v in values)
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
 """A Franka's description from what the arm reports: its URDF with the TCP added as a fixed
 frame on the flange (so FK gives exactly the `O_T_EE` franky reports) and franky's per-joint
-limits scaled by the relative dynamics factor."""
+limits, held to the FR3's documented ones (robots/franka/fr3.py: franky reports the Panda's),
+scaled by the relative dynamics factor."""
 
 import xml.etree.ElementTree as ET
 
@@ -8,6 +9,7 @@ import pinocchio as pin
 
 from robots.driver import Description, DriverConfigError
 from robots.franka.config import FrankaConfig
+from robots.franka.fr3 import FR3, URDF_NAME
 
 DRIVER = "franka"
 MOVABLE = ("revolute", "continuous", "prismatic")
@@ -50,9 +52,26 @@ def with_tcp(urdf: str, translation, quaternion_xyzw) -> tuple[str, str]:
     return urdf[:end] + tcp + urdf[end:], ee
 
 
+def planning_limits(urdf: str, v_limit, a_limit, j_limit) -> tuple[tuple, tuple, tuple]:
+    """franky's velocity, acceleration and jerk limits, each no higher than the FR3's when the
+    URDF is an FR3's: what the driver sets franky to plan within, and describes (scaled)."""
+    if _name(urdf) != URDF_NAME:
+        return tuple(map(float, v_limit)), tuple(map(float, a_limit)), tuple(map(float, j_limit))
+    return tuple(tuple(min(float(v), arm) for v, arm in zip(values, fr3))
+                 for values, fr3 in ((v_limit, FR3.v_max), (a_limit, FR3.a_max), (j_limit, FR3.j_max)))
+
+
+def _name(urdf: str) -> str:
+    try:
+        return ET.fromstring(urdf).get("name") or ""
+    except ET.ParseError:
+        return ""       # with_tcp says why
+
+
 def describe(urdf: str, f_t_ee, v_limit, a_limit, j_limit, config: FrankaConfig) -> Description:
     """The driver's description from the arm's URDF, its TCP (`F_T_EE` as (translation,
-    quaternion xyzw)) and franky's per-joint limits, scaled by the relative dynamics factor."""
+    quaternion xyzw)) and franky's per-joint limits (held to an FR3's), scaled by the relative
+    dynamics factor."""
     urdf, ee = with_tcp(urdf, *f_t_ee)
     joints = [j for j in ET.fromstring(urdf).iter("joint") if j.get("type") in MOVABLE]
     names = tuple(j.get("name") for j in joints)
@@ -64,6 +83,10 @@ def describe(urdf: str, f_t_ee, v_limit, a_limit, j_limit, config: FrankaConfig)
         raise DriverConfigError("the arm's URDF lacks a <limit> on a joint")
     q_min = tuple(float(lim.get("lower")) for lim in limits)
     q_max = tuple(float(lim.get("upper")) for lim in limits)
+    if _name(urdf) == URDF_NAME:      # the URDF's ranges are the mechanism's, wider than the FCI's
+        q_min = tuple(max(q, arm) for q, arm in zip(q_min, FR3.q_min))
+        q_max = tuple(min(q, arm) for q, arm in zip(q_max, FR3.q_max))
+    v_limit, a_limit, j_limit = planning_limits(urdf, v_limit, a_limit, j_limit)
     urdf_v = [float(lim.get("velocity", "inf")) for lim in limits]
     rdf = config.relative_dynamics_factor
     # franky's limits are the ones it plans within; the URDF's velocity caps them (the service refuses more)

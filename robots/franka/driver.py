@@ -1,7 +1,8 @@
-"""FrankaDriver: a Franka Research 3 (or Panda) through franky-control, streaming joint velocities.
+"""FrankaDriver: a Franka Research 3 through franky-control, streaming joint velocities.
 
 The description comes from the arm itself: its URDF (`robot.model_urdf`), franky's joint
-limits scaled by the configured relative dynamics factor, and the TCP (`F_T_EE` of the robot
+limits held to the FR3's documented ones (robots/franka/fr3.py) and scaled by the configured
+relative dynamics factor, and the TCP (`F_T_EE` of the robot
 state) added to the URDF as a fixed frame `<robot>_ee` on the flange, so the URDF's forward
 kinematics give exactly the `O_T_EE` the arm reports (the service checks every state against it).
 
@@ -30,7 +31,7 @@ import numpy as np
 from robots import interruptible
 from robots.driver import ACTIVE, CLOSE, Driver, DriverConfigError, DriverError, HardwareFault, Reading
 from robots.franka.config import FrankaConfig
-from robots.franka.description import describe
+from robots.franka.description import describe, planning_limits
 
 
 
@@ -204,8 +205,9 @@ class FrankaDriver(Driver):
         self.connect_s = time.monotonic() - t
         self._arm = self._identity(self._robot)
         robot = self._robot
-        limits = (robot.joint_velocity_limit.max, robot.joint_acceleration_limit.max, robot.joint_jerk_limit.max)
-        super().__init__(describe(self._arm[0], self._arm[1], *limits, config))
+        self._planning = planning_limits(self._arm[0], robot.joint_velocity_limit.max,
+                                         robot.joint_acceleration_limit.max, robot.joint_jerk_limit.max)
+        super().__init__(describe(self._arm[0], self._arm[1], *self._planning, config))
         self._hand: _Hand | None = None
         self._left_hands: list[_Hand] = []    # stopped, not yet joined (see _leave_hand)
         self._moving = False            # a motion was started and not yet seen to end
@@ -226,8 +228,13 @@ class FrankaDriver(Driver):
             self._hand = _Hand(self._hand_io, self.config)
 
     def _apply_settings(self) -> None:
-        franky, c = _franky(), self.config
-        self._robot.relative_dynamics_factor = franky.RelativeDynamicsFactor(c.relative_dynamics_factor)
+        franky, c, robot = _franky(), self.config, self._robot
+        # franky plans within these (scaled by the factor): the FR3's, not the Panda's it reports
+        v_max, a_max, j_max = self._planning
+        robot.joint_velocity_limit.set(list(v_max))
+        robot.joint_acceleration_limit.set(list(a_max))
+        robot.joint_jerk_limit.set(list(j_max))
+        robot.relative_dynamics_factor = franky.RelativeDynamicsFactor(c.relative_dynamics_factor)
         self._robot.set_collision_behavior(list(c.collision_torque_nm), list(c.collision_force_n))
 
     def _on_activate(self) -> None:
@@ -304,7 +311,16 @@ class FrankaDriver(Driver):
         self._robot, self._hand_io, self._lost = robot, gripper, ""
 
     def _connect_gripper(self):
-        return _franky().Gripper(self.config.host)
+        """The Franka Hand again (on `recover`), within `connect_timeout_s`: its handshake has no
+        timeout of its own, and a Hand that took the connection and never answered held the
+        node's loop (no states, deaf to Ctrl-C) for good."""
+        try:
+            return interruptible.call(lambda: _franky().Gripper(self.config.host), self.config.connect_timeout_s,
+                                      "franka gripper connect")
+        except TimeoutError:
+            raise FrankaUnavailable(f"the Franka Hand at {self.config.host} did not answer within "
+                                    f"{self.config.connect_timeout_s:g} s of connecting: check it in Desk, then "
+                                    "recover again") from None
 
     def close(self) -> None:
         if self._robot is not None and self._moving:

@@ -11,6 +11,7 @@ running motion, use a test double at franky's boundary (see `ReflexingRobot`).
 """
 
 import contextlib
+import dataclasses
 import os
 import signal
 import subprocess
@@ -27,6 +28,7 @@ pytest.importorskip("franky_sim")
 from robots.driver import CLOSE, OPEN, DriverError  # noqa: E402
 from robots.franka.config import FrankaConfig  # noqa: E402
 from robots.franka.driver import FrankaDriver, FrankaUnavailable, connect_franky  # noqa: E402
+from robots.franka.fr3 import FR3  # noqa: E402
 from robots.kinematics import ArmModel  # noqa: E402
 from robots.protocol.description import driver_info  # noqa: E402
 from robots.protocol import keys  # noqa: E402
@@ -100,21 +102,30 @@ def fk_error(model: ArmModel, reading) -> tuple[float, float]:
 def test_the_description_comes_from_the_arm_and_the_service_accepts_it(sim):
     with franka(sim, activate=False) as driver:
         d = driver.description
+        assert driver.configure().ok
+        planned = [np.array(limit.get()) for limit in (driver._robot.joint_velocity_limit,
+                                                       driver._robot.joint_acceleration_limit,
+                                                       driver._robot.joint_jerk_limit)]
     robot, _ = connect_franky(config(gripper=False))                 # franky's own, after the driver let go
     v, a, j = (np.array(limit.max) for limit in (robot.joint_velocity_limit, robot.joint_acceleration_limit,
                                                 robot.joint_jerk_limit))
     del robot
     assert (d.driver, d.stepping, d.rate_hz, d.ee_frame) == ("franka", "hardware", 50.0, "fr3_ee")
     assert d.joint_names == tuple(f"joint{i}" for i in range(1, 8))
-    np.testing.assert_allclose(d.v_max, 0.5 * v)                    # franky's limits x the dynamics factor
-    np.testing.assert_allclose(d.a_max, 0.5 * a)
-    np.testing.assert_allclose(d.j_max, 0.5 * j)
+    # franky's limits, held to the FR3's (franky reports the Panda's 15-20 rad/s^2), x the dynamics factor
+    np.testing.assert_allclose(d.v_max, 0.5 * np.minimum(v, FR3.v_max))
+    np.testing.assert_allclose(d.a_max, 0.5 * np.minimum(a, FR3.a_max))
+    np.testing.assert_allclose(d.j_max, 0.5 * np.minimum(j, FR3.j_max))
+    assert np.max(a) > 10.0 and np.max(d.a_max) <= 0.5 * 10.0      # franky-sim reports what franky does
+    for set_to, described in zip(planned, (d.v_max, d.a_max, d.j_max)):    # franky plans within the same
+        np.testing.assert_allclose(0.5 * set_to, described)
     assert d.q_rest == FrankaConfig(host="x").q_rest
     assert '<link name="fr3_ee"/>' in d.urdf and 'parent link="link8"' in d.urdf
     ArmModel.of(d)                                                  # the URDF text parses, the frame exists
     model, why = arm_model(driver_info(d, "fr0"))                   # what the service does with driver/info
     assert model is not None, why
-    np.testing.assert_allclose(model.q_min, d.q_min)               # the URDF's own joint limits
+    np.testing.assert_allclose(model.q_min, d.q_min)               # the URDF's, within the FR3's
+    assert np.all(np.asarray(d.q_min) >= FR3.q_min) and np.all(np.asarray(d.q_max) <= FR3.q_max)
 
 
 def scheduling(tid: int = 0):
@@ -330,6 +341,27 @@ def test_an_arm_that_takes_the_connection_and_never_answers_is_unavailable_withi
         for conn, _ in accepted:
             conn.close()
         silent.close()
+
+
+def test_recover_with_a_hand_that_takes_the_connection_and_never_answers_fails_within_the_timeout(sim):
+    # The Hand's handshake has no timeout either: `recover` after a hand fault held the node's loop for good.
+    import socket
+
+    silent = socket.create_server(("127.0.0.39", 1338))      # the Hand's port, accepting and saying nothing
+    accepted = []
+    threading.Thread(target=lambda: accepted.append(silent.accept()), daemon=True).start()
+    with franka(sim) as driver:
+        assert driver.deactivate().ok                 # recover is a transition from inactive
+        driver.config = dataclasses.replace(driver.config, host="127.0.0.39", connect_timeout_s=1.0)
+        driver._hand.error = "the hand faulted"       # what _Hand's thread sets when franky raises
+        started = time.monotonic()
+        result = driver.recover()
+        took = time.monotonic() - started
+        assert not result.ok and "Franka Hand at 127.0.0.39 did not answer within 1 s" in result.message, result
+        assert took < 10.0 and accepted, took                 # it was connected, then gave up
+    for conn, _ in accepted:
+        conn.close()
+    silent.close()
 
 
 # --- processes over Zenoh -----------------------------------------------------------------------------

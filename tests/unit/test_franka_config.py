@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from robots.driver import DriverConfigError
 from robots.franka.config import READY_POSE, FrankaConfig
 from robots.franka.description import _rpy, describe, with_tcp
+from robots.franka.fr3 import FR3
 from robots.kinematics import ArmModel
 from robots.protocol.description import driver_info
 from service.plausibility import arm_model
@@ -39,6 +40,9 @@ def test_defaults_are_a_cautious_start_for_a_real_arm():
     (dict(state_timeout_s=0.01), "state_timeout_s"),
     (dict(collision_torque_nm=(20.0, 20.0)), "collision_torque_nm"),
     (dict(collision_torque_nm=-1.0), "collision_torque_nm"),
+    (dict(collision_torque_nm=2000.0), "collision_torque_nm"),          # a typo of 20: detection off, silently
+    (dict(collision_torque_nm=(20.0,) * 6 + (200.0,)), "collision_torque_nm"),
+    (dict(collision_force_n=30000.0), "collision_force_n"),
     (dict(collision_force_n=(30.0,) * 7), "collision_force_n"),
     (dict(gripper_speed=0.5), "gripper_speed"),
     (dict(gripper_force=500.0), "gripper_force"),
@@ -82,8 +86,12 @@ TCP = ((0.0, 0.0, 0.1034), (0.0, 0.0, -0.38268343236, 0.92387953251))   # franky
 def test_the_tcp_becomes_a_frame_on_the_flange_and_fk_lands_on_it():
     d = describe(chain_urdf(), TCP, V, A, J, FrankaConfig(host="h", relative_dynamics_factor=0.5))
     assert d.ee_frame == "fr3_ee" and d.joint_names == tuple(f"joint{i}" for i in range(1, 8))
-    assert d.v_max == tuple(min(0.5 * v, 2.6) for v in V) and d.a_max == tuple(0.5 * a for a in A)
-    assert (d.q_min, d.q_max) == ((-2.8,) * 7, (2.8,) * 7)
+    assert d.v_max == tuple(min(0.5 * v, 2.6) for v in V)
+    # franky reports the Panda's 15-20 rad/s^2 (and 7500-10000 rad/s^3) for an FR3 too: the FR3's 10 and 5000 hold
+    assert d.a_max == tuple(0.5 * min(a, 10.0) for a in A) and d.j_max == (2500.0,) * 7
+    assert (d.q_min, d.q_max) == (tuple(max(-2.8, q) for q in FR3.q_min), tuple(min(2.8, q) for q in FR3.q_max))
+    other = describe(chain_urdf("another_arm"), TCP, V, A, J, FrankaConfig(host="h", relative_dynamics_factor=0.5))
+    assert other.a_max == tuple(0.5 * a for a in A) and (other.q_min, other.q_max) == ((-2.8,) * 7, (2.8,) * 7)
     model = ArmModel.of(d)
     q = np.array([0.3, -0.5, 0.2, -1.9, 0.4, 1.6, 0.7])
     pin.forwardKinematics(model.model, model.data, q)

@@ -4,7 +4,7 @@ process. Kinds are listed in KINDS, one builder each.
     --kind mock    [--realtime | --lockstep]: the kinematic mock Panda
     --kind franka  --host HOST [--relative-dynamics-factor F] [--collision-torque NM]
                    [--collision-force N] [--command-hold S] [--no-gripper] [--gripper-speed M_S]
-                   [--gripper-force N] [--realtime-config enforce|ignore]: an FR3 / Panda through
+                   [--gripper-force N] [--realtime-config enforce|ignore]: a Franka Research 3 through
                    franky (docs/hardware.md); franky-sim: `cascade franka-sim --host 127.0.0.2`
                    then `--host 127.0.0.2 --realtime-config ignore`
 """
@@ -70,7 +70,7 @@ def _franka(args):
 
 KINDS = {
     "mock": (_mock, "kinematic mock Panda: integrates the commanded joint velocities, no physics"),
-    "franka": (_franka, "a Franka FR3 / Panda through franky-control (or franky-sim), joint-velocity streaming"),
+    "franka": (_franka, "a Franka Research 3 through franky-control (or franky-sim), joint-velocity streaming"),
 }
 
 
