@@ -3,6 +3,8 @@ service's status. Each decodes its query, asks the robot's loop (service/robot.p
 or replies an error in the protocol's vocabulary; none lets an exception reach Zenoh's thread,
 which would leave the client to time out as if no service were there."""
 
+import traceback
+
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
@@ -33,6 +35,9 @@ def on_invoke(loop, query) -> None:
         return reply_error(query, e.code, str(e))
     except OSError as e:        # the store's disk, not the skill: the client still gets an answer
         return reply_error(query, "UNAVAILABLE", f"the skill store cannot be read: {e}")
+    except Exception as e:      # a fault of the service's: the client must not read it as "no service"
+        traceback.print_exc()
+        return reply_error(query, "INTERNAL", f"{type(e).__name__}: {e}")
     reply(query, accepted)
 
 

@@ -21,6 +21,7 @@ from safetensors.numpy import load, save_file
 from skills import snds
 from skills.cascade import Cascade, CascadeSegment
 from skills.errors import ArtifactCorrupt
+from skills.files import read_regular
 from skills.policy import Policy
 from skills.signature import sign
 from skills.store import resolve_version
@@ -102,6 +103,9 @@ def write_artifact(directory: Path, manifest: dict, policies: list[Policy],
     manifest["manifest_sha256"] = hashlib.sha256(_canonical(manifest)).hexdigest()
     _checked(manifest, directory / MANIFEST)     # what the reader would refuse is never written
     (directory / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    # safetensors writes 0600 whatever the umask: a service under another account in the
+    # trainer's group listed the skill and refused every load of it. The manifest's mode is the umask's.
+    os.chmod(directory / WEIGHTS, os.stat(directory / MANIFEST).st_mode & 0o777)
     if signing_key is not None:
         sign(directory, manifest, signing_key)
 
@@ -110,10 +114,10 @@ def read_manifest(directory: Path) -> dict:
     """The manifest of a version directory, after checking its schema and its own hash."""
     path = directory / MANIFEST
     try:
-        manifest = json.loads(path.read_text())
+        manifest = json.loads(read_regular(path).decode())
     except FileNotFoundError:
         raise ArtifactCorrupt(f"{path}: missing") from None
-    except OSError as e:                         # unreadable (permissions), a folder in its place
+    except OSError as e:                         # unreadable (permissions), a folder or a FIFO in its place
         raise ArtifactCorrupt(f"{path}: cannot be read ({e.strerror or e})") from None
     except (ValueError, RecursionError) as e:    # JSONDecodeError, UnicodeDecodeError, an int too long, nesting
         raise ArtifactCorrupt(f"{path}: not valid JSON ({e}); the file is truncated or damaged") from None
@@ -152,7 +156,7 @@ def _verified(directory: Path) -> tuple[dict, bytes]:
     for name, digest in manifest["files"].items():
         path = directory / name
         try:
-            contents[name] = path.read_bytes()
+            contents[name] = read_regular(path)
         except (FileNotFoundError, IsADirectoryError):
             raise ArtifactCorrupt(f"{path}: missing") from None
         except OSError as e:
@@ -170,7 +174,7 @@ def fingerprint(directory: Path) -> tuple:
     found = []
     with os.scandir(directory) as entries:
         for entry in entries:
-            s = entry.stat()
+            s = entry.stat(follow_symlinks=False)     # a dangling link (an editor's lock file) is a file too
             found.append((entry.name, s.st_size, s.st_mtime_ns, s.st_ctime_ns, s.st_ino, s.st_dev))
     return tuple(sorted(found))
 
@@ -184,7 +188,7 @@ def load_cascade(path) -> Cascade:
         raise ArtifactCorrupt(f"{directory / WEIGHTS}: cannot be read as safetensors ({e})") from None
     try:
         return _build(manifest, tensors, directory)
-    except (KeyError, TypeError, ValueError, IndexError, OverflowError) as e:
+    except (KeyError, TypeError, ValueError, IndexError, ArithmeticError) as e:
         raise ArtifactCorrupt(f"{directory}: manifest and weights disagree ({e!r})") from None
 
 
@@ -199,8 +203,15 @@ def _build(manifest: dict, tensors: dict, directory: Path) -> Cascade:
             if params[name].shape != shape[1:]:
                 raise ValueError(f"policy{i}.{name} has shape {params[name].shape}, expected {shape[1:]}")
         length, duration = tensors[f"policy{i}.scale"]
+        goal = tensors[f"policy{i}.goal"]
+        # Hashes prove a file unchanged, not sane: a negative length drove the arm away from its
+        # subgoal until the divergence watchdog stopped it, a zero one failed the loader untyped.
+        if not (length > 0 and duration > 0 and goal.shape == (structure.dim,)
+                and all(np.isfinite(v).all() for v in (length, duration, goal, *params.values()))):
+            raise ValueError(f"policy{i}: its goal, scale (length {length}, duration {duration}) and parameters "
+                             f"must be finite, the scale > 0, the goal {structure.dim}-D")
         policies.append(Policy(structure, {k: v[None] for k, v in params.items()},
-                               tensors[f"policy{i}.goal"], length, duration))
+                               goal, length, duration))
     segments = []
     for seg in manifest["segments"]:
         q = seg["orientation"]

@@ -5,6 +5,7 @@ file under the name it asked for: everything the project writes goes to a tempor
 the target and is renamed onto it when complete (os.replace: atomic within a filesystem)."""
 
 import os
+import stat
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -30,6 +31,26 @@ def whole(path):
         os.replace(partial, path)
     finally:
         partial.unlink(missing_ok=True)
+
+
+MAX_STORED_BYTES = 1 << 30    # a stored skill's file is KBs to MBs; no file of a version is larger
+
+
+def read_regular(path, limit: int = MAX_STORED_BYTES) -> bytes:
+    """The bytes of the regular file at `path` (a symlink to one included), at most `limit` of
+    them; OSError otherwise. A FIFO in a version folder blocked its reader for good (the
+    service's, with the store's lock held for every robot) and /dev/zero filled the memory."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)      # a FIFO's open would wait for a writer
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise OSError(f"{path}: not a regular file")
+        if info.st_size > limit:
+            raise OSError(f"{path}: {info.st_size} bytes, more than the {limit} a stored file may have")
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            return f.read(limit + 1)[:limit]
+    finally:
+        os.close(fd)
 
 
 def write_whole(path, text: str) -> Path:

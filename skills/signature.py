@@ -32,7 +32,7 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
 from skills.errors import InvalidArgument, SignatureRefused
-from skills.files import is_number, whole
+from skills.files import is_number, read_regular, whole
 
 SCHEMA = "skill-cascade/signature/1"
 SIGNATURE = "signature.json"
@@ -190,12 +190,14 @@ def check(directory: Path, manifest: dict, trusted: dict[bytes, str] | None = No
     `trusted` (trusted_keys), a signature is required and its key must be one of them."""
     path = Path(directory) / SIGNATURE
     try:
-        text = path.read_text()
+        text = read_regular(path).decode()
     except FileNotFoundError:
         if trusted is None:
             return None
         raise SignatureRefused(f"{directory}: unsigned, and only signed skills are accepted; sign it with "
                                "`cascade skills sign NAME/VERSION --key KEY --store DIR`") from None
+    except (OSError, ValueError) as e:      # a folder or a FIFO in its place, not UTF-8
+        raise SignatureRefused(f"{path}: cannot be read ({getattr(e, 'strerror', None) or e})") from None
     public, signature = _parse(path, text)
     digest = manifest["manifest_sha256"]
     try:

@@ -182,7 +182,7 @@ class SimReset(_Message):
 
 class ErrorReply(_Message):
     code: Literal["NOT_FOUND", "INVALID_STATE", "DRIVER_UNAVAILABLE", "INVALID_ARGUMENT",
-                  "ARTIFACT_CORRUPT", "LOG_UNAVAILABLE", "UNAVAILABLE"]
+                  "ARTIFACT_CORRUPT", "LOG_UNAVAILABLE", "UNAVAILABLE", "INTERNAL"]
     message: _Text
 
 

@@ -157,3 +157,101 @@ def test_weights_are_safetensors_not_pickle(tmp_path, trained):
     header = json.loads(raw[8:8 + header_len])
     assert header["__metadata__"]["schema"].startswith("skill-cascade/")
     assert all(v["dtype"] == "F64" for k, v in header.items() if k != "__metadata__")
+
+
+def forged_weights(path, edit) -> None:
+    """`edit` the stored tensors (a dict, in place) and give the manifest their hash: a
+    consistent version, as a buggy writer or anyone who can write an unsigned store makes one."""
+    from safetensors.numpy import load_file, save_file
+
+    from skills.artifact import SCHEMA, sha256_file
+
+    tensors = load_file(str(path / WEIGHTS))
+    edit(tensors)
+    save_file(tensors, str(path / WEIGHTS), metadata={"schema": SCHEMA})
+    rehashed(path / MANIFEST, lambda m: m["files"].update({WEIGHTS: sha256_file(path / WEIGHTS)}))
+
+
+def _scale(value):
+    return lambda t: t.update({"policy0.scale": np.array(value, dtype=np.float64)})
+
+
+def _nan_parameter(t):
+    name = next(k for k in t if k.startswith("policy0.") and k not in ("policy0.goal", "policy0.scale"))
+    t[name] = np.full_like(t[name], np.nan)
+
+
+@pytest.mark.parametrize("edit", [
+    _scale([-0.3, -2.0]),        # ran, and drove the arm away from its subgoal until the watchdog stopped it
+    _scale([0.0, 0.0]),          # a ZeroDivisionError: the service's invoke got no reply ("no service")
+    _scale([0.3, float("inf")]),
+    _nan_parameter,              # `skills verify` said ok
+    lambda t: t.update({"policy0.goal": np.array([np.inf, 0.0, 0.0])}),
+    lambda t: t.update({"policy0.goal": np.zeros(2)}),
+], ids=["negative-scale", "zero-scale", "infinite-duration", "nan-parameter", "infinite-goal", "2-D-goal"])
+def test_consistent_weights_with_values_no_policy_can_have_are_corrupt_not_loaded(tmp_path, trained, edit):
+    cascade = learn.save(trained, tmp_path, "pick")
+    forged_weights(cascade.path, edit)
+    with pytest.raises(ArtifactCorrupt, match="policy0: its goal, scale"):
+        Cascade.load(cascade.path)
+
+
+def _load_within(path, seconds: float = 10.0):
+    """Cascade.load(path) on a thread: what it raised, or a failure if it is still reading."""
+    import threading
+
+    outcome = []
+    worker = threading.Thread(target=lambda: outcome.append(_raised(lambda: Cascade.load(path))), daemon=True)
+    worker.start()
+    worker.join(seconds)
+    assert outcome, f"Cascade.load({path}) still reading after {seconds} s"
+    return outcome[0]
+
+
+def _raised(fn):
+    try:
+        fn()
+    except Exception as e:
+        return e
+    return None
+
+
+@pytest.mark.parametrize("name", [MANIFEST, WEIGHTS])
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero"])
+def test_a_file_that_is_not_a_regular_file_is_corrupt_at_once(tmp_path, trained, name, kind):
+    # A FIFO blocked the reader for good (the service's with the store's lock held for every
+    # robot); a link to /dev/zero filled the memory.
+    import os
+
+    cascade = learn.save(trained, tmp_path, "pick")
+    (cascade.path / name).unlink()
+    if kind == "fifo":
+        os.mkfifo(cascade.path / name)
+    else:
+        (cascade.path / name).symlink_to("/dev/zero")
+    error = _load_within(cascade.path)
+    assert isinstance(error, ArtifactCorrupt) and "not a regular file" in str(error), error
+
+
+def test_the_weights_are_as_readable_as_the_manifest(tmp_path, trained):
+    # safetensors writes 0600 whatever the umask: a service under another account in the
+    # trainer's group listed the skill and refused every load of it as corrupt.
+    import os
+
+    previous = os.umask(0o027)
+    try:
+        cascade = learn.save(trained, tmp_path, "pick")
+    finally:
+        os.umask(previous)
+    modes = {name: os.stat(cascade.path / name).st_mode & 0o777 for name in (MANIFEST, WEIGHTS)}
+    assert modes == {MANIFEST: 0o640, WEIGHTS: 0o640}, modes
+
+
+def test_a_dangling_link_in_a_version_folder_does_not_hide_the_version(tmp_path, trained):
+    # An editor's lock file (`.#manifest.json -> user@host.pid`) made the service say the version was removed.
+    from skills.artifact import fingerprint
+
+    cascade = learn.save(trained, tmp_path, "pick")
+    (cascade.path / ".#manifest.json").symlink_to("user@host.1234")
+    assert any(entry[0] == ".#manifest.json" for entry in fingerprint(cascade.path))
+    assert Cascade.load(cascade.path).version == cascade.version

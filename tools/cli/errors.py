@@ -25,7 +25,7 @@ BROKEN_PIPE = 141     # the reader of stdout went away (128 + SIGPIPE, what `cat
 STATUSES = (
     (0, "success", ()),
     (FAILED, "the answer is no: the task failed, `skills verify` found a defect, `replay --rerun` diverged",
-     ("Internal",)),
+     ("Internal", "INTERNAL")),
     (2, "invalid argument, demonstration or configuration (a demo, settings or key file that is missing included); a command line that does not parse",
      ("InvalidArgument", "InvalidDemo", "InvalidConfig", "INVALID_ARGUMENT")),
     (3, "not found: a stored skill or version, a session log, a topic or a goal", ("NotFound", "NOT_FOUND")),

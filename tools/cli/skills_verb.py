@@ -133,7 +133,7 @@ def _verify(cascade: Cascade, trusted: dict | None) -> int:
             X = np.random.default_rng(k).uniform(lo, hi, size=(RECHECK_POINTS, policy.dim))
             V, dV = policy.decrease(X)
             worst = float(np.max(dV + policy.structure.alpha * V))
-            if worst > meta["certificate"]["tolerance"]:
+            if not worst <= meta["certificate"]["tolerance"]:      # NaN is a defect too
                 defects.append(f"policy {k}: dV/dt + alpha V reaches {worst:.3e} on fresh samples")
     for d in defects:
         print(f"DEFECT {d}")
