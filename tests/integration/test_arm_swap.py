@@ -46,8 +46,10 @@ def _run(client, logs, store):
 
 def test_one_service_drives_the_pybullet_panda_then_the_fr3_with_the_same_skill(store, tmp_path):
     endpoint, logs = free_endpoint(), tmp_path / "logs"
+    # --state-timeout: a Franka beside franky-sim on a loaded CI host once went 117 ms without a
+    # state; the swap, not the state timeout (tests/reliability/test_state_checks.py), is the subject
     with spawn("serve", "--robot", ROBOT, "--store", str(store), "--log-dir", str(logs), "--listen", endpoint,
-               log=tmp_path / "serve.log"), Client(client_settings(endpoint)) as client:
+               "--state-timeout", "5", log=tmp_path / "serve.log"), Client(client_settings(endpoint)) as client:
         with spawn("sim", "--robot", ROBOT, "--task", "ketchup", "--lockstep", "--connect", endpoint,
                    log=tmp_path / "sim.log"):
             status = wait_for(lambda: _arm(client), 60, 0.2, "the PyBullet Panda")

@@ -20,8 +20,9 @@ def system(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("client")
     learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=300)), tmp / "store", "pick")
     endpoint = free_endpoint()
+    # --state-timeout: goals here must outlast a loaded host's late states; the timeout is tested elsewhere
     with spawn("serve", "--robot", ROBOT, "--store", str(tmp / "store"), "--log-dir", str(tmp / "logs"),
-               "--listen", endpoint, log=tmp / "serve.log"), \
+               "--listen", endpoint, "--state-timeout", "5", log=tmp / "serve.log"), \
             spawn("driver", "--kind", "mock", "--robot", ROBOT, "--rate", "20", "--connect", endpoint,
                   log=tmp / "driver.log"), \
             Client(client_settings(endpoint)) as client:

@@ -119,9 +119,13 @@ def test_the_gripper_latches_from_cmd_gripper_or_with_a_velocity_command(tmp_pat
         wait_for(lambda: peer.last_state().gripper_width < open_width - 0.02, 3, what="the fingers closing")
         peer.command([0.0] * 7, ttl_s=0.3, gripper=-1.0)       # latched with a velocity command
         wait_for(lambda: peer.last_state().gripper_width > open_width - 0.005, 3, what="the fingers opening")
-        peer.command([0.0] * 7, ttl_s=0.3)                     # no gripper: it stays as it is
-        time.sleep(0.1)
-        assert peer.last_state().gripper_width > open_width - 0.005
+        peer.command([0.0] * 7, ttl_s=0.3, gripper=1.0)
+        closed = wait_for(lambda: (w := peer.last_state().gripper_width) < open_width - 0.02 and w, 3,
+                          what="the fingers closing again")
+        for _ in range(5):                                     # no gripper: a closed hand stays closed
+            peer.command([0.0] * 7, ttl_s=0.3)                 # (mid-carry, opening drops the object)
+            time.sleep(0.06)
+        assert peer.fresh_state().gripper_width <= closed + 0.002
 
 
 def test_malformed_commands_fault_and_leave_the_previous_command_in_charge(tmp_path):

@@ -162,18 +162,24 @@ def test_the_live_view_advertises_the_channels_and_streams_a_goal(session, tmp_p
             assert channels[f"/{ROBOT}/tf"]["schemaName"] == "foxglove.FrameTransforms"
             assert channels[f"/{ROBOT}/tf"]["encoding"] == "protobuf"
             # foxglove-sdk's server can send an advertise before it takes subscriptions to that
-            # channel; a subscribe sent at once is then refused as "unknown channel".
-            time.sleep(0.2)
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": 1, "channelId": channels[f"/{ROBOT}/joint_states"]["id"]}]}))
-            time.sleep(0.2)            # the subscription reaches the server
-            for k in range(2, 40):
-                journal.record_many(ROBOT, [(STATE, "cascade.RobotState", m.encode(state(k * 0.05, seq=k)),
-                                             time.time_ns())])
-                time.sleep(0.005)
-            frame = ws.recv(timeout=10)
-            while not isinstance(frame, bytes):
-                frame = ws.recv(timeout=10)
+            # channel; a subscribe sent at once is then refused as "unknown channel". So it is
+            # sent again, states recorded meanwhile, until a message frame comes.
+            frame, k, deadline = None, 2, time.monotonic() + 20.0
+            while frame is None and time.monotonic() < deadline:
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                    {"id": 1, "channelId": channels[f"/{ROBOT}/joint_states"]["id"]}]}))
+                for _ in range(40):
+                    journal.record_many(ROBOT, [(STATE, "cascade.RobotState", m.encode(state(k * 0.05, seq=k)),
+                                                 time.time_ns())])
+                    k += 1
+                    try:
+                        received = ws.recv(timeout=0.01)
+                    except TimeoutError:
+                        continue
+                    if isinstance(received, bytes):
+                        frame = received
+                        break
+            assert frame is not None, "no message frame within 20 s"
             opcode, subscription, log_time = struct.unpack_from("<BIQ", frame)
             assert (opcode, subscription) == (1, 1) and log_time > 0
             channel = channels[f"/{ROBOT}/joint_states"]          # a protobuf schema travels as base64

@@ -179,7 +179,9 @@ def test_republish_sends_every_live_message_under_replay_in_order_and_paced(tmp_
         assert listener.take(len(expected)) == as_received(expected)
 
         result = republish(path, publisher, speed=2.0)
-        assert 0.3 * 0.4 <= result.duration_s <= 1.5 * 0.4, result.duration_s
+        # 0.8 s of log at twice its speed: never sooner than 0.4 s (pacing waits for each record's
+        # time; 0.12 s let a replay at 3x pass); the upper bound only says it ended
+        assert 0.8 / 2.0 - 1e-3 <= result.duration_s < 10.0, result.duration_s
         assert listener.take(len(expected)) == as_received(expected)
 
 

@@ -399,7 +399,7 @@ def test_a_client_waiting_on_a_service_killed_with_kill_9_hears_it_went_away(sto
     # connection only to a subscriber that has heard of it, and the client's wait never ended.
     endpoint = free_endpoint()
     serve = ["serve", "--store", str(store), "--log-dir", str(tmp_path / "logs"), "--listen", endpoint,
-             "--robot", LIVE]
+             "--robot", LIVE, "--state-timeout", "5"]      # the goal must outlast a loaded host's late states
     with spawn(*serve, log=tmp_path / "serve.log") as service, \
             spawn("driver", "--kind", "mock", "--robot", LIVE, "--rate", "20", "--connect", endpoint,
                   log=tmp_path / "driver.log"), \

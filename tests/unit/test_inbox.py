@@ -87,7 +87,7 @@ def sessions():
 
 def _publish(driver, key, payloads):
     publisher = driver.declare_publisher(key)
-    time.sleep(0.3)                      # the subscription reaches the driver's session
+    wait_until(lambda: publisher.matching_status.matching)     # the subscription reached the driver's session
     for payload in payloads:
         publisher.put(payload, encoding="application/json;cascade.RobotState")
     return publisher
@@ -108,9 +108,12 @@ def test_a_polling_inbox_acts_on_the_newest_state_and_hands_the_rest_over(sessio
         poller.subscribe(service, "panda0", "cascade/v1/panda0/state")
         _publish(driver, "cascade/v1/panda0/state", [b"1"])
         assert started.wait(5)
+        heard = []       # a second subscriber in the same session: what it has heard, the poller's has
+        witness = service.declare_subscriber("cascade/v1/panda0/state", lambda s: heard.append(s.payload.to_bytes()))
         for payload in (b"2", b"3", b"4"):
             driver.put("cascade/v1/panda0/state", payload, encoding="application/json;cascade.RobotState")
-        time.sleep(0.2)
+        wait_until(lambda: b"4" in heard)
+        witness.undeclare()
         release.set()
         wait_until(lambda: len(seen) == 2)
         assert seen == [("panda0", b"1", "cascade.RobotState"), ("panda0", b"4", "cascade.RobotState")]
