@@ -24,7 +24,8 @@ BROKEN_PIPE = 141     # the reader of stdout went away (128 + SIGPIPE, what `cat
 # (exit status, what it means, the codes that map to it: ours, then the wire's spelling)
 STATUSES = (
     (0, "success", ()),
-    (FAILED, "the answer is no: the task failed, `skills verify` found a defect, `replay --rerun` diverged",
+    (FAILED, "the answer is no: the task failed, `skills verify` found a defect, `replay --rerun` diverged; "
+     "a fault the service has no other code for",
      ("Internal", "INTERNAL")),
     (2, "invalid argument, demonstration or configuration (a demo, settings or key file that is missing included); a command line that does not parse",
      ("InvalidArgument", "InvalidDemo", "InvalidConfig", "INVALID_ARGUMENT")),
