@@ -21,7 +21,7 @@ from safetensors.numpy import load, save_file
 from skills import snds
 from skills.cascade import Cascade, CascadeSegment
 from skills.errors import ArtifactCorrupt
-from skills.files import read_regular
+from skills.files import is_number, read_regular
 from skills.policy import Policy
 from skills.signature import sign
 from skills.store import resolve_version
@@ -182,6 +182,11 @@ def fingerprint(directory: Path) -> tuple:
 def load_cascade(path) -> Cascade:
     directory = resolve_version(Path(path))
     manifest, weights = _verified(directory)
+    stored = manifest.get("version")
+    if is_number(directory.name) and stored is not None and stored != int(directory.name):
+        # `cp -r pick/1 pick/5` was served and logged as pick v1: a rerun then met another v1
+        raise ArtifactCorrupt(f"{directory}: its manifest is version {stored}'s, stored as version {directory.name} "
+                              f"(copied?); publish it again with `cascade train`")
     try:
         tensors = load(weights)
     except (SafetensorError, ValueError) as e:

@@ -134,7 +134,7 @@ def test_a_signed_version_copied_under_another_name_or_number_is_refused(tmp_pat
     assert catalog.load("pick", 1).path == directory
     with pytest.raises(SignatureRefused, match="names pick/1 but it is stored as place/1"):
         catalog.load("place")
-    with pytest.raises(SignatureRefused, match="stored as pick/7"):
+    with pytest.raises(ArtifactCorrupt, match="version 1's, stored as version 7"):   # signed or not
         catalog.load("pick", 7)
 
 

@@ -255,3 +255,16 @@ def test_a_dangling_link_in_a_version_folder_does_not_hide_the_version(tmp_path,
     (cascade.path / ".#manifest.json").symlink_to("user@host.1234")
     assert any(entry[0] == ".#manifest.json" for entry in fingerprint(cascade.path))
     assert Cascade.load(cascade.path).version == cascade.version
+
+
+def test_a_version_copied_under_another_number_is_refused_not_served_as_that_number(tmp_path, trained):
+    # `cp -r pick/1 pick/5` was served as version 5 and logged as pick v1.
+    import shutil
+
+    cascade = learn.save(trained, tmp_path, "pick")
+    shutil.copytree(cascade.path, tmp_path / "pick" / "5")
+    with pytest.raises(ArtifactCorrupt, match="its manifest is version 1's, stored as version 5"):
+        Cascade.load(tmp_path / "pick" / "5")
+    with pytest.raises(ArtifactCorrupt):
+        Cascade.load(tmp_path / "pick")                  # the newest is that copy
+    assert Cascade.load(cascade.path).version == 1
