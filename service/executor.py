@@ -51,6 +51,7 @@ _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False
 _TIME_ROUNDING = 1e-6    # s: robot times are sums of periods; far below any period
 BRAKING_SHARE = 0.5      # of a_max, the deceleration the IK's joint-limit look-ahead counts on
+_SAME_INSTANT_S = 1e-6   # s: states closer than this are one observation again (the command stands)
 
 
 @dataclass(frozen=True)
@@ -159,7 +160,7 @@ def check_observation(obs: Observation, nq: int) -> tuple[np.ndarray, np.ndarray
                 and math.isfinite(sum(q.tolist()) + sum(qd.tolist()) + sum(p.tolist()) + sum(o.tolist())
                                   + obs.t + obs.gripper_width)):
             return q, qd, p, o
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         pass
     return _check_each_field(obs, nq)
 
@@ -176,8 +177,13 @@ def _check_each_field(obs: Observation, nq: int) -> tuple[np.ndarray, np.ndarray
                 or not (math.isfinite(sum(value.tolist())) or np.isfinite(value).all())):
             raise InvalidArgument(f"observation.{name}: expected ({size},) finite values, got {value!r}")
         arrays.append(value)
-    if not (math.isfinite(obs.t) and math.isfinite(obs.gripper_width)):
-        raise InvalidArgument("observation.t and observation.gripper_width must be finite")
+    try:
+        scalars_finite = math.isfinite(obs.t) and math.isfinite(obs.gripper_width)
+    except (TypeError, OverflowError):      # None, a string, an int beyond any float
+        scalars_finite = False
+    if not scalars_finite:
+        raise InvalidArgument(f"observation.t and observation.gripper_width must be finite numbers, got "
+                              f"{repr(obs.t)[:40]} and {repr(obs.gripper_width)[:40]}")
     return tuple(arrays)
 
 
@@ -190,6 +196,8 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
     # The period this command will be held for: the control period, less if states came
     # faster; none for a repeated observation (the command then stands).
     dt = cfg.ik.dt if prior is None else _clip(obs.t - prior.t, 0.0, cfg.ik.dt)
+    if dt < _SAME_INSTANT_S:     # (the slew's braking sums divide by dt^2: 1e-170 s failed them)
+        dt = 0.0
     moved = J[:3].dot(qd)
     estimate = update(cfg.estimator, prior, measured, moved, obs.t)
     state = _with(state, estimate=estimate)

@@ -142,7 +142,24 @@ def test_bad_observation_is_a_typed_error_and_changes_nothing(model, cascade):
         executor.step(replace(obs, ee_position=np.array([np.nan, 0.0, 0.0])))
     with pytest.raises(InvalidArgument, match="q"):
         executor.step(replace(obs, q=np.zeros(6)))
+    for t, width in ((None, 0.08), ("0.05", 0.08), (10**400, 0.08), (0.05, None)):    # were untyped
+        with pytest.raises(InvalidArgument, match="observation.t and observation.gripper_width"):
+            executor.step(replace(obs, t=t, gripper_width=width))
     assert executor.state is before
+
+
+def test_states_a_hair_apart_are_one_instant_not_a_crash(model, cascade):
+    # 1e-170 s after t = 0: the slew's braking sums divide by j dt^2 (ZeroDivisionError, OverflowError).
+    from service.limits import JointLimits
+    from robots.panda.config import PandaConfig
+
+    executor = Executor(cascade, model, ExecutorConfig(joints=JointLimits(PandaConfig().a_max, PandaConfig().j_max)))
+    arm = KinematicArm(model, model.q_rest)
+    obs, _ = arm.observe()
+    first = executor.step(replace(obs, t=0.0))
+    for t in (1e-170, 5e-324, 1e-160, 1e-7):
+        command = executor.step(replace(obs, t=t))
+        assert np.array_equal(command.qdot, first.qdot)        # the command stands
 
 
 @settings(max_examples=60, deadline=None)
