@@ -9,7 +9,8 @@ from robots.franka.fr3 import COLLISION_MAX
 REALTIME_CONFIGS = ("enforce", "ignore")
 HAND_MAX_SPEED = 0.1        # m/s of width: the Franka Hand's 0.05 m/s per finger
 HAND_MAX_FORCE = 140.0      # N, the Franka Hand's peak grasping force (70 N continuous)
-MAX_WAIT_S = 60.0           # the longest stop, state or connect timeout
+MAX_WAIT_S = 60.0           # the longest stop or connect timeout
+MAX_STATE_TIMEOUT_S = 5.0   # the longest time without a new robot state before the connection counts as lost
 READY_POSE = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)   # Franka's "ready" posture
 
 
@@ -55,8 +56,10 @@ class FrankaConfig:
             raise DriverConfigError("FrankaConfig.host is required: the robot's FCI address, e.g. 172.16.0.2")
         for name in ("rate_hz", "command_hold_s", "gripper_speed", "gripper_force"):
             config_number(f"FrankaConfig.{name}", getattr(self, name))
-        for name in ("stop_timeout_s", "state_timeout_s", "connect_timeout_s"):     # a minute would be a typo
+        for name in ("stop_timeout_s", "connect_timeout_s"):     # a minute would be a typo
             config_number(f"FrankaConfig.{name}", getattr(self, name), high=MAX_WAIT_S)
+        # a frozen link reported a minute late is no report: libfranka stops the arm in ms, the service waits on this
+        config_number("FrankaConfig.state_timeout_s", self.state_timeout_s, high=MAX_STATE_TIMEOUT_S)
         if self.rate_hz > 1000.0:
             raise DriverConfigError(f"FrankaConfig.rate_hz {self.rate_hz} is above libfranka's 1 kHz; use 1000 or less")
         config_number("FrankaConfig.relative_dynamics_factor", self.relative_dynamics_factor, 0.0, 1.0)

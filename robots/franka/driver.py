@@ -34,6 +34,8 @@ from robots.franka.config import FrankaConfig
 from robots.franka.description import describe, planning_limits
 
 
+CONTROLLABLE_MODES = ("Idle", "Move")     # the arm's modes in which the driver may command it
+
 
 class FrankaUnavailable(DriverConfigError):
     """Nothing usable answered at the configured host (no FCI, no real-time kernel, wrong
@@ -219,7 +221,13 @@ class FrankaDriver(Driver):
     def _identity(robot) -> tuple[str, tuple]:
         """What makes this arm this arm for the description: its URDF and its TCP."""
         f = robot.state.F_T_EE
-        return robot.model_urdf, (tuple(float(v) for v in f.translation), tuple(float(v) for v in f.quaternion))
+        try:
+            urdf = robot.model_urdf
+        except AttributeError:
+            raise FrankaUnavailable("this franky build has no robot model (`model_urdf`: franky built against "
+                                    "libfranka 0.15 or later has it); the driver drives a Franka Research 3, "
+                                    "not a Panda (libfranka 0.9): docs/hardware.md") from None
+        return urdf, (tuple(float(v) for v in f.translation), tuple(float(v) for v in f.quaternion))
 
     # --- lifecycle hooks -------------------------------------------------------------------------
     def _on_configure(self) -> None:
@@ -247,7 +255,7 @@ class FrankaDriver(Driver):
             self._faulted(fault)
             raise fault from None
         errors = _error_names(s.current_errors)
-        if errors or s.robot_mode.name not in ("Idle", "Move"):
+        if errors or s.robot_mode.name not in CONTROLLABLE_MODES:
             raise DriverError(f"the arm is in mode {s.robot_mode.name} with errors {errors or 'none'}: "
                               "release the user stop if pressed, then request recover")
         if self._hand is not None and self._hand.error:
@@ -366,8 +374,10 @@ class FrankaDriver(Driver):
                        hand.width if hand is not None else 0.0)
 
     def _check_arm(self, s) -> None:
+        """Active, the arm must stay where activate found it: Idle or Move. Guiding (the pilot's
+        button) and AutomaticErrorRecovery abort a running motion too, seen before at the next move."""
         errors = _error_names(s.current_errors)
-        if errors or s.robot_mode.name in ("Reflex", "UserStopped", "Other"):
+        if errors or s.robot_mode.name not in CONTROLLABLE_MODES:
             self._moving = False
             raise HardwareFault(f"the arm reports mode {s.robot_mode.name}, errors {errors or 'none'}")
 

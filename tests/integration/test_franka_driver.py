@@ -302,6 +302,56 @@ def test_a_reflex_faults_the_driver_until_recover(sim, fail):
         assert run(driver, np.zeros(7), 0.1)[0].ok
 
 
+class _Passthrough:
+    """A real object with one attribute replaced (or, given a `missing` name, taken away)."""
+
+    def __init__(self, real, missing: str = "", **replaced):
+        object.__setattr__(self, "_real", real)
+        object.__setattr__(self, "_missing", missing)
+        object.__setattr__(self, "_replaced", replaced)
+
+    def __getattr__(self, name):
+        if name == self._missing:
+            raise AttributeError(f"'franky.Robot' object has no attribute {name!r}")
+        return self._replaced[name] if name in self._replaced else getattr(self._real, name)
+
+    def __setattr__(self, name, value):
+        setattr(self._real, name, value)
+
+
+def test_a_franky_without_the_robot_model_is_a_clear_start_up_error(sim):
+    # A franky built against libfranka 0.9 (a Panda's) has no `model_urdf`: a bare AttributeError.
+    def connect(cfg):
+        robot, _ = connect_franky(FrankaConfig(**{**cfg.__dict__, "gripper": False}))
+        return _Passthrough(robot, missing="model_urdf"), None
+
+    with pytest.raises(FrankaUnavailable, match="no robot model .*Franka Research 3, not a Panda"):
+        FrankaDriver(config(), connect=connect)
+
+
+def test_the_pilot_guiding_the_arm_while_active_faults_the_driver(sim):
+    # Only Reflex, UserStopped and Other counted: Guiding, which aborts a running motion, did not.
+    doubles = []
+
+    class Guided(_Passthrough):
+        @property
+        def state(self):
+            real = self._real.state
+            return _Passthrough(real, robot_mode=franky.RobotMode.Guiding) if doubles[0]["guiding"] else real
+
+    def connect(cfg):
+        robot, _ = connect_franky(FrankaConfig(**{**cfg.__dict__, "gripper": False}))
+        doubles.append({"guiding": False})
+        return Guided(robot), None
+
+    with franka(sim, connect=connect) as driver:
+        assert driver.read().q.shape == (7,)
+        doubles[0]["guiding"] = True
+        with pytest.raises(DriverError, match="mode Guiding"):
+            driver.read()
+        assert driver.mode == "inactive"
+
+
 def test_nothing_at_the_host_is_a_clear_start_up_error():
     with pytest.raises(FrankaUnavailable, match="cannot connect to the Franka at 127.0.0.39.*franka-sim"):
         FrankaDriver(FrankaConfig(host="127.0.0.39", realtime_config="ignore"))

@@ -38,6 +38,7 @@ def test_defaults_are_a_cautious_start_for_a_real_arm():
     (dict(command_hold_s=0.02), "command_hold_s"),          # under two periods at 50 Hz
     (dict(command_hold_s=2.0), "command_hold_s"),
     (dict(state_timeout_s=0.01), "state_timeout_s"),
+    (dict(state_timeout_s=59.0), "state_timeout_s"),           # a frozen link reported a minute late
     (dict(collision_torque_nm=(20.0, 20.0)), "collision_torque_nm"),
     (dict(collision_torque_nm=-1.0), "collision_torque_nm"),
     (dict(collision_torque_nm=2000.0), "collision_torque_nm"),          # a typo of 20: detection off, silently
