@@ -1,7 +1,6 @@
 """A robot's queryables on the wire: invoke, cancel, a goal's status, the skill list and the
 service's status. Each decodes its query, asks the robot's loop (service/robot.py) and replies,
-or replies an error in the protocol's vocabulary; none lets an exception reach Zenoh's thread,
-which would leave the client to time out as if no service were there."""
+or replies an error in the protocol's vocabulary; `answered` replies INTERNAL to anything else."""
 
 import traceback
 
@@ -15,13 +14,26 @@ from service.refusals import Refused
 def declare(session, loop) -> list:
     """The robot's queryables, declared; the loop undeclares them with the rest on close."""
     robot = loop.robot
-    return [
-        session.declare_queryable(keys.invoke_pattern(robot), lambda q: on_invoke(loop, q)),
-        session.declare_queryable(keys.cancel_pattern(robot), lambda q: on_cancel(loop, q)),
-        session.declare_queryable(keys.goal_status_pattern(robot), lambda q: on_goal_status(loop, q)),
-        session.declare_queryable(keys.robot_key(robot, keys.SKILLS_LIST), lambda q: on_list(loop, q)),
-        session.declare_queryable(keys.robot_key(robot, keys.SERVICE_STATUS), lambda q: on_status(loop, q)),
-    ]
+    return [session.declare_queryable(key, answered(handler, loop)) for key, handler in (
+        (keys.invoke_pattern(robot), on_invoke),
+        (keys.cancel_pattern(robot), on_cancel),
+        (keys.goal_status_pattern(robot), on_goal_status),
+        (keys.robot_key(robot, keys.SKILLS_LIST), on_list),
+        (keys.robot_key(robot, keys.SERVICE_STATUS), on_status),
+    )]
+
+
+def answered(handler, loop):
+    """`handler(loop, query)` for Zenoh to call: an exception it does not name (a fault of the
+    service's) is answered INTERNAL with its traceback in the service's output, since a client
+    that hears nothing waits out its timeout and reports that no service is there."""
+    def on_query(query) -> None:
+        try:
+            handler(loop, query)
+        except Exception as e:
+            traceback.print_exc()
+            reply_error(query, "INTERNAL", f"{type(e).__name__}: {e}")
+    return on_query
 
 
 def on_invoke(loop, query) -> None:
@@ -35,9 +47,6 @@ def on_invoke(loop, query) -> None:
         return reply_error(query, e.code, str(e))
     except OSError as e:        # the store's disk, not the skill: the client still gets an answer
         return reply_error(query, "UNAVAILABLE", f"the skill store cannot be read: {e}")
-    except Exception as e:      # a fault of the service's: the client must not read it as "no service"
-        traceback.print_exc()
-        return reply_error(query, "INTERNAL", f"{type(e).__name__}: {e}")
     reply(query, accepted)
 
 

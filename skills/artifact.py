@@ -174,7 +174,10 @@ def fingerprint(directory: Path) -> tuple:
     found = []
     with os.scandir(directory) as entries:
         for entry in entries:
-            s = entry.stat(follow_symlinks=False)     # a dangling link (an editor's lock file) is a file too
+            try:
+                s = entry.stat()          # a linked file replaced changes what is read: its target's stat
+            except FileNotFoundError:     # a dangling link (an editor's lock file) is a file too
+                s = entry.stat(follow_symlinks=False)
             found.append((entry.name, s.st_size, s.st_mtime_ns, s.st_ctime_ns, s.st_ino, s.st_dev))
     return tuple(sorted(found))
 

@@ -48,7 +48,10 @@ def read_regular(path, limit: int = MAX_STORED_BYTES) -> bytes:
         if info.st_size > limit:
             raise OSError(f"{path}: {info.st_size} bytes, more than the {limit} a stored file may have")
         with os.fdopen(fd, "rb", closefd=False) as f:
-            return f.read(limit + 1)[:limit]
+            data = f.read(info.st_size + 1)      # (read(limit) would reserve the whole limit first)
+        if len(data) > info.st_size:             # it grew while read: what it holds now is not what was checked
+            raise OSError(f"{path}: changed while it was read")
+        return data
     finally:
         os.close(fd)
 

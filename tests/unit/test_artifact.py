@@ -268,3 +268,20 @@ def test_a_version_copied_under_another_number_is_refused_not_served_as_that_num
     with pytest.raises(ArtifactCorrupt):
         Cascade.load(tmp_path / "pick")                  # the newest is that copy
     assert Cascade.load(cascade.path).version == 1
+
+
+def test_a_linked_file_replaced_changes_the_fingerprint(tmp_path, trained):
+    # The service reuses a verified cascade while the fingerprint stands: it must see through links.
+    import os
+
+    from skills.artifact import fingerprint
+
+    cascade = learn.save(trained, tmp_path / "store", "pick")
+    kept = tmp_path / "kept.safetensors"
+    os.replace(cascade.path / WEIGHTS, kept)
+    (cascade.path / WEIGHTS).symlink_to(kept)
+    before = fingerprint(cascade.path)
+    replacement = tmp_path / "new.safetensors"
+    replacement.write_bytes(kept.read_bytes()[:-1] + b" ")
+    os.replace(replacement, kept)
+    assert fingerprint(cascade.path) != before

@@ -16,12 +16,22 @@ class _FaultyLoop:
     def invoke(self, skill, version, start_segment):
         raise ZeroDivisionError("float division by zero")
 
+    def status(self):
+        raise ZeroDivisionError("float division by zero")
+
 
 def test_a_fault_inside_invoke_is_an_internal_error_reply_not_silence(capsys):
     # With no reply the client waited out its timeout and said "no service answers" (exit 9).
     query = _Query(keys.invoke("panda0", "pick"), m.encode(m.InvokeRequest()))
-    robot_queries.on_invoke(_FaultyLoop(), query)
+    robot_queries.answered(robot_queries.on_invoke, _FaultyLoop())(query)
     (kind, payload), = query.answers
     error = m.decode(payload, m.ErrorReply)
     assert kind == "err" and (error.code, error.message) == ("INTERNAL", "ZeroDivisionError: float division by zero")
     assert "ZeroDivisionError" in capsys.readouterr().err        # the traceback, in the service's output
+
+
+def test_every_queryable_answers_a_fault_as_internal():
+    query = _Query(keys.robot_key("panda0", keys.SERVICE_STATUS), None)
+    robot_queries.answered(robot_queries.on_status, _FaultyLoop())(query)
+    assert [kind for kind, _ in query.answers] == ["err"]
+    assert m.decode(query.answers[0][1], m.ErrorReply).code == "INTERNAL"
