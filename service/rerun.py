@@ -116,6 +116,11 @@ def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> Re
     tolerance = check_tolerance(tolerance)
     config, decisions, dropped, damage = _decisions(path, goal_id)
     cascade = Catalog(store).load(config.skill, config.version)
+    ran, stored = config.manifest_sha256, cascade.manifest.get("manifest_sha256", "")
+    if ran and ran != stored:     # retrained after the store was emptied, or restored from elsewhere
+        raise NotFound(f"{store}: {config.skill} v{config.version} is another artifact than the one goal "
+                       f"{config.goal_id} ran (manifest {stored[:12]}, the log's {ran[:12]}); rerun against the "
+                       "store the goal ran from")
     # The arm the goal ran on, from the driver's description the service logged with it.
     model = ArmModel.of(config.driver) if config.driver is not None else ArmModel.panda()
     executor = Executor(cascade, model, msgspec.convert(logged_settings(config.executor), ExecutorConfig))

@@ -266,7 +266,7 @@ class RobotLoop:
             self.journal.goal_started(self.robot, goal, m.GoalConfig(
                 timestamp=m.now(), seq=self.next_seq(), robot=self.robot, goal_id=goal.id, skill=skill,
                 version=goal.version, executor=msgspec.to_builtins(settings), start_segment=start_segment,
-                driver=self.driver_info))
+                driver=self.driver_info, manifest_sha256=cascade.manifest.get("manifest_sha256", "")))
             self._publish_status(goal)
             return m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version)
 

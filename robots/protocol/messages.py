@@ -272,6 +272,7 @@ class GoalConfig(_AboutAGoal):
     executor: dict                  # the ExecutorConfig, as msgspec.to_builtins wrote it
     start_segment: _Seq = 0
     driver: DriverInfo | None = None    # the arm it ran on (the rerun's kinematic model); None: a Panda
+    manifest_sha256: Annotated[str, msgspec.Meta(max_length=64)] = ""   # the artifact that ran; "": not logged
 
 
 class TaskReport(_Message):

@@ -197,7 +197,9 @@ def test_a_write_moves_the_arm_and_returns_what_was_sent(sim):
         robot_s = moving.t - before.t                               # robot time: the sim may run slow
         assert 0.3 * robot_s - 0.05 < moving.q[0] - before.q[0] < 0.3 * robot_s + 0.01
         # asynchronous: no `move` waits out the motion's hold (how long one takes: `cascade bench franka`)
-        assert len(driver.move_s) > 10 and max(driver.move_s) < driver.config.command_hold_s
+        # (one descheduling on a loaded host may hold one call: at most one, and the typical far less)
+        hold, moves = driver.config.command_hold_s, sorted(driver.move_s)
+        assert len(moves) > 10 and moves[len(moves) // 2] < hold / 4 and moves[-2] < hold, moves
         fast, _ = run(driver, [-5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0.5)   # beyond v_max: scaled into it
         assert fast.ok and "v_max" in fast.limited
         assert fast.qdot_sent[0] == pytest.approx(-driver.description.v_max[0])

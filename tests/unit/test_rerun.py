@@ -26,7 +26,8 @@ def store(tmp_path_factory):
     return store
 
 
-def _log(path, store, nudge: float = 0.0, at: int = 5, then_restarted: bool = False, beside: bool = False):
+def _log(path, store, nudge: float = 0.0, at: int = 5, then_restarted: bool = False, beside: bool = False,
+         manifest_sha256: str = ""):
     """A goal's config, 10 states at the rest posture and the executor's decisions on them,
     decision `at` with its first joint velocity nudged by `nudge` rad/s; `then_restarted`: then
     10 states of a restarted driver, its seqs from 0 again, elsewhere (as a per-run log holds);
@@ -37,7 +38,7 @@ def _log(path, store, nudge: float = 0.0, at: int = 5, then_restarted: bool = Fa
     with Recorder(path) as rec:
         rec.write_message(keys.robot_key(ROBOT, keys.EXECUTOR_CONFIG), m.GoalConfig(
             timestamp=m.now(), seq=0, robot=ROBOT, goal_id=GOAL, skill="pick", version=1,
-            executor=msgspec.to_builtins(config)), 0)
+            executor=msgspec.to_builtins(config), manifest_sha256=manifest_sha256), 0)
         for n in range(10):
             state = m.RobotState(timestamp=m.now(), seq=n, t=0.05 * n,
                                  joints=m.JointStates([f"panda_joint{i + 1}" for i in range(7)],
@@ -170,3 +171,12 @@ def test_a_goal_without_a_decision_is_not_found_rather_than_a_match(store, tmp_p
             executor=msgspec.to_builtins(ExecutorConfig())), 0)
     with pytest.raises(NotFound, match=f"goal {GOAL} has no decision in this log"):
         rerun(path, store)
+
+
+def test_a_store_whose_version_is_another_artifact_is_refused_not_a_divergence(store, tmp_path):
+    # The store emptied (`rm -rf store/pick`) and retrained: the new "pick v1" reran the old log
+    # as a divergence at decision 0.
+    ran = Catalog(store).load("pick", 1).manifest["manifest_sha256"]
+    assert rerun(_log(tmp_path / "same.mcap", store, manifest_sha256=ran), store).matches
+    with pytest.raises(NotFound, match="another artifact than the one goal"):
+        rerun(_log(tmp_path / "other.mcap", store, manifest_sha256="0" * 64), store)
