@@ -9,12 +9,17 @@
         # client.cancel(goal) from another thread stops it
 
 Refusals raise `ServiceError` with the service's code (NOT_FOUND, INVALID_STATE,
-DRIVER_UNAVAILABLE, INVALID_ARGUMENT, ARTIFACT_CORRUPT); no answer at all raises
-`ServiceError("UNAVAILABLE")`.
+DRIVER_UNAVAILABLE, INVALID_ARGUMENT, ARTIFACT_CORRUPT, ...); no answer to a query raises
+`ServiceError("UNAVAILABLE")`, a service that cannot be reached when connecting `Unreachable`.
+
+A handle's subscriptions end with its goal, waited on or not; a wait after the end returns the
+goal's final status. One thread at a time waits on a handle; the client is safe to share.
 """
 
+import collections
 import math
 import queue
+import threading
 import time
 from dataclasses import dataclass, replace
 
@@ -27,6 +32,7 @@ from robots.protocol.session import ZenohSettings, json_encoding, open_session
 
 CLI_CONNECT_TIMEOUT_S = 5.0    # the command-line clients: a missing service is an error, not a hang
 ASK_AFTER_S = 1.0              # wait(): no status for this long, the goal's status is asked for
+ENDED_KEPT = 256               # ended goals whose final status a later wait() still returns
 MAX_TIMEOUT_S = 7 * 86400      # the longest a query or a connection may be waited for
 
 
@@ -34,6 +40,12 @@ class ServiceError(Exception):
     def __init__(self, code: str, message: str):
         super().__init__(message)
         self.code, self.message = code, message
+
+    def __repr__(self) -> str:
+        return f"ServiceError({self.code!r}, {self.message!r})"
+
+    def __reduce__(self):          # raised in a worker process, it reaches the parent whole
+        return ServiceError, (self.code, self.message)
 
     @classmethod
     def of_reply(cls, reply, key: str) -> "ServiceError":
@@ -52,6 +64,48 @@ def _check_seconds(value, what: str) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= MAX_TIMEOUT_S:
         raise ServiceError("INVALID_ARGUMENT", f"{what} must be a number of seconds in (0, {MAX_TIMEOUT_S:g}], "
                                                f"got {value!r}")
+
+
+class _Watch:
+    """One invoked goal's subscriptions and what they heard. The status subscriber hears every
+    goal of the robot: once the invoke's reply names this one, only its statuses are kept."""
+
+    def __init__(self):
+        self.inbox: queue.Queue = queue.Queue()
+        self.goal_id: str | None = None
+        self.subscribers: tuple = ()
+        self.final: m.GoalStatus | None = None        # its terminal status, once heard
+        self.waiting = False
+        self._early: dict[str, m.GoalStatus] = {}     # terminal statuses heard before the reply
+
+    def on_status(self, sample) -> None:
+        try:
+            status = m.decode(sample.payload.to_bytes(), m.GoalStatus)
+        except ProtocolError:
+            return
+        if self.goal_id is None:
+            if status.state in m.TERMINAL:
+                self._early[status.goal_id] = status
+        elif status.goal_id != self.goal_id:
+            return
+        elif status.state in m.TERMINAL:
+            self.final = status
+        self.inbox.put(status)
+
+    def on_service(self, sample) -> None:
+        if sample.kind == SampleKind.DELETE:
+            self.inbox.put(None)
+
+    def named(self, goal_id: str) -> None:
+        """The invoke's reply came: this is the goal (a short one may have ended already)."""
+        self.goal_id = goal_id
+        self.final = self._early.pop(goal_id, None) or self.final
+        self._early.clear()
+
+    def close(self) -> None:
+        for subscriber in self.subscribers:
+            subscriber.undeclare()
+        self.subscribers = ()
 
 
 @dataclass(frozen=True)
@@ -76,7 +130,9 @@ class Client:
         if settings.wait_s is None:
             settings = replace(settings, wait_s=connect_timeout)
         self.session = open_session(settings)
-        self._watched: dict[tuple, tuple] = {}    # (robot, goal id) -> (subscribers, inbox) while waited on
+        self._lock = threading.Lock()             # the two tables below, shared by the caller's threads
+        self._watched: dict[tuple, _Watch] = {}   # (robot, goal id) -> its subscriptions, until it ends
+        self._ended: collections.OrderedDict[tuple, m.GoalStatus] = collections.OrderedDict()
 
     def __enter__(self) -> "Client":
         return self
@@ -86,12 +142,12 @@ class Client:
 
     def close(self) -> None:
         """Idempotent; afterwards every call is UNAVAILABLE."""
-        if self.session.is_closed():
-            return
-        for subscribers, _ in self._watched.values():
-            for subscriber in subscribers:
-                subscriber.undeclare()
-        self._watched.clear()
+        with self._lock:
+            if self.session.is_closed():
+                return
+            watches, self._watched = list(self._watched.values()), {}
+        for watch in watches:
+            watch.close()
         self.session.close()
 
     def _open(self) -> None:
@@ -107,12 +163,12 @@ class Client:
             raise ServiceError("UNAVAILABLE", f"nothing answered on {key}")
         return found[0]
 
-    def _get(self, key: str, cls: type, payload=None, first_only: bool = True):
+    def _get(self, key: str, cls: type, payload=None, first_only: bool = True, timeout: float | None = None):
         """The replies to one query, decoded as `cls`; ServiceError for an error reply."""
         self._open()
         options = {"payload": m.encode(payload), "encoding": json_encoding(type(payload))} if payload else {}
         found = []
-        for reply in self.session.get(key, timeout=self.timeout, **options):
+        for reply in self.session.get(key, timeout=self.timeout if timeout is None else timeout, **options):
             if reply.ok is None:
                 raise ServiceError.of_reply(reply, key)
             found.append(m.decode(reply.ok.payload.to_bytes(), cls))
@@ -139,29 +195,54 @@ class Client:
 
     def invoke(self, skill: str, robot: str, version: int = 0, start_segment: int = 0) -> GoalHandle:
         self._open()
+        self._sweep()
         # Subscribe first: a short goal may end before invoke() returns.
-        inbox: queue.Queue = queue.Queue()
-        subscribers = (
-            self.session.declare_subscriber(keys.goal_status_pattern(robot), inbox.put),
+        watch = _Watch()
+        watch.subscribers = (
+            self.session.declare_subscriber(keys.goal_status_pattern(robot), watch.on_status),
             # The service going away ends every wait on its goals (None in the inbox). With
             # history: Zenoh tells a subscriber of a token lost with its connection (the service
             # killed) only if it has heard of the token, and without it one connected straight
             # to the service never did, and waited for ever.
-            self.session.liveliness().declare_subscriber(
-                keys.robot_key(robot, keys.SERVICE_ALIVE),
-                lambda s: inbox.put(None) if s.kind == SampleKind.DELETE else None, history=True),
+            self.session.liveliness().declare_subscriber(keys.robot_key(robot, keys.SERVICE_ALIVE),
+                                                         watch.on_service, history=True),
         )
         try:
             found = self._get(keys.invoke(robot, skill), m.GoalAccepted, m.InvokeRequest(version=version, start_segment=start_segment))
             if not found:
                 raise ServiceError("UNAVAILABLE", f"no service answers for {robot}")
+        except ServiceError as e:
+            watch.close()
+            if e.code in ("TIMEOUT", "UNAVAILABLE"):     # the service may have taken it all the same
+                raise ServiceError(e.code, f"{e.message}; no answer to the invoke within {self.timeout:g} s, so "
+                                           f"the goal may have started: client.status() shows {robot}'s goal, "
+                                           "client.cancel(goal_id) stops it") from None
+            raise
         except BaseException:
-            for subscriber in subscribers:
-                subscriber.undeclare()
+            watch.close()
             raise
         handle = GoalHandle(robot, found[0].goal_id, found[0].skill, found[0].version)
-        self._watched[(handle.robot, handle.goal_id)] = (subscribers, inbox)
+        watch.named(handle.goal_id)
+        with self._lock:
+            self._watched[(handle.robot, handle.goal_id)] = watch
         return handle
+
+    def _sweep(self) -> None:
+        """End the subscriptions of goals that have ended and that no thread waits on: a handle
+        that is never waited to its end (cancelled, or given up after a TIMEOUT) kept two
+        subscribers, their threads and every later status of its robot."""
+        with self._lock:
+            done = [k for k, w in self._watched.items() if w.final is not None and not w.waiting]
+            ended = [(k, self._watched.pop(k)) for k in done]
+            for k, watch in ended:
+                self._remember(k, watch.final)
+        for _, watch in ended:
+            watch.close()
+
+    def _remember(self, watched: tuple, final: m.GoalStatus) -> None:
+        self._ended[watched] = final
+        while len(self._ended) > ENDED_KEPT:
+            self._ended.popitem(last=False)
 
     def cancel(self, goal: GoalHandle | str) -> None:
         key = keys.goal_cancel(goal.robot, goal.goal_id) if isinstance(goal, GoalHandle) \
@@ -175,6 +256,7 @@ class Client:
     def wait(self, goal: GoalHandle, timeout: float | None = None, on_status=None) -> m.GoalStatus:
         """Block until the goal ends; `on_status(GoalStatus)` sees every update on the way.
         TIMEOUT when it has not ended within `timeout` s (it runs on, and can be waited on again).
+        A goal that has ended returns its final status at once.
 
         A published status can miss this client: its subscription may reach the service (through
         routers) only after a short goal has ended. So after ASK_AFTER_S without one, the goal's
@@ -184,47 +266,62 @@ class Client:
         if timeout is not None:
             _check_seconds(timeout, "wait timeout")
         watched = (getattr(goal, "robot", None), getattr(goal, "goal_id", None))
-        if watched not in self._watched:
-            raise ServiceError("NOT_FOUND", f"{goal!r} is not a goal this client invoked and still waits on "
-                                            "(its wait ended with the goal)")
-        inbox = self._watched[watched][1]
+        with self._lock:
+            watch, final = self._watched.get(watched), self._ended.get(watched)
+            if watch is None and final is None:
+                raise ServiceError("NOT_FOUND", f"{goal!r} is not a goal this client invoked")
+            if watch is not None and watch.waiting:
+                raise ServiceError("INVALID_STATE", f"goal {goal.goal_id} is already waited on by another thread "
+                                                    "of this client; one thread waits, the others may cancel")
+            if watch is not None:
+                watch.waiting = True
+        if watch is None:
+            if on_status is not None:
+                on_status(final)
+            return final
+        try:
+            return self._wait(goal, watch, timeout, on_status)
+        finally:
+            watch.waiting = False
+            self._sweep()
+
+    def _wait(self, goal: GoalHandle, watch: _Watch, timeout: float | None, on_status) -> m.GoalStatus:
         deadline = math.inf if timeout is None else time.monotonic() + timeout
         while True:
             try:
-                sample = inbox.get(timeout=max(0.0, min(ASK_AFTER_S, deadline - time.monotonic())))
+                status = watch.inbox.get(timeout=max(0.0, min(ASK_AFTER_S, deadline - time.monotonic())))
             except queue.Empty:
-                status = self._asked_status(goal)
+                # asked within what is left of the wait (a stuck service took the whole query timeout)
+                status = self._asked_status(goal, max(0.05, min(self.timeout, deadline - time.monotonic())))
                 if status is None or status.state not in m.TERMINAL:     # news only if it ended
                     if time.monotonic() >= deadline:     # the goal runs on: it can be waited on again
                         raise ServiceError("TIMEOUT", f"goal {goal.goal_id} did not end within {timeout} s") \
                             from None
                     continue
+                watch.final = status
             else:
-                if sample is None:
-                    self._forget(watched)
+                if status is None:
+                    self._forget((goal.robot, goal.goal_id))
                     raise ServiceError("UNAVAILABLE", f"the service of {goal.robot} went away")
-                try:
-                    status = m.decode(sample.payload.to_bytes(), m.GoalStatus)
-                except ProtocolError:
-                    continue
                 if status.goal_id != goal.goal_id:
                     continue
             if status.state not in m.TERMINAL and time.monotonic() >= deadline:
                 if on_status is not None:
                     on_status(status)
                 raise ServiceError("TIMEOUT", f"goal {goal.goal_id} did not end within {timeout} s")
-            if status.state in m.TERMINAL:
-                self._forget(watched)
             if on_status is not None:
                 on_status(status)
             if status.state in m.TERMINAL:
+                watch.final = status
                 return status
 
     def _forget(self, watched: tuple) -> None:
-        for subscriber in self._watched.pop(watched)[0]:
-            subscriber.undeclare()
+        with self._lock:
+            watch = self._watched.pop(watched, None)
+        if watch is not None:
+            watch.close()
 
-    def _asked_status(self, goal: GoalHandle) -> m.GoalStatus | None:
+    def _asked_status(self, goal: GoalHandle, timeout: float) -> m.GoalStatus | None:
         """The service's answer for the goal (None: no answer, e.g. it ended too long ago)."""
-        found = self._get(keys.goal_status(goal.robot, goal.goal_id), m.GoalStatus)
+        found = self._get(keys.goal_status(goal.robot, goal.goal_id), m.GoalStatus, timeout=timeout)
         return found[0] if found else None

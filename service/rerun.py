@@ -48,6 +48,7 @@ class RerunReport:
     largest_difference: float = 0.0   # rad/s, over the joint velocities of the matching decisions
     dropped: int = 0      # records the service dropped during the goal: decisions are compared up to the first gap
     log_damage: str = ""  # where the log's reading stopped ("" read to its end)
+    other_artifact: str = ""   # how the store's version differs from the one the goal ran ("" the same, or not logged)
 
     @property
     def matches(self) -> bool:
@@ -117,10 +118,8 @@ def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> Re
     config, decisions, dropped, damage = _decisions(path, goal_id)
     cascade = Catalog(store).load(config.skill, config.version)
     ran, stored = config.manifest_sha256, cascade.manifest.get("manifest_sha256", "")
-    if ran and ran != stored:     # retrained after the store was emptied, or restored from elsewhere
-        raise NotFound(f"{store}: {config.skill} v{config.version} is another artifact than the one goal "
-                       f"{config.goal_id} ran (manifest {stored[:12]}, the log's {ran[:12]}); rerun against the "
-                       "store the goal ran from")
+    # retrained after the store was emptied, restored from elsewhere, or compared on purpose
+    other = f"manifest {stored[:12]}, the log's {ran[:12]}" if ran and ran != stored else ""
     # The arm the goal ran on, from the driver's description the service logged with it.
     model = ArmModel.of(config.driver) if config.driver is not None else ArmModel.panda()
     executor = Executor(cascade, model, msgspec.convert(logged_settings(config.executor), ExecutorConfig))
@@ -132,16 +131,17 @@ def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> Re
         if state is None:
             return RerunReport(config.goal_id, config.skill, config.version, n,
                                Divergence(n, trace.t, trace.state_seq, logged, {"missing": "state not in the log"}),
-                               dropped=dropped, log_damage=damage)
+                               dropped=dropped, log_damage=damage, other_artifact=other)
         command = executor.step(observation(state))
         now = _decision(command.segment, command.phase, command.gripper, command.qdot.tolist(), command.abort)
         same, difference = _same(logged, now, tolerance)
         if not same:
             return RerunReport(config.goal_id, config.skill, config.version, n + 1,
-                               Divergence(n, state.t, state.seq, logged, now), tolerance, largest, dropped, damage)
+                               Divergence(n, state.t, state.seq, logged, now), tolerance, largest, dropped, damage,
+                               other)
         largest = max(largest, difference)
     return RerunReport(config.goal_id, config.skill, config.version, len(decisions), None, tolerance, largest,
-                       dropped, damage)
+                       dropped, damage, other)
 
 
 def describe(report: RerunReport) -> str:
@@ -149,8 +149,12 @@ def describe(report: RerunReport) -> str:
 
 
 def _notes(report: RerunReport) -> list[str]:
-    """What the verdict does not cover: decisions past a gap, a log read short of its end."""
+    """What the verdict does not cover: decisions past a gap, a log read short of its end, a
+    store whose version is not the artifact the goal ran (a divergence is then no fault of the code)."""
     notes = []
+    if report.other_artifact:
+        notes.append(f"note: the store's {report.skill} v{report.version} is another artifact than the one the "
+                     f"goal ran ({report.other_artifact}): retrained or copied since, a divergence is expected")
     if report.dropped:
         notes.append(f"note: the service dropped {report.dropped} records of this goal (its log writer was "
                      f"behind); only the {report.steps} decisions before the first gap were compared")

@@ -2,6 +2,8 @@
 ServiceError or ProtocolError with a code, and the client (and the goal it waits on) stays
 usable. A real `cascade serve` and mock driver on loopback."""
 
+import threading
+
 import pytest
 
 from robots.errors import ProtocolError
@@ -87,9 +89,8 @@ def test_wait_on_a_goal_it_does_not_watch_is_not_found_and_a_timeout_leaves_the_
     finally:
         if client.status()[0].goal_id == goal.goal_id:
             client.cancel(goal)
-    with pytest.raises(ServiceError) as ended:
-        client.wait(goal, 5)
-    assert ended.value.code == "NOT_FOUND"
+    again = client.wait(goal, 5)                      # ended: its final status at once, as often as asked
+    assert again.state == "canceled" and again.goal_id == goal.goal_id
 
 
 def test_a_closed_client_is_unavailable_and_closes_twice(system):
@@ -100,3 +101,47 @@ def test_a_closed_client_is_unavailable_and_closes_twice(system):
         with pytest.raises(ServiceError) as closed:
             call()
         assert closed.value.code == "UNAVAILABLE"
+
+
+def test_handles_never_waited_on_let_go_of_their_subscriptions_when_their_goals_end(system):
+    # Each invoke subscribes; only a wait that saw the end let go: 50 invokes cancelled without a
+    # wait took a program from 6 to 106 threads, each handle collecting every later status.
+    client = system["client"]
+    handles = []
+    for _ in range(8):
+        handles.append(client.invoke("pick", ROBOT))
+        client.cancel(handles[-1])
+    wait_for(lambda: all(w.final is not None for w in list(client._watched.values())), 10, 0.05,
+             "every handle to hear its goal canceled")
+    last = client.invoke("pick", ROBOT)              # (an invoke lets go of what has ended)
+    try:
+        assert len(client._watched) <= 2, len(client._watched)
+        assert client.wait(handles[0], 5).state == "canceled"      # an ended handle still answers
+    finally:
+        client.cancel(last)
+        client.wait(last, 30)
+
+
+def test_a_second_thread_waiting_on_the_same_handle_is_told_so(system):
+    client = system["client"]
+    goal = client.invoke("pick", ROBOT)
+    try:
+        waiter = threading.Thread(target=lambda: client.wait(goal, 30), daemon=True)
+        waiter.start()
+        wait_for(lambda: client._watched[(goal.robot, goal.goal_id)].waiting, 5, 0.01, "the first wait")
+        with pytest.raises(ServiceError) as second:
+            client.wait(goal, 5)
+        assert second.value.code == "INVALID_STATE" and "another thread" in second.value.message
+    finally:
+        client.cancel(goal)
+    waiter.join(30)
+    assert not waiter.is_alive()
+
+
+def test_a_service_error_keeps_its_code_through_repr_and_pickle():
+    import pickle
+
+    error = ServiceError("NOT_FOUND", "no skill 'x'")
+    again = pickle.loads(pickle.dumps(error))       # raised in a worker process, it reaches the parent whole
+    assert (again.code, again.message, str(again)) == ("NOT_FOUND", "no skill 'x'", "no skill 'x'")
+    assert repr(error) == "ServiceError('NOT_FOUND', \"no skill 'x'\")"

@@ -93,7 +93,8 @@ def test_invoke_runs_the_cascade_to_success_and_logs_every_topic(system, capsys)
     learn.save(learn.train(read_demo(example_demo_path()), TrainConfig(epochs=50, seed=7)), other, "pick")
     capsys.readouterr()
     assert main(["replay", str(log), "--rerun", "--store", str(other)]) == 1
-    assert "first divergence at decision 0" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "first divergence at decision 0" in out and "is another artifact than the one the goal ran" in out
 
 
 def test_a_client_that_hears_no_status_still_gets_the_goals_end_by_asking(system):
@@ -102,8 +103,10 @@ def test_a_client_that_hears_no_status_still_gets_the_goals_end_by_asking(system
     client = system["client"]
     goal = client.invoke("pick", LIVE)
     watched = (goal.robot, goal.goal_id)
-    subscribers, _ = client._watched[watched]
-    client._watched[watched] = (subscribers, queue.Queue())   # its statuses go elsewhere: deaf
+    watch = client._watched[watched]
+    statuses, alive = watch.subscribers
+    statuses.undeclare()                                        # its statuses go nowhere: deaf
+    watch.subscribers = (alive,)
     final = client.wait(goal, 120)
     assert final.state == "succeeded" and final.goal_id == goal.goal_id and final.progress == 1.0
     asked = client.query(keys.goal_status(LIVE, goal.goal_id), m.GoalStatus)

@@ -104,3 +104,12 @@ def test_two_sessions_on_loopback_exchange_a_validated_message():
         sub.undeclare()
     assert received and received[0][0] == msg
     assert received[0][1] == "application/json;cascade.RobotState"
+
+
+@pytest.mark.parametrize("wait_s", [float("nan"), float("inf"), 0, -1.0, True])
+def test_a_connect_wait_that_is_no_time_is_a_protocol_error_before_any_session(wait_s):
+    # NaN and inf reached Zenoh's config as untyped errors; 0 failed even with the service up.
+    from robots.protocol.session import ZenohSettings, build_config
+
+    with pytest.raises(ProtocolError, match="ZenohSettings.wait_s must be a number of seconds"):
+        build_config(ZenohSettings(connect=("tcp/127.0.0.1:7447",), wait_s=wait_s))

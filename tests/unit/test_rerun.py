@@ -173,10 +173,12 @@ def test_a_goal_without_a_decision_is_not_found_rather_than_a_match(store, tmp_p
         rerun(path, store)
 
 
-def test_a_store_whose_version_is_another_artifact_is_refused_not_a_divergence(store, tmp_path):
+def test_a_store_whose_version_is_another_artifact_says_so(store, tmp_path):
     # The store emptied (`rm -rf store/pick`) and retrained: the new "pick v1" reran the old log
-    # as a divergence at decision 0.
+    # as a divergence at decision 0, with nothing to say that the artifact was another.
     ran = Catalog(store).load("pick", 1).manifest["manifest_sha256"]
-    assert rerun(_log(tmp_path / "same.mcap", store, manifest_sha256=ran), store).matches
-    with pytest.raises(NotFound, match="another artifact than the one goal"):
-        rerun(_log(tmp_path / "other.mcap", store, manifest_sha256="0" * 64), store)
+    same = rerun(_log(tmp_path / "same.mcap", store, manifest_sha256=ran), store)
+    assert same.matches and not same.other_artifact and "another artifact" not in describe(same)
+    other = rerun(_log(tmp_path / "other.mcap", store, manifest_sha256="0" * 64), store)
+    assert other.other_artifact.endswith("the log's 000000000000")
+    assert "is another artifact than the one the goal ran" in describe(other)
