@@ -216,7 +216,8 @@ class DriverNode:
         except ProtocolError as e:
             refuse(query, "INVALID_ARGUMENT", f"{self._key(topic)}: {e}")
             return
-        self._enqueue(query, lambda q: answer(q, request))
+        transition = isinstance(request, m.ModeRequest) and bool(request.transition)
+        self._requests.put(query, lambda q: answer(q, request), transition)   # answered from the loop
 
     def _enqueue(self, query, answer) -> None:
         self._requests.put(query, answer)     # answered from the loop, which owns the driver

@@ -10,6 +10,7 @@ import threading
 from robots.protocol.session import reply_error
 
 MAX_REQUESTS = 64         # waiting queries; more are refused as busy
+MAX_TRANSITIONS = 16      # waiting lifecycle transitions, in a queue of their own, answered first
 ANSWERS_PER_TURN = 8      # queries answered between two looks at the loop's clock
 
 
@@ -17,35 +18,41 @@ class Requests:
     def __init__(self, robot: str, wake: threading.Condition):
         self.robot, self._wake = robot, wake     # the node's condition: a query wakes its loop
         self._queue: collections.deque = collections.deque()   # (query, answer(query))
+        # An operator's deactivate must not wait behind (or be refused for) a flood of mode reads:
+        # 9 of 20 were refused as busy while anyone polled the mode as fast as it could.
+        self._transitions: collections.deque = collections.deque()
 
-    def put(self, query, answer) -> None:
+    def put(self, query, answer, transition: bool = False) -> None:
         """From a Zenoh thread: `answer(query)` for the loop, or a busy refusal now."""
+        queue, most = (self._transitions, MAX_TRANSITIONS) if transition else (self._queue, MAX_REQUESTS)
         with self._wake:
-            busy = len(self._queue) >= MAX_REQUESTS
+            busy = len(queue) >= most
             if not busy:
-                self._queue.append((query, answer))
+                queue.append((query, answer))
                 self._wake.notify()
         if busy:
-            refuse(query, "INVALID_STATE", f"driver {self.robot} is busy: {MAX_REQUESTS} requests are "
+            refuse(query, "INVALID_STATE", f"driver {self.robot} is busy: {most} requests are "
                                            "waiting for an answer; ask again")
 
     def waiting(self) -> bool:
         """Whether a query waits; the caller holds the node's condition."""
-        return bool(self._queue)
+        return bool(self._transitions or self._queue)
 
     def answer_some(self) -> None:
-        """From the loop: the oldest queries, ANSWERS_PER_TURN at most."""
+        """From the loop: the waiting transitions, then the oldest other queries, ANSWERS_PER_TURN at most."""
         for _ in range(ANSWERS_PER_TURN):
             with self._wake:
-                if not self._queue:
+                queue = self._transitions or self._queue
+                if not queue:
                     return
-                query, answer = self._queue.popleft()
+                query, answer = queue.popleft()
             answer(query)
             query.drop()
 
     def refuse_all(self, message: str) -> None:
         with self._wake:
-            pending, self._queue = list(self._queue), collections.deque()
+            pending = list(self._transitions) + list(self._queue)
+            self._transitions, self._queue = collections.deque(), collections.deque()
         for query, _ in pending:
             refuse(query, "INVALID_STATE", message)
 

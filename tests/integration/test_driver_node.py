@@ -200,6 +200,18 @@ def test_a_flood_of_mode_queries_gets_answers_or_busy_and_the_arm_still_obeys(tm
         wait_for(lambda: peer.last_state().joints.velocity[0] > 0.4, 3, what="the command obeyed after the flood")
 
 
+def test_a_deactivate_amid_a_flood_of_mode_reads_is_answered_not_refused_as_busy(tmp_path):
+    # Anyone may read the mode: 9 of 20 operator transitions were refused as busy during a flood.
+    with mock("--rate", "100", tmp_path=tmp_path) as (_, peer):
+        key, ask = keys.robot_key(ROBOT, keys.DRIVER_MODE), m.encode(m.ModeRequest())
+        flood = [peer.session.get(key, payload=ask, timeout=30.0) for _ in range(3000)]     # sent, not awaited
+        (reply,) = list(peer.session.get(key, payload=m.encode(m.ModeRequest(transition="deactivate")), timeout=30.0))
+        assert reply.ok is not None, m.decode(reply.err.payload.to_bytes(), m.ErrorReply)
+        assert m.decode(reply.ok.payload.to_bytes(), m.DriverStatus).mode == "inactive"
+        for replies in flood:
+            list(replies)
+
+
 def test_lockstep_without_commands_still_moves_time_with_zero_velocity(tmp_path):
     with mock("--lockstep", "--rate", "50", "--lockstep-timeout", "0.05", tmp_path=tmp_path) as (_, peer):
         first = peer.last_state()
