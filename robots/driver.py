@@ -307,8 +307,9 @@ class Driver(abc.ABC):
         """Drivers with `scores_task`: the task's success predicate on the current physics state."""
         raise DriverError(f"{self.description.driver} has no task to score")
 
-    def restore_demo_state(self, k: int) -> None:
-        """Drivers with `scores_task`: the scene as the task's scripted demo had it at state k."""
+    def restore_demo_state(self, k: int) -> float:
+        """Drivers with `scores_task`: the scene as the task's scripted demo had it at state k;
+        returns the gripper command that scene holds (OPEN or CLOSE), for the node to latch."""
         raise DriverError(f"{self.description.driver} has no scene to reset")
 
     # --- hooks -------------------------------------------------------------------------------

@@ -318,11 +318,13 @@ class DriverNode:
 
     def _answer_reset(self, query, request: m.SimReset) -> None:
         try:
-            self.driver.restore_demo_state(request.demo_state)
+            gripper = self.driver.restore_demo_state(request.demo_state)
         except DriverError as e:
             return refuse(query, "INVALID_STATE", str(e), drop=False)
         self.driver.at_rest()
         self._forget_command()
+        with self._wake:      # the restored scene's hand, not the last command's: a held object stays held
+            self._gripper = gripper
         # Lockstep: time stands still after a reset until a controller answers a state, so the
         # first observation of an episode is the restored scene itself (as in `cascade eval`).
         with self._wake:

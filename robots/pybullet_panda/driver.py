@@ -96,7 +96,7 @@ class PandaSimDriver(Driver):
                            f"object at ({x:+.3f}, {y:+.3f}, {z:+.3f}) m in the fixture frame, "
                            f"{'resting' if obj.resting() else 'moving or held'}")
 
-    def restore_demo_state(self, k: int) -> None:
+    def restore_demo_state(self, k: int) -> float:
         """The scene as the task's scripted demo (this driver's task and seed) left it at its
         k-th saved state: 0 its start, k after its k-th gripper action. The demo is recorded in
         this world the first time, exactly as `cascade eval` records it in its own world, so an
@@ -115,8 +115,9 @@ class PandaSimDriver(Driver):
                 self.world.reset(self.config.task, self.config.seed)
                 raise DriverError(f"the scripted expert failed on {self.config.task}; no demo states")
             self._demo_states = result.states
-        self.world.restore_state(self._demo_states[k])
+        gripper = self.world.restore_state(self._demo_states[k])
         self._qdot = np.zeros(len(self._qdot))
+        return gripper
 
     def close(self) -> None:
         if self.world is not None:

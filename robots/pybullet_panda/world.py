@@ -197,11 +197,13 @@ class PandaWorld:
         self._states[sid] = (self.steps, self._gripper)
         return sid
 
-    def restore_state(self, state_id: int) -> None:
+    def restore_state(self, state_id: int) -> float:
+        """The saved physics state again; returns the gripper command it was saved with."""
         if state_id not in self._states:
             raise ValueError(f"no saved state {state_id} in this world (states are lost on reset)")
         p.restoreState(stateId=state_id, physicsClientId=self.client)
         self.steps, self._gripper = self._states[state_id]
+        return self._gripper
 
     def close(self) -> None:
         if self.client is not None and p.isConnected(self.client):

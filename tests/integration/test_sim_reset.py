@@ -78,3 +78,23 @@ def test_a_refused_reset_changes_nothing_and_a_slow_controller_ends_the_hold(tmp
             moving = wait_for(lambda: [s for s in peer.states() if s.t > held_t + 0.5] or None, 20,
                               what="time moving on under the slow controller")
             assert moving[-1].joints.position != before.joints.position
+
+
+def test_a_reset_keeps_the_restored_scenes_hand_not_the_last_commands(tmp_path):
+    # The node's latched gripper command outlived the reset: a hand closed by the last command
+    # closed on nothing in the restored open scene (and an open one let go of a grasped object).
+    import time
+
+    endpoint = free_endpoint()
+    with open_session(ZenohSettings("router", listen=(endpoint,))) as session:
+        peer = Peer(session)
+        with spawn("sim", "--robot", ROBOT, "--task", "ketchup", "--connect", endpoint, log=tmp_path / "sim.log"):
+            opened = wait_for(lambda: next((s for s in peer.states() if s.mode == "active"), None), 120,
+                              what="an active state").gripper_width
+            peer.gripper(1.0, seq=1)                                     # closed, alone
+            wait_for(lambda: peer.states()[-1].gripper_width < opened - 0.02, 10, what="the hand closing")
+            replies = list(session.get(keys.robot_key(ROBOT, keys.SIM_RESET),
+                                       payload=m.encode(m.SimReset(demo_state=0)), timeout=60.0))
+            assert replies[0].ok is not None
+            time.sleep(1.0)                                              # no command: the scene as restored
+            assert peer.states()[-1].gripper_width > opened - 0.005
