@@ -11,8 +11,13 @@ seq 10^9 and a duplicate seq; the time-to-live runs from arrival, so none of tha
                                     command is taken after a transition holds the robot until
                                     the next transition, until it lets go (`release`), or until
                                     its liveliness token goes; commands from a sender whose token
-                                    went are refused from then on (a straggler must not take back
-                                    a robot freed for someone else)
+                                    went are refused while it is gone (a straggler must not take
+                                    back a robot freed for someone else). A sender whose token
+                                    comes back (a resumed process, a network blip: Zenoh keeps
+                                    the session's id) may take a free robot again. A holder with
+                                    no token at all (an unnamed sender, a script) holds the
+                                    robot only while it keeps commanding: TOKENLESS_HOLD_S
+                                    without a command frees it (it locked the service out)
     REPLAYED_COMMAND                a seq not above the last one taken from that sender on that key
                                     (each key apart: Zenoh delivers different keys on different
                                     threads, so a sender's gripper and velocity commands interleave)
@@ -38,6 +43,7 @@ from robots.protocol import messages as m
 COMMAND_WINDOW_S = 0.5
 STALE, FUTURE, REPLAYED, NOT_HOLDER = "STALE_COMMAND", "FUTURE_COMMAND", "REPLAYED_COMMAND", "NOT_HOLDER"
 SENDERS_KEPT = 256          # senders whose last seq (and gone tokens) are remembered
+TOKENLESS_HOLD_S = 2.0      # a holder without a liveliness token lets go this long after its last command
 
 
 @dataclass(frozen=True)
@@ -56,6 +62,8 @@ class Admission:
         self.holder: str | None = None
         self._last_seq: collections.OrderedDict = collections.OrderedDict()   # (sender, key) -> seq
         self._gone: collections.OrderedDict = collections.OrderedDict()       # senders whose token went
+        self._alive: set[str] = set()          # senders whose token is there
+        self._held_ns = 0                      # when the holder's last command was taken
 
     def admit(self, sender: str, key: str, seq: int, stamp_ns: int, now_ns: int) -> Refusal | None:
         """None if the command may drive the arm (its sender then holds the robot), else why not."""
@@ -72,6 +80,9 @@ class Admission:
                                    "--command-window")
         if sender in self._gone:
             return Refusal(NOT_HOLDER, f"{which}: the sender's liveliness token is gone; refused")
+        if (self.holder is not None and sender != self.holder and self.holder not in self._alive
+                and now_ns - self._held_ns > TOKENLESS_HOLD_S * 1e9):
+            self.holder = None        # a holder with no token that stopped commanding: nobody would free it
         if self.holder is not None and sender != self.holder:
             return Refusal(NOT_HOLDER, f"{which}: {self.holder!r} holds the robot until the driver's next "
                                        "transition, until it releases it or until its liveliness goes; refused")
@@ -80,7 +91,7 @@ class Admission:
             return Refusal(REPLAYED, f"{which}: not above the last seq taken from it ({last}): replayed or "
                                      "out of order, refused")
         self._remember(self._last_seq, (sender, key), seq)
-        self.holder = sender
+        self.holder, self._held_ns = sender, now_ns
         return None
 
     def release(self) -> None:
@@ -91,7 +102,10 @@ class Admission:
         """A sender's liveliness token came or went; the holder's going frees the robot (True)."""
         if alive:
             self._gone.pop(sender, None)
+            if len(self._alive) < SENDERS_KEPT:
+                self._alive.add(sender)
             return False
+        self._alive.discard(sender)
         self._remember(self._gone, sender, True)
         if sender != self.holder:
             return False

@@ -83,3 +83,19 @@ def test_the_throttle_sends_a_few_per_code_and_counts_the_rest():
     (code, message), = throttle.held_back(2.5)
     assert code == STALE and message.startswith(f"3 more {STALE} held back")
     assert throttle.held_back(3.0) == []
+
+
+def test_a_holder_without_a_token_lets_go_once_it_stops_commanding():
+    # A script's command with no token (or sender "") held the robot until the next transition:
+    # every command of the service after it was refused NOT_HOLDER.
+    from robots.admission import TOKENLESS_HOLD_S
+
+    a = Admission()
+    assert a.admit("", VELOCITY, 1, NOW, NOW) is None and a.holder == ""
+    later = NOW + int((TOKENLESS_HOLD_S - 0.1) * 1e9)
+    assert a.admit("svc", VELOCITY, 1, later, later).code == NOT_HOLDER       # still commanding, as far as anyone knows
+    quiet = NOW + int((TOKENLESS_HOLD_S + 0.1) * 1e9)
+    assert a.admit("svc", VELOCITY, 2, quiet, quiet) is None and a.holder == "svc"
+    a.sender_alive("svc", True)                                  # a holder with a token keeps the robot
+    much_later = quiet + int(10 * TOKENLESS_HOLD_S * 1e9)
+    assert a.admit("other", VELOCITY, 1, much_later, much_later).code == NOT_HOLDER
