@@ -218,7 +218,9 @@ def test_ctrl_c_during_a_parallel_eval_ends_in_one_line_and_an_incomplete_result
                             start_new_session=True)
     try:
         deadline = time.monotonic() + 120
-        while not (out / "demos").exists() and time.monotonic() < deadline:   # the workers are training
+        # Both workers past their start: each records its task's demo first. (With one demo there,
+        # the other worker could still be importing, and printed its own traceback: a CI run.)
+        while len(list((out / "demos").glob("[!.]*.hdf5"))) < 2 and time.monotonic() < deadline:
             time.sleep(0.2)
         os.killpg(proc.pid, signal.SIGINT)      # as a terminal's Ctrl-C: the whole process group
         _, err = proc.communicate(timeout=60)
