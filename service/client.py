@@ -28,12 +28,11 @@ from zenoh import SampleKind
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
-from robots.protocol.session import ZenohSettings, json_encoding, open_session
+from robots.protocol.session import MAX_WAIT_S, ZenohSettings, json_encoding, open_session
 
 CLI_CONNECT_TIMEOUT_S = 5.0    # the command-line clients: a missing service is an error, not a hang
 ASK_AFTER_S = 1.0              # wait(): no status for this long, the goal's status is asked for
 ENDED_KEPT = 256               # ended goals whose final status a later wait() still returns
-MAX_TIMEOUT_S = 7 * 86400      # the longest a query or a connection may be waited for
 
 
 class ServiceError(Exception):
@@ -61,8 +60,8 @@ class ServiceError(Exception):
 
 
 def _check_seconds(value, what: str) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= MAX_TIMEOUT_S:
-        raise ServiceError("INVALID_ARGUMENT", f"{what} must be a number of seconds in (0, {MAX_TIMEOUT_S:g}], "
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= MAX_WAIT_S:
+        raise ServiceError("INVALID_ARGUMENT", f"{what} must be a number of seconds in (0, {MAX_WAIT_S:g}], "
                                                f"got {value!r}")
 
 

@@ -27,7 +27,7 @@ from robots.errors import CannotListen, Occupied, ProtocolError, Unreachable
 from robots.protocol.messages import MAX_TEXT, ErrorReply, encode, schema_name
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-MAX_WAIT_S = 7 * 86400      # the longest a session may wait for its `connect` endpoint
+MAX_WAIT_S = 7 * 86400      # the longest a session waits for its `connect` endpoint, or a client for anything
 LISTENER, CONNECTOR = "listener", "connector"
 ROLE_MODES = {LISTENER: "router", CONNECTOR: "client"}
 _DEFAULTS = {
