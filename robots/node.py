@@ -216,7 +216,7 @@ class DriverNode:
         except ProtocolError as e:
             refuse(query, "INVALID_ARGUMENT", f"{self._key(topic)}: {e}")
             return
-        transition = isinstance(request, m.ModeRequest) and bool(request.transition)
+        transition = request.transition if isinstance(request, m.ModeRequest) else ""
         self._requests.put(query, lambda q: answer(q, request), transition)   # answered from the loop
 
     def _enqueue(self, query, answer) -> None:

@@ -11,6 +11,7 @@ from robots.protocol.session import reply_error
 
 MAX_REQUESTS = 64         # waiting queries; more are refused as busy
 MAX_TRANSITIONS = 16      # waiting lifecycle transitions, in a queue of their own, answered first
+MAX_DEACTIVATES = 256     # ... but a deactivate is refused only beyond this many waiting
 ANSWERS_PER_TURN = 8      # queries answered between two looks at the loop's clock
 
 
@@ -22,9 +23,11 @@ class Requests:
         # 9 of 20 were refused as busy while anyone polled the mode as fast as it could.
         self._transitions: collections.deque = collections.deque()
 
-    def put(self, query, answer, transition: bool = False) -> None:
-        """From a Zenoh thread: `answer(query)` for the loop, or a busy refusal now."""
-        queue, most = (self._transitions, MAX_TRANSITIONS) if transition else (self._queue, MAX_REQUESTS)
+    def put(self, query, answer, transition: str = "") -> None:
+        """From a Zenoh thread: `answer(query)` for the loop, or a busy refusal now. A flood of
+        needless transitions (activate, to an active driver) must not refuse a deactivate either."""
+        most = MAX_DEACTIVATES if transition == "deactivate" else MAX_TRANSITIONS if transition else MAX_REQUESTS
+        queue = self._transitions if transition else self._queue
         with self._wake:
             busy = len(queue) >= most
             if not busy:

@@ -12,8 +12,9 @@ Refusals raise `ServiceError` with the service's code (NOT_FOUND, INVALID_STATE,
 DRIVER_UNAVAILABLE, INVALID_ARGUMENT, ARTIFACT_CORRUPT, ...); no answer to a query raises
 `ServiceError("UNAVAILABLE")`, a service that cannot be reached when connecting `Unreachable`.
 
-A handle's subscriptions end with its goal, waited on or not; a wait after the end returns the
-goal's final status. One thread at a time waits on a handle; the client is safe to share.
+A handle lets go of its subscriptions once its goal has ended, waited on or not (at the client's
+next invoke or wait); a wait after the end returns the goal's final status. One thread at a time
+waits on a handle; the client is safe to share.
 """
 
 import collections
@@ -23,7 +24,7 @@ import threading
 import time
 from dataclasses import dataclass, replace
 
-from zenoh import SampleKind
+from zenoh import SampleKind, ZError
 
 from robots.errors import ProtocolError
 from robots.protocol import keys
@@ -76,19 +77,21 @@ class _Watch:
         self.final: m.GoalStatus | None = None        # its terminal status, once heard
         self.waiting = False
         self._early: dict[str, m.GoalStatus] = {}     # terminal statuses heard before the reply
+        self._naming = threading.Lock()               # the callback against named()
 
     def on_status(self, sample) -> None:
         try:
             status = m.decode(sample.payload.to_bytes(), m.GoalStatus)
         except ProtocolError:
             return
-        if self.goal_id is None:
-            if status.state in m.TERMINAL:
-                self._early[status.goal_id] = status
-        elif status.goal_id != self.goal_id:
-            return
-        elif status.state in m.TERMINAL:
-            self.final = status
+        with self._naming:
+            if self.goal_id is None:
+                if status.state in m.TERMINAL:
+                    self._early[status.goal_id] = status
+            elif status.goal_id != self.goal_id:
+                return
+            elif status.state in m.TERMINAL:
+                self.final = status
         self.inbox.put(status)
 
     def on_service(self, sample) -> None:
@@ -97,13 +100,17 @@ class _Watch:
 
     def named(self, goal_id: str) -> None:
         """The invoke's reply came: this is the goal (a short one may have ended already)."""
-        self.goal_id = goal_id
-        self.final = self._early.pop(goal_id, None) or self.final
-        self._early.clear()
+        with self._naming:
+            self.goal_id = goal_id
+            self.final = self._early.pop(goal_id, None) or self.final
+            self._early.clear()
 
     def close(self) -> None:
         for subscriber in self.subscribers:
-            subscriber.undeclare()
+            try:
+                subscriber.undeclare()
+            except ZError:          # the session was closed first: nothing is left to undeclare
+                pass
         self.subscribers = ()
 
 
@@ -167,12 +174,16 @@ class Client:
         self._open()
         options = {"payload": m.encode(payload), "encoding": json_encoding(type(payload))} if payload else {}
         found = []
-        for reply in self.session.get(key, timeout=self.timeout if timeout is None else timeout, **options):
-            if reply.ok is None:
-                raise ServiceError.of_reply(reply, key)
-            found.append(m.decode(reply.ok.payload.to_bytes(), cls))
-            if first_only:
-                break
+        try:
+            for reply in self.session.get(key, timeout=self.timeout if timeout is None else timeout, **options):
+                if reply.ok is None:
+                    raise ServiceError.of_reply(reply, key)
+                found.append(m.decode(reply.ok.payload.to_bytes(), cls))
+                if first_only:
+                    break
+        except ZError:
+            self._open()            # closed by another thread meanwhile: UNAVAILABLE, as after close()
+            raise
         return found
 
     def skills(self, robot: str) -> list[m.SkillInfo]:
@@ -197,22 +208,18 @@ class Client:
         self._sweep()
         # Subscribe first: a short goal may end before invoke() returns.
         watch = _Watch()
-        watch.subscribers = (
-            self.session.declare_subscriber(keys.goal_status_pattern(robot), watch.on_status),
-            # The service going away ends every wait on its goals (None in the inbox). With
-            # history: Zenoh tells a subscriber of a token lost with its connection (the service
-            # killed) only if it has heard of the token, and without it one connected straight
-            # to the service never did, and waited for ever.
-            self.session.liveliness().declare_subscriber(keys.robot_key(robot, keys.SERVICE_ALIVE),
-                                                         watch.on_service, history=True),
-        )
+        try:
+            watch.subscribers = self._subscribe(robot, watch)
+        except ZError:
+            self._open()            # closed by another thread meanwhile
+            raise
         try:
             found = self._get(keys.invoke(robot, skill), m.GoalAccepted, m.InvokeRequest(version=version, start_segment=start_segment))
             if not found:
                 raise ServiceError("UNAVAILABLE", f"no service answers for {robot}")
         except ServiceError as e:
             watch.close()
-            if e.code in ("TIMEOUT", "UNAVAILABLE"):     # the service may have taken it all the same
+            if e.code == "TIMEOUT":     # the service may have taken it all the same
                 raise ServiceError(e.code, f"{e.message}; no answer to the invoke within {self.timeout:g} s, so "
                                            f"the goal may have started: client.status() shows {robot}'s goal, "
                                            "client.cancel(goal_id) stops it") from None
@@ -225,6 +232,17 @@ class Client:
         with self._lock:
             self._watched[(handle.robot, handle.goal_id)] = watch
         return handle
+
+    def _subscribe(self, robot: str, watch: _Watch) -> tuple:
+        return (
+            self.session.declare_subscriber(keys.goal_status_pattern(robot), watch.on_status),
+            # The service going away ends every wait on its goals (None in the inbox). With
+            # history: Zenoh tells a subscriber of a token lost with its connection (the service
+            # killed) only if it has heard of the token, and without it one connected straight
+            # to the service never did, and waited for ever.
+            self.session.liveliness().declare_subscriber(keys.robot_key(robot, keys.SERVICE_ALIVE),
+                                                         watch.on_service, history=True),
+        )
 
     def _sweep(self) -> None:
         """End the subscriptions of goals that have ended and that no thread waits on: a handle
@@ -291,7 +309,12 @@ class Client:
                 status = watch.inbox.get(timeout=max(0.0, min(ASK_AFTER_S, deadline - time.monotonic())))
             except queue.Empty:
                 # asked within what is left of the wait (a stuck service took the whole query timeout)
-                status = self._asked_status(goal, max(0.05, min(self.timeout, deadline - time.monotonic())))
+                try:
+                    status = self._asked_status(goal, max(0.05, min(self.timeout, deadline - time.monotonic())))
+                except ServiceError as e:
+                    if e.code != "TIMEOUT":       # a slow answer is no news: the wait's own deadline decides
+                        raise
+                    status = None
                 if status is None or status.state not in m.TERMINAL:     # news only if it ended
                     if time.monotonic() >= deadline:     # the goal runs on: it can be waited on again
                         raise ServiceError("TIMEOUT", f"goal {goal.goal_id} did not end within {timeout} s") \

@@ -116,7 +116,7 @@ class PandaSimDriver(Driver):
                 raise DriverError(f"the scripted expert failed on {self.config.task}; no demo states")
             self._demo_states = result.states
         gripper = self.world.restore_state(self._demo_states[k])
-        self._qdot = np.zeros(len(self._qdot))
+        self._qdot, self._gripper = np.zeros(len(self._qdot)), gripper    # (stepped with while inactive)
         return gripper
 
     def close(self) -> None:

@@ -205,6 +205,8 @@ def test_a_deactivate_amid_a_flood_of_mode_reads_is_answered_not_refused_as_busy
     with mock("--rate", "100", tmp_path=tmp_path) as (_, peer):
         key, ask = keys.robot_key(ROBOT, keys.DRIVER_MODE), m.encode(m.ModeRequest())
         flood = [peer.session.get(key, payload=ask, timeout=30.0) for _ in range(3000)]     # sent, not awaited
+        needless = m.encode(m.ModeRequest(transition="activate"))          # to an active driver: 6 in 10 refused it
+        flood += [peer.session.get(key, payload=needless, timeout=30.0) for _ in range(300)]
         (reply,) = list(peer.session.get(key, payload=m.encode(m.ModeRequest(transition="deactivate")), timeout=30.0))
         assert reply.ok is not None, m.decode(reply.err.payload.to_bytes(), m.ErrorReply)
         assert m.decode(reply.ok.payload.to_bytes(), m.DriverStatus).mode == "inactive"
