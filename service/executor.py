@@ -145,7 +145,7 @@ class Plan:
         object.__setattr__(self, "_ik", replace(cfg.ik, braking=braking) if braking else cfg.ik)
         margin = cfg.ik.limit_margin
         object.__setattr__(self, "_band", ((self.model.q_min + margin).tolist(), (self.model.q_max - margin).tolist()))
-        object.__setattr__(self, "_half_inv_braking", [0.5 / b for b in braking] or [0.0] * nq)
+        object.__setattr__(self, "_half_inv_braking", (np.zeros(nq) + self._ik._half_inv_braking).tolist())
 
 
 def check_observation(obs: Observation, nq: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
