@@ -13,12 +13,16 @@ import sys
 
 import foxglove.layouts as fl
 
+from robots.errors import ProtocolError
+from robots.protocol.keys import check_id
 from service.foxglove_view import WORLD, topic
 
 AXES = ("x", "y", "z")
 
 
 def layout(robot: str = "panda0") -> fl.Layout:
+    check_id(robot, "robot id")         # its topics are /<robot>/...: a '/' or space would name others
+
     def t(name: str) -> str:
         return topic(robot, name)
 
@@ -57,7 +61,12 @@ def layout(robot: str = "panda0") -> fl.Layout:
 def main(argv: list[str]) -> int:
     import json
 
-    sys.stdout.write(json.dumps(json.loads(layout(*argv[:1]).to_json()), indent=2) + "\n")
+    try:
+        built = layout(*argv[:1])
+    except ProtocolError as exc:
+        print(f"error [{exc.code}]: {exc}", file=sys.stderr)
+        return 2
+    sys.stdout.write(json.dumps(json.loads(built.to_json()), indent=2) + "\n")
     return 0
 
 

@@ -184,7 +184,8 @@ def export(path, topic: str, out, fmt: str = "csv") -> int:
     half an export (Ctrl-C, a full disk, a corrupt message half way).
 
     csv: columns log_time, publish_time (ns since the Unix epoch), then the JSON payload's fields,
-    nested keys joined with '.' and list items as key.0, key.1, ... in order of first appearance.
+    nested keys joined with '.' and list items as key.0, key.1, ... in order of first appearance;
+    two fields that would share a column (`a.b` beside `a: {b}`) are InvalidArgument.
     jsonl: one JSON object per message, `{"log_time": ns, "publish_time": ns, "message": payload}`,
     the payload as recorded (nested, typed)."""
     if fmt not in EXPORT_FORMATS:
@@ -235,11 +236,30 @@ FLAT_DEPTH = 32    # CSV columns for fields nested this deep; below it, the rest
 
 
 def _flatten(value, prefix: str = "", depth: int = 0) -> dict:
-    if depth < FLAT_DEPTH and isinstance(value, dict) and value:
-        return {k: v for key, item in value.items() for k, v in _flatten(item, f"{prefix}{key}.", depth + 1).items()}
-    if depth < FLAT_DEPTH and isinstance(value, list) and value:
-        return {k: v for i, item in enumerate(value) for k, v in _flatten(item, f"{prefix}{i}.", depth + 1).items()}
+    """The CSV cells of a payload; InvalidArgument where two fields would share a column
+    ({"a.b": 1, "a": {"b": 2}}), rather than one silently replacing the other."""
+    if depth < FLAT_DEPTH and isinstance(value, (dict, list)) and value:
+        items = value.items() if isinstance(value, dict) else enumerate(value)
+        cells = {}
+        for key, item in items:
+            for column, cell in _flatten(item, f"{prefix}{key}.", depth + 1).items():
+                if column in cells:
+                    raise InvalidArgument(f"two fields are both column {column!r} in CSV: export "
+                                          "this topic as JSON lines (--jsonl)")
+                cells[column] = cell
+        return cells
     return {prefix[:-1] or "value": _cell(value)}
+
+
+def _flatten_at(log_time: int, payload) -> dict:
+    try:
+        cells = _flatten(payload)
+        if {"log_time", "publish_time"} & cells.keys():
+            raise InvalidArgument("a field is named log_time or publish_time, the columns of the "
+                                  "record's times: export this topic as JSON lines (--jsonl)")
+    except InvalidArgument as e:
+        raise InvalidArgument(f"the message at log time {log_time}: {e}") from None
+    return cells
 
 
 def _cell(value):
@@ -252,7 +272,7 @@ def _cell(value):
 
 
 def _write_csv(f: TextIO, rows: list) -> None:
-    flat = [{"log_time": log_time, "publish_time": publish_time, **_flatten(payload)}
+    flat = [{"log_time": log_time, "publish_time": publish_time, **_flatten_at(log_time, payload)}
             for log_time, publish_time, payload in rows]
     columns = {"log_time": None, "publish_time": None}
     for row in flat:

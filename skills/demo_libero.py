@@ -114,6 +114,8 @@ def _libero(group: h5py.Group, where: str) -> Observations:
     if pos is None:
         pos, pos_key = states[:, :3], "obs/ee_states[:, 0:3]"
     n = check_rows(pos, 3, pos_key, where)
+    if states is not None:
+        check_rows(states, 6, "obs/ee_states", where, n)     # the same frames as the positions
     rotvec, rot_key = dataset(group, "obs/ee_ori", where), "obs/ee_ori"
     if rotvec is None and states is not None:
         rotvec, rot_key = states[:, 3:6], "obs/ee_states[:, 3:6]"

@@ -115,6 +115,17 @@ def test_libero_ee_states_alone_give_position_and_orientation(tmp_path):
     assert np.max(same.magnitude()) < 1e-9
 
 
+def test_libero_ee_states_with_other_frames_than_ee_pos_are_refused(tmp_path):
+    path = libero_file(tmp_path / "short.hdf5")
+    with h5py.File(path, "a") as f:
+        obs = f["data/demo_0/obs"]
+        short = obs["ee_states"][:-1]
+        del obs["ee_states"]
+        obs.create_dataset("ee_states", data=short)
+    with pytest.raises(DemoError, match=rf"obs/ee_states must have shape \({N}, 6\), got \({N - 1}, 6\)"):
+        read_demo(path)
+
+
 def test_missing_position_lists_the_keys_found(tmp_path):
     path = tmp_path / "odd.hdf5"
     with h5py.File(path, "w") as f:

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from robots.errors import ProtocolError
 from robots.kinematics import ArmModel
 from robots.mock.driver import MockDriver
 from robots.protocol.description import driver_info
@@ -218,6 +219,14 @@ def test_the_layout_in_the_repo_is_built_from_the_view_s_topics():
     derived = {o.topic for o in outs}
     referenced = set(re.findall(rf'"(/{ROBOT}/[a-z_]+)', committed))
     assert referenced and referenced <= derived
+
+
+def test_the_layout_refuses_a_robot_name_that_is_not_one_topic_level():
+    from service.foxglove_layout import layout, main
+
+    with pytest.raises(ProtocolError, match="robot id 'a/b'"):
+        layout("a/b")
+    assert main(["panda 1"]) == 2
 
 
 def test_a_per_run_log_fixes_a_lockstep_clock_again_at_each_goal():

@@ -15,7 +15,7 @@ from robots.errors import ProtocolError
 from robots.protocol import keys, messages as m
 from service import logfile
 from service.recorder import PERMISSIVE_SCHEMA, Recorder, service_run_path, session_path
-from skills.errors import NotFound
+from skills.errors import InvalidArgument, NotFound
 
 ROBOT = "panda0"
 T0 = 1_700_000_000_000_000_000
@@ -179,6 +179,20 @@ def test_csv_export_flattens_nested_fields_and_lists(tmp_path):
     assert float(rows[3][rows[0].index("joints.position.0")]) == pytest.approx(0.2)
     with pytest.raises(NotFound, match="has no topic"):
         logfile.export_csv(path, "cascade/v1/panda0/nothing", io.StringIO())
+
+
+@pytest.mark.parametrize("payload, column", [(b'{"a.b": 1, "a": {"b": 2}}', "a.b"), (b'{"0.1": 1, "0": [0, 2]}', "0.1"),
+                                             (b'{"log_time": 5}', "log_time")])
+def test_csv_export_refuses_two_fields_in_one_column_and_jsonl_keeps_both(tmp_path, payload, column):
+    # One of the two used to replace the other without a word (a payload's log_time the record's).
+    path, topic = tmp_path / "clash.mcap", keys.robot_key(ROBOT, keys.LOG)
+    with Recorder(path) as rec:                    # any peer may publish on a key the service records
+        rec.write(topic, "", payload, T0)
+    with pytest.raises(InvalidArgument, match=rf"log time {T0}: .*{column}.*--jsonl"):
+        logfile.export_csv(path, topic, io.StringIO())
+    out = io.StringIO()
+    assert logfile.export_jsonl(path, topic, out) == 1
+    assert msgspec.json.decode(out.getvalue())["message"] == msgspec.json.decode(payload)
 
 
 def test_a_payload_nested_deeper_than_columns_go_is_one_json_cell_and_deeper_than_json_is_corrupt(tmp_path):
