@@ -63,10 +63,16 @@ class Admission:
         self._last_seq: collections.OrderedDict = collections.OrderedDict()   # (sender, key) -> seq
         self._gone: collections.OrderedDict = collections.OrderedDict()       # senders whose token went
         self._alive: set[str] = set()          # senders whose token is there
-        self._held_ns = 0                      # when the holder's last command was taken
+        self._held_ns = 0                      # when the holder's last command was taken (steady clock)
 
-    def admit(self, sender: str, key: str, seq: int, stamp_ns: int, now_ns: int) -> Refusal | None:
-        """None if the command may drive the arm (its sender then holds the robot), else why not."""
+    def admit(self, sender: str, key: str, seq: int, stamp_ns: int, now_ns: int,
+              steady_ns: int | None = None) -> Refusal | None:
+        """None if the command may drive the arm (its sender then holds the robot), else why not.
+
+        `now_ns` is the wall clock the stamps are compared with; `steady_ns` a monotonic clock for
+        how long a tokenless holder has been quiet (a jump of the wall clock must not free it).
+        Without it, `now_ns` serves for both."""
+        steady_ns = now_ns if steady_ns is None else steady_ns
         # In integer ns first: a stamp of 1e300 s must not overflow the float conversion.
         lead_ns = max(min(stamp_ns - now_ns, 10**18), -10**18)
         lead, which = lead_ns / 1e9, f"{key} seq {seq} from sender {sender!r}"
@@ -81,7 +87,7 @@ class Admission:
         if sender in self._gone:
             return Refusal(NOT_HOLDER, f"{which}: the sender's liveliness token is gone; refused")
         if (self.holder is not None and sender != self.holder and self.holder not in self._alive
-                and now_ns - self._held_ns > TOKENLESS_HOLD_S * 1e9):
+                and steady_ns - self._held_ns > TOKENLESS_HOLD_S * 1e9):
             self.holder = None        # a holder with no token that stopped commanding: nobody would free it
         if self.holder is not None and sender != self.holder:
             return Refusal(NOT_HOLDER, f"{which}: {self.holder!r} holds the robot until the driver's next "
@@ -91,7 +97,7 @@ class Admission:
             return Refusal(REPLAYED, f"{which}: not above the last seq taken from it ({last}): replayed or "
                                      "out of order, refused")
         self._remember(self._last_seq, (sender, key), seq)
-        self.holder, self._held_ns = sender, now_ns
+        self.holder, self._held_ns = sender, steady_ns
         return None
 
     def release(self) -> None:
@@ -188,7 +194,8 @@ class CommandGate:
         """May `cmd`, which came on `key`, drive the arm? (Its sender then holds the robot.)"""
         stamp_ns = cmd.timestamp.sec * 1_000_000_000 + cmd.timestamp.nsec
         with self._lock:
-            refusal = self.admission.admit(cmd.sender, key, cmd.seq, stamp_ns, time.time_ns())
+            refusal = self.admission.admit(cmd.sender, key, cmd.seq, stamp_ns, time.time_ns(),
+                                           time.monotonic_ns())
         if refusal is not None:
             self.refuse(refusal.code, refusal.message)
         return refusal is None

@@ -99,3 +99,12 @@ def test_a_holder_without_a_token_lets_go_once_it_stops_commanding():
     a.sender_alive("svc", True)                                  # a holder with a token keeps the robot
     much_later = quiet + int(10 * TOKENLESS_HOLD_S * 1e9)
     assert a.admit("other", VELOCITY, 1, much_later, much_later).code == NOT_HOLDER
+
+
+def test_a_jump_of_the_wall_clock_does_not_free_a_tokenless_holder():
+    # The quiet time was measured on the wall clock: an NTP step of 3 s freed the holder at once.
+    a = Admission()
+    steady = 10**12
+    assert a.admit("", VELOCITY, 1, NOW, NOW, steady) is None
+    jumped = NOW + 3 * 10**9
+    assert a.admit("svc", VELOCITY, 1, jumped, jumped, steady + 10**8).code == NOT_HOLDER
