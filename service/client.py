@@ -138,7 +138,8 @@ class Client:
         self.session = open_session(settings)
         self._lock = threading.Lock()             # the two tables below, shared by the caller's threads
         self._watched: dict[tuple, _Watch] = {}   # (robot, goal id) -> its subscriptions, until it ends
-        self._ended: collections.OrderedDict[tuple, m.GoalStatus] = collections.OrderedDict()
+        # (robot, goal id) -> its final status, or the error that ended the watch (its service went away)
+        self._ended: collections.OrderedDict[tuple, m.GoalStatus | ServiceError] = collections.OrderedDict()
 
     def __enter__(self) -> "Client":
         return self
@@ -256,7 +257,7 @@ class Client:
         for _, watch in ended:
             watch.close()
 
-    def _remember(self, watched: tuple, final: m.GoalStatus) -> None:
+    def _remember(self, watched: tuple, final: m.GoalStatus | ServiceError) -> None:
         self._ended[watched] = final
         while len(self._ended) > ENDED_KEPT:
             self._ended.popitem(last=False)
@@ -292,6 +293,8 @@ class Client:
                                                     "of this client; one thread waits, the others may cancel")
             if watch is not None:
                 watch.waiting = True
+        if isinstance(final, ServiceError):
+            raise ServiceError(final.code, final.message)
         if watch is None:
             if on_status is not None:
                 on_status(final)
@@ -323,8 +326,10 @@ class Client:
                 watch.final = status
             else:
                 if status is None:
-                    self._forget((goal.robot, goal.goal_id))
-                    raise ServiceError("UNAVAILABLE", f"the service of {goal.robot} went away")
+                    lost = ServiceError("UNAVAILABLE", f"the service of {goal.robot} went away while goal "
+                                                       f"{goal.goal_id} ran; how it ended is unknown")
+                    self._forget((goal.robot, goal.goal_id), lost)
+                    raise lost
                 if status.goal_id != goal.goal_id:
                     continue
             if status.state not in m.TERMINAL and time.monotonic() >= deadline:
@@ -337,9 +342,10 @@ class Client:
                 watch.final = status
                 return status
 
-    def _forget(self, watched: tuple) -> None:
+    def _forget(self, watched: tuple, lost: ServiceError) -> None:
         with self._lock:
             watch = self._watched.pop(watched, None)
+            self._remember(watched, lost)
         if watch is not None:
             watch.close()
 

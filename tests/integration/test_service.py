@@ -424,5 +424,8 @@ def test_a_client_waiting_on_a_service_killed_with_kill_9_hears_it_went_away(sto
         os.kill(service.pid, signal.SIGKILL)
         waiter.join(20)
         assert not waiter.is_alive(), "the wait did not hear that the service went away"
+        with pytest.raises(ServiceError) as again:          # was NOT_FOUND: "not a goal this client invoked"
+            client.wait(goal, 1)
     assert waiter_error and waiter_error[0].code == "UNAVAILABLE" and "went away" in waiter_error[0].message
+    assert again.value.code == "UNAVAILABLE" and again.value.message == waiter_error[0].message
 
