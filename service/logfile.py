@@ -1,14 +1,11 @@
 """Reading session logs back: finished files and files whose writer was killed.
 
-A finished log (summary and footer present) is read with mcap's `make_reader`. A log whose
-writer died has no summary: it is read front to back with `NonSeekingReader`, which stops at
-the first damaged or truncated record; everything before it is intact, because the recorder
-only ever appends whole records (see service/recorder.py). `recover` rewrites what survived into
-a valid, indexed file. Messages come back in file order, which is the order they were recorded.
-
 The reading itself knows nothing of the protocol and lives in skills/mcap_file.py, which the
-demo reader (skills/demo_mcap.py) shares; what is here reads the protocol in it (goals) and
-writes (CSV and JSON lines exports, recover).
+demo reader (skills/demo_mcap.py) shares: records front to back, CRCs checked, a damaged
+stretch skipped, reading stopped at a record cut short (where a killed writer's file ends).
+What is here reads the protocol in it (goals, gap notes) and writes: CSV and JSON lines
+exports, and `recover`, which rewrites what could be read into a valid, indexed file. Messages
+come back in file order, which is the order they were recorded.
 """
 
 import csv
@@ -55,7 +52,7 @@ class GoalInfo:
 class LogInfo:
     path: Path
     complete: bool          # False: the writer died; the counts are what could be salvaged
-    damage: str             # where and why reading stopped ("" when it read to the end)
+    damage: str             # what reading skipped and where it stopped ("" when it read every record)
     messages: int
     topics: tuple[TopicInfo, ...]
     start_ns: int           # first and last log time (0 when there are no messages)
@@ -121,8 +118,8 @@ def reading_note(path) -> str:
         pass
     if not log.damage:
         return ""
-    return (f"note: {log.path} is cut short or damaged ({log.damage}); what follows is what was read before "
-            f"that (`cascade log info {log.path}`)")
+    return (f"note: {log.path} is cut short or damaged ({log.damage}); what follows is what could be read "
+            f"(`cascade log info {log.path}`)")
 
 
 def decoded(record: LogMessage, cls):

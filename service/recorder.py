@@ -12,7 +12,7 @@ guarantee (it would be for power loss). Chunks are zstd-compressed (`compression
 writes the chunk indexes, statistics and summary. A write error (a full disk) shows when the
 chunk is written, at the next flush, not at the message. An owner that already has a thread of its own for the file (service/journal.py) passes
 `flush_interval_s=None` and calls `flush()` itself. `service.logfile` reads such a file back up
-to the damage and `recover` rebuilds its index.
+to where it was cut (and past any damaged chunk) and `recover` rebuilds its index.
 
 Protocol messages are JSON (message encoding "json") with their JSON Schema registered (schema
 encoding "jsonschema"); `write_encoded` takes any other encoding with its own schema (the

@@ -47,7 +47,7 @@ class RerunReport:
     tolerance: float = 0.0
     largest_difference: float = 0.0   # rad/s, over the joint velocities of the matching decisions
     dropped: int = 0      # records the service dropped during the goal: decisions are compared up to the first gap
-    log_damage: str = ""  # where the log's reading stopped ("" read to its end)
+    log_damage: str = ""  # what the log's reading skipped and where it stopped ("" read whole)
     other_artifact: str = ""   # how the store's version differs from the one the goal ran ("" the same, or not logged)
 
     @property
@@ -57,10 +57,15 @@ class RerunReport:
 
 def _decisions(path, goal_id: str | None):
     """The goal's config and its decisions, each (trace, the state it answered or None), up to the
-    first gap the service noted within the goal; the records it lost there; the log's damage."""
+    first gap within the goal (noted by the service, or a damaged stretch the reading skipped);
+    the records the service lost at its gaps; the log's damage."""
     config, decisions, traces, gaps = None, Decisions(), [], []     # gaps: (decisions before it, records lost)
-    log = McapFile(path)
+    log, skips = McapFile(path), 0
     for record in (message(*r) for r in log.records()):
+        if len(log.skipped) > skips:      # a damaged stretch of the file was passed over just now
+            skips = len(log.skipped)
+            if config is not None:
+                gaps.append((len(traces), 0))
         try:
             key = keys.parse(record.topic)
         except ProtocolError:
@@ -159,8 +164,8 @@ def _notes(report: RerunReport) -> list[str]:
         notes.append(f"note: the service dropped {report.dropped} records of this goal (its log writer was "
                      f"behind); only the {report.steps} decisions before the first gap were compared")
     if report.log_damage:
-        notes.append(f"note: the log is cut short or damaged ({report.log_damage}); only what was read before "
-                     "that was compared")
+        notes.append(f"note: the log is cut short or damaged ({report.log_damage}); decisions past the first "
+                     "damage were not compared")
     return notes
 
 

@@ -1,23 +1,30 @@
 """Reading MCAP files back: finished files and files whose writer was killed.
 
-Messages are read front to back with `NonSeekingReader`, CRCs checked, which stops at the
-first damaged or truncated record; everything before it is intact, because the project's
-recorder only ever appends whole records (service/recorder.py). A file whose writer died has
-no summary; a finished one's summary and footer also serve its metadata index. Messages come
-back in file order, which is the order they were recorded.
+Records are read front to back, each on its own, CRCs checked. A record that is damaged but
+framed (its opcode and length intact: bytes overwritten inside a chunk) is skipped and reading
+goes on with the next one; a damaged frame is skipped by finding the next chunk that reads
+whole. Reading stops at a record cut short, which is where a killed writer's file ends:
+everything before it is intact, because the project's recorder only ever appends whole records
+(service/recorder.py). `damage` says what was skipped and where reading stopped. Messages come
+back in file order, which is the order they were recorded. A finished file's summary also
+names the channels of messages whose chunk of first use was skipped, and indexes its metadata.
 
 Nothing here knows the wire protocol: the session-log tools (service/logfile.py) and the demo
 reader (skills/demo_mcap.py) both read through `McapFile` and `read_messages`.
 """
 
+import io
+import mmap
 import struct
 from pathlib import Path
 from typing import Iterator, NamedTuple
 
-from mcap.exceptions import EndOfFile, McapError
-from mcap.reader import NonSeekingReader, SeekingReader, make_reader
-from mcap.records import Header
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.opcode import Opcode
+from mcap.reader import SeekingReader, make_reader
+from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from zstandard import ZstdError
 
 from skills.errors import InvalidArgument, NotFound, SkillError
@@ -26,12 +33,15 @@ MAGIC = b"\x89MCAP0\r\n"
 # A damaged length field must not make the reader allocate gigabytes: protocol messages are at
 # most 64 KiB and our records never reach this.
 RECORD_SIZE_LIMIT = 64 * 2**20
-# What a truncated or overwritten record raises inside the mcap reader: CRC errors are
-# ValueErrors, a cut string is a UnicodeDecodeError, a damaged compressed chunk a ZstdError
-# (lz4: RuntimeError), a message whose channel the damage took a KeyError, and a length field
-# that names gigabytes in a finished file (read without the record size limit) a MemoryError or
-# an OverflowError.
+FRAME = struct.Struct("<BQ")      # a record's opcode and content length
+KNOWN = frozenset(Opcode)
+# What a damaged record raises inside the mcap reader: CRC errors are ValueErrors, a cut string
+# is a UnicodeDecodeError, a damaged compressed chunk a ZstdError (lz4: RuntimeError), a field
+# read past the record's end a struct.error or EndOfFile (an McapError), and a length field that
+# names gigabytes a MemoryError or an OverflowError.
 DAMAGE = (McapError, struct.error, ValueError, KeyError, ZstdError, RuntimeError, MemoryError, OverflowError)
+TRUNCATED = "the file is truncated (no footer)"
+CUT = "a record runs past the end of the file"
 
 
 class LogCorrupt(SkillError):
@@ -51,7 +61,7 @@ class LogMessage(NamedTuple):
 
 
 class McapFile:
-    """One file: checked at once, then read in passes (a NonSeekingReader reads only once)."""
+    """One file: checked at once, then read in passes."""
 
     def __init__(self, path):
         self.path = Path(path)
@@ -66,66 +76,154 @@ class McapFile:
                              "(a chunked writer killed with kill -9 leaves this); nothing to read")
         if head != MAGIC:
             raise LogCorrupt(f"{self.path} is not an MCAP file (it does not start with the MCAP magic)")
-        self.complete = self._has_summary()
-        self.damage = ""
+        self._summary = self._read_summary()
+        self.complete = self._summary is not None
+        self.skipped: list[str] = []   # the damaged stretches the last `records()` passed over
+        self.stopped = ""              # where it stopped short of the data's end, and why
 
-    def _has_summary(self) -> bool:
-        """A valid footer and summary at the end: only a writer that finished leaves them."""
+    @property
+    def damage(self) -> str:
+        """What the last `records()` skipped and where it stopped ("" when it read every record whole)."""
+        return "; ".join([*self.skipped, *([self.stopped] if self.stopped else [])])
+
+    def _read_summary(self):
+        """The summary a finished writer leaves at the end (valid footer and summary), else None."""
         with open(self.path, "rb") as f:
             try:
-                make_reader(f).get_summary()
-                return True
+                return make_reader(f).get_summary()
             except (*DAMAGE, OSError):   # OSError: a file shorter than a footer
-                return False
-
-    def _reader(self, f, seeking: bool = False):
-        """Messages front to back, finished file or not, CRCs checked (a damaged compressed chunk
-        can decompress without error into other bytes): a seeking reader reads ahead, so damage
-        in one chunk lost the messages of the chunk before it too. Metadata of a finished file
-        through its index (`seeking`), without reading the chunks."""
-        kind = SeekingReader if seeking and self.complete else NonSeekingReader
-        return kind(f, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT)
-
-    def _guarded(self, records: Iterator, f) -> Iterator:
-        """`records` up to the first damage; the damage is noted, not raised."""
-        while True:
-            try:
-                item = next(records)
-            except StopIteration:
-                return
-            except DAMAGE as e:
-                # A short read is EndOfFile or, inside a fixed-size field, struct.error.
-                cut = isinstance(e, (EndOfFile, struct.error))
-                why = "the file is truncated (no footer)" if cut else f"{type(e).__name__}: {e}"
-                self.damage = f"reading stopped near byte {f.tell()}: {why}"
-                return
-            yield item
+                return None
 
     def records(self) -> Iterator:
-        """(schema or None, channel, message) mcap records, in file order."""
-        with open(self.path, "rb") as f:
-            yield from self._guarded(self._reader(f).iter_messages(log_time_order=False), f)
+        """(schema or None, channel, message) mcap records, in file order, past any damage."""
+        self.skipped, self.stopped = [], ""
+        schemas = dict(self._summary.schemas) if self.complete else {}
+        channels = dict(self._summary.channels) if self.complete else {}
+        orphans = 0                   # messages whose channel record was in a skipped stretch
+        for record in self._scan():
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is None:
+                    orphans += 1
+                    continue
+                yield schemas.get(channel.schema_id), channel, record
+        if orphans:
+            self.skipped.append(f"{orphans} messages of channels defined only in a skipped stretch")
+
+    def _scan(self, noted: bool = True) -> Iterator:
+        """Each record of the data section decoded on its own (a chunk's records in its place,
+        CRCs checked), a damaged stretch skipped to the next record that reads whole; noted in
+        `skipped` and `stopped` unless not `noted`."""
+        skipped = self.skipped if noted else []
+        with open(self.path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            at, end = len(MAGIC), len(data)
+            while at < end:
+                records, after, why = _record_at(data, at)
+                if records is None:
+                    resume = _resume(data, at, after)
+                    if resume is None:
+                        if noted:
+                            cut = why == CUT and not self.complete
+                            self.stopped = f"reading stopped near byte {at}: {TRUNCATED if cut else why}"
+                        return
+                    skipped.append(f"bytes {at}-{resume} skipped ({why})")
+                    at = resume
+                    continue
+                for record in records:
+                    if isinstance(record, (DataEnd, Footer)):
+                        return
+                    yield record
+                at = after
 
     def metadata(self) -> dict[str, dict[str, str]]:
         """By name; a name written twice (a per-run log's `clock` per goal) keeps its last record."""
         return dict(self.metadata_records())
 
     def metadata_records(self) -> list[tuple[str, dict[str, str]]]:
-        """Every metadata record, in file order."""
-        with open(self.path, "rb") as f:
-            return [(m.name, dict(m.metadata)) for m in self._guarded(self._reader(f, seeking=True).iter_metadata(), f)]
+        """Every metadata record, in file order (a finished file's through its index)."""
+        found = self._indexed("iter_metadata")
+        if found is None:
+            found = [r for r in self._scan(noted=False) if isinstance(r, Metadata)]
+        return [(r.name, dict(r.metadata)) for r in found]
 
     def attachments(self) -> list:
         """Every attachment record (e.g. a driver's URDF), in file order."""
+        found = self._indexed("iter_attachments")
+        return found if found is not None else [r for r in self._scan(noted=False) if isinstance(r, Attachment)]
+
+    def _indexed(self, what: str) -> list | None:
+        """A finished file's records through its summary's index; None without one, or when they are damaged."""
+        if not self.complete:
+            return None
         with open(self.path, "rb") as f:
-            return list(self._guarded(self._reader(f, seeking=True).iter_attachments(), f))
+            try:
+                return list(getattr(SeekingReader(f, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT), what)())
+            except DAMAGE:
+                return None
 
     def header(self) -> Header:
-        with open(self.path, "rb") as f:
-            first = next(self._guarded(StreamReader(f, record_size_limit=RECORD_SIZE_LIMIT).records, f), None)
+        first = next(self._scan(noted=False), None)
         if not isinstance(first, Header):
             raise LogCorrupt(f"{self.path}: no MCAP header record after the magic; nothing to read")
         return first
+
+
+def _record_at(data, at: int) -> tuple[list | None, int, str]:
+    """(the records of the top-level record at byte `at` or None, the byte after its frame's
+    length, why it is None)."""
+    if at + FRAME.size > len(data):
+        return None, len(data), CUT
+    opcode, length = FRAME.unpack_from(data, at)
+    after = at + FRAME.size + length
+    if opcode not in KNOWN or length > RECORD_SIZE_LIMIT:
+        return None, after, f"no MCAP record there (opcode 0x{opcode:02x}, length {length})"
+    if after > len(data):
+        return None, after, CUT
+    try:
+        return _decode(opcode, data[at:after]), after, ""
+    except DAMAGE as e:
+        return None, after, f"{'struct.error' if isinstance(e, struct.error) else type(e).__name__}: {e}"
+
+
+def _resume(data, at: int, after: int) -> int | None:
+    """Where to go on after a damaged record at `at`: the record its length points to if that
+    reads whole (the damage was inside it), else the next chunk that does; None for neither."""
+    if after < len(data) and _record_at(data, after)[0] is not None:
+        return after
+    return _next_chunk(data, at + 1)
+
+
+def _decode(opcode: int, record: bytes) -> list:
+    """The records one top-level record holds: a chunk's (CRC checked), or itself; none for the indexes."""
+    if opcode == Opcode.CHUNK:
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(record[FRAME.size:])))
+        return breakup_chunk(chunk, validate_crc=True)
+    if opcode in (Opcode.MESSAGE_INDEX, Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX,
+                  Opcode.STATISTICS, Opcode.SUMMARY_OFFSET):
+        return []
+    reader = StreamReader(io.BytesIO(record), skip_magic=True, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT)
+    return [next(reader.records)]
+
+
+def _next_chunk(data, start: int) -> int | None:
+    """The byte where the first chunk at or after `start` begins that reads whole, CRC included."""
+    chunk = bytes([Opcode.CHUNK])
+    at = data.find(chunk, start)
+    while at >= 0:
+        if _record_at(data, at)[0] is not None and _has_crc(data, at):
+            return at
+        at = data.find(chunk, at + 1)
+    return None
+
+
+def _has_crc(data, at: int) -> bool:
+    """Whether the chunk at `at` carries a CRC (the bytes after message start/end times and size):
+    without one, any bytes that happen to parse would pass for a chunk."""
+    return struct.unpack_from("<I", data, at + FRAME.size + 24)[0] != 0
 
 
 def read_messages(path) -> Iterator[LogMessage]:

@@ -226,4 +226,4 @@ def test_recover_keeps_every_metadata_record_and_attachment_and_says_where_readi
     damaged.write_bytes(path.read_bytes()[:len(path.read_bytes()) // 2])
     assert main(["log", "recover", str(damaged), "--out", str(out), "--force"]) == 0
     said = capsys.readouterr().out
-    assert "reading stopped there" in said and "already complete" not in said
+    assert "of what could be read: reading stopped near byte" in said and "already complete" not in said

@@ -250,16 +250,26 @@ def test_missing_empty_and_foreign_files_are_typed_errors(tmp_path):
         logfile.info(tmp_path / "notes.mcap")
 
 
-@pytest.mark.parametrize("compression", ["zstd", "lz4"])
-def test_a_damaged_compressed_chunk_is_damage_read_up_to_not_a_crash(tmp_path, compression):
-    path = tmp_path / "log.mcap"
+def _chunked(path, compression="zstd"):
+    """40 states in 4 chunks of 10; the chunks' index entries."""
     with Recorder(path, compression=compression) as rec:
         for i in range(40):
             rec.write_message(keys.robot_key(ROBOT, keys.STATE), state(i), T0 + i)
             if i % 10 == 9:
                 rec.flush()
     with open(path, "rb") as f:
-        chunks = make_reader(f).get_summary().chunk_indexes
+        return make_reader(f).get_summary().chunk_indexes
+
+
+def _seqs(path) -> list[int]:
+    return [msgspec.json.decode(r.data)["seq"] for r in logfile.read_messages(path)]
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_a_damaged_compressed_chunk_is_skipped_and_reading_goes_on(tmp_path, compression):
+    # Reading used to stop at the first damage: one bad chunk lost the rest of the file.
+    path = tmp_path / "log.mcap"
+    chunks = _chunked(path, compression)
     data = path.read_bytes()
     for n, index in enumerate(chunks[1:3]):        # one finished file, one cut short as a kill leaves it
         damaged = bytearray(data)
@@ -267,9 +277,49 @@ def test_a_damaged_compressed_chunk_is_damage_read_up_to_not_a_crash(tmp_path, c
         damaged[middle:middle + 16] = bytes(16)
         broken = tmp_path / f"broken{n}.mcap"
         broken.write_bytes(damaged if n == 0 else damaged[: chunks[3].chunk_start_offset + 5])
-        read = [msgspec.json.decode(r.data)["seq"] for r in logfile.read_messages(broken)]
-        assert read[:10] == list(range(10)) and len(read) < 40     # the first chunk whole, nothing past the damage
-        assert logfile.info(broken).damage
+        lost = range(10 * (n + 1), 10 * (n + 2))
+        kept = range(40) if n == 0 else range(30)
+        assert _seqs(broken) == [i for i in kept if i not in lost]
+        damage = logfile.info(broken).damage
+        assert damage.startswith(f"bytes {index.chunk_start_offset}-") and "skipped" in damage
+        assert ("truncated" in damage) == (n == 1)
+
+
+def test_a_chunk_whose_length_is_damaged_is_passed_over_to_the_next_chunk(tmp_path):
+    path = tmp_path / "log.mcap"
+    chunks = _chunked(path)
+    damaged = bytearray(path.read_bytes())
+    damaged[chunks[1].chunk_start_offset + 1:chunks[1].chunk_start_offset + 9] = (7).to_bytes(8, "little")
+    path.write_bytes(damaged)
+    assert _seqs(path) == [*range(10), *range(20, 40)]
+    assert f"bytes {chunks[1].chunk_start_offset}-{chunks[2].chunk_start_offset} skipped" in logfile.info(path).damage
+
+
+def test_the_channels_of_a_skipped_first_chunk_come_from_a_finished_file_s_summary(tmp_path):
+    # A killed file has no other record of them: its messages on them are lost, and counted.
+    path = tmp_path / "log.mcap"
+    chunks = _chunked(path)
+    damaged = bytearray(path.read_bytes())
+    damaged[chunks[0].chunk_start_offset + chunks[0].chunk_length - 8] ^= 0xFF
+    path.write_bytes(damaged)
+    assert _seqs(path) == list(range(10, 40))
+    killed = tmp_path / "killed.mcap"
+    killed.write_bytes(damaged[:chunks[3].chunk_start_offset + 5])
+    assert _seqs(killed) == []
+    assert "20 messages of channels defined only in a skipped stretch" in logfile.info(killed).damage
+
+
+def test_recover_keeps_what_follows_a_damaged_chunk(tmp_path):
+    path = tmp_path / "log.mcap"
+    chunks = _chunked(path)
+    damaged = bytearray(path.read_bytes())
+    damaged[chunks[1].chunk_start_offset + chunks[1].chunk_length - 8] ^= 0xFF
+    killed = tmp_path / "killed.mcap"
+    killed.write_bytes(damaged[:chunks[3].chunk_start_offset + 5])
+    out = tmp_path / "recovered.mcap"
+    assert logfile.recover(killed, out) == 20
+    assert _seqs(out) == [*range(10), *range(20, 30)]
+    assert logfile.info(out).complete and logfile.info(out).damage == ""
 
 
 @pytest.mark.parametrize("cut", [False, True])

@@ -182,3 +182,25 @@ def test_a_store_whose_version_is_another_artifact_says_so(store, tmp_path):
     other = rerun(_log(tmp_path / "other.mcap", store, manifest_sha256="0" * 64), store)
     assert other.other_artifact.endswith("the log's 000000000000")
     assert "is another artifact than the one the goal ran" in describe(other)
+
+
+def test_a_damaged_stretch_of_the_log_ends_the_comparison_where_it_was_skipped(store, tmp_path):
+    # The reading goes on past a chunk that fails its CRC; the executor, fed the states after it,
+    # would be fed a history with a hole in it.
+    from mcap.reader import make_reader
+
+    records = list(read_messages(_log(tmp_path / "whole.mcap", store)))
+    damaged = tmp_path / "damaged.mcap"
+    with Recorder(damaged, flush_interval_s=None) as rec:
+        for r in records:
+            rec.write(r.topic, r.schema_name, r.data, r.log_time_ns)
+            if r.topic.endswith("/executor/trace") and m.decode(r.data, m.ExecutorTrace).state_seq in (6, 7):
+                rec.flush()           # a chunk of its own: state 7 and its decision
+    with open(damaged, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[1]
+    data = bytearray(damaged.read_bytes())
+    data[chunk.chunk_start_offset + chunk.chunk_length - 8] ^= 0xFF
+    damaged.write_bytes(data)
+    report = rerun(damaged, store)
+    assert report.matches and report.steps == 7 and "skipped" in report.log_damage
+    assert "decisions past the first damage were not compared" in describe(report)

@@ -103,7 +103,7 @@ def _recover(args) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     count = logfile.recover(args.file, out)
     if before.damage:
-        note = f" (reading stopped there: {before.damage}; what followed is not in the copy)"
+        note = f" (of what could be read: {before.damage})"
     else:
         note = " (the file was already complete)" if before.complete else ""
     print(f"recovered {count} messages{note} -> {out}")
