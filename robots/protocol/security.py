@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import msgspec
-import yaml
 import zenoh
 
 from robots.errors import ProtocolError
@@ -84,15 +83,15 @@ class Role(msgspec.Struct, forbid_unknown_fields=True):
 
 def load_roles(path: Path = ROLES_FILE) -> dict[str, Role]:
     """The role table; ProfileError naming the file and the role or key that is wrong."""
+    from skills.config import read_mapping    # the project's strict YAML: a role or key given twice is refused
+
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except OSError as e:
-        raise ProfileError(f"{path}: {e.strerror}; pass --roles FILE (the shipped one is {ROLES_FILE})") from None
-    except (yaml.YAMLError, UnicodeDecodeError, RecursionError) as e:
-        raise ProfileError(f"{path}: not valid YAML: {e}") from None
-    if not isinstance(raw, dict) or not raw:
-        raise ProfileError(f"{path}: expected a mapping of role name -> what it may do")
+    if not path.is_file():
+        raise ProfileError(f"{path}: no such file; pass --roles FILE (the shipped one is {ROLES_FILE})")
+    expected = "a mapping of role name -> what it may do"
+    raw = read_mapping(path, ProfileError, "role table", expected)
+    if not raw:
+        raise ProfileError(f"{path}: expected {expected}")
     roles = {}
     for name, entry in raw.items():
         try:

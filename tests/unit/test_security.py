@@ -82,6 +82,9 @@ def test_a_malformed_role_table_is_refused_naming_the_role(tmp_path):
         load_roles(table)
     with pytest.raises(ProfileError, match="pass --roles"):
         load_roles(tmp_path / "missing.yaml")
+    table.write_text("driver:\n  publish: ['*/state']\nviewer:\n  watch: ['**']\ndriver:\n  token: []\n")
+    with pytest.raises(ProfileError, match="'driver' is given twice"):      # the first driver role was dropped
+        load_roles(table)
     for content in (b"\xff\xfe binary", b"[" * 20_000 + b"]" * 20_000):
         table.write_bytes(content)
         with pytest.raises(ProfileError, match="not valid YAML"):
