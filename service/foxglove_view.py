@@ -89,8 +89,8 @@ def _proto(name: str, message) -> Out:
 
 _IDENTITY = fm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
 _ORIGIN = fm.Pose(position=fm.Vector3(x=0.0, y=0.0, z=0.0), orientation=_IDENTITY)
-_LEVELS = {1: fm.LogLevel.Debug, 2: fm.LogLevel.Info, 3: fm.LogLevel.Warning, 4: fm.LogLevel.Error,
-           5: fm.LogLevel.Fatal}
+_LEVELS = {m.LOG_DEBUG: fm.LogLevel.Debug, m.LOG_INFO: fm.LogLevel.Info, m.LOG_WARNING: fm.LogLevel.Warning,
+           m.LOG_ERROR: fm.LogLevel.Error, m.LOG_FATAL: fm.LogLevel.Fatal}
 _END_LEVEL = {"succeeded": fm.LogLevel.Info, "canceled": fm.LogLevel.Warning, "aborted": fm.LogLevel.Error}
 
 

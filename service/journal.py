@@ -174,7 +174,7 @@ class Journal:
                 continue
             self._announced[robot] = alarm
             text = alarm or "the session log is being written again"
-            message = m.Log(timestamp=m.now(), level=4 if alarm else 2, message=text, name=LOG_NAME)
+            message = m.Log(timestamp=m.now(), level=m.LOG_ERROR if alarm else m.LOG_INFO, message=text, name=LOG_NAME)
             key, payload = keys.robot_key(robot, keys.LOG), m.encode(message)
             self._session.put(key, payload, encoding=json_encoding(m.Log))
             self.record(robot, key, m.schema_name(m.Log), payload)

@@ -98,7 +98,7 @@ _GAP = re.compile(r"^(\d+) records? of this robot")
 
 def gap_note(count: int) -> messages.Log:
     """What the journal writes where it dropped `count` records (its writer was behind)."""
-    return messages.Log(timestamp=messages.now(), level=4, name=GAP_LOG_NAME,
+    return messages.Log(timestamp=messages.now(), level=messages.LOG_ERROR, name=GAP_LOG_NAME,
                         message=f"{count} records of this robot were dropped here: the log writer was behind")
 
 

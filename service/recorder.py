@@ -3,8 +3,8 @@
 The file is chunked and indexed, as Foxglove's indexed reader (and mcap's `SeekingReader`) need:
 an unchunked MCAP has no chunk or message index, so they read no message from it and the app
 refuses to load one over 1 GB. The mcap library's default writer closes a chunk only at 1 MiB,
-so a service killed with kill -9 used to lose everything since the last one (a 0-byte file for
-a short run, see shared/facts.md). Here a chunk is closed, with its message indexes, and handed
+so a service killed with kill -9 would lose everything since the last one (a 0-byte file for
+a short run). Here a chunk is closed, with its message indexes, and handed
 to the operating system every `flush_interval_s` (50 ms; also when no message arrives) or at
 CHUNK_BYTES, whichever comes first, by a background thread; so a killed process loses at most
 the chunk in progress. The page cache outlives the process, so no fsync is needed for that

@@ -145,7 +145,7 @@ class RobotLoop:
         held = self._rejections.admit(code, time.monotonic())
         if held is not None:
             more = f" ({held} more like it since the last report)" if held else ""
-            self._log(3, f"rejected a state: {reason}{more}", records)
+            self._log(m.LOG_WARNING, f"rejected a state: {reason}{more}", records)
 
     def on_driver_alive(self, sample) -> None:
         alive = sample.kind != sample.kind.DELETE
@@ -196,7 +196,7 @@ class RobotLoop:
         try:
             info, why = ask_info(self.session, self.robot, timeout=5.0)
             if info is None and why.startswith("a description"):
-                self._log(3, f"rejected the driver's info: {why}")
+                self._log(m.LOG_WARNING, f"rejected the driver's info: {why}")
             if info is not None and asked_of == self._drivers:
                 self.take_driver_info(info)
         finally:
@@ -210,7 +210,7 @@ class RobotLoop:
         with self._lock:
             self.driver_info, self.driver_info_error, self.model = (None, wrong, None) if wrong else (info, "", model)
         if wrong:
-            self._log(4, f"refused the driver's description ({info.driver}): {wrong}; no goal will run")
+            self._log(m.LOG_ERROR, f"refused the driver's description ({info.driver}): {wrong}; no goal will run")
         return wrong
 
     def watchdog(self, now: float) -> None:
@@ -336,7 +336,7 @@ class RobotLoop:
         goal.state, goal.progress = "running", progress(goal.executor)
         if command.phase != goal.phase or state.t - goal.last_status_t >= STATUS_EVERY_S:
             if command.phase == GRIPPING and goal.phase == MOVING and (note := contact_note(goal, command)):
-                self._log(2, note, records)
+                self._log(m.LOG_INFO, note, records)
             goal.phase, goal.last_status_t = command.phase, state.t
             self._publish_status(goal, records)
         if command.phase == DONE:
@@ -357,7 +357,7 @@ class RobotLoop:
             goal.progress = 1.0
         self._publish_status(goal, records)
         if reason:
-            self._log(4 if outcome == "aborted" else 2, f"goal {goal.id} {outcome}: {reason}", records)
+            self._log(m.LOG_ERROR if outcome == "aborted" else m.LOG_INFO, f"goal {goal.id} {outcome}: {reason}", records)
         self.journal.goal_ended(self.robot, goal)
 
     def _publish_status(self, goal: Goal, records: list | None = None) -> None:

@@ -286,8 +286,11 @@ class TaskReport(_Message):
     detail: _Text = ""
 
 
+LOG_DEBUG, LOG_INFO, LOG_WARNING, LOG_ERROR, LOG_FATAL = 1, 2, 3, 4, 5     # Log.level, foxglove.Log's
+
+
 class Log(_Message):
-    """foxglove.Log; level 1 debug, 2 info, 3 warning, 4 error, 5 fatal."""
+    """foxglove.Log; `level` one of LOG_DEBUG .. LOG_FATAL (1-5; 0 unknown)."""
 
     timestamp: Time
     level: Annotated[int, msgspec.Meta(ge=0, le=5)]

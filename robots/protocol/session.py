@@ -32,7 +32,7 @@ LISTENER, CONNECTOR = "listener", "connector"
 ROLE_MODES = {LISTENER: "router", CONNECTOR: "client"}
 _DEFAULTS = {
     "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-    # A peer that restarts is found again in ~0.3 s instead of ~2 s (shared/facts.md).
+    # A peer that restarts is found again in ~0.3 s instead of ~2 s (measured on loopback).
     "connect": {"timeout_ms": -1,
                 "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}},
     # A hung peer is declared gone after 1 s instead of 10 s: liveliness then stops its robot.

@@ -15,7 +15,7 @@ MAX_SOLVER_ITERATIONS = 10_000
 class SimConfig:
     """Physics and control settings; the defaults are the ones the tasks are tuned for.
 
-    Friction: facts.md measured that a 0.1 kg cube lifts with default friction and a 2 kg one
+    Friction: a 0.1 kg cube lifts with default friction and a 2 kg one
     needs lateralFriction=1.5 on fingers and object; the task objects weigh 0.04-0.2 kg and use
     1.5 on both sides so a squeezed grasp holds through the carry's accelerations.
     """
