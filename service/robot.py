@@ -94,7 +94,7 @@ class RobotLoop:
     def close(self) -> None:
         with self._lock:
             if self.goal is not None:
-                self._end("aborted", "the service is shutting down")
+                self._end("aborted", "SERVICE_STOPPING: the service is shutting down")
         for entity in reversed(self._declared):
             entity.undeclare()
 
@@ -309,7 +309,7 @@ class RobotLoop:
         try:
             command = goal.executor.step(observation(state))
         except (SkillError, KinematicsError) as e:
-            self._end("aborted", f"executor refused the observation: {e}", state.seq, records)
+            self._end("aborted", f"OBSERVATION_REFUSED: the executor refused the observation: {e}", state.seq, records)
             return
         except Exception as e:   # never leave a goal running on a step that failed
             self._end("aborted", f"EXECUTOR_FAILED: {type(e).__name__}: {e}", state.seq, records)

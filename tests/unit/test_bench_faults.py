@@ -29,7 +29,8 @@ def goal_status(state: str, reason: str = "") -> m.GoalStatus:
     ("succeeded", "", "succeeded"), ("canceled", "canceled on request", "canceled"),
     ("aborted", "DRIVER_UNAVAILABLE: no state from the driver for 0.112 s", "aborted:DRIVER_UNAVAILABLE"),
     ("aborted", "STATE_POSE: end effector measured 100 m from ...", "aborted:STATE_POSE"),
-    ("aborted", "the service is shutting down", "aborted:the service is shutting down"),
+    ("aborted", "SERVICE_STOPPING: the service is shutting down", "aborted:SERVICE_STOPPING"),
+    ("aborted", "a reason without a code", "aborted:a reason without a code"),
     ("aborted", "", "aborted:(no reason)"),
 ])
 def test_an_outcome_is_its_state_and_the_reasons_leading_code(state, reason, code):
