@@ -78,6 +78,12 @@ class IKConfig:
         object.__setattr__(self, "_null_gain", np.array(self.null_gain))
         object.__setattr__(self, "_half_inv_braking", 0.5 / np.array(braking) if braking else 0.0)
 
+    def stopping_points(self, q, qdot) -> np.ndarray:
+        """Where joints at `q` moving at `qdot` come to rest when the command is held for dt and
+        then braked at `braking` (held dt alone without it): what the limit look-ahead counts on."""
+        q, qdot = np.asarray(q, dtype=float), np.asarray(qdot, dtype=float)
+        return q + qdot * self.dt + qdot * np.abs(qdot) * self._half_inv_braking
+
 
 class IKResult(NamedTuple):
     qdot: np.ndarray   # (nq,) rad/s: finite, within velocity and margin-shrunk position limits
@@ -194,7 +200,7 @@ def _may_leave_band(model: ArmModel, q: np.ndarray, qdot: np.ndarray, config: IK
     q_list = q.tolist()
     if all(map(operator.lt, lower, q_list)) and all(map(operator.lt, q_list, upper)):
         return False
-    stop = q + qdot * config.dt + qdot * np.abs(qdot) * config._half_inv_braking
+    stop = config.stopping_points(q, qdot)
     overshoot = max((np.abs(stop - model.q_mid) - model.q_half_range).tolist())
     return overshoot > -config.limit_margin
 

@@ -145,7 +145,6 @@ class Plan:
         object.__setattr__(self, "_ik", replace(cfg.ik, braking=braking) if braking else cfg.ik)
         margin = cfg.ik.limit_margin
         object.__setattr__(self, "_band", ((self.model.q_min + margin).tolist(), (self.model.q_max - margin).tolist()))
-        object.__setattr__(self, "_half_inv_braking", (np.zeros(nq) + self._ik._half_inv_braking).tolist())
 
 
 def check_observation(obs: Observation, nq: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -353,7 +352,7 @@ def _send(plan: Plan, state: ExecutorState, x: np.ndarray, qdot: np.ndarray | No
         if dt > 0.0:
             desired = plan._rest if qdot is None else qdot.tolist()
             values, acceleration, held = slew(desired, previous, acceleration, dt, plan._v_max, limits,
-                                              _braking(plan, q, previous))
+                                              _braking_alone(plan, q, previous))
             clipped += held
         else:
             values = previous
@@ -364,16 +363,12 @@ def _send(plan: Plan, state: ExecutorState, x: np.ndarray, qdot: np.ndarray | No
                                    "abort": state.abort})
 
 
-def _braking(plan: Plan, q: np.ndarray, previous: tuple) -> frozenset:
+def _braking_alone(plan: Plan, q: np.ndarray, previous: tuple) -> frozenset:
     """The joints whose last command, held a period and then braked as the IK counts on, would
     carry them out of the IK's limit band: each brakes as hard as its own limits allow, not at
     the pace the other joints' limits set for a command that keeps its direction."""
-    out = ()
-    for i, (qi, v, lo, hi, k) in enumerate(zip(q.tolist(), previous, *plan._band, plan._half_inv_braking)):
-        stop = qi + v * plan.config.ik.dt + v * abs(v) * k
-        if stop > hi or stop < lo:
-            out += (i,)
-    return frozenset(out)
+    stop = plan._ik.stopping_points(q, previous).tolist()
+    return frozenset(i for i, (s, lo, hi) in enumerate(zip(stop, *plan._band)) if s > hi or s < lo)
 
 
 def _within_caps(qdot: np.ndarray, J: np.ndarray, cfg: ExecutorConfig) -> np.ndarray:
