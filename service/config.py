@@ -24,6 +24,7 @@ import yaml
 from robots.protocol.keys import check_robot
 from robots.errors import ProtocolError
 from robots.protocol.session import DEFAULT_ENDPOINT, ZenohSettings
+from service.executor import ExecutorConfig
 from service.limits import Box
 from skills.config import read_mapping
 from skills.errors import ConfigError, InvalidArgument
@@ -71,17 +72,19 @@ class Workspace(msgspec.Struct, forbid_unknown_fields=True):
                               "within 100 m of the robot's base")
 
 
+_EXECUTOR = ExecutorConfig()     # the defaults the service's limits start from
+
+
 class Limits(msgspec.Struct, forbid_unknown_fields=True):
-    max_speed: Annotated[float, msgspec.Meta(gt=0, le=1.0)] = 0.25   # Cartesian cap (m/s)
+    max_speed: Annotated[float, msgspec.Meta(gt=0, le=1.0)] = _EXECUTOR.max_speed   # Cartesian cap (m/s)
     command_ttl_s: Annotated[float, msgspec.Meta(gt=0, le=1.0)] = 0.2
     # no state for this long aborts the goal; None: 2 driver periods
     state_timeout_s: Annotated[float, msgspec.Meta(gt=0, le=60.0)] | None = None
-    max_angular_speed: Annotated[float, msgspec.Meta(gt=0, le=10.0)] = 1.0   # rad/s
+    max_angular_speed: Annotated[float, msgspec.Meta(gt=0, le=10.0)] = _EXECUTOR.max_angular_speed   # rad/s
     workspace: Workspace = msgspec.field(default_factory=lambda: Workspace())
-    # A segment aborts after max(factor x its demo's duration, min_s) seconds of robot time;
-    # 50 s is the paper's 1000 control steps at 20 Hz.
-    segment_timeout_factor: _Positive = 10.0
-    segment_timeout_min_s: _Positive = 50.0
+    # A segment aborts after max(factor x its demo's duration, min_s) seconds of robot time.
+    segment_timeout_factor: _Positive = _EXECUTOR.segment_timeout_factor
+    segment_timeout_min_s: _Positive = _EXECUTOR.segment_timeout_min_s
 
 
 class ControlThread(msgspec.Struct, forbid_unknown_fields=True):
