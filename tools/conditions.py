@@ -28,10 +28,11 @@ import numpy as np
 from robots.pybullet_panda import disturbance as sim_disturbance
 from skills.errors import SkillError
 
+_SIM = sim_disturbance.DisturbanceConfig()   # the simulator's shoves: the evaluation shoves alike
 NOISE_SIGMA = 0.01
-SHOVE_DISTANCE = 0.10         # perturbed
+SHOVE_DISTANCE = _SIM.shove_distance   # perturbed (0.10 m)
 STRONG_SHOVE_DISTANCE = 0.20  # strong-push
-SHOVE_SECONDS = 0.5
+SHOVE_SECONDS = _SIM.shove_seconds
 SHOVE_SEGMENTS = (0, 1)
 SHOVE_WINDOW = (3, 40)        # control steps into the segment, drawn uniformly
 START_BOX = 0.10              # far-start: half-width of the box around the demo's start, m
@@ -100,8 +101,9 @@ def place_start(world, condition: Condition, rng: np.random.Generator) -> np.nda
                            f"was reached within {START_TOLERANCE} m")
 
 
-class Disturbance:
-    """The noise and shoves of one episode."""
+class EpisodeDisturbance:
+    """The noise and shoves of one evaluation episode, a shove per segment in SHOVE_SEGMENTS (the
+    simulated driver's own `Disturbance` schedules its shoves in time instead)."""
 
     def __init__(self, condition: Condition, rng: np.random.Generator, rate_hz: float):
         self.condition, self.rng = condition, rng

@@ -50,7 +50,7 @@ from skills import learn
 from skills.config import METHODS, config_from_mapping
 from skills.files import write_whole
 from tools.cli.errors import ExpertFailed
-from tools.conditions import CONDITIONS, Disturbance, place_start
+from tools.conditions import CONDITIONS, EpisodeDisturbance, place_start
 from tools.eval_report import plot_episodes, table
 
 MAX_STEPS = 1000            # the paper's limit; the executor's default timeout floor at 20 Hz
@@ -211,7 +211,7 @@ def run_episode(world, model, cascade, expert, condition: str, rng, executor_cfg
     place_start(world, cond, rng)
     cfg = replace(executor_cfg, estimator=EstimatorConfig.for_sensor(cond.noise))
     executor = Executor(cascade, model, cfg)
-    disturbance = Disturbance(cond, rng, world.config.control_rate)
+    disturbance = EpisodeDisturbance(cond, rng, world.config.control_rate)
     stage, k_total = stages(cascade), len(cascade.segments)
     success, steps, path, resets = [False] * k_total, [0] * k_total, [], 0
     stalled, stall = [False] * k_total, Stall(cond.noise)

@@ -126,7 +126,7 @@ def test_a_strong_push_drives_the_end_effector_twenty_centimetres_in_the_world(t
     from robots.pybullet_panda.config import SimConfig
     from robots.pybullet_panda.world import PandaWorld
     from service.executor import ExecutorConfig
-    from tools.conditions import CONDITIONS, Disturbance
+    from tools.conditions import CONDITIONS, EpisodeDisturbance
     from tools.evaluate import record
 
     model, ik = ArmModel.panda(), ExecutorConfig().ik
@@ -134,7 +134,7 @@ def test_a_strong_push_drives_the_end_effector_twenty_centimetres_in_the_world(t
         expert = record(world, "ketchup", 0, None)
         for seed in (0, 1):
             world.restore_state(expert.states[0])
-            disturbance = Disturbance(CONDITIONS["strong-push"], np.random.default_rng(seed), 20.0)
+            disturbance = EpisodeDisturbance(CONDITIONS["strong-push"], np.random.default_rng(seed), 20.0)
             before, pushed = None, 0
             for step in range(1, 80):
                 state = world.observe()
