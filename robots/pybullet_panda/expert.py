@@ -17,8 +17,8 @@ import pybullet as p
 
 from robots.pybullet_panda.config import SimConfig
 from robots.pybullet_panda.tasks import TASKS, rotation
-from robots.pybullet_panda.world import (ARM, HAND_LINK, LOWER, REST, UPPER, VEL_LIMITS, PandaWorld,
-                                         hand_link_pose)
+from robots.pybullet_panda.world import (ARM, FINGERS, HAND_LINK, LOWER, PANDA, REST, UPPER, VEL_LIMITS,
+                                         PandaWorld, hand_link_pose)
 from skills.demo import Demo
 from skills.demo_io import write_demo_hdf5
 
@@ -127,11 +127,12 @@ class _Recorder:
 def ik(world: PandaWorld, pos, quat) -> np.ndarray:
     """Arm joint angles that put the grasp target at (pos, quat), from the current posture,
     with PyBullet's null-space IK pulling towards the rest posture."""
-    lower, upper = list(LOWER) + [0.0, 0.0], list(UPPER) + [0.04, 0.04]
+    fingers = len(FINGERS)
+    lower, upper = list(LOWER) + [PANDA.finger_min] * fingers, list(UPPER) + [PANDA.finger_max] * fingers
     link_pos, link_quat = hand_link_pose(pos, quat)
     q = p.calculateInverseKinematics(world.robot, HAND_LINK, link_pos, link_quat, lowerLimits=lower,
                                      upperLimits=upper, jointRanges=[u - l for u, l in zip(upper, lower)],
-                                     restPoses=list(REST) + [0.02, 0.02], maxNumIterations=50,
+                                     restPoses=list(REST) + [PANDA.finger_max / 2] * fingers, maxNumIterations=50,
                                      residualThreshold=1e-6, physicsClientId=world.client)
     return np.array(q[:len(ARM)])
 

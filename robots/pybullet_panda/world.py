@@ -14,10 +14,12 @@ import pybullet as p
 import pybullet_data
 
 from robots.driver import DriverConfigError
+from robots.panda.config import PandaConfig
 from robots.pybullet_panda.config import SimConfig
 from robots.pybullet_panda.tasks import TASKS, ObjectState, Task, box
 
-ARM = tuple(range(7))
+PANDA = PandaConfig()         # the arm's facts: joint count, limits, fingers
+ARM = tuple(range(len(PANDA.joint_names)))
 # The Panda is loaded with URDF_MERGE_FIXED_LINKS: panda_link8, panda_hand and panda_grasptarget
 # hang on fixed joints and become part of panda_link7, which leaves one rigid body where Bullet
 # had four (38 instead of 53-66 us per physics step for the arm alone, measured). The finger
@@ -28,10 +30,10 @@ HAND_LINK = 6                 # panda_link7, carrying the merged hand
 # (0.105 m along z): link 7 -> grasp target (the end effector), from pybullet_data's panda.urdf
 GRASP_OFFSET = ((0.0, 0.0, 0.212), (0.0, 0.0, -np.sin(np.pi / 8), np.cos(np.pi / 8)))
 _TO_HAND_LINK = p.invertTransform(*GRASP_OFFSET)
-VEL_LIMITS = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
-LOWER = np.array([-2.9671, -1.8326, -2.9671, -3.1416, -2.9671, -0.0873, -2.9671])
-UPPER = np.array([2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671])
-REST = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])   # hand down, y across
+VEL_LIMITS, LOWER, UPPER = np.array(PANDA.v_max), np.array(PANDA.q_min), np.array(PANDA.q_max)
+# Where a reset puts the arm, hand down, y across: PANDA.q_rest unrounded (the tasks' scenes and
+# the recorded demos start from it exactly).
+REST = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 TABLE = (box(0.65, 0.6, 0.02, 0.35, 0.0, -0.02),
          *(box(0.03, 0.03, 0.34, x, y, -0.38) for x in (-0.25, 0.95) for y in (-0.55, 0.55)))
 FLOOR_Z = -0.72
@@ -142,7 +144,7 @@ class PandaWorld:
         """Command joint velocities (clipped to the Panda's limits) and the gripper (-1 open /
         +1 close, fingers position-controlled with a force limit) for one control period."""
         cfg, c = self.config, self.client
-        qdot = np.clip(np.asarray(qdot, dtype=float).reshape(7), -VEL_LIMITS, VEL_LIMITS)
+        qdot = np.clip(np.asarray(qdot, dtype=float).reshape(len(ARM)), -VEL_LIMITS, VEL_LIMITS)
         self._gripper = 1.0 if gripper > 0 else -1.0
         finger = 0.0 if self._gripper > 0 else cfg.finger_open
         p.setJointMotorControlArray(self.robot, ARM, p.VELOCITY_CONTROL, targetVelocities=qdot.tolist(),
@@ -186,7 +188,7 @@ class PandaWorld:
         """Put the arm's joints at `q` (rad), at rest, leaving fingers, objects and time as they
         are: an episode that starts away from a saved state's posture (the evaluation's
         far-start). A teleport, not motion: only before the episode's first step."""
-        q = np.asarray(q, dtype=float).reshape(7)
+        q = np.asarray(q, dtype=float).reshape(len(ARM))
         if not (np.all(np.isfinite(q)) and np.all(q >= LOWER) and np.all(q <= UPPER)):
             raise ValueError(f"arm joints {q.tolist()} are not finite and within the Panda's limits")
         for j, angle in zip(ARM, q.tolist()):
