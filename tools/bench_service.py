@@ -169,9 +169,9 @@ class _StallingFile(io.BufferedWriter):
 def _step_records(model: ArmModel, n: int) -> list:
     """One control step's records, with the service's payloads: the state, the command, the trace."""
     robot = "bench0"
-    command = m.JointVelocityCommand(timestamp=m.now(), seq=n, velocity=[0.01] * 7, ttl_s=0.2, state_seq=n)
+    command = m.JointVelocityCommand(timestamp=m.now(), seq=n, velocity=[0.01] * model.nq, ttl_s=0.2, state_seq=n)
     trace = m.ExecutorTrace(timestamp=m.now(), seq=n, goal_id="bench", state_seq=n, t=n * 1e-3, segment=0,
-                            phase="approach", estimate=[0.4, 0.0, 0.3], ee_velocity=[0.0] * 3, qdot=[0.01] * 7,
+                            phase="approach", estimate=[0.4, 0.0, 0.3], ee_velocity=[0.0] * 3, qdot=[0.01] * model.nq,
                             gripper=-1.0)
     now = time.time_ns()
     return [(keys.robot_key(robot, topic), m.schema_name(type(msg)), m.encode(msg), now)

@@ -4,7 +4,7 @@ import math
 from dataclasses import dataclass
 
 from robots.driver import DriverConfigError, config_number
-from robots.franka.fr3 import COLLISION_MAX
+from robots.franka.fr3 import COLLISION_MAX, FR3
 
 REALTIME_CONFIGS = ("enforce", "ignore")
 HAND_MAX_SPEED = 0.1        # m/s of width: the Franka Hand's 0.05 m/s per finger
@@ -39,7 +39,7 @@ class FrankaConfig:
     host: str                                   # the robot's FCI address (or a franky-sim loopback host)
     rate_hz: float = 50.0
     relative_dynamics_factor: float = 0.2       # (0, 1]: start low on a real arm, see docs/hardware.md
-    collision_torque_nm: float | tuple[float, ...] = 20.0   # one value or 7 (joints)
+    collision_torque_nm: float | tuple[float, ...] = 20.0   # one value or one per joint
     collision_force_n: float | tuple[float, ...] = 30.0     # one value or 6 (x y z, rx ry rz)
     command_hold_s: float = 0.1                 # each command's hold; at least 2 periods, at most 1 s
     stop_timeout_s: float = 2.0                 # deactivate waits at most this long for rest
@@ -71,7 +71,7 @@ class FrankaConfig:
         if not self.state_timeout_s >= 2 * period:
             raise DriverConfigError(f"FrankaConfig.state_timeout_s {self.state_timeout_s} s must be at least two "
                                     f"control periods ({2 * period:.3g} s)")
-        object.__setattr__(self, "collision_torque_nm", _thresholds("collision_torque_nm", self.collision_torque_nm, 7))
+        object.__setattr__(self, "collision_torque_nm", _thresholds("collision_torque_nm", self.collision_torque_nm, len(FR3.q_min)))
         object.__setattr__(self, "collision_force_n", _thresholds("collision_force_n", self.collision_force_n, 6))
         if self.gripper_speed > HAND_MAX_SPEED:
             raise DriverConfigError(f"FrankaConfig.gripper_speed {self.gripper_speed} m/s is above the Franka Hand's "

@@ -75,9 +75,9 @@ def describe(urdf: str, f_t_ee, v_limit, a_limit, j_limit, config: FrankaConfig)
     urdf, ee = with_tcp(urdf, *f_t_ee)
     joints = [j for j in ET.fromstring(urdf).iter("joint") if j.get("type") in MOVABLE]
     names = tuple(j.get("name") for j in joints)
-    if len(names) != 7:
+    if len(names) != len(FR3.q_min):
         raise DriverConfigError(f"the arm's URDF has {len(names)} movable joints ({', '.join(names)}), "
-                                "not a Franka's 7")
+                                f"not an FR3's {len(FR3.q_min)}")
     limits = [j.find("limit") for j in joints]
     if any(lim is None for lim in limits):
         raise DriverConfigError("the arm's URDF lacks a <limit> on a joint")

@@ -33,14 +33,14 @@ def _mock(args):
     return MockDriver(MockConfig(rate_hz=rate, stepping=args.stepping))
 
 
-def _thresholds(text: str | None, n: int, flag: str):
-    """'20' or '20,20,18,18,16,14,12' as FrankaConfig takes it."""
+def _thresholds(text: str | None, flag: str):
+    """'20' or '20,20,18,18,16,14,12' as FrankaConfig takes it (which checks how many)."""
     if text is None:
         return None
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
-        raise DriverConfigError(f"{flag} {text!r}: give one number or {n} separated by commas") from None
+        raise DriverConfigError(f"{flag} {text!r}: give one number, or one per axis separated by commas") from None
     return values[0] if len(values) == 1 else values
 
 
@@ -59,8 +59,8 @@ def _franka(args):
     if args.no_gripper and hand_flags:
         raise DriverConfigError(f"{', '.join(hand_flags)} set the Franka Hand, and --no-gripper says there is none")
     settings = {"host": args.host, "rate_hz": DEFAULT_RATES["franka"] if args.rate is None else args.rate,
-                "collision_torque_nm": _thresholds(args.collision_torque, 7, "--collision-torque"),
-                "collision_force_n": _thresholds(args.collision_force, 6, "--collision-force"),
+                "collision_torque_nm": _thresholds(args.collision_torque, "--collision-torque"),
+                "collision_force_n": _thresholds(args.collision_force, "--collision-force"),
                 "relative_dynamics_factor": args.relative_dynamics_factor, "command_hold_s": args.command_hold,
                 "gripper_speed": args.gripper_speed, "gripper_force": args.gripper_force,
                 "realtime_config": args.realtime_config, "gripper": False if args.no_gripper else None,
