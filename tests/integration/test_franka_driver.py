@@ -27,7 +27,8 @@ pytest.importorskip("franky_sim")
 
 from robots.driver import CLOSE, OPEN, DriverError  # noqa: E402
 from robots.franka.config import FrankaConfig  # noqa: E402
-from robots.franka.driver import FrankaDriver, FrankaUnavailable, connect_franky  # noqa: E402
+from robots.franka.connect import FrankaUnavailable, connect_franky  # noqa: E402
+from robots.franka.driver import FrankaDriver  # noqa: E402
 from robots.franka.fr3 import FR3  # noqa: E402
 from robots.kinematics import ArmModel  # noqa: E402
 from robots.protocol.description import driver_info  # noqa: E402
@@ -362,12 +363,12 @@ def test_nothing_at_the_host_is_a_clear_start_up_error():
 def test_a_hand_width_a_hair_below_zero_reads_as_zero():
     # A real hand closed on nothing may read -1e-5 m: a state with a negative width cannot be sent,
     # and the node would stop on it. franky-sim's never goes below zero, so its gripper stands in.
-    from robots.franka.driver import _Hand
+    from robots.franka.hand import Hand
 
     class Closed:
         max_width, width = 0.08, -1e-5
 
-    hand = _Hand(Closed(), FrankaConfig(host="h"))
+    hand = Hand(Closed(), FrankaConfig(host="h"))
     try:
         assert hand.width == 0.0
         Closed.width = 0.0805                       # and never wider than the hand opens
@@ -405,7 +406,7 @@ def test_recover_with_a_hand_that_takes_the_connection_and_never_answers_fails_w
     with franka(sim) as driver:
         assert driver.deactivate().ok                 # recover is a transition from inactive
         driver.config = dataclasses.replace(driver.config, host="127.0.0.39", connect_timeout_s=1.0)
-        driver._hand.error = "the hand faulted"       # what _Hand's thread sets when franky raises
+        driver._hand.error = "the hand faulted"       # what Hand's thread sets when franky raises
         started = time.monotonic()
         result = driver.recover()
         took = time.monotonic() - started
