@@ -39,6 +39,7 @@ from service.divergence import Divergence, Watch, watch
 from service.estimator import Estimate, EstimatorConfig, frozen, update
 from service.limits import (ANGULAR_SPEED, LINEAR_SPEED, SINGULARITY, WORKSPACE, Box, JointLimits, Singularity,
                             cap, keep_inside, ramp_down, slew)
+from service.observation import Observation, check_observation
 from skills.cascade import Cascade
 from skills.errors import InvalidArgument
 
@@ -76,16 +77,6 @@ class ExecutorConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InvalidArgument(f"ExecutorConfig.{name} must be finite and > 0, got {value}")
-
-
-@dataclass(frozen=True)
-class Observation:
-    t: float
-    q: np.ndarray                # (nq,) joint positions, nq the arm model's
-    qd: np.ndarray               # (nq,) joint velocities
-    ee_position: np.ndarray      # (3,) as the controller receives it (may be noisy)
-    ee_orientation: np.ndarray   # (4,) xyzw
-    gripper_width: float         # m
 
 
 @dataclass(frozen=True)
@@ -145,45 +136,6 @@ class Plan:
         object.__setattr__(self, "_ik", replace(cfg.ik, braking=braking) if braking else cfg.ik)
         margin = cfg.ik.limit_margin
         object.__setattr__(self, "_band", ((self.model.q_min + margin).tolist(), (self.model.q_max - margin).tolist()))
-
-
-def check_observation(obs: Observation, nq: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """q, qd (nq joints each), ee_position, ee_orientation as float arrays, or InvalidArgument
-    naming the field."""
-    try:
-        q, qd = np.asarray(obs.q, dtype=float), np.asarray(obs.qd, dtype=float)
-        p, o = np.asarray(obs.ee_position, dtype=float), np.asarray(obs.ee_orientation, dtype=float)
-        # One finite sum proves every entry finite; anything else (a bad shape, a NaN, an
-        # overflowing sum of finite values) goes to the field-by-field check below.
-        if (q.shape == (nq,) and qd.shape == (nq,) and p.shape == (3,) and o.shape == (4,)
-                and math.isfinite(sum(q.tolist()) + sum(qd.tolist()) + sum(p.tolist()) + sum(o.tolist())
-                                  + obs.t + obs.gripper_width)):
-            return q, qd, p, o
-    except (TypeError, ValueError, OverflowError):
-        pass
-    return _check_each_field(obs, nq)
-
-
-def _check_each_field(obs: Observation, nq: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    arrays = []
-    for name, size in (("q", nq), ("qd", nq), ("ee_position", 3), ("ee_orientation", 4)):
-        try:
-            value = np.asarray(getattr(obs, name), dtype=float)
-        except (TypeError, ValueError):
-            value = None
-        # A finite sum proves every entry finite; np.isfinite only settles the rare rest (overflow).
-        if (value is None or value.shape != (size,)
-                or not (math.isfinite(sum(value.tolist())) or np.isfinite(value).all())):
-            raise InvalidArgument(f"observation.{name}: expected ({size},) finite values, got {value!r}")
-        arrays.append(value)
-    try:
-        scalars_finite = math.isfinite(obs.t) and math.isfinite(obs.gripper_width)
-    except (TypeError, OverflowError):      # None, a string, an int beyond any float
-        scalars_finite = False
-    if not scalars_finite:
-        raise InvalidArgument(f"observation.t and observation.gripper_width must be finite numbers, got "
-                              f"{repr(obs.t)[:40]} and {repr(obs.gripper_width)[:40]}")
-    return tuple(arrays)
 
 
 def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorState, Command]:

@@ -9,7 +9,7 @@ import numpy as np
 
 from robots.protocol import messages as m
 from service.contact import arrived_short
-from service.executor import Command, Executor, Observation
+from service.executor import Command, Executor
 
 
 @dataclass
@@ -28,12 +28,6 @@ class Goal:
     gripper: float | None = None
     progress: float = 0.0
     reason: str = ""
-
-
-def observation(state: m.RobotState) -> Observation:
-    p, o = state.ee_pose.pose.position, state.ee_pose.pose.orientation
-    return Observation(state.t, np.array(state.joints.position), np.array(state.joints.velocity),
-                       np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]), state.gripper_width)
 
 
 def same_observation(a: m.RobotState, b: m.RobotState) -> bool:

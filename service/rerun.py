@@ -22,7 +22,7 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from service.catalog import Catalog
 from service.executor import Executor, ExecutorConfig, resumed_state
-from service.goal import observation
+from service.observation import observation
 from skills.mcap_file import McapFile, message
 from service.logfile import Decisions, lost_records
 from skills.errors import InvalidArgument, NotFound

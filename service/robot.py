@@ -32,7 +32,8 @@ from robots.protocol.session import json_encoding
 from service.config import ServiceConfig
 from service.driver_settings import executor_config, silence, stalled, state_timeout
 from service.executor import DONE, GRIPPING, MOVING, Executor, resumed_state
-from service.goal import Goal, contact_note, executor_trace, goal_status, observation, progress, same_observation
+from service.goal import Goal, contact_note, executor_trace, goal_status, progress, same_observation
+from service.observation import observation
 from service.inbox import Received
 from service.plausibility import Throttle, arm_model, check as check_state
 from service.refusals import Refused, check_ready, check_start, load_skill, refused_states

@@ -11,7 +11,7 @@ from service.catalog import Catalog
 from service.recorder import Recorder
 from service.logfile import read_messages
 from service.rerun import describe, rerun
-from service.goal import observation
+from service.observation import observation
 from skills import TrainConfig, learn, read_demo
 from skills.demo_io import example_demo_path
 from skills.errors import InvalidArgument, NotFound
