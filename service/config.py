@@ -26,7 +26,7 @@ from robots.errors import ProtocolError
 from robots.protocol.session import DEFAULT_ENDPOINT, ZenohSettings
 from service.executor import ExecutorConfig
 from service.limits import Box
-from skills.config import read_mapping
+from skills.config import read_mapping, struct_settings
 from skills.errors import ConfigError, InvalidArgument
 from skills.signature import public_key
 
@@ -156,39 +156,9 @@ class ServiceConfig(msgspec.Struct, forbid_unknown_fields=True):
 
 
 def from_mapping(values, where: str = "configuration") -> ServiceConfig:
-    if not isinstance(values, dict):
-        raise ConfigError(f"{where}: expected a mapping of settings, got {type(values).__name__}")
-    try:
-        return msgspec.convert(values, ServiceConfig)
-    except msgspec.ValidationError as e:
-        raise ConfigError(f"{where}: {key_named(str(e))}") from None
+    return struct_settings(ServiceConfig, values, where)
 
 
 def load(path) -> dict:
     """The raw mapping of a YAML file (validated once the flags are merged in)."""
     return read_mapping(path)
-
-
-def merge(values: dict, overrides: dict) -> dict:
-    """`values` with `overrides` ({"limits.max_speed": 0.2, ...}; None = not given) applied."""
-    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in values.items()}
-    for dotted, value in overrides.items():
-        if value is None:
-            continue
-        head, _, tail = dotted.partition(".")
-        if tail:
-            section = merged.setdefault(head, {})
-            if not isinstance(section, dict):
-                raise ConfigError(f"{head}: expected a mapping, got {section!r}")
-            section[tail] = value
-        else:
-            merged[head] = value
-    return merged
-
-
-def key_named(message: str) -> str:
-    """msgspec says "Expected `float`, got `str` - at `$.limits.max_speed`": lead with the key."""
-    text, sep, where = message.rpartition(" - at `$.")
-    if not sep:
-        return message
-    return f"{where.rstrip('`')}: {text}"

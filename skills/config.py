@@ -199,3 +199,39 @@ def load_settings(path) -> dict:
 def load_config(path) -> TrainConfig:
     """Read a YAML file of settings (a mapping at top level)."""
     return config_from_mapping(load_settings(path), where=str(path))
+
+
+def struct_settings(cls, values, where: str):
+    """`values` (a YAML file's mapping, flags merged in) as the msgspec Struct `cls`; ConfigError
+    naming `where` and the key that is wrong."""
+    if not isinstance(values, dict):
+        raise ConfigError(f"{where}: expected a mapping of settings, got {type(values).__name__}")
+    try:
+        return msgspec.convert(values, cls)
+    except msgspec.ValidationError as e:
+        raise ConfigError(f"{where}: {key_named(str(e))}") from None
+
+
+def merge(values: dict, overrides: dict) -> dict:
+    """`values` with `overrides` ({"limits.max_speed": 0.2, ...}; None = not given) applied."""
+    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in values.items()}
+    for dotted, value in overrides.items():
+        if value is None:
+            continue
+        head, _, tail = dotted.partition(".")
+        if tail:
+            section = merged.setdefault(head, {})
+            if not isinstance(section, dict):
+                raise ConfigError(f"{head}: expected a mapping, got {section!r}")
+            section[tail] = value
+        else:
+            merged[head] = value
+    return merged
+
+
+def key_named(message: str) -> str:
+    """msgspec says "Expected `float`, got `str` - at `$.limits.max_speed`": lead with the key."""
+    text, sep, where = message.rpartition(" - at `$.")
+    if not sep:
+        return message
+    return f"{where.rstrip('`')}: {text}"

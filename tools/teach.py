@@ -35,9 +35,8 @@ from robots.errors import KinematicsError
 from robots.ik import IKConfig, solve
 from robots.kinematics import ArmModel
 from robots.orientation import angular_velocity_toward
-from service.config import key_named
 from service.limits import Box, cap
-from skills.config import read_mapping
+from skills.config import read_mapping, struct_settings
 from skills.errors import ConfigError, SkillError
 
 GAIN = 4.0                  # 1/s: the approach slows once the waypoint is nearer than speed / GAIN
@@ -76,11 +75,7 @@ def load_script(path) -> TeachScript:
     """The script of a teach.yaml; ConfigError naming the file and the key."""
     path = Path(path)
     values = read_mapping(path, what="teaching script", expected="a mapping with a `waypoints` list")
-    try:
-        script = msgspec.convert(values, TeachScript)
-    except msgspec.ValidationError as e:
-        raise ConfigError(f"{path}: {key_named(str(e))}") from None
-    return check_script(script, str(path))
+    return check_script(struct_settings(TeachScript, values, str(path)), str(path))
 
 
 def check_script(script: TeachScript, where: str) -> TeachScript:

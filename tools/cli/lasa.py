@@ -4,10 +4,9 @@
 authors' SNDS (--reference trains it, ~10 min of CPU a shape; --reference-results reads the
 lasa_reference.json of earlier runs) in tools/lasa_reference.py."""
 
-from dataclasses import replace
 from pathlib import Path
 
-from skills.config import TrainConfig, load_config
+from skills.config import TrainConfig, config_from_mapping, load_config
 from skills.errors import InvalidArgument
 from skills.files import check_writable
 from tools.cli.progress import Progress
@@ -42,7 +41,7 @@ def add_arguments(p):
 
 def run(args) -> int:
     overrides = {k: getattr(args, k) for k in ("epochs", "seed") if getattr(args, k) is not None}
-    cfg = replace(load_config(args.config) if args.config else TrainConfig(), **overrides)
+    cfg = config_from_mapping(overrides, load_config(args.config) if args.config else TrainConfig(), "command line")
     bars = {}
 
     def progress(label, epoch, losses):

@@ -7,7 +7,8 @@ configuration and exits.
 import sys
 
 from robots.protocol.session import add_arguments as add_zenoh_arguments
-from service.config import from_mapping, load, merge
+from service.config import from_mapping, load
+from skills.config import merge
 from service.server import Service
 from tools.cli.lifecycle import stop_on_signals, tune_for_latency
 

@@ -16,8 +16,7 @@ from robots.driver import DriverConfigError
 from robots.pybullet_panda.config import PandaDriverConfig, SimConfig
 from robots.pybullet_panda.disturbance import DisturbanceConfig
 from robots.pybullet_panda.tasks import TASKS
-from service.config import key_named
-from skills.config import read_mapping
+from skills.config import merge, read_mapping, struct_settings
 from skills.errors import ConfigError
 from tools.cli.node_runner import add_node_arguments, check_node_arguments, serve
 
@@ -61,12 +60,8 @@ def add_arguments(p):
 
 
 def settings(args) -> SimSettings:
-    values = read_mapping(args.config) if args.config else {}
-    values.update({k: getattr(args, k) for k in FLAGS if getattr(args, k) is not None})
-    try:
-        return msgspec.convert(values, SimSettings)
-    except msgspec.ValidationError as e:
-        raise ConfigError(f"{args.config or 'command line'}: {key_named(str(e))}") from None
+    values = merge(read_mapping(args.config) if args.config else {}, {k: getattr(args, k) for k in FLAGS})
+    return struct_settings(SimSettings, values, args.config or "command line")
 
 
 def build(args):
