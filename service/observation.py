@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robots.protocol import messages as m
+from robots.protocol.description import ee_pose_of
 from skills.errors import InvalidArgument
 
 
@@ -26,9 +27,9 @@ class Observation:
 
 
 def observation(state: m.RobotState) -> Observation:
-    p, o = state.ee_pose.pose.position, state.ee_pose.pose.orientation
+    position, orientation = ee_pose_of(state)
     return Observation(state.t, np.array(state.joints.position), np.array(state.joints.velocity),
-                       np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]), state.gripper_width)
+                       np.array(position), np.array(orientation), state.gripper_width)
 
 
 def check_observation(obs: Observation, nq: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -20,6 +20,7 @@ import numpy as np
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
+from robots.protocol.description import ee_pose_of
 from service.logfile import Decisions, GoalInfo, info, note_goal, read_messages
 from skills.cascade import Cascade
 from skills.errors import NotFound
@@ -58,10 +59,9 @@ def read_goal(log: Path, goal_id: str | None = None) -> GoalRun:
             run = runs.get(trace.goal_id)
             if run is None or state is None:
                 continue
-            p = state.ee_pose.pose.position
             run.t.append(trace.t)
             run.estimate.append(trace.estimate)
-            run.measured.append((p.x, p.y, p.z))
+            run.measured.append(ee_pose_of(state)[0])
             run.width.append(state.gripper_width)
             run.segment.append(trace.segment)
             run.phase.append(trace.phase)

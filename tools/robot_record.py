@@ -38,7 +38,7 @@ import zenoh
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
-from robots.protocol.description import ask_info
+from robots.protocol.description import ask_info, ee_pose_of
 from robots.protocol.session import put, schema_of
 from service.plausibility import arm_model
 from service.recorder import LogUnwritable, Recorder, create_new
@@ -331,9 +331,8 @@ def _teach(session, recording: RobotRecording, settings: RecordSettings, info: m
             silent_since, last_seq, last_state = time.monotonic(), state.seq, state
             if not lockstep and state.t < last_answer_t + 1.0 / TEACH_RATE_HZ - 1e-9:
                 continue
-            p, o = state.ee_pose.pose.position, state.ee_pose.pose.orientation
             try:
-                step = teacher.step(state.t, state.joints.position, (p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
+                step = teacher.step(state.t, state.joints.position, *ee_pose_of(state))
             except TeachFailed as e:
                 refused = f"; the driver refused the commands: {recording.refused}" if recording.refused else ""
                 raise TeachFailed(f"{e}{refused}") from None

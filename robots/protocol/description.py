@@ -28,6 +28,12 @@ def robot_state(r: Reading, joint_names, seq: int, mode: str) -> m.RobotState:
                         gripper_width=r.gripper_width, mode=mode)
 
 
+def ee_pose_of(state: m.RobotState) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """The end effector's position and xyzw orientation in a `state` message (robot_state's inverse)."""
+    p, o = state.ee_pose.pose.position, state.ee_pose.pose.orientation
+    return (p.x, p.y, p.z), (o.x, o.y, o.z, o.w)
+
+
 def declare_info(session, robot: str, description: Description, mode: str = "active"):
     """A `driver/info` queryable answering with `description`: for a program that plays a
     driver itself (a benchmark's or a test's fake robots) instead of running a DriverNode."""
