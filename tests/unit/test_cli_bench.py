@@ -15,8 +15,8 @@ from tools.cli import main
     (["soak", "--minutes", "-1"], "--minutes"),
     (["fuzz", "--inputs", "0"], "--inputs must be from 1"),
     (["hops", "--delay-ms", "nan"], "--delay-ms"),
-    (["nothing"], "unknown benchmark"),
-    (["ik", "ik"], "named more than once"),
+    (["nothing"], "benchmark: unknown 'nothing'"),
+    (["ik", "ik"], "ik given more than once"),
 ])
 def test_a_bad_flag_exits_2_before_any_benchmark_runs(capsys, argv, said):
     assert main(["bench", *argv]) == 2

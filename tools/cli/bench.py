@@ -7,7 +7,7 @@ from pathlib import Path
 from skills.config import MAX_COUNT, load_settings
 from skills.errors import InvalidArgument
 from tools.bench import BENCHES, BY_NAME_ONLY, OPTIONS, SCENE_BENCHES, machine
-from tools.cli.errors import check_seconds
+from tools.cli.errors import check_seconds, distinct_choices
 
 DEFAULT_SCENES = "0-9"   # fidelity's development set
 
@@ -60,12 +60,7 @@ def _options(args, names: list[str]) -> dict:
 def run(args) -> int:
     everyday = [n for n in BENCHES if n not in BY_NAME_ONLY]      # each takes minutes: by name only
     names = everyday if not args.which or "all" in args.which else args.which
-    unknown = [n for n in names if n not in BENCHES]
-    if unknown:
-        raise InvalidArgument(f"unknown benchmark {unknown[0]!r}; choose from {', '.join(BENCHES)}")
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if twice:
-        raise InvalidArgument(f"benchmark {twice[0]!r} named more than once (it would run twice, one result kept)")
+    names = distinct_choices(names, tuple(BENCHES), "benchmark")
     options, results = _options(args, names), {}
     text = sys.stderr if args.json else sys.stdout     # --json: stdout is the JSON alone, for a program
     print(f"machine: {machine()}", file=text, flush=True)

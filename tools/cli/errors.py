@@ -91,6 +91,20 @@ def check_seconds(value: float, flag: str, most: float = MAX_WAIT_S) -> float:
     return value
 
 
+def distinct_choices(names, known, what: str) -> tuple:
+    """`names` if each is one of `known` (None: checked elsewhere) and none is given twice (it
+    would be trained, run or counted twice), else InvalidArgument naming `what`."""
+    names = tuple(names)
+    unknown = [n for n in names if known is not None and n not in known]
+    if unknown or not names:
+        raise InvalidArgument(f"{what}: unknown {unknown[0] if unknown else 'nothing'!r}; choose from "
+                              f"{', '.join(known or ())}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InvalidArgument(f"{what}: {', '.join(twice)} given more than once")
+    return names
+
+
 RERAISE_S = 0.2       # how often a Ctrl-C that got lost is raised again
 
 

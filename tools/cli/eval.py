@@ -12,6 +12,7 @@ from robots.pybullet_panda.config import MAX_SEED
 from skills.config import MAX_COUNT, METHODS, config_from_mapping, load_settings
 from skills.errors import InvalidArgument
 from skills.files import check_writable
+from tools.cli.errors import distinct_choices
 from tools.cli.progress import Progress
 from tools.conditions import CONDITIONS
 from tools.evaluate import EvalConfig, episodes_of, evaluate, units_of
@@ -27,14 +28,9 @@ RUN_FILES = ("results.json", "table.md", "service_comparison.json")    # what a 
 
 
 def _choices(text: str, known, what: str) -> tuple:
+    """A comma-separated --tasks, --methods or --conditions, or all of them."""
     chosen = tuple(known) if text == "all" else tuple(t.strip() for t in text.split(",") if t.strip())
-    unknown = [c for c in chosen if c not in known]
-    if unknown or not chosen:
-        raise InvalidArgument(f"--{what}: unknown {unknown or text!r}; choose from {', '.join(known)} or all")
-    twice = sorted(c for c, n in Counter(chosen).items() if n > 1)
-    if twice:      # each would be trained and run again, and counted twice in the table
-        raise InvalidArgument(f"--{what}: {', '.join(twice)} given more than once in {text!r}")
-    return chosen
+    return distinct_choices(chosen, tuple(known), f"--{what} (or all)")
 
 
 def parse_seeds(text: str, flag: str) -> tuple[int, ...]:

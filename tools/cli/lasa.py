@@ -9,6 +9,7 @@ from pathlib import Path
 from skills.config import TrainConfig, config_from_mapping, load_config
 from skills.errors import InvalidArgument
 from skills.files import check_writable
+from tools.cli.errors import distinct_choices
 from tools.cli.progress import Progress
 from tools.lasa import SHAPES, benchmark, table
 from tools.lasa_reference import (REFERENCE_EPOCHS, checked_reference, compare, comparison_table,
@@ -54,9 +55,7 @@ def run(args) -> int:
     if args.reference_epochs is not None and args.reference is None:
         raise InvalidArgument("--reference-epochs is for --reference (training the reference here)")
     args.reference_epochs = REFERENCE_EPOCHS if args.reference_epochs is None else args.reference_epochs
-    twice = sorted({s for s in args.shapes if args.shapes.count(s) > 1})
-    if twice:
-        raise InvalidArgument(f"--shapes: {twice[0]} given more than once (it would be trained twice, one kept)")
+    distinct_choices(args.shapes, None, "--shapes")     # the dataset names the unknown ones
     check_writable(args.out, folder=True)
     if (args.out / "lasa.json").exists() and not args.force:     # minutes of training a shape, replaced unasked
         raise InvalidArgument(f"--out {args.out} holds an earlier run (lasa.json); choose another --out, or pass "
