@@ -36,6 +36,7 @@ from mcap.writer import CompressionType, Writer
 
 from robots.protocol import keys, messages
 from skills.errors import SkillError
+from skills.files import free_name
 
 PERMISSIVE_SCHEMA = b'{"type": "object"}'
 LOG_TIME_MAX = 2**63 - 1      # ns: MCAP's times are uint64, most readers' int64
@@ -311,9 +312,4 @@ def _stamp(started_at) -> str:
 
 def _free(log_dir: Path, stamp: str, parts: tuple) -> Path:
     """The name, or with `-2`, `-3`, ... when a run in the same second already has it."""
-    base = "_".join((stamp, *parts))
-    path, n = log_dir / f"{base}.mcap", 1
-    while path.exists():
-        n += 1
-        path = log_dir / f"{base}-{n}.mcap"
-    return path
+    return free_name(log_dir / ("_".join((stamp, *parts)) + ".mcap"))

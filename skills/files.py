@@ -64,6 +64,17 @@ def write_whole(path, text: str) -> Path:
     return path
 
 
+def free_name(path) -> Path:
+    """`path`, or <stem>-2, -3, ... beside it when a file already holds the name: never an
+    existing file's (another run's log in the same second, an earlier failed recording)."""
+    path = candidate = Path(path)
+    n = 1
+    while candidate.exists():
+        n += 1
+        candidate = path.with_name(f"{path.stem}-{n}{path.suffix}")
+    return candidate
+
+
 def check_new_file(path, force: bool = False, flag: str = "--out", reading=()) -> None:
     """check_writable, and: a file already at `path` is kept unless `force`, and a file being read
     (`reading`) is never the output, even with `force` (its export would replace it)."""

@@ -43,6 +43,7 @@ from robots.protocol.session import put, schema_of
 from service.plausibility import arm_model
 from service.recorder import LogUnwritable, Recorder, create_new
 from skills.errors import SkillError
+from skills.files import free_name
 from tools.teach import Teacher, TeachFailed, TeachScript
 
 TEACH_RATE_HZ = 100.0       # the teacher's commands to a realtime or hardware driver, at most
@@ -270,20 +271,10 @@ def record(session, settings: RecordSettings, stop: threading.Event) -> RecordSu
 def _put_in_place(writing: Path, out: Path, whole: bool) -> Path:
     """Where the recording is now: `out`, or beside it as <name>.incomplete.mcap when it failed, so
     that a failed teach is never trained as if it were whole (and an earlier recording under --force stays)."""
-    kept = out if whole else _unused(out.with_name(f"{out.stem}.incomplete{out.suffix}"))
+    kept = out if whole else free_name(out.with_name(f"{out.stem}.incomplete{out.suffix}"))
     if writing != kept:
         os.replace(writing, kept)
     return kept
-
-
-def _unused(path: Path) -> Path:
-    """`path`, or <stem>-2, -3, ... when an earlier failed recording holds that name."""
-    n = 1
-    candidate = path
-    while candidate.exists():
-        n += 1
-        candidate = path.with_name(f"{path.stem}-{n}{path.suffix}")
-    return candidate
 
 
 def _listen(recording: RobotRecording, settings: RecordSettings, info: m.DriverInfo, stop: threading.Event) -> str:
