@@ -9,7 +9,10 @@ process. Kinds are listed in KINDS, one builder each.
                    then `--host 127.0.0.2 --realtime-config ignore`
 """
 
+import dataclasses
+
 from robots.driver import DriverConfigError
+from robots.franka.config import FrankaConfig
 from robots.mock.config import MockConfig
 from robots.mock.driver import MockDriver
 from tools.cli.node_runner import add_node_arguments, serve
@@ -19,7 +22,7 @@ FRANKA_FLAGS = {"host": "host", "relative_dynamics_factor": "relative_dynamics_f
                 "collision_torque": "collision_torque_nm", "collision_force": "collision_force_n",
                 "command_hold": "command_hold_s", "gripper_speed": "gripper_speed", "gripper_force": "gripper_force",
                 "realtime_config": "realtime_config", "no_gripper": "gripper", "connect_timeout": "connect_timeout_s"}
-DEFAULT_RATES = {"mock": MockConfig().rate_hz, "franka": 50.0}
+FRANKA_RATE = next(f.default for f in dataclasses.fields(FrankaConfig) if f.name == "rate_hz")
 
 
 def _given(args) -> list[str]:
@@ -29,7 +32,7 @@ def _given(args) -> list[str]:
 def _mock(args):
     if _given(args):
         raise DriverConfigError(f"{', '.join(_given(args))}: only --kind franka takes these")
-    rate = DEFAULT_RATES["mock"] if args.rate is None else args.rate
+    rate = MockConfig().rate_hz if args.rate is None else args.rate
     return MockDriver(MockConfig(rate_hz=rate, stepping=args.stepping))
 
 
@@ -46,7 +49,6 @@ def _thresholds(text: str | None, flag: str):
 
 def _franka(args):
     # Imported here: only this kind needs franky (and libfranka's shared libraries).
-    from robots.franka.config import FrankaConfig
     from robots.franka.driver import FrankaDriver
 
     if args.host is None:
@@ -58,14 +60,17 @@ def _franka(args):
                   if v is not None]
     if args.no_gripper and hand_flags:
         raise DriverConfigError(f"{', '.join(hand_flags)} set the Franka Hand, and --no-gripper says there is none")
-    settings = {"host": args.host, "rate_hz": DEFAULT_RATES["franka"] if args.rate is None else args.rate,
-                "collision_torque_nm": _thresholds(args.collision_torque, "--collision-torque"),
-                "collision_force_n": _thresholds(args.collision_force, "--collision-force"),
-                "relative_dynamics_factor": args.relative_dynamics_factor, "command_hold_s": args.command_hold,
-                "gripper_speed": args.gripper_speed, "gripper_force": args.gripper_force,
-                "realtime_config": args.realtime_config, "gripper": False if args.no_gripper else None,
-                "connect_timeout_s": args.connect_timeout}
-    return FrankaDriver(FrankaConfig(**{k: v for k, v in settings.items() if v is not None}))
+    given = {dest: CONVERT.get(dest, lambda v: v)(getattr(args, dest)) for dest in FRANKA_FLAGS}
+    settings = {FRANKA_FLAGS[dest]: value for dest, value in given.items() if value is not None}
+    if args.rate is not None:
+        settings["rate_hz"] = args.rate
+    return FrankaDriver(FrankaConfig(**settings))
+
+
+# How a flag's value becomes its FrankaConfig field's (None: not given, the config's default).
+CONVERT = {"collision_torque": lambda text: _thresholds(text, "--collision-torque"),
+           "collision_force": lambda text: _thresholds(text, "--collision-force"),
+           "no_gripper": lambda none: False if none else None}
 
 
 KINDS = {
@@ -77,10 +82,8 @@ KINDS = {
 def add_arguments(p):
     p.add_argument("--kind", required=True, choices=sorted(KINDS),
                    help="; ".join(f"{name}: {text}" for name, (_, text) in KINDS.items()))
-    add_node_arguments(p, default_rate=DEFAULT_RATES["mock"])
-    for action in p._actions:          # the default rate depends on the kind
-        if action.dest == "rate":
-            action.default, action.help = None, "control rate, Hz (default: mock 100, franka 50)"
+    add_node_arguments(p, default_rate=None,
+                       rate_help=f"control rate, Hz (default: mock {MockConfig().rate_hz:g}, franka {FRANKA_RATE:g})")
     franka = p.add_argument_group("franka (--kind franka only)")
     franka.add_argument("--host", help="the arm's FCI address, e.g. 172.16.0.2 (franky-sim: its loopback host)")
     franka.add_argument("--relative-dynamics-factor", type=float, metavar="F",

@@ -12,7 +12,9 @@ from tools.cli.errors import check_seconds
 from tools.cli.lifecycle import tune_for_latency
 
 
-def add_node_arguments(p, default_rate: float) -> None:
+def add_node_arguments(p, default_rate: float | None, rate_help: str = "") -> None:
+    """The flags every driver node takes; `default_rate` None with `rate_help` when the rate's
+    default depends on something else (the driver kind)."""
     p.add_argument("--robot", required=True, help="robot id: the <robot> in cascade/v1/<robot>/...")
     stepping = p.add_mutually_exclusive_group()
     stepping.add_argument("--realtime", dest="stepping", action="store_const", const="realtime",
@@ -21,7 +23,8 @@ def add_node_arguments(p, default_rate: float) -> None:
                           help="advance one control period per command (state_seq), as fast as the "
                                "controller answers; reproducible")
     p.set_defaults(stepping="realtime")
-    p.add_argument("--rate", type=float, default=default_rate, help=f"control rate, Hz (default {default_rate:g})")
+    p.add_argument("--rate", type=float, default=default_rate,
+                   help=rate_help or f"control rate, Hz (default {default_rate:g})")
     p.add_argument("--lockstep-timeout", type=float, default=LOCKSTEP_TIMEOUT, metavar="S",
                    help=f"lockstep: wall-clock wait for a command before a zero-velocity step "
                         f"(default {LOCKSTEP_TIMEOUT} s)")
