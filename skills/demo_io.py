@@ -24,12 +24,9 @@ MCAP (``.mcap``): a recording of one robot's states (``cascade record --from-rob
 skills/demo_mcap.py. A directory with ``meta/info.json``: a lerobot v2.x dataset, the index
 being the episode index (skills/demo_lerobot.py, with its FieldMap of columns).
 
-The gripper command comes from the sign of the action's last column (> 0 closed, else open);
-without actions, from the finger opening; with neither, it is open throughout. When a demo has
-both, they must agree (``gripper_sign``): an action whose sign is inverted trains a skill that
-opens at the grasp, so "check" (the default) refuses a demo whose action and fingers disagree
-on more frames than they agree, naming both keys; "invert" flips the action's sign (and still
-checks it); "trust" takes the action as it is, unchecked.
+The gripper command comes from the action's sign, the finger opening or neither, and the two
+must agree (``gripper_sign``: an action whose sign is inverted trains a skill that opens at
+the grasp): skills/demo_gripper.py.
 """
 
 import json
@@ -40,10 +37,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from skills.demo import CLOSE, OPEN, Demo, check_frames
+from skills.demo import Demo
 from skills.demo_lerobot import FieldMap, is_lerobot_dataset, read_lerobot_episode
 from skills.demo_libero import check_rows as _check_rows
 from skills.demo_libero import dataset, found_keys, read_observations
+from skills.demo_gripper import GRIPPER_SIGNS, build_demo
 from skills.demo_mcap import read_mcap_demo
 from skills.errors import DemoError
 from skills.files import is_number
@@ -53,10 +51,6 @@ NPZ_SUFFIXES = (".npz",)
 MCAP_SUFFIXES = (".mcap",)
 DEFAULT_DT = 0.05
 QPOS_OPEN, QPOS_CLOSED = (0.04, -0.04), (0.0, 0.0)
-MIN_WIDTH_RANGE = 0.002
-MIN_GRASP_RANGE = 0.01    # m of finger travel that is a grasp, not fingertips deflected by a push
-GRIPPER_SIGNS = ("check", "invert", "trust")
-MIN_AGREEMENT = 0.5   # "check": the action's open/close must match the fingers' on at least this fraction
 
 _NPZ_KEYS = {
     "positions": ("robot0_eef_pos", "positions"),
@@ -106,7 +100,7 @@ def read_demo_with_origin(path, index: int | str = 0, *, filter_key: str | None 
             raise DemoError(f"{path}: a lerobot episode is picked by its episode index (an integer), not {index!r}")
         where, pos, quat, fingers, actions, dt, file = read_lerobot_episode(path, index, fields)
         n = _check_rows(pos, 3, "position", where)
-        demo = _build(where, n, pos, quat, fingers, actions, None, dt, gripper_sign, "fingers", "action")
+        demo = build_demo(where, n, pos, quat, fingers, actions, None, dt, gripper_sign, "fingers", "action")
         return demo, DemoOrigin(Path(file), index, f"episode {index}")
     suffix = path.suffix.lower()
     supported = ", ".join(HDF5_SUFFIXES + NPZ_SUFFIXES + MCAP_SUFFIXES)
@@ -200,7 +194,7 @@ def _read_hdf5(path: Path, selector: int | str, filter_key: str | None, sign: st
     except (OSError, RuntimeError, KeyError) as e:     # HDF5's own errors on a damaged file's structure
         raise DemoError(f"{path}: the HDF5 file is damaged ({e})") from None
     n = obs.positions.shape[0]
-    demo = _build(where, n, obs.positions, obs.orientations, obs.fingers, actions, None, dt, sign,
+    demo = build_demo(where, n, obs.positions, obs.orientations, obs.fingers, actions, None, dt, sign,
                   obs.fingers_key, "actions")
     return demo, DemoOrigin(path, index, name)
 
@@ -304,7 +298,7 @@ def _read_npz(path: Path, index: int, sign: str) -> Demo:
         dt = _positive(_npz_array(archive, "dt", where), "dt", where) if "dt" in archive.files else DEFAULT_DT
     pos = fields["positions"]
     n = _check_rows(pos, None, "positions", where)
-    return _build(where, n, pos, fields.get("orientations"), fields.get("qpos"), fields.get("actions"),
+    return build_demo(where, n, pos, fields.get("orientations"), fields.get("qpos"), fields.get("actions"),
                   fields.get("gripper"), dt, sign, "robot0_gripper_qpos", "actions")
 
 
@@ -320,89 +314,3 @@ def _npz_array(archive, key: str, where: str) -> np.ndarray:
         raise DemoError(f"{where}: {key} is not a numeric array ({e})") from None
     except ZIP_DAMAGE as e:
         raise DemoError(f"{where}: {key} cannot be read from the archive ({e})") from None
-
-
-def _build(where, n, pos, quat, qpos, actions, gripper, dt, sign="check", qpos_key="robot0_gripper_qpos",
-           actions_key="actions") -> Demo:
-    check_frames(n, where)     # before the gripper is read from the fingers of no frames
-    if quat is not None:
-        _check_rows(quat, 4, "orientations (xyzw)", where, n)
-        with np.errstate(over="ignore"):          # a huge component: an inf norm, refused as not unit
-            norms = np.linalg.norm(quat, axis=1)
-        near_unit = np.isfinite(norms) & (np.abs(norms - 1.0) <= 1e-3)
-        quat = quat.copy()
-        quat[near_unit] /= norms[near_unit, None]
-    if gripper is not None:
-        if gripper.shape != (n,):
-            raise DemoError(f"{where}: gripper must have shape ({n},), got {gripper.shape}")
-        _check_finite(gripper, "gripper", where)
-    if actions is not None:
-        if actions.ndim != 2 or actions.shape[0] != n or actions.shape[1] < 1:
-            raise DemoError(f"{where}: {actions_key} must have shape ({n}, 7), got {actions.shape}")
-        _check_finite(actions, actions_key, where)
-    if qpos is not None:
-        if qpos.ndim != 2 or qpos.shape != (n, qpos.shape[1]) or qpos.shape[1] not in (1, 2):
-            raise DemoError(f"{where}: {qpos_key} must have shape ({n}, 2) (finger joints) "
-                            f"or ({n}, 1) (opening), got {qpos.shape}")
-        _check_finite(qpos, qpos_key, where)
-    if gripper is not None:
-        command = gripper
-    elif actions is not None:
-        command = actions[:, -1] * (-1.0 if sign == "invert" else 1.0)
-        if qpos is not None and sign != "trust":
-            _check_gripper_sign(command, qpos, sign, where, qpos_key, actions_key)
-    elif qpos is not None:
-        command = _command_from_qpos(qpos)
-    else:
-        command = np.full(n, OPEN)
-    grip = np.where(command > 0, CLOSE, OPEN)
-    return Demo(positions=pos, orientations=quat, gripper=grip, dt=float(dt), source=where)
-
-
-def _opening(qpos: np.ndarray) -> np.ndarray:
-    """The hand's width: robosuite reports the fingers as (q, -q), franka_ros as (q, q)."""
-    return qpos[:, 0] if qpos.shape[1] == 1 else np.abs(qpos[:, 0]) + np.abs(qpos[:, 1])
-
-
-def _command_from_qpos(qpos: np.ndarray) -> np.ndarray:
-    width = _opening(qpos)
-    lo, hi = float(width.min()), float(width.max())
-    if hi - lo < MIN_WIDTH_RANGE:
-        return np.full(len(width), OPEN)
-    return np.where(width < (lo + hi) / 2, CLOSE, OPEN)
-
-
-def _check_gripper_sign(command, qpos, sign, where, qpos_key, actions_key) -> None:
-    """Refuse an action gripper column that says closed where the fingers are open, and back.
-    Fingers that hardly move say nothing; a lag of a few frames after each toggle is tolerated."""
-    fingers = _command_from_qpos(qpos) > 0
-    if _opening(qpos).max() - _opening(qpos).min() < MIN_WIDTH_RANGE:
-        return
-    said = command > 0
-    # Each of the fingers' states on its own: a command that never closes agrees with the open
-    # frames alone, which are most of a pick-and-place.
-    closed_agree = float(np.mean(said[fingers])) if fingers.any() else 1.0
-    open_agree = float(np.mean(~said[~fingers])) if (~fingers).any() else 1.0
-    travel = float(_opening(qpos).max() - _opening(qpos).min())
-    if min(closed_agree, open_agree) >= MIN_AGREEMENT or (
-            max(closed_agree, open_agree) >= MIN_AGREEMENT and travel < MIN_GRASP_RANGE):
-        return
-    flipped = " (after --gripper-sign invert)" if sign == "invert" else ""
-    looks = ("the action's gripper sign looks inverted (training would open the hand at the grasp)"
-             if max(closed_agree, open_agree) < MIN_AGREEMENT else
-             "the action does not follow the fingers (training would not grasp where the demo did)")
-    raise DemoError(
-        f"{where}: the gripper command in {actions_key}[:, -1]{flipped} (+1 close) disagrees with the finger "
-        f"opening {qpos_key}: the action says closed on {int(said.sum())} of {len(said)} frames, the fingers "
-        f"are closed on {int(fingers.sum())}; it says closed on {100 * closed_agree:.0f} % of the fingers' closed "
-        f"frames and open on {100 * open_agree:.0f} % of their open ones; {looks}. "
-        + ("Check the data, or pass --gripper-sign trust to use the action unchecked"
-           if sign == "invert" else
-           "Pass --gripper-sign invert to flip it (gripper_sign='invert'), or --gripper-sign trust to use it "
-           "as it is"))
-
-
-def _check_finite(a: np.ndarray, key: str, where: str) -> None:
-    if not np.all(np.isfinite(a)):
-        bad = np.argwhere(~np.isfinite(a.reshape(len(a), -1)))[0, 0]
-        raise DemoError(f"{where}: {key} contain NaN or Inf (first bad frame {int(bad)})")

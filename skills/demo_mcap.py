@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from skills.demo import CLOSE, OPEN, Demo
+from skills.demo_gripper import MIN_WIDTH_RANGE     # a width that never changes by this much says nothing
 from skills.errors import DemoError, SkillError
 from skills.mcap_file import McapFile, message
 
@@ -35,7 +36,6 @@ STATE_SCHEMA = "cascade.RobotState"
 GRIPPER_SCHEMA = "cascade.GripperCommand"
 VELOCITY_SCHEMA = "cascade.JointVelocityCommand"
 STILL_RAD = 1e-3            # a joint that moved less than this since the first state has not moved
-MIN_WIDTH_RANGE = 0.002     # m: a width that never changes by this much says nothing of the gripper
 CLOSE_BELOW, OPEN_ABOVE = 0.35, 0.65   # the hysteresis band, as fractions of the recorded width range
 UNEVEN = 0.1                # a period off the median by more than this fraction: resample
 MAX_RESAMPLED = 10          # resampled frames per state at most: more is a clock jump
