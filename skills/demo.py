@@ -14,6 +14,16 @@ MAX_ARM_SPAN = 10.0            # m an arm's (3-D) demo may span: millimetres rea
 OPEN, CLOSE = -1.0, 1.0
 
 
+def continuous(quat: np.ndarray) -> np.ndarray:
+    """The same rotations (xyzw rows) each in the hemisphere of the one before (q and -q are
+    one rotation): what interpolating between them, and slerp, assume."""
+    quat = quat.copy()
+    for i in range(1, len(quat)):
+        if np.dot(quat[i], quat[i - 1]) < 0:
+            quat[i] = -quat[i]
+    return quat
+
+
 @dataclass(frozen=True)
 class Demo:
     """One demonstration sampled at a fixed time step.

@@ -23,13 +23,8 @@ MIN_AGREEMENT = 0.5   # "check": the action's open/close must match the fingers'
 def build_demo(where, n, pos, quat, qpos, actions, gripper, dt, sign="check", qpos_key="robot0_gripper_qpos",
            actions_key="actions") -> Demo:
     check_frames(n, where)     # before the gripper is read from the fingers of no frames
-    if quat is not None:
+    if quat is not None:                          # made unit by Demo (within 1e-3 of it, else refused)
         _check_rows(quat, 4, "orientations (xyzw)", where, n)
-        with np.errstate(over="ignore"):          # a huge component: an inf norm, refused as not unit
-            norms = np.linalg.norm(quat, axis=1)
-        near_unit = np.isfinite(norms) & (np.abs(norms - 1.0) <= 1e-3)
-        quat = quat.copy()
-        quat[near_unit] /= norms[near_unit, None]
     if gripper is not None:
         if gripper.shape != (n,):
             raise DemoError(f"{where}: gripper must have shape ({n},), got {gripper.shape}")

@@ -40,7 +40,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from skills.config import read_yaml
-from skills.demo_libero import continuous, quaternions_from_axis_angle
+from skills.demo import continuous
+from skills.demo_libero import quaternions_from_axis_angle
 from skills.errors import DemoError
 from skills.files import is_number
 
@@ -169,8 +170,7 @@ def read_lerobot_episode(root, episode: int, mapping: FieldMap | None = None):
             quat = quaternions_from_axis_angle(raw)
         else:
             quat = raw if mapping.orientation_format == "quat_xyzw" else raw[:, [1, 2, 3, 0]]
-            norms = np.linalg.norm(quat, axis=1, keepdims=True)
-            quat = continuous(quat / np.where(np.abs(norms - 1) <= 1e-3, norms, 1.0))
+            quat = continuous(quat)          # made unit by Demo (within 1e-3 of it, else refused)
     fingers = None if mapping.fingers is None else _field(table, mapping.fingers, "fingers", where, want=(1, 2))
     actions = None if mapping.action is None else _field(table, mapping.action, "action", where)
     return where, pos, quat, fingers, actions, 1.0 / float(fps), str(path)

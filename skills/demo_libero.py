@@ -21,6 +21,7 @@ import h5py
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from skills.demo import continuous
 from skills.errors import DemoError
 
 
@@ -65,14 +66,6 @@ def quaternions_from_axis_angle(rotvec: np.ndarray) -> np.ndarray:
     """(N, 3) rotation vectors -> (N, 4) unit quaternions xyzw, each in the hemisphere of the last."""
     quat = Rotation.from_rotvec(rotvec).as_quat()
     return continuous(quat)
-
-
-def continuous(quat: np.ndarray) -> np.ndarray:
-    quat = quat.copy()
-    for i in range(1, len(quat)):
-        if np.dot(quat[i], quat[i - 1]) < 0:
-            quat[i] = -quat[i]
-    return quat
 
 
 def dataset(group: h5py.Group, key: str, where: str) -> np.ndarray | None:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from skills.demo import CLOSE, OPEN, Demo
+from skills.demo import CLOSE, OPEN, Demo, continuous
 from skills.demo_gripper import MIN_WIDTH_RANGE     # a width that never changes by this much says nothing
 from skills.errors import DemoError, SkillError
 from skills.mcap_file import McapFile, message
@@ -61,9 +61,6 @@ def read_mcap_demo(path, index: int = 0) -> Demo:
     first, last = _moving_span(q, gripper, where)
     t, pos, quat, gripper = t[first:last + 1], pos[first:last + 1], quat[first:last + 1], gripper[first:last + 1]
     dt, t, pos, quat, gripper = _uniform(t, pos, quat, gripper, where)
-    norms = np.linalg.norm(quat, axis=1)
-    near_unit = np.abs(norms - 1.0) <= 1e-3
-    quat[near_unit] /= norms[near_unit, None]
     return Demo(positions=pos, orientations=quat, gripper=gripper, dt=dt, source=where)
 
 
@@ -211,10 +208,7 @@ def _uniform(t, pos, quat, gripper, where: str):
                         f"{dt:.6g} s: a clock jump, not missing states")
     grid = t[0] + dt * np.arange(int(np.floor(frames - 1 + 1e-9)) + 1)
     pos = np.stack([np.interp(grid, t, pos[:, k]) for k in range(3)], axis=1)
-    aligned = quat.copy()                      # one hemisphere, so that interpolation takes the short way
-    for i in range(1, len(aligned)):
-        if np.dot(aligned[i], aligned[i - 1]) < 0:
-            aligned[i] = -aligned[i]
+    aligned = continuous(quat)                 # one hemisphere, so that interpolation takes the short way
     quat = np.stack([np.interp(grid, t, aligned[:, k]) for k in range(4)], axis=1)
     quat /= np.linalg.norm(quat, axis=1, keepdims=True)
     gripper = gripper[np.searchsorted(t, grid + 1e-9, side="right") - 1]
