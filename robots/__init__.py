@@ -1,2 +1,2 @@
 """Robots: the driver protocol every driver speaks, the drivers (PyBullet Panda, hardware),
-robot models with Pinocchio kinematics, and task scenes. Filled in by the world and service issues."""
+robot models with Pinocchio kinematics, and task scenes."""

@@ -2,7 +2,7 @@
 answered on the loop's, which owns the driver. Bounded both ways: a flood is refused as busy
 beyond MAX_REQUESTS, and the loop answers at most ANSWERS_PER_TURN before it looks at its
 clock again, so queries cannot hold back a write (`cascade bench query-flood`: under 20,000
-status queries a 100 Hz driver fell silent for up to ~0.7 s before, ~30 ms now)."""
+status queries a 100 Hz driver's longest gap between states is ~30 ms; unbounded, ~0.7 s)."""
 
 import collections
 import threading

@@ -3,8 +3,8 @@ Foxglove views derived from it (service/foxglove_view.py), for the file and the 
 
 Log times. A realtime or hardware driver's records are logged at the wall clock (when they
 arrived or went out). A lockstep driver's world advances only as fast as the service answers,
-so its wall clock says nothing about the robot (10.6 s of simulated time used to play back as
-1.36 s): each state is logged at its robot time `t`, shifted by an offset fixed at the goal's
+so its wall clock says nothing about the robot (10.6 s of simulated time can take 1.36 s of
+wall clock): each state is logged at its robot time `t`, shifted by an offset fixed at the goal's
 first state (its arrival time minus `t`, so that log times stay near the wall clock the file was
 made at, and in a per-run log near the other robots' records), and every other record at the
 time of the last state, which it answers. A robot time that goes back (a simulated reset) moves

@@ -31,6 +31,6 @@ FR3 = ArmLimits(
 
 # The highest collision threshold the driver takes, per joint (N m) and per Cartesian axis (N, N m):
 # the highest in common use (Franka's examples stay at 20-40; franka_ros users at 100, to keep a
-# stiff contact from reflexing). A typo of 2000 for 20 passed before and, the FR3's joints
-# reaching 87 / 12 N m, turned collision detection off without a word.
+# stiff contact from reflexing). Above the FR3's joint torques (87 / 12 N m), a threshold (a
+# typo of 2000 for 20) would turn collision detection off without a word.
 COLLISION_MAX = 100.0
