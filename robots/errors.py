@@ -6,6 +6,17 @@
 
 import numpy as np
 
+MAX_WAIT_S = 7 * 86400    # s: the longest any timeout or wait may ask for (a week; more is a typo)
+
+
+def check_seconds(value, what: str, error, most: float = MAX_WAIT_S) -> float:
+    """`value` as a float if it is a number of seconds in (0, most], else `error(message)`
+    naming `what`: NaN, infinity, bools and strings are refused (a sleep or a Zenoh timeout
+    cannot take them)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= most:
+        raise error(f"{what} must be a number of seconds in (0, {most:g}], got {value!r}")
+    return float(value)
+
 
 class KinematicsError(ValueError):
     """A joint configuration, twist or orientation passed in is malformed (shape, NaN, Inf)."""

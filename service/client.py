@@ -29,7 +29,8 @@ from zenoh import SampleKind, ZError
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
-from robots.protocol.session import MAX_WAIT_S, ZenohSettings, json_encoding, open_session
+from robots.errors import check_seconds
+from robots.protocol.session import ZenohSettings, json_encoding, open_session
 
 CLI_CONNECT_TIMEOUT_S = 5.0    # the command-line clients: a missing service is an error, not a hang
 ASK_AFTER_S = 1.0              # wait(): no status for this long, the goal's status is asked for
@@ -61,9 +62,7 @@ class ServiceError(Exception):
 
 
 def _check_seconds(value, what: str) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= MAX_WAIT_S:
-        raise ServiceError("INVALID_ARGUMENT", f"{what} must be a number of seconds in (0, {MAX_WAIT_S:g}], "
-                                               f"got {value!r}")
+    check_seconds(value, what, lambda message: ServiceError("INVALID_ARGUMENT", message))
 
 
 class _Watch:

@@ -9,7 +9,7 @@ from robots.franka.fr3 import COLLISION_MAX, FR3
 REALTIME_CONFIGS = ("enforce", "ignore")
 HAND_MAX_SPEED = 0.1        # m/s of width: the Franka Hand's 0.05 m/s per finger
 HAND_MAX_FORCE = 140.0      # N, the Franka Hand's peak grasping force (70 N continuous)
-MAX_WAIT_S = 60.0           # the longest stop or connect timeout
+MAX_TIMEOUT_S = 60.0        # the longest stop or connect timeout
 MAX_STATE_TIMEOUT_S = 5.0   # the longest time without a new robot state before the connection counts as lost
 READY_POSE = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)   # Franka's "ready" posture
 
@@ -57,7 +57,7 @@ class FrankaConfig:
         for name in ("rate_hz", "command_hold_s", "gripper_speed", "gripper_force"):
             config_number(f"FrankaConfig.{name}", getattr(self, name))
         for name in ("stop_timeout_s", "connect_timeout_s"):     # a minute would be a typo
-            config_number(f"FrankaConfig.{name}", getattr(self, name), high=MAX_WAIT_S)
+            config_number(f"FrankaConfig.{name}", getattr(self, name), high=MAX_TIMEOUT_S)
         # a frozen link reported a minute late is no report: libfranka stops the arm in ms, the service waits on this
         config_number("FrankaConfig.state_timeout_s", self.state_timeout_s, high=MAX_STATE_TIMEOUT_S)
         if self.rate_hz > 1000.0:

@@ -23,11 +23,10 @@ from pathlib import Path
 import zenoh
 
 from robots import interruptible
-from robots.errors import CannotListen, Occupied, ProtocolError, Unreachable
+from robots.errors import CannotListen, Occupied, ProtocolError, Unreachable, check_seconds
 from robots.protocol.messages import MAX_TEXT, ErrorReply, encode, schema_name
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-MAX_WAIT_S = 7 * 86400      # the longest a session waits for its `connect` endpoint, or a client for anything
 LISTENER, CONNECTOR = "listener", "connector"
 ROLE_MODES = {LISTENER: "router", CONNECTOR: "client"}
 _DEFAULTS = {
@@ -77,8 +76,7 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
                 raise ProtocolError(f"--{flag} {' '.join(endpoints)}: {found.group(1) if found else e}") from None
     if settings.wait_s is not None:
         wait = settings.wait_s
-        if isinstance(wait, bool) or not isinstance(wait, (int, float)) or not 0 < wait <= MAX_WAIT_S:
-            raise ProtocolError(f"ZenohSettings.wait_s must be a number of seconds in (0, {MAX_WAIT_S:g}], got {wait!r}")
+        check_seconds(wait, "ZenohSettings.wait_s", ProtocolError)
         config.insert_json5("connect/timeout_ms", str(max(int(wait * 1000), 1)))
     return config
 

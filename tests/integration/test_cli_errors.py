@@ -310,7 +310,7 @@ def test_a_user_config_with_its_own_connect_timeout_and_no_router_is_unreachable
 def test_a_time_flag_that_is_not_a_time_is_invalid_argument_before_any_connection(verb):
     done = cascade(*verb, "--connect", "tcp/127.0.0.1:1")
     assert done.returncode == 2, done.stdout + done.stderr
-    assert done.stderr.startswith("error [InvalidArgument]: --") and "must be more than 0 s" in done.stderr
+    assert done.stderr.startswith("error [InvalidArgument]: --") and "must be a number of seconds in (0," in done.stderr
 
 
 @pytest.mark.parametrize("verb, says", [(("invoke", "pick", "--robot", "a/b"), "robot id 'a/b'"),

@@ -14,6 +14,8 @@ and torch): under tools/entry.py's early handler, so that a Ctrl-C then still en
 import signal
 import sys
 
+from robots.errors import MAX_WAIT_S
+from robots.errors import check_seconds as _seconds
 from skills.errors import InvalidArgument, SkillError
 
 FAILED = 1            # the command ran and the answer is no; or a code this table does not know
@@ -80,15 +82,9 @@ class Timeout(SkillError):
     code = "Timeout"
 
 
-MAX_WAIT_S = 7 * 86400    # s: the longest any timeout or wait flag may ask for
-
-
 def check_seconds(value: float, flag: str, most: float = MAX_WAIT_S) -> float:
-    """`value` if it is a time in (0, most] s, else InvalidArgument naming `flag` (NaN and
-    infinity included: a sleep or a Zenoh timeout cannot take them)."""
-    if not 0 < value <= most:
-        raise InvalidArgument(f"{flag} must be more than 0 s and at most {most:g} s, got {value}")
-    return value
+    """`value` if it is a time in (0, most] s, else InvalidArgument naming `flag`."""
+    return _seconds(value, flag, InvalidArgument, most)
 
 
 def distinct_choices(names, known, what: str) -> tuple:
