@@ -33,6 +33,7 @@ from typing import Literal
 
 import numpy as np
 
+from robots.errors import check_number
 from robots.motion_limits import V_MAX, Limited, Motion, MotionLimits, limit
 
 Stepping = Literal["realtime", "lockstep", "hardware"]
@@ -59,12 +60,7 @@ class DriverConfigError(ValueError):
 def config_number(name: str, value, low: float = 0.0, high: float = math.inf, *, low_ok: bool = False) -> float:
     """`value` as a float if it is a real number (not a bool) in (low, high], or [low, high] with
     `low_ok`; else DriverConfigError naming the setting."""
-    inside = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
-        and (low <= value if low_ok else low < value) and value <= high
-    if not inside:
-        bounds = f"{'[' if low_ok else '('}{low:g}, {high:g}]"
-        raise DriverConfigError(f"{name} must be a finite number in {bounds}, got {value!r}")
-    return float(value)
+    return check_number(value, name, DriverConfigError, low, high, low_ok=low_ok)
 
 
 def urdf_sha256(urdf: str) -> str:

@@ -4,9 +4,22 @@
 """
 
 
+import math
+
 import numpy as np
 
 MAX_WAIT_S = 7 * 86400    # s: the longest any timeout or wait may ask for (a week; more is a typo)
+
+
+def check_number(value, what: str, error, low: float = 0.0, high: float = math.inf, *, low_ok: bool = False) -> float:
+    """`value` as a float if it is a real number (not a bool) in (low, high], or [low, high]
+    with `low_ok`; else `error(message)` naming `what`. NaN and infinity are refused."""
+    inside = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
+        and (low <= value if low_ok else low < value) and value <= high
+    if not inside:
+        bounds = f"{'[' if low_ok else '('}{low:g}, {high:g}]"
+        raise error(f"{what} must be a finite number in {bounds}, got {value!r}")
+    return float(value)
 
 
 def check_seconds(value, what: str, error, most: float = MAX_WAIT_S) -> float:

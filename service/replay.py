@@ -9,13 +9,12 @@ Two modes, both driven by `cascade replay FILE`:
 `tools/cli/replay.py` dispatches both modes through one table.
 """
 
-import math
 import time
 from typing import NamedTuple
 
 import zenoh
 
-from robots.errors import ProtocolError
+from robots.errors import ProtocolError, check_number
 from robots.protocol import keys
 from service.logfile import read_messages
 from skills.errors import InvalidArgument
@@ -29,10 +28,7 @@ class Republished(NamedTuple):
 
 def check_speed(speed) -> float:
     """A pace factor: > 0 scales the recorded pace, 0 means as fast as possible."""
-    speed = float(speed)
-    if not (math.isfinite(speed) and speed >= 0):
-        raise InvalidArgument(f"--speed must be a finite number >= 0 (0: as fast as possible), got {speed}")
-    return speed
+    return check_number(speed, "--speed (0: as fast as possible)", InvalidArgument, low_ok=True)
 
 
 def republish(path, session, speed: float = 1.0) -> Republished:

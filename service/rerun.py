@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import msgspec
 import numpy as np
 
-from robots.errors import ProtocolError
+from robots.errors import ProtocolError, check_number
 from robots.kinematics import ArmModel
 from robots.protocol import keys
 from robots.protocol import messages as m
@@ -96,10 +96,7 @@ def _decision(segment, phase, gripper, qdot, abort="") -> dict:
 
 
 def check_tolerance(tolerance) -> float:
-    tolerance = float(tolerance)
-    if not (math.isfinite(tolerance) and tolerance >= 0):
-        raise InvalidArgument(f"--tolerance must be a finite number >= 0 (rad/s), got {tolerance}")
-    return tolerance
+    return check_number(tolerance, "--tolerance (rad/s)", InvalidArgument, low_ok=True)
 
 
 def _same(logged: dict, now: dict, tolerance: float) -> tuple[bool, float]:

@@ -1,9 +1,8 @@
 """Settings of the kinematic mock driver."""
 
-import math
 from dataclasses import dataclass, field
 
-from robots.driver import DriverConfigError
+from robots.driver import DriverConfigError, config_number
 from robots.panda.config import PandaConfig
 
 
@@ -21,12 +20,9 @@ class MockConfig:
     def __post_init__(self):
         if self.stepping not in ("realtime", "lockstep"):
             raise DriverConfigError(f"MockConfig.stepping must be 'realtime' or 'lockstep', got {self.stepping!r}")
-        if not 1 <= self.rate_hz <= 10_000:
-            raise DriverConfigError(f"MockConfig.rate_hz must be from 1 to 10,000 Hz, got {self.rate_hz}")
-        for name in ("rate_hz", "gripper_open", "gripper_speed"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise DriverConfigError(f"MockConfig.{name} must be finite and > 0, got {value}")
+        config_number("MockConfig.rate_hz (Hz)", self.rate_hz, 1.0, 10_000.0, low_ok=True)
+        for name in ("gripper_open", "gripper_speed"):
+            config_number(f"MockConfig.{name}", getattr(self, name))
         if self.q0 is not None:
             if len(self.q0) != len(self.arm.joint_names):
                 raise DriverConfigError(f"MockConfig.q0 needs {len(self.arm.joint_names)} values, got {len(self.q0)}")
