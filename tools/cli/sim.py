@@ -21,17 +21,22 @@ from skills.errors import ConfigError
 from tools.cli.node_runner import add_node_arguments, check_node_arguments, serve
 
 
+_DRIVER, _SIM, _WORLD = PandaDriverConfig(), SimConfig(), DisturbanceConfig()     # the defaults below
+
+
 class SimSettings(msgspec.Struct, forbid_unknown_fields=True):
-    task: str = "ketchup"
-    seed: int = 0
-    stepping: str = "realtime"
-    rate: float = SimConfig().control_rate
-    gui: bool = False
-    noise: float = 0.0
-    perturb: bool = False
-    shoves: int = 2
-    first_after: tuple[float, float] = DisturbanceConfig().first_after
-    next_after: tuple[float, float] = DisturbanceConfig().next_after
+    """The sim's settings as its YAML file and flags give them, flat; `driver_config` nests them."""
+
+    task: str = _DRIVER.task
+    seed: int = _DRIVER.seed
+    stepping: str = _DRIVER.stepping
+    rate: float = _SIM.control_rate
+    gui: bool = _SIM.gui
+    noise: float = _WORLD.noise
+    perturb: bool = _WORLD.perturb
+    shoves: int = _WORLD.shoves
+    first_after: tuple[float, float] = _WORLD.first_after
+    next_after: tuple[float, float] = _WORLD.next_after
 
     def driver_config(self) -> PandaDriverConfig:
         return PandaDriverConfig(
