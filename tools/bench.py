@@ -150,6 +150,12 @@ def bench_query_flood(queries: int = 20_000) -> dict:
     return run(queries)
 
 
+def bench_log_read(messages: int = 100_000) -> dict:
+    from tools.bench_logs import bench_log_read as run
+
+    return run(messages)
+
+
 def bench_hops(delay_ms: float = 0.0) -> dict:
     from tools.bench_hops import bench_hops as run
 
@@ -160,7 +166,7 @@ BENCHES = {"training": bench_training, "inference": bench_inference, "waypoints"
            "ik": bench_ik, "executor": bench_executor, "sim": bench_sim, "round-trip": bench_round_trip,
            "robots": bench_robots, "log-stall": bench_log_stall, "fidelity": bench_fidelity,
            "faults": bench_faults, "fuzz": bench_fuzz, "soak": bench_soak, "franka": bench_franka,
-           "hops": bench_hops, "query-flood": bench_query_flood}    # hops: root, network namespaces, the driver 0/1/2 routers from the service
+           "hops": bench_hops, "query-flood": bench_query_flood, "log-read": bench_log_read}    # hops: root, network namespaces, the driver 0/1/2 routers from the service
 SCENE_BENCHES = ("fidelity",)     # these take --demo-seeds and --config
 BY_NAME_ONLY = ("fidelity", "faults", "fuzz", "soak", "franka", "hops", "query-flood")   # minutes each, real processes: not in `all`
 OPTIONS = {"fuzz": ("inputs",), "soak": ("robots", "minutes"), "franka": ("trials",), "hops": ("delay_ms",),

@@ -32,3 +32,11 @@ def test_json_is_all_that_stdout_holds(capsys):
     captured = capsys.readouterr()
     results = json.loads(captured.out)
     assert set(results) == {"machine", "ik"} and "## ik" in captured.err
+
+
+def test_the_log_read_benchmark_reads_past_its_damaged_chunk():
+    from tools.bench_logs import CHUNK, bench_log_read
+
+    result = bench_log_read(messages=10 * CHUNK, repeats=1)
+    assert result["chunks"] == 10 and result["messages_read_past_a_damaged_chunk"] == 9 * CHUNK
+    assert "skipped" in result["damage"] and result["read_s_median"] > 0
