@@ -138,6 +138,8 @@ class McapFile:
                         return
                     yield record
                 at = after
+            if noted:      # the file ends between two records, with no data end: a killed writer's
+                self.stopped = f"reading stopped at byte {end}: {TRUNCATED}"
 
     def metadata(self) -> dict[str, dict[str, str]]:
         """By name; a name written twice (a per-run log's `clock` per goal) keeps its last record."""

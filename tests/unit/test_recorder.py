@@ -285,6 +285,17 @@ def test_a_damaged_compressed_chunk_is_skipped_and_reading_goes_on(tmp_path, com
         assert ("truncated" in damage) == (n == 1)
 
 
+def test_a_file_cut_between_two_chunks_is_still_truncated(tmp_path):
+    # A kill can leave the file ending on a record's boundary: with no data end, it is cut short.
+    path = tmp_path / "log.mcap"
+    chunks = _chunked(path)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:chunks[2].chunk_start_offset])
+    assert _seqs(cut) == list(range(20))
+    log = logfile.info(cut)
+    assert not log.complete and log.damage == f"reading stopped at byte {chunks[2].chunk_start_offset}: the file is truncated (no footer)"
+
+
 def test_a_chunk_whose_length_is_damaged_is_passed_over_to_the_next_chunk(tmp_path):
     path = tmp_path / "log.mcap"
     chunks = _chunked(path)
