@@ -1,6 +1,6 @@
 """Typed errors of the robot layer, with the same stable codes as `skills.errors`.
 
-`robots/` must not import `skills/`, so the codes are repeated here rather than shared.
+A driver must not need the learning stack, so the codes are repeated here rather than shared.
 """
 
 

@@ -102,6 +102,21 @@ def gap_note(count: int) -> messages.Log:
                         message=f"{count} records of this robot were dropped here: the log writer was behind")
 
 
+def damage_note(what: str) -> messages.Log:
+    """What `recover` writes where it passed over a damaged stretch of the log it copies."""
+    return messages.Log(timestamp=messages.now(), level=messages.LOG_ERROR, name=GAP_LOG_NAME,
+                        message=f"records of this robot may be missing here: the log this copy was recovered "
+                                f"from was damaged ({what})"[:messages.MAX_TEXT])
+
+
+def is_gap(record: LogMessage) -> bool:
+    """Whether the record is a note that records are missing where it stands (dropped, or damaged)."""
+    if not record.topic.endswith("/" + keys.LOG):
+        return False
+    note = decoded(record, messages.Log)
+    return note is not None and note.name == GAP_LOG_NAME
+
+
 def lost_records(record: LogMessage) -> int:
     """How many records a gap note says were dropped where it stands; 0 for any other message."""
     if not record.topic.endswith("/" + keys.LOG):
@@ -289,6 +304,9 @@ def _write_jsonl(f: TextIO, rows: list) -> None:
 def recover(path, out) -> int:
     """Rewrite every readable message of `path` into a valid, indexed (chunked) MCAP at `out`,
     with the same schemas, channels, metadata and header; returns the number of messages.
+    Where reading passed over a damaged stretch, each robot seen so far gets a damage note on
+    its log topic there (so that `replay --rerun` and `log info` see the hole), and a "recovered"
+    metadata record says what was skipped and where reading stopped.
 
     Written under a temporary name and renamed, so `out` never holds half a file."""
     log = McapFile(path)
@@ -299,14 +317,16 @@ def recover(path, out) -> int:
     header, metadata, attachments = log.header(), log.metadata_records(), log.attachments()
     count = 0
     with whole(out) as partial, open(partial, "wb") as f:
-        writer = Writer(f)
+        writer = Writer(f, enable_data_crcs=True)
         writer.start(header.profile, header.library)
         for name, data in metadata:
             writer.add_metadata(name, data)
         for a in attachments:
             writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-        schema_ids, channel_ids = {0: 0}, {}
+        schema_ids, channel_ids, notes = {0: 0}, {}, _Notes(writer)
         for schema, channel, msg in log.records():
+            notes.after_skips(log.skipped, msg.log_time)
+            notes.saw(channel.topic)
             if schema is not None and schema.id not in schema_ids:
                 schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
             if channel.id not in channel_ids:
@@ -316,5 +336,39 @@ def recover(path, out) -> int:
             writer.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time,
                                msg.sequence)
             count += 1
+        if log.damage:
+            writer.add_metadata("recovered", {"source": str(log.path), "skipped": "; ".join(log.skipped),
+                                              "stopped": log.stopped})
         writer.finish()
     return count
+
+
+class _Notes:
+    """`recover`'s damage notes: one per robot seen so far at each stretch the reading skipped."""
+
+    def __init__(self, writer: Writer):
+        self.writer, self.robots, self.noted = writer, set(), 0
+        self._schema, self._channels = None, {}
+
+    def saw(self, topic: str) -> None:
+        try:
+            self.robots.add(keys.parse(topic).robot)
+        except ProtocolError:
+            pass
+
+    def after_skips(self, skipped: list, log_time: int) -> None:
+        """Before the message at `log_time`: a note per robot if a stretch was skipped since the last."""
+        if len(skipped) == self.noted:
+            return
+        self.noted = len(skipped)
+        note = messages.encode(damage_note(skipped[-1]))
+        for robot in sorted(self.robots):
+            self.writer.add_message(self._channel(keys.robot_key(robot, keys.LOG)), log_time, note, log_time, 0)
+
+    def _channel(self, topic: str) -> int:
+        if self._schema is None:
+            self._schema = self.writer.register_schema(messages.schema_name(messages.Log), "jsonschema",
+                                                       messages.json_schema(messages.Log))
+        if topic not in self._channels:
+            self._channels[topic] = self.writer.register_channel(topic, "json", self._schema)
+        return self._channels[topic]

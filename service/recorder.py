@@ -115,7 +115,10 @@ class Recorder:
         self._failed = ""             # why writing stopped; "" while it works
         self._file = self._create(opener)
         try:
-            self._writer = Writer(self._file, chunk_size=CHUNK_BYTES, compression=COMPRESSION[compression])
+            # The data section's CRC in the data end: a reader then sees damage that no record's own
+            # check would (service/logfile.py).
+            self._writer = Writer(self._file, chunk_size=CHUNK_BYTES, compression=COMPRESSION[compression],
+                                  enable_data_crcs=True)
             self._writer.start(profile="", library=_library())
             if metadata:
                 self._writer.add_metadata("session", {str(k): str(v) for k, v in metadata.items()})

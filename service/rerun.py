@@ -24,7 +24,7 @@ from service.catalog import Catalog
 from service.executor import Executor, ExecutorConfig, resumed_state
 from service.observation import observation
 from skills.mcap_file import McapFile, message
-from service.logfile import Decisions, lost_records
+from service.logfile import Decisions, is_gap, lost_records
 from skills.errors import InvalidArgument, NotFound
 
 
@@ -49,6 +49,7 @@ class RerunReport:
     dropped: int = 0      # records the service dropped during the goal: decisions are compared up to the first gap
     log_damage: str = ""  # what the log's reading skipped and where it stopped ("" read whole)
     other_artifact: str = ""   # how the store's version differs from the one the goal ran ("" the same, or not logged)
+    cut_at_gap: bool = False   # the decisions were compared up to a gap within the goal (dropped or damaged)
 
     @property
     def matches(self) -> bool:
@@ -57,8 +58,9 @@ class RerunReport:
 
 def _decisions(path, goal_id: str | None):
     """The goal's config and its decisions, each (trace, the state it answered or None), up to the
-    first gap within the goal (noted by the service, or a damaged stretch the reading skipped);
-    the records the service lost at its gaps; the log's damage."""
+    first gap within the goal (a note of records dropped or damaged, or a damaged stretch the
+    reading skipped); the records the service lost at its gaps; the log's damage; whether the
+    decisions were cut at a gap."""
     config, decisions, traces, gaps = None, Decisions(), [], []     # gaps: (decisions before it, records lost)
     log, skips = McapFile(path), 0
     for record in (message(*r) for r in log.records()):
@@ -70,9 +72,8 @@ def _decisions(path, goal_id: str | None):
             key = keys.parse(record.topic)
         except ProtocolError:
             continue
-        lost = lost_records(record)
-        if lost and config is not None and key.robot == config.robot:
-            gaps.append((len(traces), lost))    # what follows no longer follows from what came before
+        if config is not None and key.robot == config.robot and is_gap(record):
+            gaps.append((len(traces), lost_records(record)))    # what follows no longer follows from what came before
         if key.topic == keys.EXECUTOR_CONFIG and config is None:
             candidate = m.decode(record.data, m.GoalConfig)
             if goal_id in (None, candidate.goal_id):
@@ -88,7 +89,7 @@ def _decisions(path, goal_id: str | None):
     last = max(n for n, (t, _) in enumerate(traces) if t.goal_id == config.goal_id)
     gaps = [(at, lost) for at, lost in gaps if at <= last]       # within the goal, not a later one's
     decisions = ours if not gaps else [(t, s) for t, s in traces[:gaps[0][0]] if t.goal_id == config.goal_id]
-    return config, decisions, sum(lost for _, lost in gaps), log.damage
+    return config, decisions, sum(lost for _, lost in gaps), log.damage, bool(gaps)
 
 
 def _decision(segment, phase, gripper, qdot, abort="") -> dict:
@@ -117,7 +118,7 @@ def logged_settings(executor: dict) -> dict:
 
 def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> RerunReport:
     tolerance = check_tolerance(tolerance)
-    config, decisions, dropped, damage = _decisions(path, goal_id)
+    config, decisions, dropped, damage, cut = _decisions(path, goal_id)
     cascade = Catalog(store).load(config.skill, config.version)
     ran, stored = config.manifest_sha256, cascade.manifest.get("manifest_sha256", "")
     # retrained after the store was emptied, restored from elsewhere, or compared on purpose
@@ -133,17 +134,17 @@ def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> Re
         if state is None:
             return RerunReport(config.goal_id, config.skill, config.version, n,
                                Divergence(n, trace.t, trace.state_seq, logged, {"missing": "state not in the log"}),
-                               dropped=dropped, log_damage=damage, other_artifact=other)
+                               dropped=dropped, log_damage=damage, other_artifact=other, cut_at_gap=cut)
         command = executor.step(observation(state))
         now = _decision(command.segment, command.phase, command.gripper, command.qdot.tolist(), command.abort)
         same, difference = _same(logged, now, tolerance)
         if not same:
             return RerunReport(config.goal_id, config.skill, config.version, n + 1,
                                Divergence(n, state.t, state.seq, logged, now), tolerance, largest, dropped, damage,
-                               other)
+                               other, cut)
         largest = max(largest, difference)
     return RerunReport(config.goal_id, config.skill, config.version, len(decisions), None, tolerance, largest,
-                       dropped, damage, other)
+                       dropped, damage, other, cut)
 
 
 def describe(report: RerunReport) -> str:
@@ -160,9 +161,11 @@ def _notes(report: RerunReport) -> list[str]:
     if report.dropped:
         notes.append(f"note: the service dropped {report.dropped} records of this goal (its log writer was "
                      f"behind); only the {report.steps} decisions before the first gap were compared")
+    elif report.cut_at_gap:
+        notes.append(f"note: records of this goal are missing (a damaged log, or a copy `cascade log recover` "
+                     f"made of one); only the {report.steps} decisions before the first gap were compared")
     if report.log_damage:
-        notes.append(f"note: the log is cut short or damaged ({report.log_damage}); decisions past the first "
-                     "damage were not compared")
+        notes.append(f"note: the log is cut short or damaged ({report.log_damage})")
     return notes
 
 

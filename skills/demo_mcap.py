@@ -76,8 +76,12 @@ def _collect(path: Path):
             states.setdefault(msg.topic, []).append((n, msg))
         elif msg.schema_name in (GRIPPER_SCHEMA, VELOCITY_SCHEMA):
             pending.append((n, msg))
-    if log.damage:      # a teach cut short would train as if the demo ended there
-        raise DemoError(f"{path}: {log.damage}; the recording is cut short (its recorder was killed?). "
+    holes = log.skipped or [s for s in log.metadata().get("recovered", {}).get("skipped", "").split("; ") if s]
+    if holes:           # states missing in the middle would be interpolated over, a gripper event with them
+        raise DemoError(f"{path}: states are missing from the recording ({'; '.join(holes)}): its file is damaged"
+                        f"{'' if log.skipped else ' (this is a recovered copy)'}; record the demonstration again")
+    if log.stopped:     # a teach cut short would train as if the demo ended there
+        raise DemoError(f"{path}: {log.stopped}; the recording is cut short (its recorder was killed?). "
                         f"`cascade log recover {path}` writes what is there as a whole file, to train on "
                         "if it holds the demo you want")
     if not states:

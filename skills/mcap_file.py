@@ -1,13 +1,16 @@
 """Reading MCAP files back: finished files and files whose writer was killed.
 
-Records are read front to back, each on its own, CRCs checked. A record that is damaged but
-framed (its opcode and length intact: bytes overwritten inside a chunk) is skipped and reading
-goes on with the next one; a damaged frame is skipped by finding the next chunk that reads
-whole. Reading stops at a record cut short, which is where a killed writer's file ends:
-everything before it is intact, because the project's recorder only ever appends whole records
-(service/recorder.py). `damage` says what was skipped and where reading stopped. Messages come
-back in file order, which is the order they were recorded. A finished file's summary also
-names the channels of messages whose chunk of first use was skipped, and indexes its metadata.
+Records are read front to back, each on its own and checked: a chunk's CRC and its length
+against its fields, an index's length, an attachment's CRC, and at the data end the data
+section's CRC. A damaged record is skipped: reading goes on at the record its length points to
+if that one reads whole, else at the next chunk, attachment or metadata record that does (one
+with its own CRC, or followed by another record that reads whole). Reading stops at a record
+cut short, or at the end of a file with no data end: where a killed writer's file ends.
+Everything before is intact, because the project's recorder only ever appends whole records
+(service/recorder.py). `skipped` and `stopped` (together `damage`) say what was passed over and
+where reading stopped. Messages come back in file order, which is the order they were
+recorded. A finished file's summary also names the channels and schemas of messages whose chunk
+of first use was skipped, and indexes its metadata.
 
 Nothing here knows the wire protocol: the session-log tools (service/logfile.py) and the demo
 reader (skills/demo_mcap.py) both read through `McapFile` and `read_messages`.
@@ -15,7 +18,9 @@ reader (skills/demo_mcap.py) both read through `McapFile` and `read_messages`.
 
 import io
 import mmap
+import re
 import struct
+import zlib
 from pathlib import Path
 from typing import Iterator, NamedTuple
 
@@ -23,8 +28,9 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader, make_reader
-from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import (Attachment, Channel, Chunk, DataEnd, Header, Message, MessageIndex, Metadata,
+                          Schema)
+from mcap.stream_reader import breakup_chunk
 from zstandard import ZstdError
 
 from skills.errors import InvalidArgument, NotFound, SkillError
@@ -34,7 +40,13 @@ MAGIC = b"\x89MCAP0\r\n"
 # most 64 KiB and our records never reach this.
 RECORD_SIZE_LIMIT = 64 * 2**20
 FRAME = struct.Struct("<BQ")      # a record's opcode and content length
-KNOWN = frozenset(Opcode)
+# The records of a data section, each read by its class; a writer's summary follows its data end.
+READERS = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.MESSAGE: Message,
+           Opcode.CHUNK: Chunk, Opcode.MESSAGE_INDEX: MessageIndex, Opcode.ATTACHMENT: Attachment,
+           Opcode.METADATA: Metadata, Opcode.DATA_END: DataEnd}
+PRIVATE = 0x80                    # opcodes from here on are private records, which a reader skips
+# Where a damaged stretch may end: a record that carries its own CRC or is followed by another.
+RESUMES = re.compile(b"[" + bytes([Opcode.CHUNK, Opcode.ATTACHMENT, Opcode.METADATA]) + b"]")
 # What a damaged record raises inside the mcap reader: CRC errors are ValueErrors, a cut string
 # is a UnicodeDecodeError, a damaged compressed chunk a ZstdError (lz4: RuntimeError), a field
 # read past the record's end a struct.error or EndOfFile (an McapError), and a length field that
@@ -99,7 +111,7 @@ class McapFile:
         self.skipped, self.stopped = [], ""
         schemas = dict(self._summary.schemas) if self.complete else {}
         channels = dict(self._summary.channels) if self.complete else {}
-        orphans = 0                   # messages whose channel record was in a skipped stretch
+        orphans = 0          # messages whose channel or schema record was in a skipped stretch
         for record in self._scan():
             if isinstance(record, Schema):
                 schemas[record.id] = record
@@ -107,18 +119,19 @@ class McapFile:
                 channels[record.id] = record
             elif isinstance(record, Message):
                 channel = channels.get(record.channel_id)
-                if channel is None:
+                if channel is None or (channel.schema_id and channel.schema_id not in schemas):
                     orphans += 1
                     continue
                 yield schemas.get(channel.schema_id), channel, record
         if orphans:
-            self.skipped.append(f"{orphans} messages of channels defined only in a skipped stretch")
+            self.skipped.append(f"{orphans} messages name a channel or schema that no readable record defines "
+                                "(its record was in a skipped stretch, or the message is damaged)")
 
     def _scan(self, noted: bool = True) -> Iterator:
-        """Each record of the data section decoded on its own (a chunk's records in its place,
-        CRCs checked), a damaged stretch skipped to the next record that reads whole; noted in
-        `skipped` and `stopped` unless not `noted`."""
+        """The records of the data section, each checked (a chunk's records in its place), a
+        damaged stretch skipped; noted in `skipped` and `stopped` unless not `noted`."""
         skipped = self.skipped if noted else []
+        private = []        # private records: noted unless the data section's CRC vouches for them
         with open(self.path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
             at, end = len(MAGIC), len(data)
             while at < end:
@@ -133,13 +146,32 @@ class McapFile:
                     skipped.append(f"bytes {at}-{resume} skipped ({why})")
                     at = resume
                     continue
+                if data[at] >= PRIVATE:
+                    private.append(f"bytes {at}-{after} skipped (a private record, opcode 0x{data[at]:02x})")
                 for record in records:
-                    if isinstance(record, (DataEnd, Footer)):
+                    if isinstance(record, DataEnd):
+                        skipped += self._data_end(data, at, record, skipped, private)
                         return
                     yield record
                 at = after
             if noted:      # the file ends between two records, with no data end: a killed writer's
                 self.stopped = f"reading stopped at byte {end}: {TRUNCATED}"
+                skipped += private
+
+    def _data_end(self, data, at: int, record: DataEnd, skipped: list, private: list) -> list[str]:
+        """What the data end adds to what was skipped: the data section's CRC, where it does not
+        match and nothing was skipped to explain it (damage no record's own check caught), and a
+        summary that the writer wrote and that does not read."""
+        notes = []
+        crc_matches = record.data_section_crc == 0 or _crc32(data, at) == record.data_section_crc
+        if not crc_matches and not skipped:
+            notes.append(f"the data section's CRC does not match (damage before byte {at} that no record's "
+                         "own check caught)")
+        if not crc_matches or record.data_section_crc == 0:
+            notes += private
+        if not self.complete:
+            notes.append("the writer finished (its data end is there), but its summary or footer is damaged")
+        return notes
 
     def metadata(self) -> dict[str, dict[str, str]]:
         """By name; a name written twice (a per-run log's `clock` per goal) keeps its last record."""
@@ -175,57 +207,77 @@ class McapFile:
 
 
 def _record_at(data, at: int) -> tuple[list | None, int, str]:
-    """(the records of the top-level record at byte `at` or None, the byte after its frame's
-    length, why it is None)."""
+    """(the records of the top-level record at byte `at` or None, the byte after it as its frame
+    says, why it is None)."""
     if at + FRAME.size > len(data):
         return None, len(data), CUT
     opcode, length = FRAME.unpack_from(data, at)
     after = at + FRAME.size + length
-    if opcode not in KNOWN or length > RECORD_SIZE_LIMIT:
+    if length > RECORD_SIZE_LIMIT or (opcode not in READERS and opcode < PRIVATE):
         return None, after, f"no MCAP record there (opcode 0x{opcode:02x}, length {length})"
     if after > len(data):
         return None, after, CUT
     try:
-        return _decode(opcode, data[at:after]), after, ""
+        return _decode(opcode, data[at + FRAME.size:after]), after, ""
     except DAMAGE as e:
         return None, after, f"{'struct.error' if isinstance(e, struct.error) else type(e).__name__}: {e}"
 
 
+def _decode(opcode: int, body: bytes) -> list:
+    """The records one top-level record holds: a chunk's, or itself; none for an index or a
+    private record. A chunk or an index must fill its length exactly (the writer pads neither),
+    a chunk and an attachment must match their CRCs."""
+    if opcode >= PRIVATE:
+        return []
+    stream = ReadDataStream(io.BytesIO(body))
+    if opcode == Opcode.MESSAGE:
+        return [Message.read(stream, len(body))]
+    record = READERS[opcode].read(stream)
+    if stream.count > len(body) or (opcode in (Opcode.CHUNK, Opcode.MESSAGE_INDEX) and stream.count != len(body)):
+        raise ValueError(f"the record's fields take {stream.count} bytes, its length says {len(body)}")
+    if opcode == Opcode.CHUNK:
+        return breakup_chunk(record, validate_crc=True)
+    if opcode == Opcode.ATTACHMENT:
+        crc = struct.unpack_from("<I", body, len(body) - 4)[0]
+        if crc and zlib.crc32(body[:-4]) != crc:
+            raise ValueError("the attachment's CRC does not match")
+    return [] if opcode == Opcode.MESSAGE_INDEX else [record]
+
+
 def _resume(data, at: int, after: int) -> int | None:
     """Where to go on after a damaged record at `at`: the record its length points to if that
-    reads whole (the damage was inside it), else the next chunk that does; None for neither."""
+    reads whole (the damage was inside it), else the next place a record reads whole with its
+    own CRC or with another whole record after it; None for neither."""
     if after < len(data) and _record_at(data, after)[0] is not None:
         return after
-    return _next_chunk(data, at + 1)
-
-
-def _decode(opcode: int, record: bytes) -> list:
-    """The records one top-level record holds: a chunk's (CRC checked), or itself; none for the indexes."""
-    if opcode == Opcode.CHUNK:
-        chunk = Chunk.read(ReadDataStream(io.BytesIO(record[FRAME.size:])))
-        return breakup_chunk(chunk, validate_crc=True)
-    if opcode in (Opcode.MESSAGE_INDEX, Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX,
-                  Opcode.STATISTICS, Opcode.SUMMARY_OFFSET):
-        return []
-    reader = StreamReader(io.BytesIO(record), skip_magic=True, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT)
-    return [next(reader.records)]
-
-
-def _next_chunk(data, start: int) -> int | None:
-    """The byte where the first chunk at or after `start` begins that reads whole, CRC included."""
-    chunk = bytes([Opcode.CHUNK])
-    at = data.find(chunk, start)
-    while at >= 0:
-        if _record_at(data, at)[0] is not None and _has_crc(data, at):
-            return at
-        at = data.find(chunk, at + 1)
+    for candidate in RESUMES.finditer(data, at + 1):
+        start = candidate.start()
+        records, end, _ = _record_at(data, start)
+        if records is not None and (_has_crc(data, start) or end == len(data) or _record_at(data, end)[0] is not None):
+            return start
     return None
 
 
 def _has_crc(data, at: int) -> bool:
-    """Whether the chunk at `at` carries a CRC (the bytes after message start/end times and size):
-    without one, any bytes that happen to parse would pass for a chunk."""
-    return struct.unpack_from("<I", data, at + FRAME.size + 24)[0] != 0
+    """Whether the chunk or attachment at `at` carries a CRC, which its reading checked: without
+    one, bytes that happen to parse could pass for it."""
+    opcode, length = FRAME.unpack_from(data, at)
+    if opcode == Opcode.CHUNK:       # after the message start and end times and the uncompressed size
+        return struct.unpack_from("<I", data, at + FRAME.size + 24)[0] != 0
+    if opcode == Opcode.ATTACHMENT:  # the last four bytes
+        return struct.unpack_from("<I", data, at + FRAME.size + length - 4)[0] != 0
+    return False
+
+
+def _crc32(data, end: int, step: int = 1 << 24) -> int:
+    """The CRC-32 of data[:end], a piece at a time (a log may be gigabytes)."""
+    view, crc = memoryview(data), 0
+    try:
+        for start in range(0, end, step):
+            crc = zlib.crc32(view[start:min(start + step, end)], crc)
+    finally:
+        view.release()
+    return crc
 
 
 def read_messages(path) -> Iterator[LogMessage]:

@@ -86,7 +86,7 @@ def load_roles(path: Path = ROLES_FILE) -> dict[str, Role]:
     from skills.config import read_mapping    # the project's strict YAML: a role or key given twice is refused
 
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise ProfileError(f"{path}: no such file; pass --roles FILE (the shipped one is {ROLES_FILE})")
     expected = "a mapping of role name -> what it may do"
     raw = read_mapping(path, ProfileError, "role table", expected)

@@ -173,6 +173,29 @@ def test_a_recording_cut_short_is_refused_and_reads_up_to_the_cut_once_recovered
     np.testing.assert_allclose(demo.positions[0, 0], 0.3)
 
 
+def test_a_recording_with_a_damaged_chunk_is_refused_and_so_is_its_recovered_copy(tmp_path):
+    # Reading goes on past a damaged chunk: the demo would interpolate over the missing states.
+    from service.logfile import recover
+
+    full = write(tmp_path / "rec.mcap", path_x(), chunk_every=10)
+    with open(full, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    data = bytearray(full.read_bytes())
+    data[chunks[1].chunk_start_offset + chunks[1].chunk_length - 8] ^= 0xFF
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(data)
+    with pytest.raises(DemoError, match=r"states are missing from the recording \(bytes \d+-\d+ skipped.*record the "
+                                        r"demonstration again"):
+        read_demo(damaged)
+    recover(damaged, tmp_path / "recovered.mcap")
+    with pytest.raises(DemoError, match=r"states are missing.*a recovered copy"):
+        read_demo(tmp_path / "recovered.mcap")
+    at_boundary = tmp_path / "boundary.mcap"          # killed between two chunks: cut short all the same
+    at_boundary.write_bytes(full.read_bytes()[:chunks[2].chunk_start_offset])
+    with pytest.raises(DemoError, match=r"the file is truncated.*cut short"):
+        read_demo(at_boundary)
+
+
 def raw(path, states: list[bytes], commands: list[bytes] = ()):
     """States (and gripper commands) as bytes, as any peer may put them on a recorded key."""
     with Recorder(path, flush_interval_s=None) as rec:

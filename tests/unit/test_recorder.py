@@ -262,7 +262,15 @@ def _chunked(path, compression="zstd"):
 
 
 def _seqs(path) -> list[int]:
-    return [msgspec.json.decode(r.data)["seq"] for r in logfile.read_messages(path)]
+    return [msgspec.json.decode(r.data)["seq"] for r in logfile.read_messages(path) if r.topic.endswith("/state")]
+
+
+def _data_end(data: bytes) -> int:
+    """Where a finished file's data end record starts: a killed writer's file ends before it."""
+    at = 8
+    while data[at] != 0x0F:
+        at += 9 + int.from_bytes(data[at + 1:at + 9], "little")
+    return at
 
 
 @pytest.mark.parametrize("compression", ["zstd", "lz4"])
@@ -306,6 +314,49 @@ def test_a_chunk_whose_length_is_damaged_is_passed_over_to_the_next_chunk(tmp_pa
     assert f"bytes {chunks[1].chunk_start_offset}-{chunks[2].chunk_start_offset} skipped" in logfile.info(path).damage
 
 
+@pytest.mark.parametrize("opcode, said", [(0x07, "skipped"), (0x0B, "no MCAP record there (opcode 0x0b"),
+                                          (0x05, "the data section's CRC does not match")])
+def test_a_chunk_whose_opcode_is_damaged_is_damage_not_an_empty_index(tmp_path, opcode, said):
+    # A message index, statistics or a message where the chunk was: taken as read whole, unnoted.
+    path = tmp_path / "log.mcap"
+    chunks = _chunked(path)
+    damaged = bytearray(path.read_bytes())
+    damaged[chunks[1].chunk_start_offset] = opcode
+    path.write_bytes(damaged)
+    assert _seqs(path) == [*range(10), *range(20, 40)]
+    assert said in logfile.info(path).damage
+
+
+def test_a_chunk_whose_length_runs_into_the_next_keeps_the_next(tmp_path):
+    path = tmp_path / "log.mcap"
+    chunks = _chunked(path)
+    damaged = bytearray(path.read_bytes())
+    grown = chunks[2].chunk_start_offset + chunks[2].chunk_length // 2 - chunks[1].chunk_start_offset - 9
+    damaged[chunks[1].chunk_start_offset + 1:chunks[1].chunk_start_offset + 9] = grown.to_bytes(8, "little")
+    path.write_bytes(damaged)
+    assert _seqs(path) == [*range(10), *range(20, 40)]      # chunk 1's frame is damaged; chunk 2 reads whole
+
+
+def test_metadata_after_a_damaged_chunk_of_a_killed_file_is_kept(tmp_path):
+    path = tmp_path / "log.mcap"
+    with Recorder(path, flush_interval_s=None) as rec:
+        for i in range(30):
+            rec.write_message(keys.robot_key(ROBOT, keys.STATE), state(i), T0 + i)
+            if i % 10 == 9:
+                rec.flush()
+                rec.add_metadata(f"clock{i}", {"offset_ns": str(i)})
+    with open(path, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    data = path.read_bytes()
+    damaged = bytearray(data[:_data_end(data)])
+    damaged[chunks[1].chunk_start_offset + 1:chunks[1].chunk_start_offset + 9] = (7).to_bytes(8, "little")
+    killed = tmp_path / "killed.mcap"
+    killed.write_bytes(damaged)
+    log = logfile.info(killed)
+    assert [name for name, _ in log.metadata_records] == ["clock9", "clock19", "clock29"]
+    assert _seqs(killed) == [*range(10), *range(20, 30)]
+
+
 def test_the_channels_of_a_skipped_first_chunk_come_from_a_finished_file_s_summary(tmp_path):
     # A killed file has no other record of them: its messages on them are lost, and counted.
     path = tmp_path / "log.mcap"
@@ -317,7 +368,7 @@ def test_the_channels_of_a_skipped_first_chunk_come_from_a_finished_file_s_summa
     killed = tmp_path / "killed.mcap"
     killed.write_bytes(damaged[:chunks[3].chunk_start_offset + 5])
     assert _seqs(killed) == []
-    assert "20 messages of channels defined only in a skipped stretch" in logfile.info(killed).damage
+    assert "20 messages name a channel or schema that no readable record defines" in logfile.info(killed).damage
 
 
 def test_recover_keeps_what_follows_a_damaged_chunk(tmp_path):
@@ -330,7 +381,11 @@ def test_recover_keeps_what_follows_a_damaged_chunk(tmp_path):
     out = tmp_path / "recovered.mcap"
     assert logfile.recover(killed, out) == 20
     assert _seqs(out) == [*range(10), *range(20, 30)]
-    assert logfile.info(out).complete and logfile.info(out).damage == ""
+    recovered = logfile.info(out)
+    assert recovered.complete and recovered.damage == ""
+    assert "skipped" in recovered.metadata["recovered"]["skipped"] and "truncated" in recovered.metadata["recovered"]["stopped"]
+    notes = [r for r in logfile.read_messages(out) if logfile.is_gap(r)]       # where the hole is
+    assert len(notes) == 1 and notes[0].topic == keys.robot_key(ROBOT, keys.LOG) and notes[0].log_time_ns == T0 + 20
 
 
 @pytest.mark.parametrize("cut", [False, True])

@@ -202,5 +202,13 @@ def test_a_damaged_stretch_of_the_log_ends_the_comparison_where_it_was_skipped(s
     data[chunk.chunk_start_offset + chunk.chunk_length - 8] ^= 0xFF
     damaged.write_bytes(data)
     report = rerun(damaged, store)
-    assert report.matches and report.steps == 7 and "skipped" in report.log_damage
-    assert "decisions past the first damage were not compared" in describe(report)
+    assert report.matches and report.steps == 7 and report.cut_at_gap and "skipped" in report.log_damage
+    assert "only the 7 decisions before the first gap were compared" in describe(report)
+    # The copy `log recover` makes has no damaged stretch: its damage notes mark the hole instead.
+    from service.logfile import recover
+
+    recovered = tmp_path / "recovered.mcap"
+    recover(damaged, recovered)
+    again = rerun(recovered, store)
+    assert again.matches and again.steps == 7 and again.cut_at_gap and again.log_damage == ""
+    assert "a copy `cascade log recover` made of one" in describe(again)

@@ -50,7 +50,7 @@ def render_info(log: logfile.LogInfo) -> str:
     if log.complete:
         lines.append(f"complete, but damaged: {log.damage}" if log.damage else "complete")
     else:
-        lines.append(f"INCOMPLETE (its writer did not finish; {log.damage}); counts are what was "
+        lines.append(f"INCOMPLETE (no summary that reads: {log.damage}); counts are what was "
                      f"salvaged; `cascade log recover {log.path}` writes a valid copy")
     if log.dropped:
         lines.append(f"GAPS: the service dropped {log.dropped} records (its log writer was behind); a goal's "

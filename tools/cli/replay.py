@@ -77,9 +77,10 @@ def _wait_for_peer(session, settings) -> None:
 def _rerun(args) -> int:
     report = rerun(args.file, args.store, args.goal, args.tolerance)
     print(describe(report))
-    if report.matches and report.dropped:      # a match up to a gap is no verdict on the goal
-        raise logfile.LogCorrupt(f"{args.file}: the service dropped {report.dropped} records during goal "
-                                 f"{report.goal_id}: only its first {report.steps} decisions could be rerun")
+    if report.matches and report.cut_at_gap:      # a match up to a gap is no verdict on the goal
+        why = f"the service dropped {report.dropped} records" if report.dropped else "records are missing"
+        raise logfile.LogCorrupt(f"{args.file}: {why} during goal {report.goal_id}: only its first "
+                                 f"{report.steps} decisions could be rerun")
     return 0 if report.matches else 1
 
 
