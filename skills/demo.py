@@ -7,6 +7,7 @@ import numpy as np
 from skills.errors import DemoError
 
 MIN_FRAMES = 5
+DT_RANGE = (1e-4, 10.0)     # s a frame: a 10 kHz recording to one frame every 10 s
 MAX_FRAMES = 20_000            # the waypoint search grows with frames x frames per span: 20k took 23 s and
                                # 3.8 GB here, 40k ran out of memory; a denser recording is resampled first
 MAX_COORDINATE = 1e6           # |x| of any position, in any dimension: beyond it the geometry overflows
@@ -98,6 +99,9 @@ def check_demo(demo: Demo) -> None:
         raise DemoError(f"{where}: gripper commands must be -1 (open) or +1 (close)")
     if not (np.isfinite(demo.dt) and demo.dt > 0):
         raise DemoError(f"{where}: time step must be a positive number of seconds, got {demo.dt}")
+    if not DT_RANGE[0] <= demo.dt <= DT_RANGE[1]:     # 1e300 s, or 1e-300 s (velocities overflow in training)
+        raise DemoError(f"{where}: a time step of {demo.dt:g} s is no robot's; from {DT_RANGE[0]:g} s "
+                        f"(10 kHz) to {DT_RANGE[1]:g} s a frame (check the dt, control_freq or fps)")
 
 
 def _first_bad(a: np.ndarray) -> int:

@@ -17,11 +17,14 @@ from skills.errors import DemoError
 MIN_WIDTH_RANGE = 0.002
 MIN_GRASP_RANGE = 0.01    # m of finger travel that is a grasp, not fingertips deflected by a push
 GRIPPER_SIGNS = ("check", "invert", "trust")
+ACTION_WIDTH = 7        # robomimic's and LIBERO's actions: position, rotation, gripper
 MIN_AGREEMENT = 0.5   # "check": the action's open/close must match the fingers' on at least this fraction
 
 
 def build_demo(where, n, pos, quat, qpos, actions, gripper, dt, sign="check", qpos_key="robot0_gripper_qpos",
-           actions_key="actions") -> Demo:
+               actions_key="actions", action_width: int | None = ACTION_WIDTH) -> Demo:
+    """`action_width`: the actions' columns (robomimic's and LIBERO's 7, the gripper last), or
+    None where a field map chose the columns (lerobot)."""
     check_frames(n, where)     # before the gripper is read from the fingers of no frames
     if quat is not None:                          # made unit by Demo (within 1e-3 of it, else refused)
         _check_rows(quat, 4, "orientations (xyzw)", where, n)
@@ -29,21 +32,26 @@ def build_demo(where, n, pos, quat, qpos, actions, gripper, dt, sign="check", qp
         if gripper.shape != (n,):
             raise DemoError(f"{where}: gripper must have shape ({n},), got {gripper.shape}")
         _check_finite(gripper, "gripper", where)
+        values = set(np.unique(gripper).tolist())
+        if not (values <= {-1.0, 1.0} or values <= {0.0, 1.0}):     # finger widths in metres read as closed
+            raise DemoError(f"{where}: gripper must hold commands, -1 / +1 or 0 / 1 (open / close); it holds "
+                            f"{len(values)} other values, e.g. {sorted(values)[:3]}")
     if actions is not None:
-        if actions.ndim != 2 or actions.shape[0] != n or actions.shape[1] < 1:
-            raise DemoError(f"{where}: {actions_key} must have shape ({n}, 7), got {actions.shape}")
+        if (actions.ndim != 2 or actions.shape[0] != n or actions.shape[1] < 1
+                or action_width is not None and actions.shape[1] != action_width):
+            raise DemoError(f"{where}: {actions_key} must have shape ({n}, {action_width or 'k'}) (the gripper "
+                            f"last), got {actions.shape}")
         _check_finite(actions, actions_key, where)
     if qpos is not None:
         if qpos.ndim != 2 or qpos.shape != (n, qpos.shape[1]) or qpos.shape[1] not in (1, 2):
             raise DemoError(f"{where}: {qpos_key} must have shape ({n}, 2) (finger joints) "
                             f"or ({n}, 1) (opening), got {qpos.shape}")
         _check_finite(qpos, qpos_key, where)
-    if gripper is not None:
-        command = gripper
-    elif actions is not None:
-        command = actions[:, -1] * (-1.0 if sign == "invert" else 1.0)
+    if gripper is not None or actions is not None:
+        said, column = (gripper, "gripper") if gripper is not None else (actions[:, -1], f"{actions_key}[:, -1]")
+        command = np.where(said > 0, 1.0, -1.0) * (-1.0 if sign == "invert" else 1.0)
         if qpos is not None and sign != "trust":
-            _check_gripper_sign(command, qpos, sign, where, qpos_key, actions_key)
+            _check_gripper_sign(command, qpos, sign, where, qpos_key, column)
     elif qpos is not None:
         command = _command_from_qpos(qpos)
     else:
@@ -65,7 +73,7 @@ def _command_from_qpos(qpos: np.ndarray) -> np.ndarray:
     return np.where(width < (lo + hi) / 2, CLOSE, OPEN)
 
 
-def _check_gripper_sign(command, qpos, sign, where, qpos_key, actions_key) -> None:
+def _check_gripper_sign(command, qpos, sign, where, qpos_key, column) -> None:
     """Refuse an action gripper column that says closed where the fingers are open, and back.
     Fingers that hardly move say nothing; a lag of a few frames after each toggle is tolerated."""
     fingers = _command_from_qpos(qpos) > 0
@@ -85,7 +93,7 @@ def _check_gripper_sign(command, qpos, sign, where, qpos_key, actions_key) -> No
              if max(closed_agree, open_agree) < MIN_AGREEMENT else
              "the action does not follow the fingers (training would not grasp where the demo did)")
     raise DemoError(
-        f"{where}: the gripper command in {actions_key}[:, -1]{flipped} (+1 close) disagrees with the finger "
+        f"{where}: the gripper command in {column}{flipped} (+1 close) disagrees with the finger "
         f"opening {qpos_key}: the action says closed on {int(said.sum())} of {len(said)} frames, the fingers "
         f"are closed on {int(fingers.sum())}; it says closed on {100 * closed_agree:.0f} % of the fingers' closed "
         f"frames and open on {100 * open_agree:.0f} % of their open ones; {looks}. "

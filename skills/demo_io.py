@@ -30,6 +30,7 @@ the grasp): skills/demo_gripper.py.
 """
 
 import json
+import math
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,10 +38,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from skills.demo import Demo
+from skills.demo import MAX_FRAMES, Demo
 from skills.demo_lerobot import FieldMap, is_lerobot_dataset, read_lerobot_episode
 from skills.demo_libero import check_rows as _check_rows
-from skills.demo_libero import dataset, found_keys, read_observations
+from skills.demo_libero import MAX_VALUES, dataset, found_keys, outside, read_observations
 from skills.demo_gripper import GRIPPER_SIGNS, build_demo
 from skills.demo_mcap import read_mcap_demo
 from skills.errors import DemoError
@@ -100,7 +101,7 @@ def read_demo_with_origin(path, index: int | str = 0, *, filter_key: str | None 
             raise DemoError(f"{path}: a lerobot episode is picked by its episode index (an integer), not {index!r}")
         where, pos, quat, fingers, actions, dt, file = read_lerobot_episode(path, index, fields)
         n = _check_rows(pos, 3, "position", where)
-        demo = build_demo(where, n, pos, quat, fingers, actions, None, dt, gripper_sign, "fingers", "action")
+        demo = build_demo(where, n, pos, quat, fingers, actions, None, dt, gripper_sign, "fingers", "action", None)
         return demo, DemoOrigin(Path(file), index, f"episode {index}")
     suffix = path.suffix.lower()
     supported = ", ".join(HDF5_SUFFIXES + NPZ_SUFFIXES + MCAP_SUFFIXES)
@@ -203,7 +204,7 @@ def _select(f: h5py.File, data: h5py.Group, selector: int | str, filter_key: str
             path: Path) -> tuple[str, int, str]:
     """(group name, index, a note for messages) of the demo that `selector` picks."""
     if filter_key is None:
-        names, scope = _demo_names(k for k in data.keys() if isinstance(data.get(k), h5py.Group)), "data"
+        names, scope = _demo_names((k for k in data.keys() if _is_group(data, k)), path), "data"
     else:
         masks = f.get("mask")
         mask = masks.get(filter_key) if isinstance(masks, h5py.Group) else None
@@ -213,10 +214,13 @@ def _select(f: h5py.File, data: h5py.Group, selector: int | str, filter_key: str
                             f"filter keys in the file: {', '.join(have) or 'none'}")
         listed = [x.decode(errors="replace") if isinstance(x, bytes) else str(x)
                   for x in np.asarray(mask[()]).reshape(-1)]
-        absent = [x for x in listed if not isinstance(data.get(x), h5py.Group)]
+        absent = [x for x in listed if not _is_group(data, x)]
         if absent:
             raise DemoError(f"{path}: mask/{filter_key} lists {absent[0]}, which is not a group in data/")
-        names, scope = _demo_names(listed), f"mask/{filter_key}"
+        unnamed = [x for x in listed if x not in _demo_names(listed, path)]
+        if unnamed:
+            raise DemoError(f"{path}: mask/{filter_key} lists {unnamed[0]!r}, which is no demo_<i> of data/")
+        names, scope = _demo_names(listed, path), f"mask/{filter_key}"
     if not names:
         raise DemoError(f"{path}: no demos in {scope} (expected groups data/demo_<i>); found {found_keys(data)}")
     if isinstance(selector, str):
@@ -238,10 +242,23 @@ def _select(f: h5py.File, data: h5py.Group, selector: int | str, filter_key: str
     return names[index], index, note
 
 
-def _demo_names(keys) -> list[str]:
-    """The demo_<i> names among `keys`, sorted by number (as robomimic sorts them)."""
-    found = {k for k in keys if k.startswith("demo_") and is_number(k[len("demo_"):])}
-    return sorted(found, key=lambda k: int(k[len("demo_"):]))
+def _is_group(data: h5py.Group, key: str) -> bool:
+    """A group in the file itself (an external link's target is not read: a FIFO would block)."""
+    return not outside(data, key) and isinstance(data.get(key), h5py.Group)
+
+
+def _demo_names(keys, path) -> list[str]:
+    """The demo_<i> names among `keys`, sorted by number (as robomimic sorts them); a DemoError
+    when two names are one number (demo_01 and demo_1: which is index 1?)."""
+    found = {k for k in keys if k.startswith("demo_") and k[len("demo_"):].isascii() and k[len("demo_"):].isdigit()
+             and len(k) <= len("demo_") + 18}         # int() of 4,300 digits and more raises
+    numbers: dict[int, str] = {}
+    for name in sorted(found):
+        other = numbers.setdefault(int(name[len("demo_"):]), name)
+        if other != name:
+            raise DemoError(f"{path}: {other} and {name} are both demo number {int(name[len('demo_'):])}; "
+                            "rename one (or pick it with a filter key)")
+    return [numbers[n] for n in sorted(numbers)]
 
 
 def _names(names: list[str]) -> str:
@@ -266,9 +283,11 @@ def _hdf5_dt(group: h5py.Group, data: h5py.Group, where: str) -> float:
 
 
 def _positive(value, what: str, where: str) -> float:
+    if isinstance(value, (bool, np.bool_)) or (isinstance(value, np.ndarray) and value.dtype == bool):
+        raise DemoError(f"{where}: {what} must be a number, got {value!r}")
     try:
         x = float(np.asarray(value).reshape(()))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise DemoError(f"{where}: {what} must be a single number, got {value!r}") from None
     if not (np.isfinite(x) and x > 0):
         raise DemoError(f"{where}: {what} must be a positive number, got {x}")
@@ -302,12 +321,29 @@ def _read_npz(path: Path, index: int, sign: str) -> Demo:
                   fields.get("gripper"), dt, sign, "robot0_gripper_qpos", "actions")
 
 
+def _npz_header(archive, key: str) -> tuple[tuple, np.dtype]:
+    """The shape and dtype an npz member's header declares, read before its data."""
+    with archive.zip.open(f"{key}.npy") as f:
+        version = np.lib.format.read_magic(f)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read(f)
+    return shape, dtype
+
+
 # What zipfile raises on a damaged archive: a bad header or CRC, a member cut short, and the
 # flags a flipped bit can set (an unknown compression method, encryption).
 ZIP_DAMAGE = (OSError, ValueError, EOFError, zipfile.BadZipFile, NotImplementedError, RuntimeError)
 
 
 def _npz_array(archive, key: str, where: str) -> np.ndarray:
+    try:
+        shape, dtype = _npz_header(archive, key)
+    except ZIP_DAMAGE as e:
+        raise DemoError(f"{where}: {key} cannot be read from the archive ({e})") from None
+    if dtype.kind not in "iuf":          # bools, complex numbers, strings would be coerced silently
+        raise DemoError(f"{where}: {key} holds {dtype} values, not integer or floating-point numbers")
+    if math.prod(shape) > MAX_VALUES:    # what the header declares: a 2 MB file may declare terabytes
+        raise DemoError(f"{where}: {key} has shape {shape}: more than a demonstration of {MAX_FRAMES:,} frames holds")
     try:
         return np.asarray(archive[key], dtype=np.float64)
     except (TypeError, ValueError) as e:      # ValueError too: an object array, which needs pickle

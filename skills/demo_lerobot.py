@@ -31,6 +31,7 @@ gripper_qpos (2) and ``action`` (7, the last column the gripper, -1 open / +1 cl
 """
 
 import json
+import math
 import re
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -128,12 +129,14 @@ def episode_file(root, episode: int) -> Path:
             {"episode_chunk": episode // size, "episode_index": episode}, "{episode_chunk}/{episode_index}"
     try:
         path = root / template.format(**names)
-    except (KeyError, IndexError, ValueError, AttributeError) as e:
-        raise DemoError(f"{root / 'meta' / 'info.json'}: data_path {template!r} is not a {wanted} template "
-                        f"({e})") from None
-    if not path.resolve().is_relative_to(root.resolve()):
+        inside = path.resolve().is_relative_to(root.resolve())
+        exists = path.is_file()
+    except (KeyError, IndexError, ValueError, AttributeError, MemoryError, OSError) as e:   # a width of 10**9, a name too long
+        raise DemoError(f"{root / 'meta' / 'info.json'}: data_path {str(template)[:200]!r} is not a {wanted} "
+                        f"template of a file name ({str(e)[:200]})") from None
+    if not inside:
         raise DemoError(f"{root / 'meta' / 'info.json'}: data_path {template!r} leads out of the dataset ({path})")
-    if not path.is_file():
+    if not exists:
         raise DemoError(f"{root}: episode {episode} is listed but its file {path.relative_to(root)} does not exist")
     return path
 
@@ -156,9 +159,20 @@ def read_lerobot_episode(root, episode: int, mapping: FieldMap | None = None):
         mine = np.asarray(table.column("episode_index").to_numpy(zero_copy_only=False)) == episode
         table = table.filter(pa.array(mine))
     fps = info.get("fps")
-    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or fps <= 0:
-        raise DemoError(f"{root / 'meta' / 'info.json'}: fps must be a positive number, got {fps!r}")
-    table = _ordered(table, episode, 1.0 / float(fps), where)
+    try:
+        finite = not isinstance(fps, bool) and isinstance(fps, (int, float)) and math.isfinite(float(fps))
+    except OverflowError:        # an integer of 400 digits
+        finite = False
+    if not finite or fps <= 0:
+        raise DemoError(f"{root / 'meta' / 'info.json'}: fps must be a positive number, got {str(fps)[:40]}")
+    try:
+        table = _ordered(table, episode, 1.0 / float(fps), where)
+    except (pa.ArrowException, TypeError, ValueError, OverflowError) as e:    # a frame_index of strings, nulls, lists
+        raise DemoError(f"{where}: its frame_index or timestamp column is not numbers ({str(e)[:200]})") from None
+    expected = _lengths(root, info).get(episode)
+    if expected is not None and expected != table.num_rows:      # rows missing, or in another file
+        raise DemoError(f"{where}: the episode has {table.num_rows} rows in its file, and meta/ says its length "
+                        f"is {expected}")
     pos = _field(table, mapping.position, "position", where, want=3)
     quat = None
     if mapping.orientation is not None:
@@ -210,8 +224,42 @@ def _v3_locators(root: Path) -> dict[int, tuple[int, int]]:
             raise DemoError(f"{path}: not the episode table of a v3.0 dataset ({', '.join(V3_LOCATOR)}: {e})") \
                 from None
         columns = [np.asarray(table.column(c).to_numpy(zero_copy_only=False)) for c in V3_LOCATOR]
-        for episode, chunk, file in zip(*columns):
-            found[int(episode)] = (int(chunk), int(file))
+        for row, located in enumerate(zip(*columns)):
+            try:
+                episode, chunk, file = (_whole_number(v) for v in located)
+            except (TypeError, ValueError, OverflowError):
+                raise DemoError(f"{path}: row {row}: {', '.join(V3_LOCATOR)} must be whole numbers, got "
+                                f"{[str(v)[:20] for v in located]}") from None
+            found[episode] = (chunk, file)
+    return found
+
+
+def _whole_number(value) -> int:
+    """An index read from a table: 1.7, NaN, a string or a list is none (truncating would pick another)."""
+    if isinstance(value, (bool, np.bool_)) or float(value) != int(value):
+        raise ValueError(value)
+    return int(value)
+
+
+def _lengths(root: Path, info: dict) -> dict[int, int]:
+    """Episode -> its length as meta/ lists it (episodes.jsonl, or v3.0's meta/episodes), where it does."""
+    found = {}
+    if _is_v3(info):
+        for path in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+            try:
+                table = pq.read_table(path, columns=["episode_index", "length"])
+                rows = zip(*(table.column(c).to_pylist() for c in ("episode_index", "length")))
+                found.update({_whole_number(e): _whole_number(n) for e, n in rows})
+            except (pa.ArrowException, KeyError, TypeError, ValueError, OverflowError):
+                continue        # no length column: nothing to compare with
+        return found
+    listed = root / "meta" / "episodes.jsonl"
+    for line in listed.read_text().splitlines() if listed.is_file() else ():
+        try:
+            entry = json.loads(line)
+            found[_whole_number(entry["episode_index"])] = _whole_number(entry["length"])
+        except (KeyError, TypeError, ValueError, OverflowError, RecursionError):
+            continue
     return found
 
 
@@ -224,7 +272,7 @@ def _episodes(root: Path) -> list[int]:
             if not line.strip():
                 continue
             try:
-                found.append(int(json.loads(line)["episode_index"]))
+                found.append(_whole_number(json.loads(line)["episode_index"]))
             except (KeyError, TypeError, ValueError, OverflowError, RecursionError):
                 raise DemoError(f"{listed}: line {k + 1} is not a JSON object with an episode_index") from None
         return sorted(found)
@@ -256,6 +304,8 @@ def _ordered(table: pa.Table, episode: int, dt: float, where: str) -> pa.Table:
             raise DemoError(f"{where}: the file's episode_index column holds {found.tolist()[:5]}, not {episode}")
     if "frame_index" in names:
         index = np.asarray(table.column("frame_index").to_numpy(zero_copy_only=False))
+        if index.dtype.kind not in "iu":
+            raise DemoError(f"{where}: frame_index must hold integers, it holds {index.dtype}")
         order = np.argsort(index, kind="stable")
         table, index = table.take(pa.array(order)), index[order]
         if not np.array_equal(index, np.arange(index[0], index[0] + len(index))):
@@ -264,6 +314,8 @@ def _ordered(table: pa.Table, episode: int, dt: float, where: str) -> pa.Table:
             raise DemoError(f"{where}: frame_index must count up by one; after frame {index[bad]} comes "
                             f"{index[bad + 1]} ({len(index)} rows: frames missing or repeated, or several "
                             "episodes in one file without an episode_index column)")
+        if index[0] != 0:         # lerobot counts each episode's frames from 0
+            raise DemoError(f"{where}: frame_index starts at {index[0]}, not 0: the episode's first frames are missing")
     if "timestamp" in names:
         t = np.asarray(table.column("timestamp").to_numpy(zero_copy_only=False), dtype=float)
         off = np.abs(np.diff(t) - dt) > TIMESTAMP_SLACK * dt
@@ -282,12 +334,15 @@ def _field(table: pa.Table, spec: str, what: str, where: str, want=None) -> np.n
         raise DemoError(f"{where}: {what}: no column {column!r}; columns found: {', '.join(table.column_names)}")
     values = _matrix(table.column(column), column, where)
     k = values.shape[1]
-    if m["one"] is not None:
-        sel = slice(int(m["one"]), int(m["one"]) + 1)
-    elif m["start"] is not None:
-        sel = slice(int(m["start"] or 0), int(m["stop"]) if m["stop"] else k)
-    else:
-        sel = slice(0, k)
+    try:
+        if m["one"] is not None:
+            sel = slice(int(m["one"]), int(m["one"]) + 1)
+        elif m["start"] is not None:
+            sel = slice(int(m["start"] or 0), int(m["stop"]) if m["stop"] else k)
+        else:
+            sel = slice(0, k)
+    except ValueError:              # an index of thousands of digits
+        raise DemoError(f"{where}: {what}: {spec[:60]} is out of range; {column} has {k} values per frame") from None
     if sel.stop > k or sel.start >= sel.stop:
         raise DemoError(f"{where}: {what}: {spec} is out of range; {column} has {k} values per frame")
     out = values[:, sel]

@@ -21,8 +21,10 @@ import h5py
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from skills.demo import continuous
+from skills.demo import MAX_FRAMES, continuous
 from skills.errors import DemoError
+
+MAX_VALUES = MAX_FRAMES * 64      # numbers in one column read: far above any demo's (7 action values a frame)
 
 
 @dataclass(frozen=True)
@@ -53,7 +55,7 @@ def found_keys(group: h5py.Group) -> str:
     """e.g. "obs/{agentview_rgb, joint_states}, actions, rewards": for messages."""
     parts = []
     for key in sorted(group.keys(), key=str):      # a damaged file's names may come back as bytes
-        node = group.get(key)            # None for a link to nothing
+        node = None if outside(group, key) else group.get(key)     # None too for a link to nothing
         if isinstance(node, h5py.Group):
             inner = ", ".join(map(str, sorted(node.keys(), key=str)))
             parts.append(f"{key}/{{{inner}}}" if inner else f"{key}/ (empty)")
@@ -68,8 +70,24 @@ def quaternions_from_axis_angle(rotvec: np.ndarray) -> np.ndarray:
     return continuous(quat)
 
 
+def outside(group: h5py.Group, key: str) -> bool:
+    """Whether `group[key]` reaches out of the file: an external link, whose target (a FIFO
+    would block for ever) and contents are not what the file's hash covers."""
+    parts = key.split("/")
+    for depth in range(1, len(parts) + 1):
+        link = group.get("/".join(parts[:depth]), getlink=True)
+        if isinstance(link, h5py.ExternalLink):
+            return True
+        if link is None:
+            return False
+    return False
+
+
 def dataset(group: h5py.Group, key: str, where: str) -> np.ndarray | None:
-    """`group[key]` as float64, None when absent; a DemoError when it is no numeric dataset."""
+    """`group[key]` as float64, None when absent; a DemoError when it is no dataset of real
+    numbers held in the file, or one larger than a demonstration's columns can be."""
+    if outside(group, key):
+        raise DemoError(f"{where}: {key} is a link to another file; a demonstration's data must be in its own")
     node = group.get(key)
     if node is None:
         if group.get(key, getlink=True) is not None:
@@ -77,10 +95,14 @@ def dataset(group: h5py.Group, key: str, where: str) -> np.ndarray | None:
         return None
     if not isinstance(node, h5py.Dataset):
         raise DemoError(f"{where}: {key} is not a dataset")
-    try:
-        return np.asarray(node[()], dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise DemoError(f"{where}: {key} is not numeric ({e})") from None
+    if node.external or node.is_virtual:        # raw data elsewhere (a FIFO, /dev/zero, another file)
+        raise DemoError(f"{where}: {key} keeps its data outside the file; a demonstration's data must be in its own")
+    if node.dtype.kind not in "iuf":            # bools, complex numbers, strings would be coerced silently
+        raise DemoError(f"{where}: {key} holds {node.dtype} values, not integer or floating-point numbers")
+    if node.size > MAX_VALUES:                  # declared sizes: a 19 KB file may declare 48 GiB
+        raise DemoError(f"{where}: {key} has shape {node.shape}: more than a demonstration of {MAX_FRAMES:,} "
+                        f"frames holds")
+    return np.asarray(node[()], dtype=np.float64)
 
 
 def check_rows(a: np.ndarray, cols: int | None, key: str, where: str, n: int | None = None) -> int:

@@ -55,7 +55,11 @@ def read_mcap_demo(path, index: int = 0) -> Demo:
         raise DemoError(str(e)) from None
     where = f"{path} [{topic}]"
     t, q, pos, quat, width, seqs = _decode_states(states, where)
-    keep = _advancing(t, seqs, where)
+    keep = _advancing(t, q, seqs, where)
+    norms = np.linalg.norm(quat, axis=1)         # before resampling, which would make any quaternion unit
+    if np.any(np.abs(norms - 1.0) > 1e-3):
+        bad = int(np.argmax(np.abs(norms - 1.0) > 1e-3))
+        raise DemoError(f"{where}: the orientation of state {bad} is not a unit quaternion (norm {norms[bad]:.4g})")
     t, q, pos, quat, width = t[keep], q[keep], pos[keep], quat[keep], width[keep]
     gripper = _gripper_from_commands(commands, keep) if commands else _gripper_from_width(width)
     first, last = _moving_span(q, gripper, where)
@@ -91,7 +95,8 @@ def _collect(path: Path):
         raise DemoError(f"{path}: states of {len(states)} robots ({', '.join(sorted(states))}); a demonstration is "
                         "one robot's: record one robot per file (cascade record --from-robot R)")
     (topic, recorded), = states.items()
-    parent = topic.rpartition("/")[0] + "/"
+    head, slash, _ = topic.rpartition("/")
+    parent = head + slash          # "" for a state topic without one: every command is the robot's
     order = np.array([n for n, _ in recorded])
     commands = []
     for n, msg in pending:
@@ -145,13 +150,17 @@ def _decode_states(states: list, where: str):
     return (*arrays, seqs)
 
 
-def _advancing(t: np.ndarray, seqs: list, where: str) -> np.ndarray:
-    """Indices of the states whose robot time advances (a republished, paused state does not)."""
+def _advancing(t: np.ndarray, q: np.ndarray, seqs: list, where: str) -> np.ndarray:
+    """Indices of the states whose robot time advances (a republished, paused state does not;
+    one whose joints moved while its time stood still is a clock that does not run)."""
     keep, last = [], -np.inf
     for i, ti in enumerate(t.tolist()):
         if ti > last:
             keep.append(i)
             last = ti
+        elif ti == last and not np.allclose(q[i], q[keep[-1]], rtol=0.0, atol=1e-9):
+            raise DemoError(f"{where}: robot time stands at {ti:.3f} s while the joints move (state seq "
+                            f"{seqs[i]}): the driver's clock does not run; record with one that does")
         elif ti < last - 1e-9:
             raise DemoError(f"{where}: robot time goes back from {last:.3f} s to {ti:.3f} s at state seq {seqs[i]}: "
                             "the recording spans a driver restart or a scene reset; record one demonstration "

@@ -161,6 +161,10 @@ def test_inverted_action_is_refused_in_a_lerobot_episode(tmp_path):
     ("repeated", "after frame 0 comes 0"),
     ("two episodes, no episode_index", "after frame 0 comes 0"),
     ("another rate", "timestamps are not 1 / fps = 0.05 s apart"),
+    ("first frames missing", "frame_index starts at 20, not 0"),             # these three trained: a demo
+    ("last frames missing", f"the episode has {N - 10} rows in its file, and meta/ says its length is {N}"),
+    ("frame_index of floats", "frame_index must hold integers"),              # these two were tracebacks
+    ("timestamps of strings", "its frame_index or timestamp column is not numbers"),
 ])
 def test_frames_missing_repeated_or_at_another_rate_are_refused(tmp_path, change, says):
     # Each used to train: a 31 cm jump, a demo at half speed, two episodes interleaved.
@@ -173,6 +177,16 @@ def test_frames_missing_repeated_or_at_another_rate_are_refused(tmp_path, change
         table = table.take(pa.array(np.repeat(np.arange(N), 2)))
     elif change == "two episodes, no episode_index":
         table = pa.concat_tables([table, table]).drop(["episode_index"])
+    elif change == "first frames missing":
+        table = table.take(pa.array(np.arange(20, N)))
+    elif change == "last frames missing":
+        table = table.take(pa.array(np.arange(0, N - 10)))
+    elif change == "frame_index of floats":
+        table = table.set_column(table.column_names.index("frame_index"), "frame_index",
+                                 pa.array(np.arange(N, dtype=np.float64)))
+    elif change == "timestamps of strings":
+        table = table.set_column(table.column_names.index("timestamp"), "timestamp",
+                                 pa.array([f"t{i}" for i in range(N)]))
     else:
         table = table.set_column(table.column_names.index("timestamp"), "timestamp",
                                  pa.array((np.arange(N) / (FPS / 2)).astype(np.float32)))
@@ -248,3 +262,20 @@ def test_a_v3_dataset_reads_each_episode_from_the_shared_file(tmp_path, capsys):
                  "--quiet"]) == 0
     m = json.loads((store / "hub" / "1" / "manifest.json").read_text())
     assert m["demo"]["file"] == str(v3 / "data" / "chunk-000" / "file-000.parquet") and m["demo"]["index"] == 2
+
+
+@pytest.mark.parametrize("change, says", [
+    ("episode_index 1.7", "must be whole numbers"),        # read as episode 1
+    ("a length the file has not", f"the episode has {N} rows in its file, and meta/ says its length is {N + 5}"),
+])
+def test_a_v3_episode_table_that_disagrees_with_the_data_is_refused(tmp_path, change, says):
+    root = as_v3(lerobot_dataset(tmp_path / "d", episodes=2, shuffle=False))
+    table_path = root / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
+    table = pq.read_table(table_path)
+    if change == "episode_index 1.7":
+        column, values = "episode_index", pa.array([0.0, 1.7])
+    else:
+        column, values = "length", pa.array([N, N + 5], pa.int64())
+    pq.write_table(table.set_column(table.column_names.index(column), column, values), table_path)
+    with pytest.raises(DemoError, match=re.escape(says)):
+        read_demo(root, 1)

@@ -289,7 +289,7 @@ def test_npz_cut_short_or_with_an_object_dt_or_no_frames_is_a_demo_error(tmp_pat
         read_demo(cut)
     object_dt = tmp_path / "object_dt.npz"
     np.savez(object_dt, positions=_positions(), dt=np.array([0.1], dtype=object))
-    with pytest.raises(DemoError, match=r"object_dt\.npz: dt is not a numeric array"):
+    with pytest.raises(DemoError, match=r"object_dt\.npz: dt holds object values, not integer or floating-point"):
         read_demo(object_dt)
     empty = tmp_path / "empty.npz"
     np.savez(empty, positions=np.zeros((0, 3)), robot0_gripper_qpos=np.zeros((0, 2)))
@@ -310,7 +310,7 @@ def test_a_demo_that_is_a_dataset_or_a_link_to_nothing_is_a_demo_error(tmp_path)
     external = tmp_path / "external.hdf5"
     with h5py.File(external, "w") as f:
         f.create_group("data/demo_0/obs")["robot0_eef_pos"] = h5py.ExternalLink(str(tmp_path / "gone.h5"), "/x")
-    with pytest.raises(DemoError, match="obs/robot0_eef_pos is a link to nothing"):
+    with pytest.raises(DemoError, match="obs/robot0_eef_pos is a link to another file"):
         read_demo(external)
 
 
@@ -360,3 +360,87 @@ def test_a_demo_longer_than_the_waypoint_search_can_take_is_refused_saying_how_t
     n = MAX_FRAMES + 1
     with pytest.raises(DemoError, match=r"20,001 frames.*cascade record --rate"):
         Demo(np.linspace([0.0, 0.0, 0.0], [0.3, 0.2, 0.1], n), None, -np.ones(n), 0.001)
+
+
+def _fingers(n=N):
+    closed = _gripper(n) > 0
+    return np.stack([np.where(closed, 0.01, 0.04), np.where(closed, -0.01, -0.04)], axis=1)
+
+
+def test_data_outside_the_file_is_refused_without_reading_it(tmp_path):
+    # A link or external storage on a FIFO blocked for ever; on /dev/zero it read as zeros.
+    import os
+
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    stored = tmp_path / "stored.hdf5"
+    with h5py.File(stored, "w") as f:
+        f.create_dataset("data/demo_0/obs/robot0_eef_pos", shape=(N, 3), dtype="f8", external=[(str(fifo), 0, N * 24)])
+    with pytest.raises(DemoError, match="keeps its data outside the file"):
+        read_demo(stored)
+    linked = _write_raw(tmp_path / "linked.hdf5", {0: {"obs/robot0_eef_pos": _positions()}})
+    with h5py.File(linked, "a") as f:
+        f["data/demo_1"] = h5py.ExternalLink(str(fifo), "/x")         # another demo: read demo 0 all the same
+    assert read_demo(linked, 0).frames == N
+    with pytest.raises(DemoError, match="no demo with index 1"):
+        read_demo(linked, 1)
+
+
+@pytest.mark.parametrize("column, make, said", [
+    ("obs/robot0_eef_pos", lambda: _positions() > 0.4, "holds bool values"),
+    ("obs/robot0_eef_pos", lambda: _positions() + 0j, "holds complex128 values"),
+    ("actions", lambda: np.zeros((N, 3)), r"actions must have shape \(30, 7\)"),
+])
+def test_columns_that_would_be_coerced_or_misread_are_refused(tmp_path, column, make, said):
+    fields = {"obs/robot0_eef_pos": _positions(), "obs/robot0_gripper_qpos": _fingers()}
+    fields[column] = make()
+    with pytest.raises(DemoError, match=said):
+        read_demo(_write_raw(tmp_path / "x.hdf5", {0: fields}))
+
+
+def test_declared_sizes_are_refused_before_they_are_read(tmp_path):
+    # A 19 KB HDF5 file declared 48 GiB; an npz header 2 TiB: a MemoryError either way.
+    path = tmp_path / "huge.hdf5"
+    with h5py.File(path, "w") as f:
+        f.create_dataset("data/demo_0/obs/robot0_eef_pos", shape=(2**31, 3), dtype="f8", chunks=(1024, 3))
+    with pytest.raises(DemoError, match=r"has shape \(2147483648, 3\): more than a demonstration"):
+        read_demo(path)
+    npz = tmp_path / "huge.npz"
+    np.savez(npz, positions=_positions())
+    import zipfile
+
+    with zipfile.ZipFile(npz, "w") as z:          # a header that declares 10**11 rows, and no data
+        header = np.lib.format.header_data_from_array_1_0(_positions())
+        header["shape"] = (10**11, 3)
+        with z.open("positions.npy", "w") as member:
+            np.lib.format.write_array_header_1_0(member, header)
+    with pytest.raises(DemoError, match=r"positions has shape \(100000000000, 3\)"):
+        read_demo(npz)
+
+
+def test_two_names_for_one_demo_number_are_refused(tmp_path):
+    # Which one was index 1 depended on the hash seed.
+    path = _write_raw(tmp_path / "x.hdf5", {"1": {"obs/robot0_eef_pos": _positions()},
+                                            "01": {"obs/robot0_eef_pos": _positions()}})
+    with pytest.raises(DemoError, match="demo_01 and demo_1 are both demo number 1"):
+        read_demo(path, 1)
+
+
+def test_an_npz_gripper_column_is_a_command_and_agrees_with_the_fingers(tmp_path):
+    widths = tmp_path / "widths.npz"
+    np.savez(widths, positions=_positions(), gripper=np.where(_gripper() > 0, 0.02, 0.08))
+    with pytest.raises(DemoError, match="gripper must hold commands"):
+        read_demo(widths)
+    inverted = tmp_path / "inverted.npz"
+    np.savez(inverted, positions=_positions(), gripper=-_gripper(), robot0_gripper_qpos=_fingers())
+    with pytest.raises(DemoError, match="the gripper command in gripper .*disagrees with the finger opening"):
+        read_demo(inverted)
+    np.testing.assert_array_equal(read_demo(inverted, gripper_sign="invert").gripper, _gripper())
+
+
+@pytest.mark.parametrize("dt, said", [(1e300, "a time step of 1e[+]300 s is no robot's"),
+                                      (1e-300, "a time step of 1e-300 s"), (True, "dt attribute must be a number")])
+def test_a_time_step_no_robot_has_is_refused(tmp_path, dt, said):
+    path = _write_raw(tmp_path / "dt.hdf5", {0: {"obs/robot0_eef_pos": _positions(), "attrs": {"dt": dt}}})
+    with pytest.raises(DemoError, match=said):
+        read_demo(path)

@@ -244,3 +244,37 @@ def test_hostile_recordings_are_demo_errors_not_tracebacks(tmp_path, case, says)
         states = encoded(xs, ts=ts)
     with pytest.raises(DemoError, match=says):
         read_demo(raw(tmp_path / f"{case}.mcap", states, commands))
+
+
+def test_a_clock_that_stands_while_the_arm_moves_is_refused(tmp_path):
+    # Every state with a repeated robot time was dropped: half the path went without a word.
+    xs = path_x()
+    ts = 0.05 * (np.arange(len(xs)) // 2)
+    with pytest.raises(DemoError, match="robot time stands at .* while the joints move"):
+        read_demo(write(tmp_path / "pairs.mcap", xs, ts=ts))
+
+
+def test_an_orientation_that_is_no_unit_quaternion_is_refused_even_where_states_are_resampled(tmp_path):
+    # Resampling normalised every orientation: (2, 0, 0, 0), or (0, 0, 0, 0) between two others, passed.
+    path = tmp_path / "zero.mcap"
+    xs = path_x()
+    ts = 0.05 * np.delete(np.arange(len(xs) + 2), [10, 11])        # two states lost: resampled
+    with Recorder(path, flush_interval_s=None) as rec:
+        for k, x in enumerate(xs):
+            s = state(k, float(ts[k]), float(x))
+            if k == 25:
+                s.ee_pose.pose.orientation.x = 0.0
+            rec.write_message(keys.robot_key(ROBOT, keys.STATE), s, T0 + k)
+    with pytest.raises(DemoError, match=r"the orientation of state 25 is not a unit quaternion \(norm 0\)"):
+        read_demo(path)
+
+
+def test_commands_beside_a_state_topic_without_a_slash_are_the_robot_s(tmp_path):
+    path = tmp_path / "flat.mcap"
+    xs = path_x()
+    with Recorder(path, flush_interval_s=None) as rec:
+        for k, x in enumerate(xs):
+            rec.write_message("state", state(k, 0.05 * k, float(x)), T0 + k)
+            if k == 20:
+                rec.write_message("cmd_gripper", gripper(1, 1.0), T0 + k)
+    assert CLOSE in read_demo(path).gripper          # the gripper command was ignored: open throughout
