@@ -6,7 +6,7 @@ layout or LIBERO's (skills/demo_libero.py has both tables of keys)::
     data/demo_<i>/obs/robot0_eef_pos       (N, 3) metres, required  LIBERO: obs/ee_pos (or ee_states[:, :3])
     data/demo_<i>/obs/robot0_eef_quat      (N, 4) xyzw, optional    LIBERO: obs/ee_ori, axis-angle
     data/demo_<i>/obs/robot0_gripper_qpos  (N, 2) finger joints     LIBERO: obs/gripper_states
-    data/demo_<i>/actions                  (N, k) last column = gripper, -1 open / +1 close
+    data/demo_<i>/actions                  (N, 7) last column = gripper, -1 open / +1 close
     data/demo_<i>.attrs["dt"]              optional; else control_freq in data.attrs["env_args"]
     mask/<filter_key>                      optional robomimic filter lists: mask/train = [b"demo_1", ...]
 
