@@ -302,19 +302,22 @@ def _ordered(table: pa.Table, episode: int, dt: float, where: str) -> pa.Table:
         found = np.unique(np.asarray(table.column("episode_index").to_numpy(zero_copy_only=False)))
         if found.tolist() != [episode]:
             raise DemoError(f"{where}: the file's episode_index column holds {found.tolist()[:5]}, not {episode}")
-    if "frame_index" in names:
-        index = np.asarray(table.column("frame_index").to_numpy(zero_copy_only=False))
+    # Frames in the order frame_index counts them; without it, the dataset-wide row `index`
+    # (contiguous within an episode); without either, the timestamps below must be in order.
+    by = next((c for c in ("frame_index", "index") if c in names), None)
+    if by is not None:
+        index = np.asarray(table.column(by).to_numpy(zero_copy_only=False))
         if index.dtype.kind not in "iu":
-            raise DemoError(f"{where}: frame_index must hold integers, it holds {index.dtype}")
+            raise DemoError(f"{where}: {by} must hold integers, it holds {index.dtype}")
         order = np.argsort(index, kind="stable")
         table, index = table.take(pa.array(order)), index[order]
         if not np.array_equal(index, np.arange(index[0], index[0] + len(index))):
             step = np.diff(index)
             bad = int(np.flatnonzero(step != 1)[0])
-            raise DemoError(f"{where}: frame_index must count up by one; after frame {index[bad]} comes "
+            raise DemoError(f"{where}: {by} must count up by one; after frame {index[bad]} comes "
                             f"{index[bad + 1]} ({len(index)} rows: frames missing or repeated, or several "
                             "episodes in one file without an episode_index column)")
-        if index[0] != 0:         # lerobot counts each episode's frames from 0
+        if by == "frame_index" and index[0] != 0:         # lerobot counts each episode's frames from 0
             raise DemoError(f"{where}: frame_index starts at {index[0]}, not 0: the episode's first frames are missing")
     if "timestamp" in names:
         t = np.asarray(table.column("timestamp").to_numpy(zero_copy_only=False), dtype=float)

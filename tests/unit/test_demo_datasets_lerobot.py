@@ -279,3 +279,13 @@ def test_a_v3_episode_table_that_disagrees_with_the_data_is_refused(tmp_path, ch
     pq.write_table(table.set_column(table.column_names.index(column), column, values), table_path)
     with pytest.raises(DemoError, match=re.escape(says)):
         read_demo(root, 1)
+
+
+def test_without_frame_index_the_rows_go_in_the_order_of_their_index(tmp_path):
+    # They were taken in file order: a shuffled file started mid-path and toggled the gripper 30 times.
+    root = lerobot_dataset(tmp_path / "d", episodes=2, shuffle=True)
+    path = root / "data" / "chunk-000" / "episode_000001.parquet"
+    pq.write_table(pq.read_table(path).drop(["frame_index", "timestamp"]), path)
+    demo = read_demo(root, 1)
+    np.testing.assert_allclose(demo.positions, POS + 0.01, atol=1e-6)
+    np.testing.assert_array_equal(demo.gripper, GRIP)
