@@ -109,16 +109,17 @@ def is_lerobot_dataset(path) -> bool:
     return Path(path).is_dir() and (Path(path) / "meta" / "info.json").is_file()
 
 
-def episode_file(root, episode: int) -> Path:
-    """The parquet file of `episode`; a DemoError listing the episodes there are when it has none."""
+def episode_file(root, episode: int) -> tuple[Path, int | None]:
+    """The parquet file of `episode` and its length as meta/ gives it (None where it does not);
+    a DemoError listing the episodes there are when it has none."""
     root = Path(root)
     info = _info(root)
     located = _v3_locators(root) if _is_v3(info) else None      # read once: Hub tables list thousands
-    episodes = sorted(located) if located is not None else _episodes(root)
-    if episode not in episodes:
-        raise DemoError(f"{root}: no episode {episode}; the dataset has {_summary(episodes)}")
+    lengths = {e: where[2] for e, where in located.items()} if located is not None else _episodes(root)
+    if episode not in lengths:
+        raise DemoError(f"{root}: no episode {episode}; the dataset has {_summary(sorted(lengths))}")
     if located is not None:
-        chunk, file = located[episode]
+        chunk, file, _ = located[episode]
         template, names, wanted = info.get("data_path", DEFAULT_V3_DATA_PATH), \
             {"chunk_index": chunk, "file_index": file}, "{chunk_index}/{file_index}"
     else:
@@ -138,7 +139,7 @@ def episode_file(root, episode: int) -> Path:
         raise DemoError(f"{root / 'meta' / 'info.json'}: data_path {template!r} leads out of the dataset ({path})")
     if not exists:
         raise DemoError(f"{root}: episode {episode} is listed but its file {path.relative_to(root)} does not exist")
-    return path
+    return path, lengths[episode]
 
 
 def read_lerobot_episode(root, episode: int, mapping: FieldMap | None = None):
@@ -147,7 +148,7 @@ def read_lerobot_episode(root, episode: int, mapping: FieldMap | None = None):
     root = Path(root)
     mapping = mapping or FieldMap()
     info = _info(root)
-    path = episode_file(root, episode)
+    path, expected = episode_file(root, episode)
     where = f"{root} [episode {episode}: {path.relative_to(root)}]"
     try:
         table = pq.read_table(path)
@@ -169,7 +170,6 @@ def read_lerobot_episode(root, episode: int, mapping: FieldMap | None = None):
         table = _ordered(table, episode, 1.0 / float(fps), where)
     except (pa.ArrowException, TypeError, ValueError, OverflowError) as e:    # a frame_index of strings, nulls, lists
         raise DemoError(f"{where}: its frame_index or timestamp column is not numbers ({str(e)[:200]})") from None
-    expected = _lengths(root, info).get(episode)
     if expected is not None and expected != table.num_rows:      # rows missing, or in another file
         raise DemoError(f"{where}: the episode has {table.num_rows} rows in its file, and meta/ says its length "
                         f"is {expected}")
@@ -211,26 +211,28 @@ def _is_v3(info: dict) -> bool:
     return str(info.get("codebase_version", "")).startswith("v3")
 
 
-def _v3_locators(root: Path) -> dict[int, tuple[int, int]]:
-    """Episode -> (chunk, file) of its data file, from every meta/episodes parquet file."""
+def _v3_locators(root: Path) -> dict[int, tuple[int, int, int | None]]:
+    """Episode -> (chunk, file) of its data file and its length (None without that column),
+    from every meta/episodes parquet file."""
     files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
     if not files:
         raise DemoError(f"{root}: a v3.0 dataset without meta/episodes/chunk-*/file-*.parquet")
     found = {}
     for path in files:
         try:
-            table = pq.read_table(path, columns=list(V3_LOCATOR))
+            has_length = "length" in pq.read_schema(path).names
+            table = pq.read_table(path, columns=[*V3_LOCATOR, *(["length"] if has_length else [])])
         except (pa.ArrowException, OSError, KeyError) as e:
             raise DemoError(f"{path}: not the episode table of a v3.0 dataset ({', '.join(V3_LOCATOR)}: {e})") \
                 from None
-        columns = [np.asarray(table.column(c).to_numpy(zero_copy_only=False)) for c in V3_LOCATOR]
+        columns = [np.asarray(table.column(c).to_numpy(zero_copy_only=False)) for c in table.column_names]
         for row, located in enumerate(zip(*columns)):
             try:
-                episode, chunk, file = (_whole_number(v) for v in located)
+                episode, chunk, file, *length = (_whole_number(v) for v in located)
             except (TypeError, ValueError, OverflowError):
-                raise DemoError(f"{path}: row {row}: {', '.join(V3_LOCATOR)} must be whole numbers, got "
+                raise DemoError(f"{path}: row {row}: {', '.join(table.column_names)} must be whole numbers, got "
                                 f"{[str(v)[:20] for v in located]}") from None
-            found[episode] = (chunk, file)
+            found[episode] = (chunk, file, length[0] if length else None)
     return found
 
 
@@ -241,43 +243,27 @@ def _whole_number(value) -> int:
     return int(value)
 
 
-def _lengths(root: Path, info: dict) -> dict[int, int]:
-    """Episode -> its length as meta/ lists it (episodes.jsonl, or v3.0's meta/episodes), where it does."""
-    found = {}
-    if _is_v3(info):
-        for path in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
-            try:
-                table = pq.read_table(path, columns=["episode_index", "length"])
-                rows = zip(*(table.column(c).to_pylist() for c in ("episode_index", "length")))
-                found.update({_whole_number(e): _whole_number(n) for e, n in rows})
-            except (pa.ArrowException, KeyError, TypeError, ValueError, OverflowError):
-                continue        # no length column: nothing to compare with
-        return found
-    listed = root / "meta" / "episodes.jsonl"
-    for line in listed.read_text().splitlines() if listed.is_file() else ():
-        try:
-            entry = json.loads(line)
-            found[_whole_number(entry["episode_index"])] = _whole_number(entry["length"])
-        except (KeyError, TypeError, ValueError, OverflowError, RecursionError):
-            continue
-    return found
-
-
-def _episodes(root: Path) -> list[int]:
-    """The episodes of a v2.x dataset: from meta/episodes.jsonl, else from the data files' names."""
+def _episodes(root: Path) -> dict[int, int | None]:
+    """Episode -> its length, of a v2.x dataset: from meta/episodes.jsonl (None where a line has no
+    whole-number length), else from the data files' names (lengths unknown)."""
     listed = root / "meta" / "episodes.jsonl"
     if listed.is_file():
-        found = []
+        found = {}
         for k, line in enumerate(listed.read_text().splitlines()):
             if not line.strip():
                 continue
             try:
-                found.append(_whole_number(json.loads(line)["episode_index"]))
+                entry = json.loads(line)
+                episode = _whole_number(entry["episode_index"])
             except (KeyError, TypeError, ValueError, OverflowError, RecursionError):
                 raise DemoError(f"{listed}: line {k + 1} is not a JSON object with an episode_index") from None
-        return sorted(found)
+            try:
+                found[episode] = _whole_number(entry["length"])
+            except (KeyError, TypeError, ValueError, OverflowError):
+                found[episode] = None
+        return found
     names = (p.stem for p in root.glob("data/*/episode_*.parquet"))
-    return sorted(int(s[len("episode_"):]) for s in names if is_number(s[len("episode_"):]))
+    return {int(s[len("episode_"):]): None for s in names if is_number(s[len("episode_"):])}
 
 
 def _summary(episodes: list[int]) -> str:

@@ -150,7 +150,8 @@ class McapFile:
                     private.append(f"bytes {at}-{after} skipped (a private record, opcode 0x{data[at]:02x})")
                 for record in records:
                     if isinstance(record, DataEnd):
-                        skipped += self._data_end(data, at, record, skipped, private)
+                        if noted:      # the CRC of the whole data section: once, for the pass that notes
+                            skipped += self._data_end(data, at, record, skipped, private)
                         return
                     yield record
                 at = after
