@@ -1,12 +1,15 @@
 """Child processes and loopback ports, for `cascade demo` and the integration tests.
 
-`free_endpoint()` picks an unused TCP port on 127.0.0.1; `spawn(...)` starts `cascade <verb>`
+`free_endpoint()` picks an unused TCP port on 127.0.0.1 below the kernel's ephemeral range, so that
+no outgoing connection (which takes its local port from that range) can grab it between the
+pick and the child's listen; `spawn(...)` starts `cascade <verb>`
 in a child process and stops it (SIGINT, then SIGKILL after a grace period) however the
 caller's block ends.
 """
 
 import contextlib
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -17,7 +20,33 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def free_endpoint() -> str:
+_LOWEST_PORT = 10000
+
+
+def _ephemeral_low(path: Path = Path("/proc/sys/net/ipv4/ip_local_port_range")) -> int:
+    try:
+        return int(path.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768                   # Linux's default
+
+
+def _bindable(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+        return True
+
+
+def free_endpoint(rng: random.Random = random.SystemRandom()) -> str:
+    """An endpoint on 127.0.0.1 whose port nothing holds now; from the ephemeral range only
+    if no port below it is free."""
+    high = _ephemeral_low()
+    for _ in range(200) if high > _LOWEST_PORT else ():
+        port = rng.randrange(_LOWEST_PORT, high)
+        if _bindable(port):
+            return f"tcp/127.0.0.1:{port}"
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
