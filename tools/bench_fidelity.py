@@ -5,7 +5,6 @@ the evaluation when comparing training settings: a segment that strays or never 
 its subgoal on the robot too.
 """
 
-import multiprocessing
 import time
 
 import numpy as np
@@ -14,6 +13,7 @@ from skills import learn
 from skills.config import config_from_mapping
 from tools.cli.errors import ExpertFailed
 from tools.eval_report import seed_list
+from tools.processes import worker_pool
 
 TASKS = ("ketchup", "square", "wine", "bowl", "cheese")
 
@@ -39,7 +39,7 @@ def _scene(args) -> dict:
 def bench_fidelity(demo_seeds=range(10), settings: dict | None = None, jobs: int = 2) -> dict:
     cfg = config_from_mapping(dict(settings or {}), where="bench fidelity settings")
     work = [(t, s, dict(settings or {})) for s in demo_seeds for t in TASKS]
-    with multiprocessing.get_context("spawn").Pool(jobs) as pool:
+    with worker_pool(jobs) as pool:
         scenes = list(pool.imap(_scene, work))
     deviation = np.concatenate([s["deviation_m"] for s in scenes])
     reached = np.concatenate([s["reached"] for s in scenes])

@@ -25,10 +25,9 @@ which time out on nearly every subgoal, from costing most of the evaluation's wa
 `EvalConfig.stop_stalled = False` (`cascade eval --full-timeouts`) runs every timeout out.
 """
 
+import contextlib
 import json
 import math
-import multiprocessing
-import signal
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import NamedTuple
@@ -52,6 +51,7 @@ from skills.files import write_whole
 from tools.cli.errors import ExpertFailed
 from tools.conditions import CONDITIONS, EpisodeDisturbance, place_start
 from tools.eval_report import plot_episodes, table
+from tools.processes import worker_pool
 
 MAX_STEPS = 1000            # the paper's limit; the executor's default timeout floor at 20 Hz
 SETTLE_S = 1.0
@@ -337,30 +337,22 @@ def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[E
     out.mkdir(parents=True, exist_ok=True)
     by_unit, demos, subgoals = {}, {}, {}
     work = [(cfg, unit, out) for unit in units_of(cfg)]
-    if jobs > 1:
-        pool = multiprocessing.get_context("spawn").Pool(min(jobs, len(work)), initializer=_leave_interrupt)
-        results = pool.imap_unordered(_evaluate_unit, work)
-    else:
-        pool, results = None, map(_evaluate_unit, work)
     try:
-        for per_seed in results:
-            for unit, episodes, demo, goals in per_seed:
-                task, method, seed, demo_seed = cfg.tasks[unit[0]], cfg.methods[unit[1]], unit[2], unit[3]
-                by_unit[unit], demos[task, demo_seed] = episodes, demo
-                if seed == 0:           # the plots show training seed 0's cascade, with its own subgoals
-                    subgoals[task, method, demo_seed] = goals
-                for episode in episodes if progress else ():
-                    progress(episode)
+        with contextlib.ExitStack() as stack:
+            results = (stack.enter_context(worker_pool(min(jobs, len(work)))).imap_unordered(_evaluate_unit, work)
+                       if jobs > 1 else map(_evaluate_unit, work))
+            for per_seed in results:
+                for unit, episodes, demo, goals in per_seed:
+                    task, method, seed, demo_seed = cfg.tasks[unit[0]], cfg.methods[unit[1]], unit[2], unit[3]
+                    by_unit[unit], demos[task, demo_seed] = episodes, demo
+                    if seed == 0:           # the plots show training seed 0's cascade, with its own subgoals
+                        subgoals[task, method, demo_seed] = goals
+                    for episode in episodes if progress else ():
+                        progress(episode)
     except BaseException as error:
-        if pool is not None:
-            pool.terminate()
         reason = "interrupted" if isinstance(error, KeyboardInterrupt) else f"{type(error).__name__}: {error}"
         write_results(_in_unit_order(by_unit), cfg, out, incomplete=reason)
         raise
-    finally:
-        if pool is not None:
-            pool.close()
-            pool.join()
     episodes = _in_unit_order(by_unit)
     write_results(episodes, cfg, out)
     plot_episodes(episodes, demos, subgoals, out, cfg.demo_seeds[0])
@@ -369,11 +361,6 @@ def evaluate(cfg: EvalConfig, out: Path, progress=None, jobs: int = 1) -> list[E
 
 def _in_unit_order(by_unit: dict) -> list[Episode]:
     return [episode for unit in sorted(by_unit) for episode in by_unit[unit]]
-
-
-def _leave_interrupt() -> None:
-    """A worker's: Ctrl-C is the parent's to handle (it stops the pool), not each worker's traceback."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _evaluate_unit(args):

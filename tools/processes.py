@@ -4,16 +4,19 @@
 no outgoing connection (which takes its local port from that range) can grab it between the
 pick and the child's listen; `spawn(...)` starts `cascade <verb>`
 in a child process and stops it (SIGINT, then SIGKILL after a grace period) however the
-caller's block ends.
+caller's block ends; `worker_pool(n)` is a pool of n spawned workers that leave Ctrl-C to the
+caller.
 """
 
 import contextlib
+import multiprocessing
 import os
 import random
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -80,6 +83,44 @@ def stop(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+@contextlib.contextmanager
+def worker_pool(jobs: int):
+    """A multiprocessing pool of `jobs` spawned workers, stopped (terminated) if the block
+    raises, closed and joined when it ends.
+
+    Ctrl-C is the caller's: the workers ignore SIGINT. It is blocked while they start, so each
+    inherits it blocked through its imports (a terminal's Ctrl-C there printed every worker's
+    traceback) until its initializer ignores it; one that came meanwhile reaches the caller as
+    the block begins."""
+    main = threading.current_thread() is threading.main_thread()
+    held = main and signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        pool = multiprocessing.get_context("spawn").Pool(jobs, initializer=_leave_interrupt)
+    except BaseException:
+        _release(held)
+        raise
+    try:
+        _release(held)
+        yield pool
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.close()
+        pool.join()
+
+
+def _release(held: bool) -> None:
+    if held:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _leave_interrupt() -> None:
+    """A worker's first act: Ctrl-C is the caller's to handle (it stops the pool)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 def wait_for(predicate, timeout: float = 20.0, interval: float = 0.02, what: str = "condition"):

@@ -205,24 +205,24 @@ def test_a_failed_unit_keeps_what_finished_in_results_json_and_says_the_run_is_i
     assert (tmp_path / "table.md").read_text().startswith("INCOMPLETE (ExpertFailed:")
 
 
-def test_ctrl_c_during_a_parallel_eval_ends_in_one_line_and_an_incomplete_results_json(tmp_path):
+def _interrupt_eval(out: Path, ready) -> str:
+    """A parallel `cascade eval` given a terminal's Ctrl-C (SIGINT to its whole process group)
+    once `ready(pid)`; checks it ends in one line, exit 130 and an incomplete results.json."""
     import os
     import signal
     import time
 
-    out = tmp_path / "eval"
     proc = subprocess.Popen([sys.executable, "-m", "tools", "eval", "--tasks", "ketchup,square", "--methods", "ours",
                              "--conditions", "deterministic", "--seeds", "1", "--episodes", "1", "--epochs", "100000",
                              "--jobs", "2", "--out", str(out), "--quiet"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
-        deadline = time.monotonic() + 120
-        # Both workers past their start: each records its task's demo first. (With one demo there,
-        # the other worker could still be importing, and printed its own traceback: a CI run.)
-        while len(list((out / "demos").glob("[!.]*.hdf5"))) < 2 and time.monotonic() < deadline:
-            time.sleep(0.2)
-        os.killpg(proc.pid, signal.SIGINT)      # as a terminal's Ctrl-C: the whole process group
+        deadline, there = time.monotonic() + 120, False
+        while not there and time.monotonic() < deadline:
+            there = ready(proc.pid) or time.sleep(0.01)
+        assert there, "the eval never got there"
+        os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -230,3 +230,39 @@ def test_ctrl_c_during_a_parallel_eval_ends_in_one_line_and_an_incomplete_result
     assert proc.returncode == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1].startswith("interrupted")
     assert json.loads((out / "results.json").read_text())["incomplete"] == "interrupted"
+    return err
+
+
+def test_ctrl_c_during_a_parallel_eval_ends_in_one_line_and_an_incomplete_results_json(tmp_path):
+    out = tmp_path / "eval"
+    # Both workers past their start: each records its task's demo first.
+    _interrupt_eval(out, lambda pid: len(list((out / "demos").glob("[!.]*.hdf5"))) >= 2)
+
+
+def _spawned_workers(parent: int) -> list[int]:
+    """The pids of `parent`'s multiprocessing workers (spawn_main in their command line)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (entry / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == parent and b"spawn_main" in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+def test_ctrl_c_while_the_workers_still_import_prints_no_traceback(tmp_path):
+    import time
+
+    out = tmp_path / "eval"
+
+    def importing(pid: int) -> bool:
+        if len(_spawned_workers(pid)) < 2:
+            return False
+        time.sleep(0.3)          # into their imports (seconds long), not past them: no demo recorded yet
+        assert not list((out / "demos").glob("[!.]*.hdf5")) if (out / "demos").exists() else True
+        return True
+
+    _interrupt_eval(out, importing)
