@@ -125,8 +125,9 @@ class RobotView:
     # -- inputs -------------------------------------------------------------------------------
 
     def goal_started(self, goal, config: m.GoalConfig, log_ns: int) -> list[Out]:
-        """A goal begins: its arm (the driver's URDF), its cascade (subgoals, demo path)."""
-        self.goal_id, self.path, self.trace, self.end_text = config.goal_id, [], None, ""
+        """A goal begins: its arm (the driver's URDF), its cascade (subgoals, demo path). A state
+        still waiting for its decision is the last goal's tail, not this goal's: dropped."""
+        self.goal_id, self.path, self.trace, self.end_text, self._pending = config.goal_id, [], None, "", None
         self.last_view_t = self.last_scene_t = -np.inf
         cascade = getattr(getattr(getattr(goal, "executor", None), "plan", None), "cascade", None)
         self.segments = len(cascade.segments) if cascade is not None else 0

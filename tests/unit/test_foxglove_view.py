@@ -175,6 +175,22 @@ def test_a_state_is_shown_with_the_decision_made_on_it_not_the_one_before():
     assert topic(ROBOT, "tf") in by_topic(view.record("cascade.RobotState", m.encode(state(0.3, seq=4)), T0))
 
 
+def test_a_goal_shows_its_own_states_not_the_last_one_of_the_goal_before():
+    # The previous goal's grace tail ends in a state no decision answered; a restarted driver
+    # then counts t from 0. That state was shown first in the next goal's file, and its t kept
+    # every state of the next goal off the views until robot time passed it.
+    view = RobotView(ROBOT, rate_hz=50)
+    view.goal_started(a_goal(), goal_config(), T0)
+    step(view, 5.0, seq=1)
+    view.record("cascade.GoalStatus", m.encode(status("succeeded")), T0)
+    view.record("cascade.RobotState", m.encode(state(5.02, seq=2)), T0 + 1)      # the tail: no decision
+    view.goal_started(a_goal(), goal_config(goal_id="g2"), T0 + 2)
+    shown = [step(view, k * 0.005, seq=10 + k, log_ns=T0 + 10 + k) for k in range(100)]
+    stamps = [decode_foxglove("foxglove.JointStates", o.schema.data, o.payload).timestamp.ToNanoseconds()
+              for outs in shown for o in outs if o.topic == topic(ROBOT, "joint_states")]
+    assert len(stamps) == 25 and stamps[0] == T0 + 10       # its first state, not the tail before it
+
+
 def test_a_lockstep_clock_is_the_robot_s_time_and_never_goes_back():
     clock = Clock(ROBOT, robot_time=True)
     assert clock.of_other(T0) == T0                       # before the first state: the wall clock
