@@ -235,7 +235,7 @@ def _timeout(plan: Plan, state: ExecutorState, t: float) -> str:
     if state.segment_since is None or t - state.segment_since + plan.config.ik.dt < limit - _TIME_ROUNDING:
         return ""
     cfg, n = plan.config, len(plan.cascade.segments)
-    return (f"{SEGMENT_TIMEOUT}: segment {k + 1} of {n} did not reach its subgoal within {limit:g} s "
+    return (f"{SEGMENT_TIMEOUT}: segment {k} of {n} did not reach its subgoal within {limit:g} s "
             f"(max of {cfg.segment_timeout_factor:g} x its demo's {plan._demo_seconds[k]:g} s and "
             f"{cfg.segment_timeout_min_s:g} s)")
 
@@ -248,12 +248,12 @@ def _follow(plan: Plan, state: ExecutorState, seg, x: np.ndarray, distance: floa
         v = seg.policy.velocity_at(x)     # x: the estimate, finite (checked inputs, finite filter)
     vx, vy, vz = v.tolist()
     if not math.isfinite(vx + vy + vz):
-        reason = f"{POLICY_NONFINITE}: segment {state.segment + 1}'s policy returned {v.tolist()} at {x.tolist()}"
+        reason = f"{POLICY_NONFINITE}: segment {state.segment}'s policy returned {v.tolist()} at {x.tolist()}"
         return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (), dt, q)
     if state.phase == MOVING and plan._watched and seg.policy.stable:
         window, reason = watch(cfg.divergence, state.watch, seg.policy, x, state.estimate.variance, t)
         if reason:
-            reason = f"{POLICY_DIVERGED}: segment {state.segment + 1}: {reason}"
+            reason = f"{POLICY_DIVERGED}: segment {state.segment}: {reason}"
             return _send(plan, _with(state, watch=window, abort=reason), x, None, _ZERO3, (), dt, q)
         if window is not state.watch:
             state = _with(state, watch=window)

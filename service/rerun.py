@@ -101,12 +101,19 @@ def check_tolerance(tolerance) -> float:
 
 
 def _same(logged: dict, now: dict, tolerance: float) -> tuple[bool, float]:
-    """Equal decisions (joint velocities within `tolerance`), and their largest qdot difference."""
+    """Equal decisions (joint velocities within `tolerance`), and their largest qdot difference.
+    With a tolerance (a log of another release) an abort is compared by its code: the words
+    after it may have changed between releases."""
     if len(logged["qdot"]) != len(now["qdot"]):
         return False, math.inf
     difference = max((abs(a - b) for a, b in zip(logged["qdot"], now["qdot"])), default=0.0)
-    same = all(logged[k] == now[k] for k in ("segment", "phase", "gripper", "abort"))
-    return same and difference <= tolerance, difference
+    same = all(logged[k] == now[k] for k in ("segment", "phase", "gripper"))
+    aborts = (logged["abort"], now["abort"]) if tolerance == 0 else (_code(logged["abort"]), _code(now["abort"]))
+    return same and aborts[0] == aborts[1] and difference <= tolerance, difference
+
+
+def _code(abort: str) -> str:
+    return abort.split(":", 1)[0]
 
 
 def logged_settings(executor: dict) -> dict:

@@ -160,7 +160,7 @@ def run_demo(settings: DemoSettings, say=print) -> DemoResult:
         def progress(status: m.GoalStatus) -> None:
             for k in range(min(status.segment, len(reached))):
                 reached[k] = True
-            say(f"goal        {status.state:9s} segment {status.segment + 1}/{status.segments} "
+            say(f"goal        {status.state:9s} segment {status.segment} of {status.segments} "
                 f"{status.phase:8s} {100 * status.progress:5.1f}%")
 
         final = client.wait(goal, GOAL_TIMEOUT_S, on_status=progress)

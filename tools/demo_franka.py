@@ -178,7 +178,7 @@ def run_franka_demo(out: Path, epochs: int, say=print) -> FrankaDemoResult:
         goal = client.invoke(SKILL, ROBOT)
 
         def progress(status: m.GoalStatus) -> None:
-            say(f"goal        {status.state:9s} segment {status.segment + 1}/{status.segments} "
+            say(f"goal        {status.state:9s} segment {status.segment} of {status.segments} "
                 f"{status.phase:8s} {100 * status.progress:5.1f}%")
 
         final = client.wait(goal, GOAL_TIMEOUT_S, on_status=progress)

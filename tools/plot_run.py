@@ -128,9 +128,9 @@ def _plot_signals(run: GoalRun, estimate: np.ndarray, subgoals, title: str, file
         ax.plot(t, 1e3 * np.linalg.norm(np.diff(estimate, axis=0, prepend=estimate[:1]), axis=1), color=ROLLOUT)
         ax.set_ylabel("step (mm)")
     ax = fig.add_subplot(rows, 1, 3)
-    ax.step(t, segment + 1, where="post", color=SUBGOAL, label="segment")
-    ax.step(t, [PHASES.index(p) * 0.25 + 0.5 if p in PHASES else 0.5 for p in run.phase], where="post",
-            color=DEMO, label="phase: moving 0.5, gripping 0.75, done 1.0")
+    ax.step(t, segment, where="post", color=SUBGOAL, label="segment (from 0)")
+    ax.step(t, [PHASES.index(p) * 0.25 - 0.75 if p in PHASES else -0.75 for p in run.phase], where="post",
+            color=DEMO, label="phase: moving -0.75, gripping -0.5, done -0.25")
     ax.set_ylabel("segment / phase")
     ax.legend(fontsize=7, loc="best")
     ax = fig.add_subplot(rows, 1, 4)

@@ -309,7 +309,7 @@ def test_a_non_finite_policy_output_aborts_and_the_command_ramps_down(model, cas
     assert not moving.abort and np.any(moving.qdot != 0.0)
     monkeypatch.setattr(Policy, "velocity_at", lambda self, x: np.full(3, np.nan))
     stopping = executor.step(at_rest(model, 0.25))
-    assert stopping.abort.startswith("POLICY_NONFINITE: segment 1") and stopping.phase == MOVING
+    assert stopping.abort.startswith("POLICY_NONFINITE: segment 0") and stopping.phase == MOVING
     assert np.all(np.abs(stopping.qdot - moving.qdot) <= panda.a_max * np.array(0.05) + TOL)
     later = [executor.step(at_rest(model, 0.25 + 0.05 * n)) for n in range(1, 20)]
     assert all(c.abort == stopping.abort for c in later) and np.all(later[-1].qdot == 0.0)
@@ -340,7 +340,7 @@ def test_a_policy_pushed_ever_farther_from_its_subgoal_aborts_as_diverged(model,
         pos, quat = model.fk(q)
         obs = Observation(t, q, qd, pos + rng.normal(0.0, noise, 3) if noise else pos, quat, 0.08)
         verdict, t = executor.step(obs).abort, t + 0.05
-    assert verdict.startswith("POLICY_DIVERGED: segment 1: V rose")
+    assert verdict.startswith("POLICY_DIVERGED: segment 0: V rose")
     windows = executor.plan.config.divergence
     assert windows.windows * windows.window_s <= t <= (windows.windows + 2) * windows.window_s
 
@@ -407,7 +407,7 @@ def test_a_segment_times_out_after_its_duration_in_seconds_whatever_the_rate(mod
         if command.abort:
             break
     assert ticks == round(2.0 * rate)
-    assert command.abort.startswith("SEGMENT_TIMEOUT: segment 1 of 3") and "within 2 s" in command.abort
+    assert command.abort.startswith("SEGMENT_TIMEOUT: segment 0 of 3") and "within 2 s" in command.abort
 
 
 def test_the_timeout_scales_with_the_segment_demo_duration(model, cascade):

@@ -141,6 +141,18 @@ def test_a_difference_in_the_last_bits_diverges_unless_a_tolerance_accepts_it(st
     assert not rerun(_log(tmp_path / "c.mcap", store, nudge=1e-9), store, tolerance=1e-12).matches
 
 
+def test_with_a_tolerance_an_abort_reworded_by_another_release_still_matches_by_its_code():
+    from service.rerun import _decision, _same
+
+    old = _decision(1, "moving", -1.0, [0.0] * 7, "SEGMENT_TIMEOUT: segment 2 of 3 did not reach its subgoal")
+    new = _decision(1, "moving", -1.0, [0.0] * 7, "SEGMENT_TIMEOUT: segment 1 of 3 did not reach its subgoal")
+    other = _decision(1, "moving", -1.0, [0.0] * 7, "POLICY_DIVERGED: segment 1: V rose")
+    assert not _same(old, new, 0.0)[0]            # the same release: word for word
+    assert _same(old, new, 1e-9)[0]
+    assert not _same(old, other, 1e-9)[0]
+    assert not _same(old, _decision(1, "moving", -1.0, [0.0] * 7), 1e-9)[0]
+
+
 @pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
 def test_a_bad_tolerance_is_refused(store, tmp_path, bad):
     with pytest.raises(InvalidArgument, match="tolerance"):

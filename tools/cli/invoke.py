@@ -26,7 +26,7 @@ def add_arguments(p):
 
 
 def describe(status) -> str:
-    where = f"segment {status.segment + 1}/{status.segments}" if status.segments else ""
+    where = f"segment {status.segment} of {status.segments}" if status.segments else ""
     text = f"{status.state:9s} {where} {status.phase} {100 * status.progress:5.1f}%"
     return f"{text}  {status.reason}" if status.reason else text
 
