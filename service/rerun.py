@@ -127,9 +127,7 @@ def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> Re
     tolerance = check_tolerance(tolerance)
     config, decisions, dropped, damage, cut = _decisions(path, goal_id)
     cascade = Catalog(store).load(config.skill, config.version)
-    ran, stored = config.manifest_sha256, cascade.manifest.get("manifest_sha256", "")
-    # retrained after the store was emptied, restored from elsewhere, or compared on purpose
-    other = f"manifest {stored[:12]}, the log's {ran[:12]}" if ran and ran != stored else ""
+    other = other_artifact(config, cascade)
     # The arm the goal ran on, from the driver's description the service logged with it.
     model = ArmModel.of(config.driver) if config.driver is not None else ArmModel.panda()
     executor = Executor(cascade, model, msgspec.convert(logged_settings(config.executor), ExecutorConfig))
@@ -152,6 +150,14 @@ def rerun(path, store, goal_id: str | None = None, tolerance: float = 0.0) -> Re
         largest = max(largest, difference)
     return RerunReport(config.goal_id, config.skill, config.version, len(decisions), None, tolerance, largest,
                        dropped, damage, other, cut)
+
+
+def other_artifact(config: m.GoalConfig, cascade) -> str:
+    """How the stored version differs from the artifact the goal ran ("" if it does not, or if
+    the log does not say): retrained after the store was emptied, restored from elsewhere, or
+    another store given on purpose."""
+    ran, stored = config.manifest_sha256, cascade.manifest.get("manifest_sha256", "")
+    return f"manifest {stored[:12]}, the log's {ran[:12]}" if ran and ran != stored else ""
 
 
 def describe(report: RerunReport) -> str:

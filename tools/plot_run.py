@@ -8,8 +8,8 @@ signals.png  against robot time: the estimate per axis with the current subgoal'
              and the measured finger width.
 
 Both are titled with the goal's outcome as the log last recorded it (", aborted: <reason>"), so
-the plot of a failed run says how it ended. Without `--store` the subgoals shown are where the
-executor found each one reached (its estimate at the first gripping or done tick of the segment).
+the plot of a failed run says how it ended. Without `--store` (or with a store whose version is
+not the artifact the goal ran) the subgoals shown are where the executor found each one reached (its estimate at the first gripping or done tick of the segment).
 """
 
 from dataclasses import dataclass, field
@@ -22,6 +22,8 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.description import ee_pose_of
 from service.logfile import Decisions, GoalInfo, info, note_goal, read_messages
+from service.catalog import Catalog
+from service.rerun import other_artifact
 from skills.cascade import Cascade
 from skills.errors import NotFound
 from tools.plots import AXES, DEMO, ROLLOUT, SUBGOAL, _save, new_figure, plot_paths
@@ -84,17 +86,23 @@ def _subgoals(run: GoalRun, cascade: Cascade | None) -> np.ndarray:
     return np.array([reached[k] for k in sorted(reached)]) if reached else np.zeros((0, 3))
 
 
-def plot_run(log: Path, out: Path, store: Path | None = None, goal_id: str | None = None) -> list[Path]:
+def plot_run(log: Path, out: Path, store: Path | None = None, goal_id: str | None = None) -> tuple[list[Path], str]:
+    """The PNGs, and a note when the store's version is not the artifact the goal ran: its demo
+    and subgoals would be another skill's, so the plots are drawn as without `--store`."""
     run = read_goal(log, goal_id)
     c = run.config
-    cascade = Cascade.load(store / c.skill / str(c.version)) if store is not None else None
+    cascade, note = Catalog(store).load(c.skill, c.version) if store is not None else None, ""
+    if cascade is not None and other_artifact(c, cascade):
+        note = (f"note: the store's {c.skill} v{c.version} is another artifact than the one the goal ran "
+                f"({other_artifact(c, cascade)}): plotted without its demo and subgoals")
+        cascade = None
     subgoals = _subgoals(run, cascade)
     estimate, measured = np.array(run.estimate), np.array(run.measured)
     demo = cascade.demo_positions if cascade is not None else None
     title = f"{c.robot}: {c.skill} v{c.version}, goal {c.goal_id}{_described(run.status)}"
     path = plot_paths(demo, [estimate], subgoals, f"{title}: executed (filtered estimate)", out / "path.png",
                       label="executed (estimate)", faint=measured)
-    return [path, _plot_signals(run, estimate, subgoals if cascade is not None else None, title, out / "signals.png")]
+    return [path, _plot_signals(run, estimate, subgoals if cascade is not None else None, title, out / "signals.png")], note
 
 
 def outcome(log: Path, goal_id: str) -> str:

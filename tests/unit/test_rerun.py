@@ -1,5 +1,7 @@
 """`cascade replay --rerun` on a log written here: exact by default, `tolerance` for the last bits."""
 
+from pathlib import Path
+
 import msgspec
 import pytest
 
@@ -194,6 +196,20 @@ def test_a_store_whose_version_is_another_artifact_says_so(store, tmp_path):
     other = rerun(_log(tmp_path / "other.mcap", store, manifest_sha256="0" * 64), store)
     assert other.other_artifact.endswith("the log's 000000000000")
     assert "is another artifact than the one the goal ran" in describe(other)
+
+
+def test_the_plot_of_a_log_draws_no_other_artifact_s_demo_and_subgoals(store, tmp_path, monkeypatch):
+    # `cascade plot LOG --store` drew whatever the store held under the skill's name and version.
+    import tools.plot_run as plot_run
+
+    drawn = []
+    monkeypatch.setattr(plot_run, "plot_paths", lambda demo, paths, subgoals, *a, **k: drawn.append(demo) or Path("p"))
+    monkeypatch.setattr(plot_run, "_plot_signals", lambda *a: Path("s"))
+    ran = Catalog(store).load("pick", 1).manifest["manifest_sha256"]
+    _, note = plot_run.plot_run(_log(tmp_path / "same.mcap", store, manifest_sha256=ran), tmp_path, store)
+    assert note == "" and drawn[-1] is not None
+    _, note = plot_run.plot_run(_log(tmp_path / "other.mcap", store, manifest_sha256="0" * 64), tmp_path, store)
+    assert "is another artifact than the one the goal ran" in note and drawn[-1] is None
 
 
 def test_a_damaged_stretch_of_the_log_ends_the_comparison_where_it_was_skipped(store, tmp_path):

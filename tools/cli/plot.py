@@ -25,10 +25,10 @@ def run(args) -> int:
         from service.logfile import reading_note
         from tools.plot_run import plot_run
 
-        files = plot_run(Path(args.name), args.out, args.store, args.goal)
-        note = reading_note(Path(args.name))
-        if note:
-            print(note, file=sys.stderr)
+        files, other = plot_run(Path(args.name), args.out, args.store, args.goal)
+        for note in (reading_note(Path(args.name)), other):
+            if note:
+                print(note, file=sys.stderr)
     else:
         if args.store is None:
             raise InvalidArgument(f"plotting the skill {args.name!r} needs --store (or give a LOG.mcap)")
