@@ -26,7 +26,7 @@ from service.catalog import Catalog
 from service.rerun import other_artifact
 from skills.cascade import Cascade
 from skills.errors import NotFound
-from tools.plots import AXES, DEMO, ROLLOUT, SUBGOAL, _save, new_figure, plot_paths
+from tools.plots import AXES, DEMO, ROLLOUT, SUBGOAL, _save, new_figure, plot_paths, suptitle
 
 PHASES = ("moving", "gripping", "done")
 
@@ -154,6 +154,6 @@ def _plot_signals(run: GoalRun, estimate: np.ndarray, subgoals, title: str, file
     ax2.legend(fontsize=7, loc="upper right")
     for a in fig.axes:
         a.grid(alpha=0.3)
-    fig.suptitle(title)
+    suptitle(fig, title)
     fig.tight_layout()
     return _save(fig, file)

@@ -9,6 +9,7 @@ plot_segment_fields: per segment, the policy's streamlines on the plane through 
                      on the plane for stable policies.
 """
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -88,7 +89,7 @@ def plot_paths(demo: np.ndarray | None, paths: list[np.ndarray], subgoals: np.nd
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
     fig.axes[0].legend(loc="best", fontsize=8)
-    fig.suptitle(title)
+    suptitle(fig, title)
     fig.tight_layout()
     return _save(fig, file)
 
@@ -167,6 +168,12 @@ def plot_segment_fields(cascade: Cascade, out_dir) -> list[Path]:
         fig.tight_layout()
         paths.append(_save(fig, Path(out_dir) / f"segment_{k}_field.png"))
     return paths
+
+
+def suptitle(fig: Figure, title: str) -> None:
+    """The figure's title, wrapped to its width: an abort reason is long, and its end says why."""
+    width_px = fig.get_figwidth() * fig.dpi
+    fig.suptitle(textwrap.fill(title, max(40, int(width_px / 10))), fontsize=11)
 
 
 def _save(fig: Figure, path: Path) -> Path:

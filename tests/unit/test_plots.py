@@ -105,3 +105,16 @@ def test_plot_verb_refuses_an_out_that_is_a_file_before_drawing_and_leaves_no_pa
     out = tmp_path / "out"
     assert main(["plot", "pick-ours/1", "--store", str(store), "--out", str(out)]) == 0
     assert not [p for p in out.iterdir() if "partial" in p.name]      # each PNG written whole, then renamed
+
+
+def test_a_long_title_is_wrapped_inside_the_figure():
+    # An abort reason ran off both edges of the PNG: the limit and its numbers, the part that says why.
+    from tools.plots import new_figure, suptitle
+
+    fig = new_figure(2)
+    reason = "SEGMENT_TIMEOUT: segment 0 of 4 did not reach its subgoal within 8.55 s (max of 3 x its demo's 2.85 s and 5 s)"
+    suptitle(fig, f"panda0: weak v1, goal 03938e50a0aa, aborted: {reason}")
+    renderer = fig.canvas.get_renderer()
+    box = fig._suptitle.get_window_extent(renderer)
+    assert box.x0 >= 0 and box.x1 <= fig.get_figwidth() * fig.dpi
+    assert fig._suptitle.get_text().replace("\n", " ").endswith("2.85 s and 5 s)")
