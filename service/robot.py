@@ -222,9 +222,10 @@ class RobotLoop:
             blame, self._last_watchdog = self._stalled(now), now
             if self.goal is None or self.last_state_wall is None:
                 return
-            silent = now - self.last_state_wall
-            if silent > self._state_timeout():
-                self._end("aborted", blame or f"DRIVER_UNAVAILABLE: no state from the driver for {silent:.3f} s")
+            silent, limit = now - self.last_state_wall, self._state_timeout()
+            if silent > limit:
+                self._end("aborted", blame or f"DRIVER_UNAVAILABLE: no state from the driver for {silent:.3f} s "
+                                              f"(the state timeout is {limit:g} s)")
 
     def silence(self, now: float) -> str:
         return silence(self.last_state_wall, now, self._state_timeout())

@@ -109,6 +109,7 @@ def test_a_hung_driver_is_caught_by_the_state_timeout_not_the_liveliness_lease(s
             os.kill(driver.pid, signal.SIGCONT)
     assert final.state == "aborted", final
     assert final.reason.startswith("DRIVER_UNAVAILABLE: no state from the driver"), final.reason
+    assert "(the state timeout is " in final.reason       # the limit it went past, not only the silence
 
 
 def test_a_service_stopped_mid_goal_does_not_blame_the_driver(store, tmp_path):
