@@ -261,9 +261,12 @@ def _follow(plan: Plan, state: ExecutorState, seg, x: np.ndarray, distance: floa
     vx, vy, vz, capped = cap(vx, vy, vz, cfg.max_speed)
     if capped:
         clipped += (LINEAR_SPEED,)
-    (vx, vy, vz), outside = keep_inside(x.tolist(), (vx, vy, vz), cfg.workspace, cfg.ik.dt)
-    if outside:
+    (vx, vy, vz), kept = keep_inside(x.tolist(), (vx, vy, vz), cfg.workspace, cfg.ik.dt)
+    if kept:
         clipped += (WORKSPACE,)
+        vx, vy, vz, capped = cap(vx, vy, vz, cfg.max_speed)     # the way back in may add to the policy's
+        if capped and LINEAR_SPEED not in clipped:
+            clipped += (LINEAR_SPEED,)
     start = state.start_distance
     progress = _clip(1.0 - distance / (start if start > 1e-9 else 1e-9), 0.0, 1.0)
     target = state.orientation.quaternion_at(progress)

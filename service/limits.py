@@ -182,17 +182,35 @@ class Box:
         object.__setattr__(self, "high", high)
 
 
+RETURN_S = 0.5     # s: the time constant at which an end effector found outside the box is brought back
+
+
+def outside(position, box: Box) -> bool:
+    return any(not lo <= p <= hi for p, lo, hi in zip(position, box.low, box.high))
+
+
 def keep_inside(position: list, velocity: tuple, box: Box, dt: float) -> tuple[tuple, bool]:
     """`velocity` with, on each axis, the component that would carry `position` beyond the box
-    within dt cut to what reaches the face (to zero if it is already outside); whether any was.
-    Components that move back inside are kept, so an arm outside the box can return."""
+    within dt cut to what reaches the face; whether any was changed.
+
+    An end effector already outside on an axis (a joint that does not track its command, a
+    shove, a start out there) is brought back toward the face at (face - position) / RETURN_S
+    at least, whatever the policy asks: cutting the outward part alone let a sagging arm creep
+    through the face for as long as the goal lasted. A component moving back faster is kept."""
     out, clipped = [], False
     for p, v, lo, hi in zip(position, velocity, box.low, box.high):
-        if v > 0.0 and p + v * dt > hi:
-            v, clipped = max((hi - p) / dt, 0.0), True
+        if p > hi:
+            back = min(v, (hi - p) / RETURN_S)
+        elif p < lo:
+            back = max(v, (lo - p) / RETURN_S)
+        elif v > 0.0 and p + v * dt > hi:
+            back = (hi - p) / dt
         elif v < 0.0 and p + v * dt < lo:
-            v, clipped = min((lo - p) / dt, 0.0), True
-        out.append(v)
+            back = (lo - p) / dt
+        else:
+            back = v
+        clipped |= back != v
+        out.append(back)
     return tuple(out), clipped
 
 

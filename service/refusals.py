@@ -3,6 +3,7 @@ wire's ErrorReply code (docs/protocol.md) and a message, and the refused goal ch
 
 from robots.protocol import messages as m
 from service.goal import Goal
+from service.limits import Box, outside
 from skills.cascade import Cascade
 from skills.errors import ArtifactCorrupt, NotFound, SkillError
 
@@ -51,6 +52,16 @@ def check_start(skill: str, cascade: Cascade, start_segment: int) -> None:
     if start_segment >= len(cascade.segments):
         raise Refused("INVALID_ARGUMENT", f"start_segment {start_segment}: {skill} has "
                                           f"{len(cascade.segments)} segments")
+
+
+def check_reachable(skill: str, cascade: Cascade, start_segment: int, workspace: Box) -> None:
+    """Refused if a subgoal the goal would run to lies outside the workspace: commands never carry
+    the end effector there, so the goal could only stand at the face until its segment timed out."""
+    for k, segment in enumerate(cascade.segments[start_segment:], start_segment):
+        if outside(segment.subgoal[:3], workspace):
+            where = ", ".join(f"{float(v):.3f}" for v in segment.subgoal[:3])
+            raise Refused("INVALID_ARGUMENT", f"{skill}'s subgoal of segment {k} ({where}) m is outside "
+                                              f"limits.workspace (low {list(workspace.low)}, high {list(workspace.high)})")
 
 
 def refused_states(reasons) -> str:

@@ -36,7 +36,7 @@ from service.goal import Goal, contact_note, executor_trace, goal_status, progre
 from service.observation import observation
 from service.inbox import Received
 from service.plausibility import Throttle, arm_model, check as check_state
-from service.refusals import Refused, check_ready, check_start, load_skill, refused_states
+from service.refusals import Refused, check_reachable, check_ready, check_start, load_skill, refused_states
 from service import robot_queries
 from service.robot_status import robot_status
 from skills.errors import SkillError
@@ -260,6 +260,7 @@ class RobotLoop:
                 executor = Executor(cascade, self.model, settings)
             except (SkillError, KinematicsError) as e:
                 raise Refused("INVALID_ARGUMENT", str(e)) from None
+            check_reachable(skill, cascade, start_segment, settings.workspace)
             if start_segment:
                 executor.state = resumed_state(cascade, start_segment)
             goal = Goal(uuid.uuid4().hex[:12], skill, cascade.version or 0, executor, len(cascade.segments),

@@ -12,7 +12,7 @@ from robots.ik import IKConfig
 from robots.panda.config import PandaConfig
 from service.estimator import EstimatorConfig
 from service.executor import GRIPPING, MOVING, Executor, ExecutorConfig, ExecutorState, Observation, step, stopping
-from service.limits import Box, JointLimits, Singularity, _reach, cap, keep_inside, ramp_down, slew
+from service.limits import RETURN_S, Box, JointLimits, Singularity, _reach, cap, keep_inside, ramp_down, slew
 from skills import TrainConfig, learn
 from skills.errors import InvalidArgument
 from skills.policy import Policy
@@ -137,12 +137,41 @@ def test_keep_inside_cuts_only_what_would_leave_the_box():
     assert v == (0.2, -0.2, 0.1) and not clipped
     v, clipped = keep_inside([0.99, 0.005, 0.5], (0.2, -0.2, 0.1), box, dt)   # would cross two faces
     assert clipped and v[0] == pytest.approx(0.1) and v[1] == pytest.approx(-0.05) and v[2] == 0.1
-    v, clipped = keep_inside([1.2, -0.1, 0.5], (0.3, 0.3, 0.0), box, dt)      # outside: may come back only
-    assert clipped and v == (0.0, 0.3, 0.0)
-    v, _ = keep_inside([1.2, -0.1, 0.5], (-0.3, -0.3, 0.0), box, dt)
-    assert v == (-0.3, 0.0, 0.0)
+    # outside: brought back at (face - position) / RETURN_S at least, whatever the policy asks
+    v, clipped = keep_inside([1.2, -0.1, 0.5], (0.3, 0.3, 0.0), box, dt)
+    assert clipped and v == pytest.approx((-0.2 / RETURN_S, 0.3, 0.0))
+    v, clipped = keep_inside([1.2, -0.1, 0.5], (-0.6, 0.6, 0.0), box, dt)    # already coming back faster
+    assert not clipped and v == (-0.6, 0.6, 0.0)
     with pytest.raises(InvalidArgument, match="low"):
         Box((0.0, 0.0, 1.0), (1.0, 1.0, 1.0))
+
+
+def test_an_end_effector_found_outside_the_box_is_brought_back_while_the_policy_points_out(model, cascade):
+    # A sagging arm (the PyBullet Panda under a tight box) crept 5 mm through the face in 50 s:
+    # only the outward part of each command was cut, and nothing pulled the estimate back.
+    pos, _ = model.fk(model.q_rest)
+    box = Box((-0.3, -0.8, 0.0), (1.0, 0.8, float(pos[2]) - 0.01))      # the arm 1 cm above the ceiling
+    executor = Executor(cascade, model, ExecutorConfig(workspace=box))
+    assert cascade.segments[0].policy.velocity_at(pos)[2] > 0.0          # and the policy going up
+    for k in range(40):
+        command = executor.step(at_rest(model, 0.05 * k))
+    assert "workspace" in command.clipped
+    vz = float((model.jacobian(model.q_rest)[:3] @ command.qdot)[2])
+    assert vz == pytest.approx(-0.01 / RETURN_S, rel=0.2)                 # down, at the return rate
+
+
+def test_a_goal_whose_subgoal_lies_outside_the_workspace_is_refused(cascade):
+    from service.refusals import Refused, check_reachable
+
+    z = [float(s.subgoal[2]) for s in cascade.segments]
+    floor = Box((-0.3, -0.8, min(z) + 0.01), (1.0, 0.8, 1.2))
+    with pytest.raises(Refused, match=r"subgoal of segment \d .* is outside limits.workspace") as refused:
+        check_reachable("pick", cascade, 0, floor)
+    assert refused.value.code == "INVALID_ARGUMENT"
+    check_reachable("pick", cascade, 0, Box())
+    last = len(cascade.segments) - 1
+    if z[last] > min(z) + 0.01:                  # started past every low subgoal: nothing to refuse
+        check_reachable("pick", cascade, last, floor)
 
 
 def test_the_default_workspace_holds_every_task_with_room_to_spare():
