@@ -62,6 +62,7 @@ class LogInfo:
     dropped: int = 0        # records the service dropped (its writer behind), as its gap notes count them
     metadata_records: tuple = ()   # (name, data) of every metadata record, in order (`metadata`: the last by name)
     attachments: int = 0
+    being_written: bool = False    # not complete because its writer still has it open (not killed)
 
     @property
     def duration_s(self) -> float:
@@ -89,9 +90,10 @@ def info(path) -> LogInfo:
     return LogInfo(log.path, log.complete, log.damage, sum(counts.values()),
                    tuple(TopicInfo(t, s, c) for (t, s), c in counts.items()), start, end,
                    tuple(goals.values()), log.metadata(), dropped, tuple(log.metadata_records()),
-                   len(log.attachments()))
+                   len(log.attachments()), log.being_written)
 
 
+GRACE_NOTE = "a moment after the goal ends, to keep the last messages in flight"
 GAP_LOG_NAME = "service/log-gap"     # the `name` of the note the journal writes where records were dropped
 _GAP = re.compile(r"^(\d+) records? of this robot")
 
@@ -133,6 +135,9 @@ def reading_note(path) -> str:
         pass
     if not log.damage:
         return ""
+    if log.being_written:
+        return (f"note: {log.path} is still being written (its writer has it open; a goal's log closes "
+                f"{GRACE_NOTE}); what follows is what it holds so far")
     return (f"note: {log.path} is cut short or damaged ({log.damage}); what follows is what could be read "
             f"(`cascade log info {log.path}`)")
 
@@ -311,6 +316,9 @@ def recover(path, out) -> int:
     Written under a temporary name and renamed, so `out` never holds half a file."""
     log = McapFile(path)
     out = Path(out)
+    if log.being_written:
+        raise InvalidArgument(f"recover {log.path}: it is still being written (its writer has it open; a goal's "
+                              f"log closes {GRACE_NOTE}): nothing to recover yet")
     if out.resolve() == log.path.resolve():
         raise InvalidArgument(f"recover {log.path}: the output must be another file (e.g. --out "
                               f"{log.path.with_suffix('.recovered.mcap')})")

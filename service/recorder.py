@@ -37,6 +37,7 @@ from mcap.writer import CompressionType, Writer
 from robots.protocol import keys, messages
 from skills.errors import SkillError
 from skills.files import free_name
+from skills.mcap_file import hold
 
 PERMISSIVE_SCHEMA = b'{"type": "object"}'
 LOG_TIME_MAX = 2**63 - 1      # ns: MCAP's times are uint64, most readers' int64
@@ -64,8 +65,14 @@ class LogUnwritable(SkillError):
 
 
 def create_new(path: Path) -> BinaryIO:
-    """Exclusive creation: a log is never overwritten (session_path picks a name that is free)."""
-    return open(path, "xb")
+    """Exclusive creation: a log is never overwritten (session_path picks a name that is free);
+    held (skills/mcap_file.py `hold`) until closed, so readers can tell it is still being written."""
+    file = open(path, "xb")
+    try:
+        hold(file)
+    except OSError:          # a file system without flock: the log works, readers cannot tell
+        pass
+    return file
 
 
 def make_dir(path: Path) -> None:

@@ -12,10 +12,15 @@ where reading stopped. Messages come back in file order, which is the order they
 recorded. A finished file's summary also names the channels and schemas of messages whose chunk
 of first use was skipped, and indexes its metadata.
 
+A writer holds an exclusive `flock` on its file until it closes it (`hold`; the kernel drops it
+when the writer dies), so that a reader can tell a file still being written from one whose writer
+was killed (`McapFile.being_written`).
+
 Nothing here knows the wire protocol: the session-log tools (service/logfile.py) and the demo
 reader (skills/demo_mcap.py) both read through `McapFile` and `read_messages`.
 """
 
+import fcntl
 import io
 import mmap
 import re
@@ -56,6 +61,23 @@ TRUNCATED = "the file is truncated (no footer)"
 CUT = "a record runs past the end of the file"
 
 
+def hold(file) -> None:
+    """The writer's claim on a file it has just created, until it closes it or dies."""
+    fcntl.flock(file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
+def being_written(path) -> bool:
+    """Whether a writer still holds `path` open (see `hold`)."""
+    try:
+        with open(path, "rb") as f:
+            fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    except OSError:
+        return False
+    return False
+
+
 class LogCorrupt(SkillError):
     """A file is not an MCAP log, or is damaged beyond what can be read."""
 
@@ -86,10 +108,14 @@ class McapFile:
         if not head:
             raise LogCorrupt(f"{self.path} is empty: its writer stopped before writing anything "
                              "(a chunked writer killed with kill -9 leaves this); nothing to read")
+        if MAGIC.startswith(head) and head != MAGIC:
+            raise LogCorrupt(f"{self.path} ends inside the MCAP magic ({len(head)} of its {len(MAGIC)} bytes): "
+                             "its writer stopped before writing its header; nothing to read")
         if head != MAGIC:
             raise LogCorrupt(f"{self.path} is not an MCAP file (it does not start with the MCAP magic)")
         self._summary = self._read_summary()
         self.complete = self._summary is not None
+        self.being_written = not self.complete and being_written(self.path)
         self.skipped: list[str] = []   # the damaged stretches the last `records()` passed over
         self.stopped = ""              # where it stopped short of the data's end, and why
 

@@ -250,6 +250,36 @@ def test_missing_empty_and_foreign_files_are_typed_errors(tmp_path):
         logfile.info(tmp_path / "notes.mcap")
 
 
+def test_a_file_its_writer_still_has_open_is_told_from_a_killed_writer_s(tmp_path):
+    # Read right after `invoke --wait`, a goal's log (open a moment longer for messages in
+    # flight) read as a killed writer's, and `log info` said to recover it.
+    from tools.cli.log import render_info
+
+    path = tmp_path / "open.mcap"
+    rec = Recorder(path)
+    for i in range(5):
+        rec.write_message(keys.robot_key(ROBOT, keys.STATE), state(i), T0 + i)
+    rec.flush()
+    live = logfile.info(path)
+    assert not live.complete and live.being_written and live.messages == 5
+    assert "BEING WRITTEN" in render_info(live) and "recover" not in render_info(live)
+    assert "still being written" in logfile.reading_note(path)
+    with pytest.raises(logfile.InvalidArgument, match="still being written"):
+        logfile.recover(path, tmp_path / "copy.mcap")
+    killed = tmp_path / "killed.mcap"
+    killed.write_bytes(path.read_bytes())              # the same bytes, no writer holding them
+    assert not logfile.info(killed).being_written and "INCOMPLETE" in render_info(logfile.info(killed))
+    rec.close()
+    done = logfile.info(path)
+    assert done.complete and not done.being_written
+
+
+def test_a_file_cut_inside_its_magic_says_so(tmp_path):
+    (tmp_path / "five.mcap").write_bytes(b"\x89MCAP")
+    with pytest.raises(logfile.LogCorrupt, match="ends inside the MCAP magic"):
+        logfile.info(tmp_path / "five.mcap")
+
+
 def _chunked(path, compression="zstd"):
     """40 states in 4 chunks of 10; the chunks' index entries."""
     with Recorder(path, compression=compression) as rec:

@@ -49,6 +49,9 @@ def render_info(log: logfile.LogInfo) -> str:
     lines = [f"{log.path}"]
     if log.complete:
         lines.append(f"complete, but damaged: {log.damage}" if log.damage else "complete")
+    elif log.being_written:
+        lines.append(f"BEING WRITTEN (its writer has it open; a goal's log closes {logfile.GRACE_NOTE}); "
+                     "counts are what it holds so far")
     else:
         lines.append(f"INCOMPLETE (no summary that reads: {log.damage}); counts are what was "
                      f"salvaged; `cascade log recover {log.path}` writes a valid copy")
