@@ -190,6 +190,11 @@ def load_cascade(path) -> Cascade:
         # `cp -r pick/1 pick/5` was served and logged as pick v1: a rerun then met another v1
         raise ArtifactCorrupt(f"{directory}: its manifest is version {stored}'s, stored as version {directory.name} "
                               f"(copied?); publish it again with `cascade train`")
+    named = manifest.get("name")
+    if is_number(directory.name) and named is not None and named != directory.parent.name:
+        # `cp -r store/weak store/square` verified, listed and was served as square
+        raise ArtifactCorrupt(f"{directory}: its manifest is skill {named!r}'s, stored as {directory.parent.name!r} "
+                              f"(copied or renamed?); publish it again under this name with `cascade train`")
     try:
         tensors = load(weights)
     except (SafetensorError, ValueError) as e:

@@ -132,7 +132,7 @@ def test_a_signed_version_copied_under_another_name_or_number_is_refused(tmp_pat
     shutil.copytree(directory, tmp_path / "pick" / "7")
     catalog = Catalog(tmp_path, require(key))
     assert catalog.load("pick", 1).path == directory
-    with pytest.raises(SignatureRefused, match="names pick/1 but it is stored as place/1"):
+    with pytest.raises(ArtifactCorrupt, match="skill 'pick''s, stored as 'place'"):         # signed or not
         catalog.load("place")
     with pytest.raises(ArtifactCorrupt, match="version 1's, stored as version 7"):   # signed or not
         catalog.load("pick", 7)

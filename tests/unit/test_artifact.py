@@ -285,3 +285,14 @@ def test_a_linked_file_replaced_changes_the_fingerprint(tmp_path, trained):
     replacement.write_bytes(kept.read_bytes()[:-1] + b" ")
     os.replace(replacement, kept)
     assert fingerprint(cascade.path) != before
+
+
+def test_a_version_copied_under_another_name_is_refused_not_served_under_that_name(tmp_path, trained):
+    # `cp -r store/weak store/square`: verified, listed and served as square when unsigned.
+    import shutil
+
+    cascade = learn.save(trained, tmp_path, "weak")
+    shutil.copytree(tmp_path / "weak", tmp_path / "square")
+    with pytest.raises(ArtifactCorrupt, match="its manifest is skill 'weak''s, stored as 'square'"):
+        Cascade.load(tmp_path / "square")
+    assert Cascade.load(cascade.path).manifest["name"] == "weak"
