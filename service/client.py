@@ -189,8 +189,20 @@ class Client:
     def skills(self, robot: str) -> list[m.SkillInfo]:
         found = self._get(keys.robot_key(robot, keys.SKILLS_LIST), m.SkillList)
         if not found:
-            raise ServiceError("UNAVAILABLE", f"no service answers for {robot}")
+            raise self._unanswered(robot)
         return found[0].skills
+
+    def _unanswered(self, robot: str) -> ServiceError:
+        """UNAVAILABLE, saying which robots the reachable services do serve: a mistyped robot id
+        and a service that is down read the same otherwise."""
+        try:
+            served = sorted({s.robot for s in self.status()})
+        except (ServiceError, ZError):
+            served = []
+        if served:
+            return ServiceError("UNAVAILABLE", f"no service answers for {robot}; the services reachable serve "
+                                               f"{', '.join(served)} (a service serves the robots it was started with)")
+        return ServiceError("UNAVAILABLE", f"no service answers for {robot}, nor for any other robot")
 
     def status(self) -> list[m.ServiceStatus]:
         """What every robot of every reachable service is doing."""
@@ -216,7 +228,7 @@ class Client:
         try:
             found = self._get(keys.invoke(robot, skill), m.GoalAccepted, m.InvokeRequest(version=version, start_segment=start_segment))
             if not found:
-                raise ServiceError("UNAVAILABLE", f"no service answers for {robot}")
+                raise self._unanswered(robot)
         except ServiceError as e:
             watch.close()
             if e.code == "TIMEOUT":     # the service may have taken it all the same

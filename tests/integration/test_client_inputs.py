@@ -93,6 +93,16 @@ def test_wait_on_a_goal_it_does_not_watch_is_not_found_and_a_timeout_leaves_the_
     assert again.state == "canceled" and again.goal_id == goal.goal_id
 
 
+def test_a_robot_no_service_serves_is_unavailable_and_names_the_robots_served(system):
+    # A mistyped robot id read exactly as a service that is down.
+    client = system["client"]
+    for call in (lambda: client.invoke("pick", "panda9"), lambda: client.skills("panda9")):
+        with pytest.raises(ServiceError, match="no service answers for panda9; the services reachable serve panda0") \
+                as refused:
+            call()
+        assert refused.value.code == "UNAVAILABLE"
+
+
 def test_a_closed_client_is_unavailable_and_closes_twice(system):
     client = Client(client_settings(system["endpoint"]))
     client.close()

@@ -47,6 +47,9 @@ def test_serve_connected_to_a_router_listens_nowhere(tmp_path):
             serve(tmp_path, "--connect", router) as proc:
         wait_for(lambda: service_answers(session), 60, 0.1, "the service, through the router")
         assert listening_ports(proc.pid) == set()
+        # its --store does not exist: said at start, not only at the first invoke
+        wait_for(lambda: "store" in (log := (tmp_path / "serve.log").read_text()) and "does not exist (yet)" in log,
+                 10, 0.1, "the note about the missing store")
         if default_port_is_free():        # another process on this machine may hold 7447 legitimately
             with pytest.raises(Unreachable, match="nothing answered"):
                 open_session(ZenohSettings(connect=(DEFAULT_ENDPOINT,), wait_s=1.0))

@@ -17,7 +17,7 @@ EXIT = {"succeeded": 0, "aborted": exit_status("GoalAborted"), "canceled": exit_
 def add_arguments(p):
     p.add_argument("name", help="skill name, as `cascade skills list` shows it")
     p.add_argument("--robot", required=True, help="robot id")
-    p.add_argument("--version", type=int, default=0, help="skill version (default: the newest)")
+    p.add_argument("--version", type=int, default=0, help="skill version (default 0: the newest)")
     p.add_argument("--wait", action="store_true",
                    help="print progress until the goal ends; Ctrl-C cancels the goal")
     p.add_argument("--timeout", type=float, default=600.0, metavar="S",

@@ -5,6 +5,7 @@ configuration and exits.
 """
 
 import sys
+from pathlib import Path
 
 from robots.protocol.session import add_arguments as add_zenoh_arguments
 from service.config import from_mapping, load
@@ -60,5 +61,8 @@ def run(args) -> int:
         live = service.journal.live_url() if config.log.foxglove_port is not None else ""
         print(f"serving {', '.join(config.robots)} from {config.store} on {where}; logs in {config.log.dir}"
               + (f"; Foxglove live view on {live}" if live else ""), flush=True)
+        if not Path(config.store).exists():      # a typo in --store showed only at the first invoke
+            print(f"note: the store {config.store} does not exist (yet): every invoke is NOT_FOUND until "
+                  f"`cascade train ... --store {config.store}` publishes a skill there", file=sys.stderr, flush=True)
         service.run(stop)
     return 0
