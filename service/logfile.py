@@ -254,7 +254,11 @@ FLAT_DEPTH = 32    # CSV columns for fields nested this deep; below it, the rest
 
 def _flatten(value, prefix: str = "", depth: int = 0) -> dict:
     """The CSV cells of a payload; InvalidArgument where two fields would share a column
-    ({"a.b": 1, "a": {"b": 2}}), rather than one silently replacing the other."""
+    ({"a.b": 1, "a": {"b": 2}}), rather than one silently replacing the other. An empty list or
+    object adds no cell: written as `[]` in a column of its own, it left that column empty on
+    the rows where the list held something (those went to `a.0`)."""
+    if depth < FLAT_DEPTH and isinstance(value, (dict, list)) and not value and prefix:
+        return {}
     if depth < FLAT_DEPTH and isinstance(value, (dict, list)) and value:
         items = value.items() if isinstance(value, dict) else enumerate(value)
         cells = {}

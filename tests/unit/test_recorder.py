@@ -181,6 +181,19 @@ def test_csv_export_flattens_nested_fields_and_lists(tmp_path):
         logfile.export_csv(path, "cascade/v1/panda0/nothing", io.StringIO())
 
 
+def test_csv_export_puts_a_list_in_its_indexed_columns_whether_empty_or_not(tmp_path):
+    # `clipped` was `[]` in a column of its own where empty, and empty there where it held
+    # something (in `clipped.0`): the rows a speed cap clipped showed an empty `clipped` cell.
+    path, topic = tmp_path / "lists.mcap", keys.robot_key(ROBOT, keys.LOG)
+    with Recorder(path) as rec:
+        for n, payload in enumerate([b'{"clipped": [], "seq": 1}', b'{"clipped": ["linear_speed"], "seq": 2}']):
+            rec.write(topic, "", payload, T0 + n)
+    out = io.StringIO()
+    assert logfile.export_csv(path, topic, out) == 2
+    rows = list(csv.DictReader(io.StringIO(out.getvalue())))
+    assert "clipped" not in rows[0] and [r["clipped.0"] for r in rows] == ["", "linear_speed"]
+
+
 @pytest.mark.parametrize("payload, column", [(b'{"a.b": 1, "a": {"b": 2}}', "a.b"), (b'{"0.1": 1, "0": [0, 2]}', "0.1"),
                                              (b'{"log_time": 5}', "log_time")])
 def test_csv_export_refuses_two_fields_in_one_column_and_jsonl_keeps_both(tmp_path, payload, column):
