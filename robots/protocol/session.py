@@ -61,7 +61,7 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
         try:
             config = zenoh.Config.from_file(str(path))
         except Exception as e:  # zenoh raises ZError for both missing and malformed files
-            raise ProtocolError(f"--zenoh-config {path}: {e}") from None
+            raise ProtocolError(f"--zenoh-config {path}: {zenoh_words(e)}") from None
     else:
         config = zenoh.Config()
         for key, value in _DEFAULTS.items():
@@ -95,7 +95,15 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
                               "session's password or certificate looks the same, docs/security.md)") from None
         if "listener" in str(e):
             raise CannotListen(_listen_failure(str(e), settings)) from None
-        raise ProtocolError(f"cannot open a Zenoh session ({settings}): {e}") from None
+        raise ProtocolError(f"cannot open a Zenoh session (mode {settings.mode}, listen "
+                            f"{', '.join(settings.listen) or 'nowhere'}, connect {', '.join(settings.connect) or 'nowhere'}"
+                            f"{', ' + settings.config_file if settings.config_file else ''}): {zenoh_words(e)}") from None
+
+
+def zenoh_words(error: Exception) -> str:
+    """A Zenoh error's text without the Rust source location it ends with ("... at
+    /root/.cargo/git/checkouts/zenoh-.../lib.rs:62."), which says nothing to a user."""
+    return re.sub(r"\s+at\s+/\S+\.rs:\d+\.?", "", str(error)).strip()
 
 
 def _listen_failure(error: str, settings: ZenohSettings) -> str:

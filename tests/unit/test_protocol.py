@@ -113,3 +113,15 @@ def test_a_connect_wait_that_is_no_time_is_a_protocol_error_before_any_session(w
 
     with pytest.raises(ProtocolError, match="ZenohSettings.wait_s must be a number of seconds"):
         build_config(ZenohSettings(connect=("tcp/127.0.0.1:7447",), wait_s=wait_s))
+
+
+@pytest.mark.parametrize("settings, said", [
+    (ZenohSettings("router", listen=("tcp/127.0.0.1:99999",)), "invalid port value"),
+    (ZenohSettings(config_file="no-such-file.json5"), "No such file or directory"),
+])
+def test_a_zenoh_error_reads_without_its_rust_source_location(settings, said):
+    # "... invalid port value at /root/.cargo/git/checkouts/zenoh-.../lib.rs:62."
+    with pytest.raises(ProtocolError, match=said) as refused:
+        open_session(settings)
+    assert ".rs:" not in str(refused.value) and "/.cargo/" not in str(refused.value)
+    assert "ZenohSettings(" not in str(refused.value)
