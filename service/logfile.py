@@ -47,6 +47,14 @@ class GoalInfo:
     first_ns: int
     last_ns: int
 
+    @property
+    def unended(self) -> bool:
+        """The log holds no end of the goal: its writer was killed, or is still writing."""
+        return self.state in ("accepted", "running")
+
+
+NO_END = "no end recorded: the log ends before the goal did"
+
 
 @dataclass(frozen=True)
 class LogInfo:

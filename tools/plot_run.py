@@ -21,7 +21,7 @@ from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.description import ee_pose_of
-from service.logfile import Decisions, GoalInfo, info, note_goal, read_messages
+from service.logfile import NO_END, Decisions, GoalInfo, info, note_goal, read_messages
 from service.catalog import Catalog
 from service.rerun import other_artifact
 from skills.cascade import Cascade
@@ -111,7 +111,9 @@ def outcome(log: Path, goal_id: str) -> str:
 
 
 def _described(goal: GoalInfo | None) -> str:
-    return "" if goal is None else f", {goal.state}" + (f": {goal.reason}" if goal.reason else "")
+    if goal is None:
+        return ""
+    return f", {goal.state}" + (f": {goal.reason}" if goal.reason else "") + (f" ({NO_END})" if goal.unended else "")
 
 
 def _plot_signals(run: GoalRun, estimate: np.ndarray, subgoals, title: str, file: Path) -> Path:

@@ -287,6 +287,21 @@ def test_a_file_its_writer_still_has_open_is_told_from_a_killed_writer_s(tmp_pat
     assert done.complete and not done.being_written
 
 
+def test_a_goal_the_log_holds_no_end_of_says_so_unless_the_file_is_still_being_written(tmp_path):
+    # A killed service's log, and its recovered copy, read "running" as if the goal still ran.
+    from tools.cli.log import render_info
+
+    path = tmp_path / "open.mcap"
+    rec = Recorder(path)
+    rec.write_message(keys.goal_status(ROBOT, "g1"), goal("g1", 0, "running"), T0)
+    rec.flush()
+    assert logfile.NO_END not in render_info(logfile.info(path))        # it may well still run
+    killed = tmp_path / "killed.mcap"
+    killed.write_bytes(path.read_bytes())
+    assert f"running ({logfile.NO_END})" in render_info(logfile.info(killed))
+    rec.close()
+
+
 def test_a_file_cut_inside_its_magic_says_so(tmp_path):
     (tmp_path / "five.mcap").write_bytes(b"\x89MCAP")
     with pytest.raises(logfile.LogCorrupt, match="ends inside the MCAP magic"):

@@ -76,6 +76,8 @@ def render_info(log: logfile.LogInfo) -> str:
         lines.append("no goals")
     for g in log.goals:
         reason = f": {g.reason}" if g.reason else ""
+        if g.unended and not log.being_written:
+            reason += f" ({logfile.NO_END})"
         lines.append(f"goal {g.goal_id} on {g.robot}: {g.skill} v{g.version} {g.state}{reason} "
                      f"({(g.last_ns - g.first_ns) / 1e9:.3f} s)")
     return "\n".join(lines)
