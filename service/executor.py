@@ -45,9 +45,9 @@ from skills.errors import InvalidArgument
 
 MOVING, GRIPPING, DONE = "moving", "gripping", "done"
 # The codes an abort verdict starts with (Command.abort = "CODE: details").
-SEGMENT_TIMEOUT, POLICY_NONFINITE, POLICY_DIVERGED, SINGULAR = (
-    "SEGMENT_TIMEOUT", "POLICY_NONFINITE", "POLICY_DIVERGED", "SINGULARITY")
-VERDICTS = (SEGMENT_TIMEOUT, POLICY_NONFINITE, POLICY_DIVERGED, SINGULAR)
+SEGMENT_TIMEOUT, POLICY_NONFINITE, POLICY_DIVERGED, SINGULAR, GRASP_EMPTY = (
+    "SEGMENT_TIMEOUT", "POLICY_NONFINITE", "POLICY_DIVERGED", "SINGULARITY", "GRASP_EMPTY")
+VERDICTS = (SEGMENT_TIMEOUT, POLICY_NONFINITE, POLICY_DIVERGED, SINGULAR, GRASP_EMPTY)
 _ZERO3 = np.zeros(3)
 _ZERO3.flags.writeable = False
 _TIME_ROUNDING = 1e-6    # s: robot times are sums of periods; far below any period
@@ -69,6 +69,8 @@ class ExecutorConfig:
     grip_min_s: float = 0.3             # hold still at least this long after a gripper command
     grip_settle_width: float = 5e-4     # fingers count as settled when the width changes less (m/step)
     grip_timeout_s: float = 2.0         # ... or after this long, whatever the fingers do
+    empty_grasp_width: float = 0.003    # a grasp that closes the hand below this (m) where the demo
+                                        # held 3x as much or more took nothing: GRASP_EMPTY (0: never)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     ik: IKConfig = field(default_factory=lambda: IKConfig(dt=0.05))   # dt: the control period
 
@@ -77,6 +79,9 @@ class ExecutorConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InvalidArgument(f"ExecutorConfig.{name} must be finite and > 0, got {value}")
+        if not (math.isfinite(self.empty_grasp_width) and self.empty_grasp_width >= 0):
+            raise InvalidArgument(f"ExecutorConfig.empty_grasp_width must be finite and >= 0, got "
+                                  f"{self.empty_grasp_width}")
 
 
 @dataclass(frozen=True)
@@ -160,6 +165,9 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
         waited = obs.t - state.grip_since
         if not ((waited >= cfg.grip_min_s and settled) or waited >= cfg.grip_timeout_s):
             return _hold(plan, replace(state, last_width=obs.gripper_width), x, q, obs.t, dt)
+        reason = _empty_grasp(plan, state.segment, obs.gripper_width)
+        if reason:
+            return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (), dt, q)
         # The tick that ends the gripping counts to the segment that gripped: the next one's
         # clock starts with the next period, as the service and the evaluator count steps.
         state = _begin(plan, replace(state, segment=state.segment + 1, phase=MOVING), x, quat, obs.t + cfg.ik.dt)
@@ -186,6 +194,18 @@ def step(plan: Plan, state: ExecutorState, obs: Observation) -> tuple[ExecutorSt
         if reason:
             return _send(plan, replace(state, abort=reason), x, None, _ZERO3, (), dt, q)
     return _follow(plan, state, seg, x, distance, q, quat, J, obs.t, dt, v)
+
+
+def _empty_grasp(plan: Plan, k: int, width: float) -> str:
+    """GRASP_EMPTY when segment k's grasp closed the hand on nothing: the fingers settled below
+    `empty_grasp_width` where the demo's hand held three times that or more. Without it the goal
+    carried an empty hand on and was logged a success (a grasp shoved off the object)."""
+    seg, limit = plan.cascade.segments[k], plan.config.empty_grasp_width
+    held = seg.held_width
+    if seg.gripper <= 0 or held is None or limit <= 0 or held < 3 * limit or width >= limit:
+        return ""
+    return (f"{GRASP_EMPTY}: segment {k}'s grasp closed the hand to {1000 * width:.1f} mm, where the demo's "
+            f"held {1000 * held:.1f} mm: it took nothing (a missed or shoved grasp)")
 
 
 def _clip(value: float, low: float, high: float) -> float:

@@ -56,6 +56,7 @@ class _Segment(msgspec.Struct):
     start_frame: _Count
     end_frame: _Count
     waypoints: _Count
+    held_width: Annotated[float, msgspec.Meta(ge=-1, le=1)] | None = None    # m; older artifacts have none
 
 
 class _Demo(msgspec.Struct):
@@ -234,5 +235,5 @@ def _build(manifest: dict, tensors: dict, directory: Path) -> Cascade:
             gripper=float(seg["gripper"]), epsilon=float(seg["epsilon"]),
             policy=policies[seg["policy"]], policy_index=int(seg["policy"]),
             start_frame=int(seg["start_frame"]), end_frame=int(seg["end_frame"]),
-            waypoints=int(seg["waypoints"])))
+            waypoints=int(seg["waypoints"]), held_width=seg.get("held_width")))
     return Cascade(segments, policies, manifest, tensors["demo.positions"], tensors["demo.gripper"], directory)

@@ -19,6 +19,7 @@ class CascadeSegment:
     start_frame: int
     end_frame: int
     waypoints: int                 # AWE waypoints in this segment's training data
+    held_width: float | None = None  # the hand's opening while the demo held what this grasp took (m)
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,8 @@ class Demo:
     gripper:      (N,) gripper command, -1 open / +1 close.
     dt:           seconds between frames.
     source:       where it came from (file path and demo index), for messages and manifests.
+    fingers:      (N,) the hand's measured opening (m), or None when the demo does not have it:
+                  what the hand held after each grasp, which the executor checks a grasp against.
     """
 
     positions: np.ndarray
@@ -41,6 +43,7 @@ class Demo:
     gripper: np.ndarray
     dt: float
     source: str = "<memory>"
+    fingers: np.ndarray | None = None
 
     def __post_init__(self):
         check_demo(self)
@@ -97,6 +100,12 @@ def check_demo(demo: Demo) -> None:
         raise DemoError(f"{where}: gripper must have shape ({n},), got {g.shape}")
     if not np.all(np.isin(g, (OPEN, CLOSE))):
         raise DemoError(f"{where}: gripper commands must be -1 (open) or +1 (close)")
+    if demo.fingers is not None:
+        f = demo.fingers
+        if not isinstance(f, np.ndarray) or f.shape != (n,):
+            raise DemoError(f"{where}: the finger opening must have shape ({n},), got {np.shape(f)}")
+        if not np.all(np.isfinite(f)):
+            raise DemoError(f"{where}: the finger opening contains NaN or Inf")
     if not (np.isfinite(demo.dt) and demo.dt > 0):
         raise DemoError(f"{where}: time step must be a positive number of seconds, got {demo.dt}")
     if not DT_RANGE[0] <= demo.dt <= DT_RANGE[1]:     # 1e300 s, or 1e-300 s (velocities overflow in training)

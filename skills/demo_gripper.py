@@ -14,6 +14,7 @@ from skills.demo import CLOSE, OPEN, Demo, check_frames
 from skills.demo_libero import check_rows as _check_rows
 from skills.errors import DemoError
 
+MAX_OPENING = 0.3         # m: finger columns beyond it are not a parallel gripper's opening in metres
 MIN_WIDTH_RANGE = 0.002
 MIN_GRASP_RANGE = 0.01    # m of finger travel that is a grasp, not fingertips deflected by a push
 GRIPPER_SIGNS = ("check", "invert", "trust")
@@ -57,7 +58,17 @@ def build_demo(where, n, pos, quat, qpos, actions, gripper, dt, sign="check", qp
     else:
         command = np.full(n, OPEN)
     grip = np.where(command > 0, CLOSE, OPEN)
-    return Demo(positions=pos, orientations=quat, gripper=grip, dt=float(dt), source=where)
+    return Demo(positions=pos, orientations=quat, gripper=grip, dt=float(dt), source=where,
+                fingers=opening_in_metres(qpos))
+
+
+def opening_in_metres(qpos: np.ndarray | None) -> np.ndarray | None:
+    """The hand's opening, where the finger columns read as metres; None where they do not (a
+    dataset's gripper in other units still gives its command, but no width to check a grasp by)."""
+    if qpos is None:
+        return None
+    width = _opening(np.asarray(qpos, dtype=np.float64))
+    return width if np.all(np.abs(width) <= MAX_OPENING) else None
 
 
 def _opening(qpos: np.ndarray) -> np.ndarray:

@@ -64,8 +64,9 @@ def read_mcap_demo(path, index: int = 0) -> Demo:
     gripper = _gripper_from_commands(commands, keep) if commands else _gripper_from_width(width)
     first, last = _moving_span(q, gripper, where)
     t, pos, quat, gripper = t[first:last + 1], pos[first:last + 1], quat[first:last + 1], gripper[first:last + 1]
-    dt, t, pos, quat, gripper = _uniform(t, pos, quat, gripper, where)
-    return Demo(positions=pos, orientations=quat, gripper=gripper, dt=dt, source=where)
+    width = width[first:last + 1]
+    dt, t, pos, quat, gripper, width = _uniform(t, pos, quat, gripper, width, where)
+    return Demo(positions=pos, orientations=quat, gripper=gripper, dt=dt, source=where, fingers=width)
 
 
 def _collect(path: Path):
@@ -209,12 +210,12 @@ def _moving_span(q: np.ndarray, gripper: np.ndarray, where: str) -> tuple[int, i
     return first, last
 
 
-def _uniform(t, pos, quat, gripper, where: str):
+def _uniform(t, pos, quat, gripper, width, where: str):
     """(dt, and the frames at a fixed step): the median period; resampled where states are missing."""
     steps = np.diff(t)
     dt = float(np.median(steps)) if len(steps) else 1.0
     if len(steps) == 0 or np.abs(steps - dt).max() <= UNEVEN * dt:
-        return dt, t, pos, quat, gripper
+        return dt, t, pos, quat, gripper, width
     frames = (t[-1] - t[0]) / dt + 1
     if not frames <= MAX_RESAMPLED * len(t):
         raise DemoError(f"{where}: robot time runs {t[-1] - t[0]:.6g} s over {len(t)} states at a median step of "
@@ -225,4 +226,4 @@ def _uniform(t, pos, quat, gripper, where: str):
     quat = np.stack([np.interp(grid, t, aligned[:, k]) for k in range(4)], axis=1)
     quat /= np.linalg.norm(quat, axis=1, keepdims=True)
     gripper = gripper[np.searchsorted(t, grid + 1e-9, side="right") - 1]
-    return dt, grid, pos, quat, gripper
+    return dt, grid, pos, quat, gripper, np.interp(grid, t, width)

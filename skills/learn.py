@@ -15,7 +15,7 @@ from skills.demo import Demo
 from skills.fidelity import Fidelity, fidelity
 from skills.loops import split_loops, split_strayed
 from skills.policy import Policy
-from skills.segment import Segment, segment, summary
+from skills.segment import Segment, held_width, segment, summary
 from skills.store import publish
 from skills.train import FitResult, fit_many, training_set
 
@@ -142,7 +142,8 @@ def manifest_of(t: Trained, name: str, version: int, demo_file: Path | None, dem
         segs.append({"start_frame": s.start, "end_frame": s.end, "frames": s.frames,
                      "subgoal": s.subgoal.tolist(),
                      "orientation": None if s.orientation is None else s.orientation.tolist(),
-                     "gripper": s.gripper, "epsilon": cfg.switch_radius, "waypoints": count, "policy": p})
+                     "gripper": s.gripper, "epsilon": cfg.switch_radius, "waypoints": count, "policy": p,
+                     "held_width": held_width(t.demo, t.segments, k)})
     policies = []
     for k, p in enumerate(t.policies):
         policies.append({"goal": p.goal.tolist(), "length": p.length, "duration": p.duration,

@@ -83,3 +83,13 @@ def summary(demo: Demo, segments: list[Segment]) -> str:
         return f"{demo.source}: the gripper never toggles: one segment ending at the last frame"
     return f"{demo.source}: {len(segments)} segments, subgoals at frames {[s.end for s in segments]}"
 
+
+
+def held_width(demo: Demo, segments: list[Segment], k: int) -> float | None:
+    """The hand's opening while it held what segment k's grasp took (m): the median over the
+    second half of the next segment, once the fingers settled on it; None where segment k does
+    not close the hand, nothing follows it, or the demo has no finger opening."""
+    if demo.fingers is None or segments[k].gripper <= 0 or k + 1 >= len(segments):
+        return None
+    after = segments[k + 1]
+    return float(np.median(demo.fingers[after.start + after.frames // 2:after.end + 1]))

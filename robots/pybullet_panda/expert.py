@@ -20,6 +20,7 @@ from robots.pybullet_panda.tasks import TASKS, rotation
 from robots.pybullet_panda.world import (ARM, FINGERS, HAND_LINK, LOWER, PANDA, REST, UPPER, VEL_LIMITS,
                                          PandaWorld, hand_link_pose)
 from skills.demo import Demo
+from skills.demo_gripper import opening_in_metres
 from skills.demo_io import write_demo_hdf5
 
 OPEN, CLOSE = -1.0, 1.0
@@ -190,7 +191,7 @@ def record_demo(task: str, seed: int = 0, world: PandaWorld | None = None, *, dr
         world.settle(1.0)
         success = world.success()
         demo = Demo(np.array(rec.pos), np.array(rec.quat), np.array(rec.grip), dt,
-                    source=f"pybullet_panda:{task}:seed={seed}")
+                    source=f"pybullet_panda:{task}:seed={seed}", fingers=opening_in_metres(np.array(rec.qpos)))
         return ExpertResult(demo, success, np.array(rec.qpos), np.array(rec.t), task, seed, tuple(saved))
     finally:
         if own:

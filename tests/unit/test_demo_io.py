@@ -116,6 +116,28 @@ def test_gripper_from_qpos_only(tmp_path):
     np.testing.assert_array_equal(read_demo(path).gripper, _gripper())
 
 
+def test_the_finger_opening_is_kept_in_metres_and_gives_each_grasp_its_held_width(tmp_path):
+    # What the hand held after a grasp: the executor checks a grasp against it (GRASP_EMPTY).
+    from skills.segment import held_width, segment
+
+    closed = _gripper() > 0
+    width = np.where(closed, 0.03, 0.078)
+    qpos = np.stack([width / 2, -width / 2], axis=1)
+    path = _write_raw(tmp_path / "qpos.hdf5", {0: {"obs/robot0_eef_pos": _positions(),
+                                                   "obs/robot0_gripper_qpos": qpos}})
+    demo = read_demo(path)
+    np.testing.assert_allclose(demo.fingers, width)
+    segments = segment(demo)
+    assert [s.gripper for s in segments] == [CLOSE, OPEN, 0.0]
+    assert held_width(demo, segments, 0) == pytest.approx(0.03)
+    assert held_width(demo, segments, 1) is None and held_width(demo, segments, 2) is None
+    # finger columns in other units (a dataset's 0-255 gripper) still give the command, no width
+    other = _write_raw(tmp_path / "units.hdf5", {0: {"obs/robot0_eef_pos": _positions(),
+                                                     "obs/robot0_gripper_qpos": qpos * 4000}})
+    odd = read_demo(other)
+    assert odd.fingers is None and np.array_equal(odd.gripper, demo.gripper)
+
+
 def test_qpos_that_barely_changes_is_open(tmp_path):
     qpos = np.stack([np.linspace(0.0395, 0.04, N), -np.linspace(0.0395, 0.04, N)], axis=1)
     path = _write_raw(tmp_path / "still.hdf5", {0: {"obs/robot0_eef_pos": _positions(),

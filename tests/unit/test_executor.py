@@ -113,6 +113,41 @@ def test_a_split_subgoal_is_passed_through_to_the_next_segment(model, example_de
                        for k in range(1, len(actions))]
 
 
+class HoldingArm(KinematicArm):
+    """Its fingers stop on an object 5 cm wide when they close."""
+
+    def apply(self, command):
+        super().apply(command)
+        if command.gripper > 0:
+            self.width = max(self.width, 0.05)
+
+
+def ended(executor, arm, steps=3000):
+    """The last command: at DONE, at an abort, or after `steps`."""
+    for _ in range(steps):
+        command = executor.step(arm.observe()[0])
+        arm.apply(command)
+        if command.abort or command.phase == DONE:
+            break
+    return command
+
+
+def test_a_grasp_that_closes_on_nothing_aborts_and_one_that_holds_goes_on(model, cascade):
+    # A grasp shoved off its object closed the hand to 0 mm, carried nothing on, and the goal
+    # was logged a success.
+    held = replace(cascade, segments=[replace(s, held_width=0.05 if s.gripper > 0 else None) for s in cascade.segments])
+    empty = ended(Executor(held, model), KinematicArm(model, model.q_rest))
+    assert empty.abort == ("GRASP_EMPTY: segment 0's grasp closed the hand to 0.0 mm, where the demo's held "
+                           "50.0 mm: it took nothing (a missed or shoved grasp)")
+    assert empty.segment == 0 and np.all(np.isfinite(empty.qdot))
+    holding = ended(Executor(held, model), HoldingArm(model, model.q_rest))
+    assert holding.phase == DONE and not holding.abort
+    # no width to check by (a demo without finger widths, an object held 0 mm wide), or the check off
+    assert ended(Executor(cascade, model), KinematicArm(model, model.q_rest)).phase == DONE
+    off = ExecutorConfig(empty_grasp_width=0.0)
+    assert ended(Executor(held, model, off), KinematicArm(model, model.q_rest)).phase == DONE
+
+
 def test_the_arm_holds_still_while_the_fingers_settle(model, cascade):
     executor = Executor(cascade, model)
     log = run(executor, KinematicArm(model, model.q_rest), 3000)
