@@ -133,7 +133,7 @@ def config_from_mapping(values: dict, base: TrainConfig | None = None, where: st
     try:
         return msgspec.convert({**asdict(base or TrainConfig()), **values}, TrainConfig)
     except msgspec.ValidationError as e:
-        raise ConfigError(f"{where}: {e}") from None
+        raise ConfigError(f"{where}: {key_named(str(e), values)}") from None
     except ConfigError as e:
         raise ConfigError(f"{where}: {e}") from None
 
@@ -209,7 +209,7 @@ def struct_settings(cls, values, where: str):
     try:
         return msgspec.convert(values, cls)
     except msgspec.ValidationError as e:
-        raise ConfigError(f"{where}: {key_named(str(e))}") from None
+        raise ConfigError(f"{where}: {key_named(str(e), values)}") from None
 
 
 def merge(values: dict, overrides: dict) -> dict:
@@ -229,9 +229,27 @@ def merge(values: dict, overrides: dict) -> dict:
     return merged
 
 
-def key_named(message: str) -> str:
-    """msgspec says "Expected `float`, got `str` - at `$.limits.max_speed`": lead with the key."""
+def key_named(message: str, values=None) -> str:
+    """msgspec says "Expected `float` > 0.0 - at `$.limits.max_speed`": lead with the key, and
+    say what was given (`values`, the mapping converted) where msgspec does not."""
     text, sep, where = message.rpartition(" - at `$.")
     if not sep:
         return message
-    return f"{where.rstrip('`')}: {text}"
+    key = where.rstrip("`")
+    given = _at(values, key)
+    if given is not _MISSING and ", got " not in text:
+        text += f", got {given!r}"
+    return f"{key}: {text}"
+
+
+_MISSING = object()
+
+
+def _at(values, key: str):
+    """The value at msgspec's path `a.b[0]` in `values`, or _MISSING."""
+    for part in re.findall(r"[^.\[\]]+|\[\d+\]", key):
+        try:
+            values = values[int(part[1:-1])] if part.startswith("[") else values[part]
+        except (KeyError, IndexError, TypeError, ValueError):
+            return _MISSING
+    return values

@@ -134,3 +134,17 @@ def test_settings_whose_arrays_would_not_fit_are_refused_before_training(values)
     # samples 1,000,000 used to end in a MemoryError traceback minutes in
     with pytest.raises(ConfigError, match="as the training's arrays grow with them"):
         config_from_mapping(values)
+
+
+def test_a_setting_out_of_range_is_named_with_the_value_given(tmp_path):
+    from service.config import from_mapping, load
+
+    f = tmp_path / "service.yaml"
+    f.write_text("robots: [panda0]\nlimits: {max_speed: .nan}\n")
+    with pytest.raises(ConfigError, match=r"limits.max_speed: Expected `float` > 0.0, got nan$"):   # said neither
+        from_mapping(load(f))
+
+
+def test_a_training_setting_of_the_wrong_type_is_named_with_the_value_given():
+    with pytest.raises(ConfigError, match=r"^here: epochs: Expected `int`, got `str`$"):
+        config_from_mapping({"epochs": "200"}, where="here")
