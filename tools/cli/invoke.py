@@ -9,6 +9,7 @@ import sys
 from robots.protocol import keys
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, settings_from_args
 from service.client import CLI_CONNECT_TIMEOUT_S, Client, ServiceError
+from skills.errors import InvalidArgument
 from tools.cli.errors import INTERRUPTED, check_seconds, exit_status, interrupt_caught
 
 EXIT = {"succeeded": 0, "aborted": exit_status("GoalAborted"), "canceled": exit_status("GoalCanceled")}
@@ -35,6 +36,8 @@ def run(args) -> int:
     keys.check_robot(args.robot)                  # before connecting: a bad id is exit 2, not "no service"
     keys.check_id(args.name, "skill name")
     check_seconds(args.timeout, "--timeout")
+    if args.version < 0:
+        raise InvalidArgument(f"--version {args.version}: a version is a number from 1 (0: the newest)")
     with Client(settings_from_args(args, CONNECTOR), connect_timeout=CLI_CONNECT_TIMEOUT_S) as client:
         goal = client.invoke(args.name, args.robot, args.version)
         print(f"goal {goal.goal_id}: {goal.skill} v{goal.version} on {goal.robot}", flush=True)
