@@ -269,7 +269,9 @@ class RobotLoop:
             self.journal.goal_started(self.robot, goal, m.GoalConfig(
                 timestamp=m.now(), seq=self.next_seq(), robot=self.robot, goal_id=goal.id, skill=skill,
                 version=goal.version, executor=msgspec.to_builtins(settings), start_segment=start_segment,
-                driver=self.driver_info, manifest_sha256=cascade.manifest.get("manifest_sha256", "")))
+                # the mode as the goal starts (active), not as it was when the driver described itself
+                driver=msgspec.structs.replace(self.driver_info, mode=self.driver_mode),
+                manifest_sha256=cascade.manifest.get("manifest_sha256", "")))
             self._publish_status(goal)
             return m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version)
 

@@ -314,9 +314,16 @@ def test_an_active_driver_is_ready_only_once_it_has_described_itself(store, tmp_
         with pytest.raises(ServiceError) as refused:
             client.invoke("pick", LIVE)
         assert refused.value.code == "INVALID_STATE" and "described itself" in str(refused.value)
-        description = declare_info(driver, LIVE, MockDriver().description)
+        # described while it was still inactive (a driver configured, then activated)
+        description = declare_info(driver, LIVE, MockDriver().description, mode="inactive")
         described = wait_for(lambda: (s := status()) and s.ready and s, 30, 0.1, "the description to be fetched")
         assert described.driver_mode == "active" and described.driver == MockDriver().description.driver
+        goal = client.invoke("pick", LIVE)
+        log = wait_for(lambda: next(iter((tmp_path / "logs").glob(f"*{goal.goal_id}.mcap")), None), 10, 0.1, "the log")
+        configs = wait_for(lambda: [m.decode(r.data, m.GoalConfig) for r in read_messages(log)
+                                    if r.topic == keys.robot_key(LIVE, keys.EXECUTOR_CONFIG)], 10, 0.1, "its config")
+        assert configs[0].driver.mode == "active"        # as the goal ran, not as first described
+        client.cancel(goal)
         description.undeclare()
         token.undeclare()
 
