@@ -61,7 +61,7 @@ def _decisions(path, goal_id: str | None):
     first gap within the goal (a note of records dropped or damaged, or a damaged stretch the
     reading skipped); the records the service lost at its gaps; the log's damage; whether the
     decisions were cut at a gap."""
-    config, decisions, traces, gaps = None, Decisions(), [], []     # gaps: (decisions before it, records lost)
+    config, decisions, traces, gaps, seen = None, Decisions(), [], [], []     # gaps: (decisions before it, records lost)
     log, skips = McapFile(path), 0
     for record in (message(*r) for r in log.records()):
         if len(log.skipped) > skips:      # a damaged stretch of the file was passed over just now
@@ -76,12 +76,15 @@ def _decisions(path, goal_id: str | None):
             gaps.append((len(traces), lost_records(record)))    # what follows no longer follows from what came before
         if key.topic == keys.EXECUTOR_CONFIG and config is None:
             candidate = m.decode(record.data, m.GoalConfig)
+            seen.append(candidate.goal_id)
             if goal_id in (None, candidate.goal_id):
                 config = candidate
         elif (decision := decisions.take(key, record)) is not None:
             traces.append(decision)
     if config is None:
-        raise NotFound(f"{path}: no goal {goal_id or ''} recorded in this log".replace("  ", " "))
+        found = f"goals found: {', '.join(seen)}" if seen else "no goal started in it"
+        cut = f"; the log is cut short ({log.damage})" if log.damage else ""
+        raise NotFound(f"{path}: no goal {goal_id or ''} recorded in this log ({found}{cut})".replace("  ", " "))
     ours = [(t, state) for t, state in traces if t.goal_id == config.goal_id]
     if not ours:      # else "0 decisions compared: every command matches", of a log cut short
         raise NotFound(f"{path}: goal {config.goal_id} has no decision in this log (it ended before its first "

@@ -172,8 +172,12 @@ def test_a_log_from_before_the_contact_test_is_rerun_without_it():
 
 def test_a_goal_the_log_does_not_hold_is_not_found(store, tmp_path):
     log = _log(tmp_path / "d.mcap", store)
-    with pytest.raises(NotFound, match="no goal nope recorded"):
+    with pytest.raises(NotFound, match=rf"no goal nope recorded in this log \(goals found: {GOAL}\)$"):
         rerun(log, store, goal_id="nope")
+    cut = tmp_path / "cut.mcap"                 # cut before its first goal: says so, not only "no goal"
+    cut.write_bytes(log.read_bytes()[:60])
+    with pytest.raises(NotFound, match=r"no goal started in it; the log is cut short \(.*truncated"):
+        rerun(cut, store)
 
 
 def test_a_goal_without_a_decision_is_not_found_rather_than_a_match(store, tmp_path):

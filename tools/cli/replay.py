@@ -59,7 +59,8 @@ def _republish(args) -> int:
         result = republish(args.file, session, speed)
     pace = "as fast as possible" if speed == 0 else f"at {speed:g}x"
     print(f"republished {result.published} messages {pace} in {result.duration_s:.3f} s under "
-          f"cascade/v1/replay/...; skipped {result.skipped} not under a live robot key")
+          f"cascade/v1/replay/...; skipped {result.skipped} not under a live robot key (the Foxglove channels, "
+          "non-JSON records, traffic replayed before)")
     return 0
 
 
