@@ -213,3 +213,35 @@ def test_a_gui_without_a_display_is_refused_before_pybullet_hangs_on_it(monkeypa
     monkeypatch.setattr(sys, "platform", "linux")
     with pytest.raises(DriverConfigError, match="no display"):
         PandaWorld(SimConfig(gui=True))
+
+
+def test_a_grasp_of_an_object_taken_away_is_grasp_empty_in_the_physics(world, demos, tmp_path):
+    # The goal carried an empty hand on and ended "succeeded" (a grasp shoved off its object).
+    from robots.kinematics import ArmModel
+    from service.executor import Executor
+    from skills import TrainConfig, learn
+    from tools.evaluate import observation
+
+    result = demos["ketchup"]
+    cascade = learn.save(learn.train(result.demo, TrainConfig(epochs=2000)), tmp_path, "ketchup")
+    assert cascade.segments[0].held_width > 0.01
+
+    def run(take_away: bool):
+        world.reset("ketchup", 0)
+        if take_away:
+            body = world.bodies["object"]
+            _, quat = p.getBasePositionAndOrientation(body, physicsClientId=world.client)
+            p.resetBasePositionAndOrientation(body, [0.2, 0.45, 0.05], quat, physicsClientId=world.client)
+        executor = Executor(cascade, ArmModel.panda())
+        for _ in range(600):
+            state = world.observe()
+            command = executor.step(observation(state, state["ee_pos"]))
+            if command.abort or command.segment > 0:
+                return command
+            world.apply(command.qdot, command.gripper)
+        return command
+
+    empty = run(take_away=True)
+    assert empty.abort.startswith("GRASP_EMPTY: segment 0's grasp closed the hand to 0.0 mm, where the demo's held ")
+    held = run(take_away=False)
+    assert held.segment == 1 and not held.abort
