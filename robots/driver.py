@@ -94,6 +94,9 @@ class Description:
     a_max: tuple[float, ...] = ()   # rad/s^2 per joint; () = none known (the command path then limits none)
     j_max: tuple[float, ...] = ()   # rad/s^3 per joint; () = none known
     q_rest: tuple[float, ...] = ()  # the posture the IK's null space pulls toward; () = mid-range
+    # The gripper's width tells a grasp that holds something from one on nothing: False where the
+    # hand closes on no objects (the mock) or there is none (width reads 0), so no grasp is judged.
+    grasp_sensing: bool = True
 
     def __post_init__(self):
         n = len(self.joint_names)

@@ -85,6 +85,9 @@ class Limits(msgspec.Struct, forbid_unknown_fields=True):
     # A segment aborts after max(factor x its demo's duration, min_s) seconds of robot time.
     segment_timeout_factor: _Positive = _EXECUTOR.segment_timeout_factor
     segment_timeout_min_s: _Positive = _EXECUTOR.segment_timeout_min_s
+    # A grasp whose fingers settle below this (m) where the demo's held 3x that aborts (GRASP_EMPTY);
+    # 0 judges no grasp. A driver whose width says nothing of a grasp (grasp_sensing false) is not judged.
+    empty_grasp_width: Annotated[float, msgspec.Meta(ge=0, le=0.1)] = _EXECUTOR.empty_grasp_width
 
 
 class ControlThread(msgspec.Struct, forbid_unknown_fields=True):

@@ -19,8 +19,8 @@ UNKNOWN_DRIVER_STATE_TIMEOUT_S = 1.0
 
 
 def executor_config(limits: Limits, info: m.DriverInfo) -> ExecutorConfig:
-    """The service config's limits; the IK period, the estimator's sensor noise and the joint
-    acceleration and jerk limits from the driver's description."""
+    """The service config's limits; the IK period, the estimator's sensor noise, the joint
+    acceleration and jerk limits and whether a grasp can be judged from the driver's description."""
     estimator = EstimatorConfig.for_sensor(info.position_sigma)
     period, arm = 1.0 / info.rate_hz, info
     return ExecutorConfig(max_speed=limits.max_speed, max_angular_speed=limits.max_angular_speed,
@@ -28,6 +28,7 @@ def executor_config(limits: Limits, info: m.DriverInfo) -> ExecutorConfig:
                           joints=JointLimits(tuple(arm.a_max), tuple(arm.j_max)),
                           segment_timeout_factor=limits.segment_timeout_factor,
                           segment_timeout_min_s=limits.segment_timeout_min_s,
+                          empty_grasp_width=limits.empty_grasp_width if info.grasp_sensing else 0.0,
                           estimator=estimator, ik=IKConfig(dt=period))
 
 

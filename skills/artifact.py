@@ -186,15 +186,15 @@ def fingerprint(directory: Path) -> tuple:
 def load_cascade(path) -> Cascade:
     directory = resolve_version(Path(path))
     manifest, weights = _verified(directory)
-    stored = manifest.get("version")
-    if is_number(directory.name) and stored is not None and stored != int(directory.name):
+    stored, where = manifest.get("version"), directory.absolute()    # "." and "1" name their folders too
+    if is_number(where.name) and stored is not None and stored != int(where.name):
         # `cp -r pick/1 pick/5` was served and logged as pick v1: a rerun then met another v1
-        raise ArtifactCorrupt(f"{directory}: its manifest is version {stored}'s, stored as version {directory.name} "
+        raise ArtifactCorrupt(f"{directory}: its manifest is version {stored}'s, stored as version {where.name} "
                               f"(copied?); publish it again with `cascade train`")
     named = manifest.get("name")
-    if is_number(directory.name) and named is not None and named != directory.parent.name:
+    if is_number(where.name) and named is not None and named != where.parent.name:
         # `cp -r store/weak store/square` verified, listed and was served as square
-        raise ArtifactCorrupt(f"{directory}: its manifest is skill {named!r}'s, stored as {directory.parent.name!r} "
+        raise ArtifactCorrupt(f"{directory}: its manifest is skill {named!r}'s, stored as {where.parent.name!r} "
                               f"(copied or renamed?); publish it again under this name with `cascade train`")
     try:
         tensors = load(weights)

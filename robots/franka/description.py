@@ -99,4 +99,4 @@ def describe(urdf: str, f_t_ee, v_limit, a_limit, j_limit, config: FrankaConfig)
         if not lo <= r <= hi:
             raise DriverConfigError(f"FrankaConfig.q_rest[{i}] = {r} is outside {names[i]}'s limits [{lo}, {hi}]")
     return Description(DRIVER, names, q_min, q_max, v_max, config.rate_hz, "hardware", urdf, ee,
-                       a_max=a_max, j_max=j_max, q_rest=config.q_rest)
+                       a_max=a_max, j_max=j_max, q_rest=config.q_rest, grasp_sensing=config.gripper)

@@ -14,7 +14,7 @@ class MockDriver(Driver):
         super().__init__(Description("mock", tuple(arm.joint_names), tuple(arm.q_min), tuple(arm.q_max),
                                      tuple(arm.v_max), config.rate_hz, config.stepping, arm.urdf_text(),
                                      arm.ee_frame, a_max=tuple(arm.a_max), j_max=tuple(arm.j_max),
-                                     q_rest=tuple(arm.q_rest)))
+                                     q_rest=tuple(arm.q_rest), grasp_sensing=False))
         self.model: ArmModel | None = None
         self.t = 0.0
         self.q = np.array(arm.q_rest if config.q0 is None else config.q0, dtype=float)

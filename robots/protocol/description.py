@@ -15,7 +15,7 @@ def driver_info(d: Description, robot: str, seq: int = 0, mode: str = "inactive"
                         q_min=list(d.q_min), q_max=list(d.q_max), v_max=list(d.v_max), rate_hz=d.rate_hz,
                         stepping=d.stepping, urdf=d.urdf, urdf_sha256=d.urdf_sha256, ee_frame=d.ee_frame, mode=mode,
                         position_sigma=d.position_sigma, a_max=list(d.a_max), j_max=list(d.j_max),
-                        q_rest=list(d.q_rest), fault=fault[:m.MAX_TEXT])
+                        q_rest=list(d.q_rest), fault=fault[:m.MAX_TEXT], grasp_sensing=d.grasp_sensing)
 
 
 def robot_state(r: Reading, joint_names, seq: int, mode: str) -> m.RobotState:

@@ -136,6 +136,7 @@ class DriverInfo(_Message):
     j_max: list[Annotated[float, msgspec.Meta(gt=0)]] = msgspec.field(default_factory=list)   # rad/s^3; [] unknown
     q_rest: list[float] = msgspec.field(default_factory=list)   # the IK's preferred posture; [] mid-range
     fault: _Text = ""               # a hardware fault not yet recovered from
+    grasp_sensing: bool = True      # the width tells a held object from an empty hand (GRASP_EMPTY)
 
 
 class ModeRequest(_Message):

@@ -296,3 +296,13 @@ def test_a_version_copied_under_another_name_is_refused_not_served_under_that_na
     with pytest.raises(ArtifactCorrupt, match="its manifest is skill 'weak''s, stored as 'square'"):
         Cascade.load(tmp_path / "square")
     assert Cascade.load(cascade.path).manifest["name"] == "weak"
+
+
+def test_a_version_loads_by_a_path_relative_to_its_folder(tmp_path, trained, monkeypatch):
+    # From inside store/pick, "1" has no parent name of its own: it was refused as stored under ''.
+    cascade = learn.save(trained, tmp_path, "pick")
+    monkeypatch.chdir(cascade.path.parent)
+    for path in (cascade.path.name, f"./{cascade.path.name}", "."):
+        assert Cascade.load(path).manifest["name"] == "pick"
+    monkeypatch.chdir(cascade.path)
+    assert Cascade.load(".").manifest["version"] == cascade.manifest["version"]

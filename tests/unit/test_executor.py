@@ -10,7 +10,13 @@ from hypothesis import strategies as st
 
 from robots.kinematics import ArmModel
 from robots.ik import IKConfig
+from robots.mock.driver import MockDriver
 from robots.panda.config import PandaConfig
+from robots.protocol.description import driver_info
+from robots.pybullet_panda.config import PandaDriverConfig
+from robots.pybullet_panda.driver import describe as describe_sim
+from service.config import Limits
+from service.driver_settings import executor_config
 from service.executor import DONE, GRIPPING, Executor, ExecutorConfig, Observation, resumed_state, step
 from service.limits import JointLimits
 from skills import InvalidArgument, TrainConfig, learn
@@ -146,6 +152,22 @@ def test_a_grasp_that_closes_on_nothing_aborts_and_one_that_holds_goes_on(model,
     assert ended(Executor(cascade, model), KinematicArm(model, model.q_rest)).phase == DONE
     off = ExecutorConfig(empty_grasp_width=0.0)
     assert ended(Executor(held, model, off), KinematicArm(model, model.q_rest)).phase == DONE
+
+
+def test_a_grasp_is_judged_only_where_the_drivers_width_can_tell(model, cascade):
+    # The mock's fingers close on no objects and a Franka without a Hand reads 0 mm: with the
+    # check on, every grasp of a skill taught on a real hand aborted there.
+    held = replace(cascade, segments=[replace(s, held_width=0.05 if s.gripper > 0 else None) for s in cascade.segments])
+    pybullet = driver_info(describe_sim(PandaDriverConfig()), "r0")
+    assert pybullet.grasp_sensing and not driver_info(MockDriver().description, "r0").grasp_sensing
+    settings = {name: executor_config(limits, info) for name, limits, info in [
+        ("sensed", Limits(), pybullet),
+        ("mock", Limits(), driver_info(MockDriver().description, "r0")),
+        ("off", Limits(empty_grasp_width=0.0), pybullet)]}
+    outcomes = {name: ended(Executor(held, model, cfg), KinematicArm(model, model.q_rest))
+                for name, cfg in settings.items()}
+    assert outcomes["sensed"].abort.startswith("GRASP_EMPTY")
+    assert outcomes["mock"].phase == DONE and outcomes["off"].phase == DONE
 
 
 def test_the_arm_holds_still_while_the_fingers_settle(model, cascade):

@@ -93,6 +93,8 @@ def test_the_tcp_becomes_a_frame_on_the_flange_and_fk_lands_on_it():
     assert (d.q_min, d.q_max) == (tuple(max(-2.8, q) for q in FR3.q_min), tuple(min(2.8, q) for q in FR3.q_max))
     other = describe(chain_urdf("another_arm"), TCP, V, A, J, FrankaConfig(host="h", relative_dynamics_factor=0.5))
     assert other.a_max == tuple(0.5 * a for a in A) and (other.q_min, other.q_max) == ((-2.8,) * 7, (2.8,) * 7)
+    # a Hand's width tells a held object from none; without one it reads 0 and tells nothing
+    assert d.grasp_sensing and not describe(chain_urdf(), TCP, V, A, J, FrankaConfig(host="h", gripper=False)).grasp_sensing
     model = ArmModel.of(d)
     q = np.array([0.3, -0.5, 0.2, -1.9, 0.4, 1.6, 0.7])
     pin.forwardKinematics(model.model, model.data, q)
