@@ -26,10 +26,9 @@ from dataclasses import dataclass, replace
 
 from zenoh import SampleKind, ZError
 
-from robots.errors import ProtocolError
+from robots.errors import ProtocolError, check_seconds
 from robots.protocol import keys
 from robots.protocol import messages as m
-from robots.errors import check_seconds
 from robots.protocol.session import ZenohSettings, json_encoding, open_session
 
 CLI_CONNECT_TIMEOUT_S = 5.0    # the command-line clients: a missing service is an error, not a hang
@@ -197,8 +196,11 @@ class Client:
         and a service that is down read the same otherwise."""
         try:
             served = sorted({s.robot for s in self.status()})
-        except (ServiceError, ZError):
+        except (ServiceError, ProtocolError, ZError):     # a service of another protocol: no names
             served = []
+        if robot in served:     # its service answered the status query, not this one: it is busy or going
+            return ServiceError("UNAVAILABLE", f"the service of {robot} answers its status but did not answer "
+                                               "this query in time (busy, or stopping)")
         if served:
             return ServiceError("UNAVAILABLE", f"no service answers for {robot}; the services reachable serve "
                                                f"{', '.join(served)} (a service serves the robots it was started with)")

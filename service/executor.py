@@ -34,6 +34,7 @@ import numpy as np
 
 from robots.ik import IKConfig, joint_velocities
 from robots.orientation import OrientationPlan, rotation_toward
+from robots.protocol.messages import segment_of
 from service.contact import Contact, Window, held_back
 from service.divergence import Divergence, Watch, watch
 from service.estimator import Estimate, EstimatorConfig, frozen, update
@@ -255,7 +256,7 @@ def _timeout(plan: Plan, state: ExecutorState, t: float) -> str:
     if state.segment_since is None or t - state.segment_since + plan.config.ik.dt < limit - _TIME_ROUNDING:
         return ""
     cfg, n = plan.config, len(plan.cascade.segments)
-    return (f"{SEGMENT_TIMEOUT}: segment {k} of {n} did not reach its subgoal within {limit:g} s "
+    return (f"{SEGMENT_TIMEOUT}: {segment_of(k, n)} did not reach its subgoal within {limit:g} s "
             f"(max of {cfg.segment_timeout_factor:g} x its demo's {plan._demo_seconds[k]:g} s and "
             f"{cfg.segment_timeout_min_s:g} s)")
 

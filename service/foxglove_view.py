@@ -144,8 +144,7 @@ class RobotView:
             out.append(Out(topic(self.robot, "robot_description"), ROBOT_DESCRIPTION, "json",
                            json.dumps({"data": config.driver.urdf}).encode()))
         out.append(self._log(log_ns, fm.LogLevel.Info, f"goal {config.goal_id} started: {config.skill} "
-                             f"v{config.version} on {self.robot}, from segment {config.start_segment}"
-                             + (f" of {self.segments}" if self.segments else "")))
+                             f"v{config.version} on {self.robot}, from {m.segment_of(config.start_segment, self.segments)}"))
         out.extend(self._scene(log_ns))
         return out
 

@@ -47,10 +47,11 @@ class GoalInfo:
     first_ns: int
     last_ns: int
 
-    @property
-    def unended(self) -> bool:
-        """The log holds no end of the goal: its writer was killed, or is still writing."""
-        return self.state in ("accepted", "running")
+    def outcome(self, being_written: bool) -> str:
+        """"aborted: <reason>"; a goal the log holds no end of says so, unless its writer still
+        writes (a killed service's log read "running")."""
+        lost = self.state not in messages.TERMINAL and not being_written
+        return self.state + (f": {self.reason}" if self.reason else "") + (f" ({NO_END})" if lost else "")
 
 
 NO_END = "no end recorded: the log ends before the goal did"
@@ -101,7 +102,7 @@ def info(path) -> LogInfo:
                    len(log.attachments()), log.being_written)
 
 
-GRACE_NOTE = "a moment after the goal ends, to keep the last messages in flight"
+BEING_WRITTEN = "its writer has it open; a goal's log closes a moment after the goal ends, to keep the last messages in flight"
 GAP_LOG_NAME = "service/log-gap"     # the `name` of the note the journal writes where records were dropped
 _GAP = re.compile(r"^(\d+) records? of this robot")
 
@@ -144,8 +145,7 @@ def reading_note(path) -> str:
     if not log.damage:
         return ""
     if log.being_written:
-        return (f"note: {log.path} is still being written (its writer has it open; a goal's log closes "
-                f"{GRACE_NOTE}); what follows is what it holds so far")
+        return f"note: {log.path} is still being written ({BEING_WRITTEN}); what follows is what it holds so far"
     return (f"note: {log.path} is cut short or damaged ({log.damage}); what follows is what could be read "
             f"(`cascade log info {log.path}`)")
 
@@ -329,8 +329,7 @@ def recover(path, out) -> int:
     log = McapFile(path)
     out = Path(out)
     if log.being_written:
-        raise InvalidArgument(f"recover {log.path}: it is still being written (its writer has it open; a goal's "
-                              f"log closes {GRACE_NOTE}): nothing to recover yet")
+        raise InvalidArgument(f"recover {log.path}: it is still being written ({BEING_WRITTEN}): nothing to recover yet")
     if out.resolve() == log.path.resolve():
         raise InvalidArgument(f"recover {log.path}: the output must be another file (e.g. --out "
                               f"{log.path.with_suffix('.recovered.mcap')})")

@@ -56,7 +56,7 @@ class _Segment(msgspec.Struct):
     start_frame: _Count
     end_frame: _Count
     waypoints: _Count
-    held_width: Annotated[float, msgspec.Meta(ge=-1, le=1)] | None = None    # m; older artifacts have none
+    held_width: Annotated[float, msgspec.Meta(ge=0, le=1)] | None = None    # m; older artifacts have none
 
 
 class _Demo(msgspec.Struct):

@@ -1,6 +1,7 @@
 """Training settings: one dataclass, loadable from YAML, overridable by flags, validated."""
 
 import re
+import reprlib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -237,8 +238,9 @@ def key_named(message: str, values=None) -> str:
         return message
     key = where.rstrip("`")
     given = _at(values, key)
-    if given is not _MISSING and ", got " not in text:
-        text += f", got {given!r}"
+    # a wrong value's own words; an unknown or missing field is the mapping's, said already
+    if text.startswith("Expected") and given is not _MISSING and ", got " not in text:
+        text += f", got {reprlib.repr(given)}"
     return f"{key}: {text}"
 
 

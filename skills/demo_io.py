@@ -165,8 +165,10 @@ def write_demo_hdf5(path, demos, env_name: str = "skill-cascade") -> Path:
             obs.create_dataset("robot0_eef_pos", data=np.asarray(demo.positions, dtype=np.float64))
             if demo.orientations is not None:
                 obs.create_dataset("robot0_eef_quat", data=np.asarray(demo.orientations, dtype=np.float64))
-            closed = demo.gripper > 0
-            qpos = np.where(closed[:, None], QPOS_CLOSED, QPOS_OPEN)
+            if demo.fingers is not None:    # the measured opening, as robosuite's (q, -q)
+                qpos = np.stack([demo.fingers / 2, -demo.fingers / 2], axis=1)
+            else:                           # made up: a hand closed to 0 mm, which judges no grasp
+                qpos = np.where((demo.gripper > 0)[:, None], QPOS_CLOSED, QPOS_OPEN)
             obs.create_dataset("robot0_gripper_qpos", data=qpos)
             actions = np.zeros((demo.frames, 7))
             actions[:-1, :3] = np.diff(demo.positions, axis=0)

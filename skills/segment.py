@@ -84,7 +84,6 @@ def summary(demo: Demo, segments: list[Segment]) -> str:
     return f"{demo.source}: {len(segments)} segments, subgoals at frames {[s.end for s in segments]}"
 
 
-
 def held_width(demo: Demo, segments: list[Segment], k: int) -> float | None:
     """The hand's opening while it held what segment k's grasp took (m): the median over the
     second half of the next segment, once the fingers settled on it; None where segment k does
@@ -92,4 +91,4 @@ def held_width(demo: Demo, segments: list[Segment], k: int) -> float | None:
     if demo.fingers is None or segments[k].gripper <= 0 or k + 1 >= len(segments):
         return None
     after = segments[k + 1]
-    return float(np.median(demo.fingers[after.start + after.frames // 2:after.end + 1]))
+    return max(0.0, float(np.median(demo.fingers[after.start + after.frames // 2:after.end + 1])))

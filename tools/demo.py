@@ -30,6 +30,7 @@ from skills import Cascade, TrainConfig, learn, read_demo
 from skills.errors import InvalidArgument
 from skills.files import check_writable, whole
 from tools.cli.errors import ExpertFailed, Unavailable
+from tools.cli.invoke import describe
 from tools.plot_run import read_goal
 from tools.plots import plot_paths
 from tools.processes import free_endpoint, spawn, wait_for
@@ -160,8 +161,7 @@ def run_demo(settings: DemoSettings, say=print) -> DemoResult:
         def progress(status: m.GoalStatus) -> None:
             for k in range(min(status.segment, len(reached))):
                 reached[k] = True
-            say(f"goal        {status.state:9s} segment {status.segment} of {status.segments} "
-                f"{status.phase:8s} {100 * status.progress:5.1f}%")
+            say(f"goal        {describe(status)}")
 
         final = client.wait(goal, GOAL_TIMEOUT_S, on_status=progress)
         if final.state == "succeeded":

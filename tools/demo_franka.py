@@ -34,6 +34,7 @@ from skills import Cascade, TrainConfig, learn, read_demo
 from skills.errors import SkillError
 from skills.files import check_writable, write_whole
 from tools.cli.errors import Unavailable
+from tools.cli.invoke import describe
 from tools.plot_run import read_goal
 from tools.plots import plot_paths
 from tools.processes import free_endpoint, spawn, wait_for
@@ -178,8 +179,7 @@ def run_franka_demo(out: Path, epochs: int, say=print) -> FrankaDemoResult:
         goal = client.invoke(SKILL, ROBOT)
 
         def progress(status: m.GoalStatus) -> None:
-            say(f"goal        {status.state:9s} segment {status.segment} of {status.segments} "
-                f"{status.phase:8s} {100 * status.progress:5.1f}%")
+            say(f"goal        {describe(status)}")
 
         final = client.wait(goal, GOAL_TIMEOUT_S, on_status=progress)
         log = goal_log(logs, goal.goal_id)

@@ -21,11 +21,12 @@ from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
 from robots.protocol.description import ee_pose_of
-from service.logfile import NO_END, Decisions, GoalInfo, info, note_goal, read_messages
+from service.logfile import Decisions, GoalInfo, info, note_goal, read_messages
 from service.catalog import Catalog
 from service.rerun import other_artifact
 from skills.cascade import Cascade
 from skills.errors import NotFound
+from skills.mcap_file import being_written
 from tools.plots import AXES, DEMO, ROLLOUT, SUBGOAL, _save, new_figure, plot_paths, suptitle
 
 PHASES = ("moving", "gripping", "done")
@@ -42,6 +43,7 @@ class GoalRun:
     phase: list = field(default_factory=list)
     gripper: list = field(default_factory=list)
     status: GoalInfo | None = None     # the goal's last status in the log
+    being_written: bool = False        # its writer still has the log open: no end yet is no loss
 
 
 def read_goal(log: Path, goal_id: str | None = None) -> GoalRun:
@@ -73,6 +75,7 @@ def read_goal(log: Path, goal_id: str | None = None) -> GoalRun:
         found = ", ".join(runs) or "none"
         raise NotFound(f"{log}: no executed goal {goal_id or ''} in this log (goals found: {found})".replace("  ", " "))
     chosen.status = goals.get((chosen.config.robot, chosen.config.goal_id))
+    chosen.being_written = being_written(log)
     return chosen
 
 
@@ -99,7 +102,7 @@ def plot_run(log: Path, out: Path, store: Path | None = None, goal_id: str | Non
     subgoals = _subgoals(run, cascade)
     estimate, measured = np.array(run.estimate), np.array(run.measured)
     demo = cascade.demo_positions if cascade is not None else None
-    title = f"{c.robot}: {c.skill} v{c.version}, goal {c.goal_id}{_described(run.status)}"
+    title = f"{c.robot}: {c.skill} v{c.version}, goal {c.goal_id}{_described(run.status, run.being_written)}"
     path = plot_paths(demo, [estimate], subgoals, f"{title}: executed (filtered estimate)", out / "path.png",
                       label="executed (estimate)", faint=measured)
     return [path, _plot_signals(run, estimate, subgoals if cascade is not None else None, title, out / "signals.png")], note
@@ -107,13 +110,12 @@ def plot_run(log: Path, out: Path, store: Path | None = None, goal_id: str | Non
 
 def outcome(log: Path, goal_id: str) -> str:
     """", aborted: <reason>" (the last status the log holds for the goal), so a failed run says so."""
-    return _described(next((g for g in info(log).goals if g.goal_id == goal_id), None))
+    log_info = info(log)
+    return _described(next((g for g in log_info.goals if g.goal_id == goal_id), None), log_info.being_written)
 
 
-def _described(goal: GoalInfo | None) -> str:
-    if goal is None:
-        return ""
-    return f", {goal.state}" + (f": {goal.reason}" if goal.reason else "") + (f" ({NO_END})" if goal.unended else "")
+def _described(goal: GoalInfo | None, being_written: bool) -> str:
+    return f", {goal.outcome(being_written)}" if goal is not None else ""
 
 
 def _plot_signals(run: GoalRun, estimate: np.ndarray, subgoals, title: str, file: Path) -> Path:

@@ -24,9 +24,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 _LOWEST_PORT = 10000
+_PORT_RANGE = Path("/proc/sys/net/ipv4/ip_local_port_range")
 
 
-def _ephemeral_low(path: Path = Path("/proc/sys/net/ipv4/ip_local_port_range")) -> int:
+def _ephemeral_low(path: Path = _PORT_RANGE) -> int:
     try:
         return int(path.read_text().split()[0])
     except (OSError, ValueError, IndexError):
@@ -42,10 +43,10 @@ def _bindable(port: int) -> bool:
         return True
 
 
-def free_endpoint(rng: random.Random = random.SystemRandom()) -> str:
+def free_endpoint(rng: random.Random = random.SystemRandom(), ephemeral: Path = _PORT_RANGE) -> str:
     """An endpoint on 127.0.0.1 whose port nothing holds now; from the ephemeral range only
     if no port below it is free."""
-    high = _ephemeral_low()
+    high = _ephemeral_low(ephemeral)
     for _ in range(200) if high > _LOWEST_PORT else ():
         port = rng.randrange(_LOWEST_PORT, high)
         if _bindable(port):

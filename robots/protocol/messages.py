@@ -202,6 +202,11 @@ class _AboutAGoal(_Message):
     version: _Seq
 
 
+def segment_of(k: int, n: int) -> str:
+    """"segment 1 of 0-2": segments are numbered from 0 everywhere, and "of 3" read as 1-based."""
+    return f"segment {k} of 0-{n - 1}" if n else f"segment {k}"
+
+
 class GoalStatus(_AboutAGoal):
     state: GoalState
     segment: _Seq = 0               # 0-based index of the segment being executed

@@ -4,11 +4,13 @@ usable. A real `cascade serve` and mock driver on loopback."""
 
 import threading
 
+import msgspec
 import pytest
 
 from robots.errors import ProtocolError
 from robots.protocol import keys
 from robots.protocol import messages as m
+from robots.protocol.session import open_session, reply
 from service.client import Client, GoalHandle, ServiceError
 from skills import TrainConfig, learn, read_demo
 from skills.demo_io import example_demo_path
@@ -101,6 +103,35 @@ def test_a_robot_no_service_serves_is_unavailable_and_names_the_robots_served(sy
                 as refused:
             call()
         assert refused.value.code == "UNAVAILABLE"
+
+
+def test_unavailable_says_when_the_robots_service_answers_its_status_only_or_no_name_reads(system):
+    # A service answering status for the robot asked for (busy, or stopping) read "serve panda8" for
+    # panda8; one of another protocol made the UNAVAILABLE a ProtocolError.
+    client = system["client"]
+    busy = msgspec.structs.replace(client.status()[0], robot="panda8")
+    with open_session(client_settings(system["endpoint"])) as session, \
+            session.declare_queryable(keys.robot_key("panda8", keys.SERVICE_STATUS),
+                                      lambda query: reply(query, busy, keys.robot_key("panda8", keys.SERVICE_STATUS))):
+        wait_for(lambda: "panda8" in {s.robot for s in client.status()}, 10, 0.1, "the status-only service")
+        with pytest.raises(ServiceError, match="the service of panda8 answers its status but did not answer") as refused:
+            client.skills("panda8")
+        assert refused.value.code == "UNAVAILABLE"
+    with open_session(client_settings(system["endpoint"])) as session, \
+            session.declare_queryable(keys.robot_key("panda7", keys.SERVICE_STATUS),
+                                      lambda query: query.reply(keys.robot_key("panda7", keys.SERVICE_STATUS), b"{\"v\": 9}")):
+        wait_for(lambda: _undecodable(client), 10, 0.1, "the service of another protocol")
+        with pytest.raises(ServiceError, match="no service answers for panda9") as refused:
+            client.skills("panda9")
+        assert refused.value.code == "UNAVAILABLE"
+
+
+def _undecodable(client) -> bool:
+    try:
+        client.status()
+    except ProtocolError:
+        return True
+    return False
 
 
 def test_a_closed_client_is_unavailable_and_closes_twice(system):

@@ -143,6 +143,13 @@ def test_a_setting_out_of_range_is_named_with_the_value_given(tmp_path):
     f.write_text("robots: [panda0]\nlimits: {max_speed: .nan}\n")
     with pytest.raises(ConfigError, match=r"limits.max_speed: Expected `float` > 0.0, got nan$"):   # said neither
         from_mapping(load(f))
+    # an unknown field is the mapping's fault: the mapping is not repeated; a long value is cut
+    f.write_text("robots: [panda0]\nlimits: {foo: 1, max_speed: 0.2}\n")
+    with pytest.raises(ConfigError, match=r"limits: Object contains unknown field `foo`$"):
+        from_mapping(load(f))
+    f.write_text("robots: [panda0]\nlimits: {workspace: {low: [" + ", ".join(["0"] * 200) + "]}}\n")
+    with pytest.raises(ConfigError, match=r"length <= 3, got \[0, 0, 0, 0, 0, 0, \.\.\.\]$"):
+        from_mapping(load(f))
 
 
 def test_a_training_setting_of_the_wrong_type_is_named_with_the_value_given():

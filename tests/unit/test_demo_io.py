@@ -1,4 +1,5 @@
 import json
+from dataclasses import replace
 
 import h5py
 import numpy as np
@@ -77,6 +78,10 @@ def test_write_single_demo_and_2d_refused(tmp_path, demo):
     back = read_demo(write_demo_hdf5(tmp_path / "one.h5", demo))
     np.testing.assert_allclose(back.positions, demo.positions)
     np.testing.assert_array_equal(back.gripper, demo.gripper)
+    # the measured opening goes through (a made-up 0 mm read back as held_width 0: no grasp judged)
+    opening = np.where(demo.gripper > 0, 0.03, 0.08)
+    held = read_demo(write_demo_hdf5(tmp_path / "held.h5", replace(demo, fingers=opening)))
+    np.testing.assert_allclose(held.fingers, opening)
     flat = Demo(positions=_positions(d=2), orientations=None, gripper=_gripper(), dt=0.1)
     with pytest.raises(DemoError, match="3-D"):
         write_demo_hdf5(tmp_path / "flat.hdf5", flat)

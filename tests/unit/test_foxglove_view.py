@@ -156,7 +156,7 @@ def test_every_goal_logs_its_start_and_its_end_once(outcome, reason, level):
     logs += view.record("foxglove.Log", m.encode(m.Log(timestamp=m.now(), level=level, message=text, name="x")), T0)
     logs += view.record("foxglove.Log", m.encode(m.Log(timestamp=m.now(), level=3, message="other", name="x")), T0)
     decoded = [decode_foxglove("foxglove.Log", o.schema.data, o.payload) for o in logs]
-    assert [d.message for d in decoded] == ["goal g1 started: pick v1 on panda0, from segment 0 of 2", text, "other"]
+    assert [d.message for d in decoded] == ["goal g1 started: pick v1 on panda0, from segment 0 of 0-1", text, "other"]
     assert decoded[1].level == level
 
 

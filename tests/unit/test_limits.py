@@ -169,9 +169,9 @@ def test_a_goal_whose_subgoal_lies_outside_the_workspace_is_refused(cascade):
         check_reachable("pick", cascade, 0, floor)
     assert refused.value.code == "INVALID_ARGUMENT"
     check_reachable("pick", cascade, 0, Box())
-    last = len(cascade.segments) - 1
-    if z[last] > min(z) + 0.01:                  # started past every low subgoal: nothing to refuse
-        check_reachable("pick", cascade, last, floor)
+    subgoals = np.array([s.subgoal[:3] for s in cascade.segments])
+    for k in range(1, len(subgoals)):    # a goal started at k runs to the subgoals from k on only
+        check_reachable("pick", cascade, k, Box(tuple(subgoals[k:].min(0) - 0.001), tuple(subgoals[k:].max(0) + 0.001)))
 
 
 def test_the_default_workspace_holds_every_task_with_room_to_spare():
@@ -436,7 +436,7 @@ def test_a_segment_times_out_after_its_duration_in_seconds_whatever_the_rate(mod
         if command.abort:
             break
     assert ticks == round(2.0 * rate)
-    assert command.abort.startswith("SEGMENT_TIMEOUT: segment 0 of 3") and "within 2 s" in command.abort
+    assert command.abort.startswith("SEGMENT_TIMEOUT: segment 0 of 0-2") and "within 2 s" in command.abort
 
 
 def test_the_timeout_scales_with_the_segment_demo_duration(model, cascade):

@@ -10,11 +10,14 @@ def _port(endpoint: str) -> int:
     return int(endpoint.rsplit(":", 1)[1])
 
 
-def test_the_port_is_free_and_below_the_ephemeral_range():
+def test_the_port_is_free_and_below_the_ephemeral_range(tmp_path):
+    ranges = tmp_path / "ip_local_port_range"
+    ranges.write_text("32768\t60999\n")
     for _ in range(20):
-        port = _port(processes.free_endpoint())
-        assert processes._LOWEST_PORT <= port < processes._ephemeral_low()
-        assert processes._bindable(port)
+        port = _port(processes.free_endpoint(ephemeral=ranges))
+        assert processes._LOWEST_PORT <= port < 32768 and processes._bindable(port)
+    ranges.write_text("1024\t60999\n")         # no room below the range: the kernel's pick
+    assert processes._bindable(_port(processes.free_endpoint(ephemeral=ranges)))
 
 
 def test_a_held_port_is_not_handed_out():
@@ -29,11 +32,11 @@ def test_a_held_port_is_not_handed_out():
 
             def randrange(self, low, high):
                 self.calls += 1
-                return taken if self.calls == 1 else low + 7
+                return taken if self.calls == 1 else low + self.calls    # another, free or not, each time
 
         rng = Always()
         port = _port(processes.free_endpoint(rng))
-        assert port != taken and rng.calls == 2
+        assert port != taken and rng.calls >= 2 and processes._bindable(port)
 
 
 def test_an_unreadable_range_falls_back_to_linux_default(tmp_path):

@@ -125,3 +125,14 @@ def test_a_zenoh_error_reads_without_its_rust_source_location(settings, said):
         open_session(settings)
     assert ".rs:" not in str(refused.value) and "/.cargo/" not in str(refused.value)
     assert "ZenohSettings(" not in str(refused.value)
+
+
+def test_a_progress_line_numbers_the_segment_from_0_and_shows_the_range():
+    # "segment 2 of 3" on the last segment read as 1-based, where every other message counts from 0
+    from tools.cli.invoke import describe
+
+    status = m.GoalStatus(timestamp=m.now(), seq=1, robot="r", goal_id="g", skill="pick", version=1,
+                          state="running", segment=2, segments=3, phase="moving", progress=0.45)
+    assert describe(status) == "running   segment 2 of 0-2 moving    45.0%"
+    assert describe(msgspec.structs.replace(status, state="aborted", reason="GRASP_EMPTY: ...")).endswith(
+        "%  GRASP_EMPTY: ...")

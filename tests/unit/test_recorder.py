@@ -299,6 +299,9 @@ def test_a_goal_the_log_holds_no_end_of_says_so_unless_the_file_is_still_being_w
     killed = tmp_path / "killed.mcap"
     killed.write_bytes(path.read_bytes())
     assert f"running ({logfile.NO_END})" in render_info(logfile.info(killed))
+    # the plot's title says what log info says (it called a goal still being logged unended)
+    from tools.plot_run import outcome
+    assert (outcome(path, "g1"), outcome(killed, "g1")) == (", running", f", running ({logfile.NO_END})")
     rec.close()
 
 

@@ -7,6 +7,7 @@ A refusal is the service's typed error, printed and mapped to its exit status by
 import sys
 
 from robots.protocol import keys
+from robots.protocol import messages as m
 from robots.protocol.session import CONNECTOR, add_arguments as add_zenoh_arguments, settings_from_args
 from service.client import CLI_CONNECT_TIMEOUT_S, Client, ServiceError
 from skills.errors import InvalidArgument
@@ -27,8 +28,9 @@ def add_arguments(p):
 
 
 def describe(status) -> str:
-    where = f"segment {status.segment} of {status.segments}" if status.segments else ""
-    text = f"{status.state:9s} {where} {status.phase} {100 * status.progress:5.1f}%"
+    """A goal's progress line: "running   segment 1 of 0-2 moving    45.0%"."""
+    where = m.segment_of(status.segment, status.segments) if status.segments else ""
+    text = f"{status.state:9s} {where} {status.phase:8s} {100 * status.progress:5.1f}%"
     return f"{text}  {status.reason}" if status.reason else text
 
 

@@ -50,8 +50,7 @@ def render_info(log: logfile.LogInfo) -> str:
     if log.complete:
         lines.append(f"complete, but damaged: {log.damage}" if log.damage else "complete")
     elif log.being_written:
-        lines.append(f"BEING WRITTEN (its writer has it open; a goal's log closes {logfile.GRACE_NOTE}); "
-                     "counts are what it holds so far")
+        lines.append(f"BEING WRITTEN ({logfile.BEING_WRITTEN}); counts are what it holds so far")
     else:
         lines.append(f"INCOMPLETE (no summary that reads: {log.damage}); counts are what was "
                      f"salvaged; `cascade log recover {log.path}` writes a valid copy")
@@ -75,10 +74,7 @@ def render_info(log: logfile.LogInfo) -> str:
     if not log.goals:
         lines.append("no goals")
     for g in log.goals:
-        reason = f": {g.reason}" if g.reason else ""
-        if g.unended and not log.being_written:
-            reason += f" ({logfile.NO_END})"
-        lines.append(f"goal {g.goal_id} on {g.robot}: {g.skill} v{g.version} {g.state}{reason} "
+        lines.append(f"goal {g.goal_id} on {g.robot}: {g.skill} v{g.version} {g.outcome(log.being_written)} "
                      f"({(g.last_ns - g.first_ns) / 1e9:.3f} s)")
     return "\n".join(lines)
 
