@@ -317,7 +317,8 @@ def test_a_time_flag_that_is_not_a_time_is_invalid_argument_before_any_connectio
                                         (("invoke", "pick", "--robot", "*"), "robot id '*'"),
                                         (("invoke", "pi*ck", "--robot", ROBOT), "skill name 'pi*ck'"),
                                         (("cancel", "x/y"), "goal id 'x/y'"),
-                                        (("invoke", "pick", "--robot", ROBOT, "--version", "-1"), "--version -1")])
+                                        (("invoke", "pick", "--robot", ROBOT, "--version", "-1"), "--version -1"),
+                                        (("invoke", "pick", "--robot", ROBOT, "--timeout", "5"), "--timeout: only with --wait")])
 def test_an_id_that_is_no_id_is_invalid_argument_before_any_connection(verb, says):
     # With no service up these were exit 9, "no service", or hung past 8 s.
     done = cascade(*verb, "--connect", "tcp/127.0.0.1:1")

@@ -16,14 +16,16 @@ from tools.cli.errors import INTERRUPTED, check_seconds, exit_status, interrupt_
 EXIT = {"succeeded": 0, "aborted": exit_status("GoalAborted"), "canceled": exit_status("GoalCanceled")}
 
 
+WAIT_S = 600.0      # how long --wait waits without --timeout
+
 def add_arguments(p):
     p.add_argument("name", help="skill name, as `cascade skills list` shows it")
     p.add_argument("--robot", required=True, help="robot id")
     p.add_argument("--version", type=int, default=0, help="skill version (default 0: the newest)")
     p.add_argument("--wait", action="store_true",
                    help="print progress until the goal ends; Ctrl-C cancels the goal")
-    p.add_argument("--timeout", type=float, default=600.0, metavar="S",
-                   help="with --wait: stop waiting after this many s (exit 12; the goal runs on)")
+    p.add_argument("--timeout", type=float, metavar="S",
+                   help=f"with --wait: stop waiting after this many s (default {WAIT_S:g}; exit 12, the goal runs on)")
     add_zenoh_arguments(p)
 
 
@@ -37,7 +39,9 @@ def describe(status) -> str:
 def run(args) -> int:
     keys.check_robot(args.robot)                  # before connecting: a bad id is exit 2, not "no service"
     keys.check_id(args.name, "skill name")
-    check_seconds(args.timeout, "--timeout")
+    if args.timeout is not None and not args.wait:   # it was accepted and meant nothing
+        raise InvalidArgument("--timeout: only with --wait (without it invoke returns once the goal is accepted)")
+    timeout = WAIT_S if args.timeout is None else check_seconds(args.timeout, "--timeout")
     if args.version < 0:
         raise InvalidArgument(f"--version {args.version}: a version is a number from 1 (0: the newest)")
     with Client(settings_from_args(args, CONNECTOR), connect_timeout=CLI_CONNECT_TIMEOUT_S) as client:
@@ -46,7 +50,7 @@ def run(args) -> int:
         if not args.wait:
             return 0
         try:
-            final = client.wait(goal, args.timeout, on_status=lambda s: print(describe(s), flush=True))
+            final = client.wait(goal, timeout, on_status=lambda s: print(describe(s), flush=True))
         except KeyboardInterrupt:
             interrupt_caught()
             return _cancel_on_interrupt(client, goal)
