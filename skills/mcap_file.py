@@ -59,6 +59,7 @@ RESUMES = re.compile(b"[" + bytes([Opcode.CHUNK, Opcode.ATTACHMENT, Opcode.METAD
 DAMAGE = (McapError, struct.error, ValueError, KeyError, ZstdError, RuntimeError, MemoryError, OverflowError)
 TRUNCATED = "the file is truncated (no footer)"
 CUT = "a record runs past the end of the file"
+NOTHING_YET = "its writer has written nothing yet"
 
 
 def hold(file) -> None:
@@ -105,19 +106,24 @@ class McapFile:
             raise InvalidArgument(f"{self.path} is not a file; pass an .mcap log")
         with open(self.path, "rb") as f:
             head = f.read(len(MAGIC))
-        if not head:
-            raise LogCorrupt(f"{self.path} is empty: its writer stopped before writing anything "
-                             "(a chunked writer killed with kill -9 leaves this); nothing to read")
-        if MAGIC.startswith(head) and head != MAGIC:
-            raise LogCorrupt(f"{self.path} ends inside the MCAP magic ({len(head)} of its {len(MAGIC)} bytes): "
-                             "its writer stopped before writing its header; nothing to read")
-        if head != MAGIC:
-            raise LogCorrupt(f"{self.path} is not an MCAP file (it does not start with the MCAP magic)")
-        self._summary = self._read_summary()
-        self.complete = self._summary is not None
-        self.being_written = not self.complete and being_written(self.path)
+        self._started = head == MAGIC
         self.skipped: list[str] = []   # the damaged stretches the last `records()` passed over
         self.stopped = ""              # where it stopped short of the data's end, and why
+        if self._started:
+            self._summary = self._read_summary()
+            self.complete = self._summary is not None
+            self.being_written = not self.complete and being_written(self.path)
+        elif MAGIC.startswith(head) and being_written(self.path):
+            # just created: its writer has not flushed its magic yet, so it holds nothing so far
+            self._summary, self.complete, self.being_written = None, False, True
+        elif not head:
+            raise LogCorrupt(f"{self.path} is empty: its writer stopped before writing anything "
+                             "(a chunked writer killed with kill -9 leaves this); nothing to read")
+        elif MAGIC.startswith(head):
+            raise LogCorrupt(f"{self.path} ends inside the MCAP magic ({len(head)} of its {len(MAGIC)} bytes): "
+                             "its writer stopped before writing its header; nothing to read")
+        else:
+            raise LogCorrupt(f"{self.path} is not an MCAP file (it does not start with the MCAP magic)")
 
     @property
     def damage(self) -> str:
@@ -157,6 +163,10 @@ class McapFile:
         """The records of the data section, each checked (a chunk's records in its place), a
         damaged stretch skipped; noted in `skipped` and `stopped` unless not `noted`."""
         skipped = self.skipped if noted else []
+        if not self._started:
+            if noted:
+                self.stopped = f"reading stopped at byte 0: {NOTHING_YET}"
+            return
         private = []        # private records: noted unless the data section's CRC vouches for them
         with open(self.path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
             at, end = len(MAGIC), len(data)

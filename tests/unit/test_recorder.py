@@ -287,6 +287,28 @@ def test_a_file_its_writer_still_has_open_is_told_from_a_killed_writer_s(tmp_pat
     assert done.complete and not done.being_written
 
 
+def test_a_file_just_created_holds_nothing_yet_while_its_writer_has_it_open(tmp_path):
+    # Read before its writer flushed the magic, a goal's new log was "empty: its writer stopped
+    # before writing anything (kill -9)", and a reader waiting for its first message failed.
+    from service.recorder import create_new
+    from skills.mcap_file import MAGIC
+    from tools.cli.log import render_info
+
+    path = tmp_path / "new.mcap"
+    with create_new(path) as file:
+        for written in (b"", MAGIC[:3]):
+            file.write(written)
+            file.flush()
+            live = logfile.info(path)
+            assert live.being_written and live.messages == 0 and not live.goals
+            assert "BEING WRITTEN" in render_info(live) and list(logfile.read_messages(path)) == []
+            assert "still being written" in logfile.reading_note(path)
+            with pytest.raises(logfile.InvalidArgument, match="still being written"):
+                logfile.recover(path, tmp_path / "copy.mcap")
+    with pytest.raises(logfile.LogCorrupt, match="ends inside the MCAP magic"):      # closed, never finished
+        logfile.info(path)
+
+
 def test_a_goal_the_log_holds_no_end_of_says_so_unless_the_file_is_still_being_written(tmp_path):
     # A killed service's log, and its recovered copy, read "running" as if the goal still ran.
     from tools.cli.log import render_info

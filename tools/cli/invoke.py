@@ -14,9 +14,8 @@ from skills.errors import InvalidArgument
 from tools.cli.errors import INTERRUPTED, check_seconds, exit_status, interrupt_caught
 
 EXIT = {"succeeded": 0, "aborted": exit_status("GoalAborted"), "canceled": exit_status("GoalCanceled")}
-
-
 WAIT_S = 600.0      # how long --wait waits without --timeout
+
 
 def add_arguments(p):
     p.add_argument("name", help="skill name, as `cascade skills list` shows it")
