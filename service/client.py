@@ -18,8 +18,11 @@ waits on a handle; the client is safe to share.
 """
 
 import collections
+import getpass
 import math
+import os
 import queue
+import socket
 import threading
 import time
 from dataclasses import dataclass, replace
@@ -62,6 +65,15 @@ class ServiceError(Exception):
 
 def _check_seconds(value, what: str) -> None:
     check_seconds(value, what, lambda message: ServiceError("INVALID_ARGUMENT", message))
+
+
+def caller() -> str:
+    """"alice@lab-pc pid 4242": who a cancel says it comes from, unless told otherwise."""
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):          # a uid with no name (a container's)
+        user = f"uid {os.getuid()}"
+    return f"{user}@{socket.gethostname()} pid {os.getpid()}"[:128]
 
 
 class _Watch:
@@ -275,10 +287,12 @@ class Client:
         while len(self._ended) > ENDED_KEPT:
             self._ended.popitem(last=False)
 
-    def cancel(self, goal: GoalHandle | str) -> None:
+    def cancel(self, goal: GoalHandle | str, by: str | None = None) -> None:
+        """Stop a running goal; its end says `by` whom (default: this user, host and process)."""
         key = keys.goal_cancel(goal.robot, goal.goal_id) if isinstance(goal, GoalHandle) \
             else keys.cancel_any_robot(goal)
-        if not self._get(key, m.GoalAccepted):     # only the goal's own robot answers a cancel
+        request = m.CancelRequest(by=caller() if by is None else by)
+        if not self._get(key, m.GoalAccepted, request):     # only the goal's own robot answers a cancel
             if not self.status():
                 raise ServiceError("UNAVAILABLE", "no service answers: is `cascade serve` running and reachable?")
             raise ServiceError("NOT_FOUND", f"no running goal {getattr(goal, 'goal_id', goal)} answered the cancel "

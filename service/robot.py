@@ -275,13 +275,13 @@ class RobotLoop:
             self._publish_status(goal)
             return m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version)
 
-    def cancel(self, goal_id: str) -> m.GoalAccepted | None:
-        """Cancel the running goal if it is `goal_id`; None if it is not this robot's."""
+    def cancel(self, goal_id: str, by: str = "") -> m.GoalAccepted | None:
+        """Cancel the running goal if it is `goal_id`, saying `by` whom; None if it is not this robot's."""
         with self._lock:
             if self.goal is None or self.goal.id != goal_id:
                 return None
             goal = self.goal
-            self._end("canceled", "canceled on request")
+            self._end("canceled", "canceled on request" + (f" by {by}" if by else ""))
         return m.GoalAccepted(goal_id=goal.id, skill=goal.skill, version=goal.version)
 
     def goal_status(self, goal_id: str) -> m.GoalStatus | None:

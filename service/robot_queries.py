@@ -53,9 +53,10 @@ def on_invoke(loop, query) -> None:
 def on_cancel(loop, query) -> None:
     try:
         goal_id = keys.queried_goal(str(query.key_expr), "cancel")
+        request = m.decode_request(query.payload, m.CancelRequest)
     except ProtocolError as e:
         return reply_error(query, "INVALID_ARGUMENT", str(e))
-    canceled = loop.cancel(goal_id)
+    canceled = loop.cancel(goal_id, request.by)
     if canceled is not None:    # else not ours: the goal's robot answers (cancel goes to every robot)
         reply(query, canceled, keys.goal_cancel(loop.robot, goal_id))
 

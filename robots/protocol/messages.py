@@ -174,6 +174,13 @@ class InvokeRequest(_Message):
     start_segment: Annotated[int, msgspec.Meta(ge=0)] = 0  # resume a cascade at segment k (evaluation resets)
 
 
+class CancelRequest(_Message):
+    """`goals/<id>/cancel` query payload (none: the defaults): who asks, in their own words (e.g.
+    "alice@lab-pc pid 4242"); the goal's end says it, so a log tells who stopped a goal."""
+
+    by: Annotated[str, msgspec.Meta(max_length=128)] = ""
+
+
 class SimReset(_Message):
     """`sim/reset` query payload: put the scene in the state the task's scripted demo had at
     `demo_state` (0: its start, k: after its k-th gripper action), as `cascade eval` resets do."""
@@ -310,7 +317,7 @@ SCHEMAS: dict[type, str] = {
     RobotState: "cascade.RobotState", JointVelocityCommand: "cascade.JointVelocityCommand",
     GripperCommand: "cascade.GripperCommand", DriverInfo: "cascade.DriverInfo",
     ModeRequest: "cascade.ModeRequest", DriverStatus: "cascade.DriverStatus",
-    DriverFault: "cascade.DriverFault", InvokeRequest: "cascade.InvokeRequest",
+    DriverFault: "cascade.DriverFault", InvokeRequest: "cascade.InvokeRequest", CancelRequest: "cascade.CancelRequest",
     ErrorReply: "cascade.ErrorReply", GoalAccepted: "cascade.GoalAccepted",
     GoalStatus: "cascade.GoalStatus", SkillList: "cascade.SkillList",
     ServiceStatus: "cascade.ServiceStatus", ExecutorTrace: "cascade.ExecutorTrace",

@@ -1,6 +1,7 @@
 """The command line's errors and Ctrl-C across real processes: one line on stderr, the documented
 exit status, nothing half-written left behind; Ctrl-C during `invoke --wait` cancels the goal."""
 
+import getpass
 import os
 import signal
 import socket
@@ -143,6 +144,9 @@ def test_ctrl_c_during_invoke_wait_cancels_the_goal(service):
              20, 0.1, "the goal to end")
     (log,) = service["logs"].glob(f"*{goal_id}*.mcap")
     wait_for(lambda: info(log).goals and info(log).goals[-1].state == "canceled", 20, 0.1, "the canceled status")
+    # who stopped it: the user, host and process of the invoke
+    assert info(log).goals[-1].reason == f"canceled on request by {getpass.getuser()}@{socket.gethostname()} " \
+                                         f"pid {child.proc.pid}"
 
 
 def test_cancel_of_no_such_goal_is_the_services_not_found_with_exit_3(service):

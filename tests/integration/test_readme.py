@@ -108,7 +108,8 @@ def test_the_readme_exit_table_is_the_one_the_command_line_uses():
     assert table == expected
 
 
-@pytest.mark.parametrize("message", [m.InvokeRequest, m.GoalAccepted, m.ErrorReply, m.GoalStatus, m.SkillList])
+@pytest.mark.parametrize("message", [m.InvokeRequest, m.CancelRequest, m.GoalAccepted, m.ErrorReply, m.GoalStatus,
+                                     m.SkillList])
 def test_the_protocol_document_lists_every_field_of_a_message(message):
     assert _documented_fields(message.__name__) == [f.name for f in msgspec.structs.fields(message)]
 

@@ -122,8 +122,9 @@ def test_a_busy_robot_refuses_a_second_goal_and_cancel_stops_the_first(system):
     with pytest.raises(ServiceError) as refused:
         client.invoke("pick", LIVE)
     assert refused.value.code == "INVALID_STATE"
-    client.cancel(goal.goal_id)
-    assert client.wait(goal, 30).state == "canceled"
+    client.cancel(goal.goal_id, by="the test's operator")
+    final = client.wait(goal, 30)
+    assert (final.state, final.reason) == ("canceled", "canceled on request by the test's operator")
 
 
 @pytest.mark.parametrize("robot, skill, code", [

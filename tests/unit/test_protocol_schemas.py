@@ -22,7 +22,7 @@ def _sent():
     """Messages as the service sends them to a client, and as a client sends an invoke."""
     status = m.GoalStatus(timestamp=m.now(), seq=3, robot="panda0", goal_id="a1b2", skill="pick", version=2,
                           state="running", segment=1, segments=3, phase="moving", progress=0.4, steps=[40, 7])
-    return [status, m.InvokeRequest(), m.InvokeRequest(version=2, start_segment=1),
+    return [status, m.InvokeRequest(), m.InvokeRequest(version=2, start_segment=1), m.CancelRequest(by="alice@lab pid 1"),
             m.GoalAccepted(goal_id="a1b2", skill="pick", version=2),
             m.ErrorReply(code="NOT_FOUND", message="no skill 'x'"),
             m.SkillList(timestamp=m.now(), seq=0, skills=[m.SkillInfo(name="pick", versions=[1, 2], method="ours",

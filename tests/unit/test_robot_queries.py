@@ -1,5 +1,7 @@
 """The robot's queryables on the wire (service/robot_queries.py): every query gets an answer."""
 
+import pytest
+
 from robots.protocol import keys
 from robots.protocol import messages as m
 from service import robot_queries
@@ -35,3 +37,27 @@ def test_every_queryable_answers_a_fault_as_internal():
     robot_queries.answered(robot_queries.on_status, _FaultyLoop())(query)
     assert [kind for kind, _ in query.answers] == ["err"]
     assert m.decode(query.answers[0][1], m.ErrorReply).code == "INTERNAL"
+
+
+class _RunningLoop:
+    """A robot loop running goal g1: what `on_cancel` asks of it."""
+
+    robot = "panda0"
+
+    def __init__(self):
+        self.canceled = []
+
+    def cancel(self, goal_id, by):
+        self.canceled.append((goal_id, by))
+        return m.GoalAccepted(goal_id=goal_id, skill="pick", version=1)
+
+
+@pytest.mark.parametrize("payload, canceled", [(None, [("g1", "")]), (b"  ", [("g1", "")]),
+                                               (m.encode(m.CancelRequest(by="alice@lab pid 7")), [("g1", "alice@lab pid 7")]),
+                                               (b'{"by": 5}', []), (b'{"by": "x", "force": true}', []),
+                                               (('{"by": "%s"}' % ("x" * 129)).encode(), [])])
+def test_a_cancel_says_who_asked_and_a_malformed_one_is_refused_and_cancels_nothing(payload, canceled):
+    loop, query = _RunningLoop(), _Query(keys.goal_cancel("panda0", "g1"), payload)
+    robot_queries.answered(robot_queries.on_cancel, loop)(query)
+    assert loop.canceled == canceled
+    assert query.outcome() == ("accepted" if canceled else "refused:INVALID_ARGUMENT")
