@@ -1,21 +1,8 @@
-"""The Franka driver against franky-sim: a MuJoCo FR3 that speaks libfranka's network protocol,
-reached by franky-control exactly as a real arm's FCI address would be.
-
-The first tests run the driver in-process against a simulator embedded in this module (host
-127.0.0.31); the last ones run `cascade franka-sim` and `cascade driver --kind franka` as
-processes over real Zenoh on loopback (hosts 127.0.0.32 and .33; .34 for the benchmark's
-driver calls), so tests of other modules, on other loopback hosts, never collide with these
-(libfranka's ports are fixed per host).
-Two faults franky-sim cannot produce, a reflex aborting `move` and one surfacing from the
-running motion, use a test double at franky's boundary (see `ReflexingRobot`).
-"""
+"""The Franka driver in-process against an embedded franky-sim: description, lifecycle, motion, gripper, faults."""
 
 import contextlib
 import dataclasses
 import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 
@@ -32,19 +19,16 @@ from robots.franka.driver import FrankaDriver  # noqa: E402
 from robots.franka.fr3 import FR3  # noqa: E402
 from robots.kinematics import ArmModel  # noqa: E402
 from robots.protocol.description import driver_info  # noqa: E402
-from robots.protocol import keys  # noqa: E402
-from robots.protocol import messages as m  # noqa: E402
-from robots.protocol.session import ZenohSettings, open_session  # noqa: E402
-from service.plausibility import arm_model, check  # noqa: E402
-from tests import wire  # noqa: E402
-from tests.processes import ROOT, free_endpoint, spawn, wait_for  # noqa: E402
+from service.plausibility import arm_model  # noqa: E402
+from tests.integration.franky_doubles import ReflexingRobot, _Passthrough  # noqa: E402
+from tests.processes import wait_for  # noqa: E402
 
-EMBEDDED_HOST, SERVE_HOST, FAULT_HOST, BENCH_HOST = "127.0.0.31", "127.0.0.32", "127.0.0.33", "127.0.0.34"
+# libfranka's ports are fixed per host: test_franka_processes.py runs its simulators on .32-.34.
+EMBEDDED_HOST = "127.0.0.31"
 PERIOD = 0.02
 # rad over 0.2 s: still. franky-sim's idle arm settles slowly toward its held posture (~1 mrad per
 # 0.2 s on joint 7 after a motion), while every motion here runs at 0.3-0.6 rad/s.
 STILL = 5e-3
-REFLEX = 'libfranka: Move command aborted: motion aborted by reflex! ["cartesian_reflex"]'
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +83,6 @@ def fk_error(model: ArmModel, reading) -> tuple[float, float]:
     return float(np.linalg.norm(position - reading.ee_position)), 2 * np.arccos(dot)
 
 
-# --- in-process, against the embedded simulator ------------------------------------------------------
 def test_the_description_comes_from_the_arm_and_the_service_accepts_it(sim):
     with franka(sim, activate=False) as driver:
         d = driver.description
@@ -238,46 +221,6 @@ def test_the_gripper_closes_and_opens_with_the_width_read_back(sim):
         assert reads and driver.hand_read_s() != reads              # read on its own thread, every period
 
 
-class ReflexingRobot:
-    """A test double at franky's boundary: a real `franky.Robot` on franky-sim, except that
-    `move` (or `poll_motion`, as for a reflex during the running motion) raises franky's own
-    `ControlException` once armed, with libfranka's message for a cartesian reflex. franky-sim
-    has no collision model and never raises one."""
-
-    def __init__(self, robot, fail: str):
-        object.__setattr__(self, "_robot", robot)
-        object.__setattr__(self, "fail", fail)
-        object.__setattr__(self, "armed", False)
-        object.__setattr__(self, "recoveries", 0)
-
-    def __getattr__(self, name):
-        return getattr(self._robot, name)
-
-    def __setattr__(self, name, value):
-        if name in ("armed", "recoveries"):
-            object.__setattr__(self, name, value)
-        else:
-            setattr(self._robot, name, value)
-
-    def _maybe_fail(self, where: str) -> None:
-        if self.armed and self.fail == where:
-            self.armed = False
-            self._robot.join_motion(2.0)        # a reflex has stopped the arm before libfranka says so
-            raise franky.ControlException(REFLEX)
-
-    def move(self, motion, asynchronous=False):
-        self._maybe_fail("move")
-        return self._robot.move(motion, asynchronous=asynchronous)
-
-    def poll_motion(self):
-        self._maybe_fail("poll")
-        return self._robot.poll_motion()
-
-    def recover_from_errors(self):
-        self.recoveries += 1
-        return self._robot.recover_from_errors()
-
-
 @pytest.mark.parametrize("fail", ["move", "poll"])
 def test_a_reflex_faults_the_driver_until_recover(sim, fail):
     doubles = []
@@ -303,23 +246,6 @@ def test_a_reflex_faults_the_driver_until_recover(sim, fail):
         assert driver.recover().ok and doubles[-1].recoveries == 1 and not driver.fault
         assert driver.activate().ok
         assert run(driver, np.zeros(7), 0.1)[0].ok
-
-
-class _Passthrough:
-    """A real object with one attribute replaced (or, given a `missing` name, taken away)."""
-
-    def __init__(self, real, missing: str = "", **replaced):
-        object.__setattr__(self, "_real", real)
-        object.__setattr__(self, "_missing", missing)
-        object.__setattr__(self, "_replaced", replaced)
-
-    def __getattr__(self, name):
-        if name == self._missing:
-            raise AttributeError(f"'franky.Robot' object has no attribute {name!r}")
-        return self._replaced[name] if name in self._replaced else getattr(self._real, name)
-
-    def __setattr__(self, name, value):
-        setattr(self._real, name, value)
 
 
 def test_a_franky_without_the_robot_model_is_a_clear_start_up_error(sim):
@@ -415,100 +341,3 @@ def test_recover_with_a_hand_that_takes_the_connection_and_never_answers_fails_w
     for conn, _ in accepted:
         conn.close()
     silent.close()
-
-
-# --- processes over Zenoh -----------------------------------------------------------------------------
-@contextlib.contextmanager
-def franka_sim(host: str, log):
-    """`cascade franka-sim --host HOST`, waited for until it prints its ready line."""
-    with spawn("franka-sim", "--host", host, log=log) as proc:
-        wait_for(lambda: "ready" in log.read_text() or proc.poll() is not None, 60, what="franka-sim's ready line")
-        assert proc.poll() is None, log.read_text()
-        assert host in log.read_text()
-        yield proc
-
-
-@contextlib.contextmanager
-def franka_driver(host: str, tmp_path):
-    """A router session of this test's, a Peer on it, and `cascade driver --kind franka` connected to it."""
-    endpoint = free_endpoint()
-    with open_session(ZenohSettings("router", listen=(endpoint,))) as session:
-        peer = wire.Peer(session)
-        log = tmp_path / f"driver-{host}.log"
-        with spawn("driver", "--kind", "franka", "--host", host, "--realtime-config", "ignore",
-                   "--relative-dynamics-factor", "0.5", "--robot", wire.ROBOT, "--connect", endpoint, log=log) as proc:
-            wait_for(lambda: peer.states() or proc.poll() is not None, 60, what="a state from the franka driver")
-            assert proc.poll() is None, log.read_text()
-            yield endpoint, proc, peer
-
-
-def query_info(peer) -> m.DriverInfo:
-    replies = list(peer.session.get(keys.robot_key(wire.ROBOT, keys.DRIVER_INFO), timeout=5.0))
-    return m.decode(replies[0].ok.payload.to_bytes(), m.DriverInfo)
-
-
-def cascade_mode(endpoint: str, transition: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "tools.cli", "mode", "--robot", wire.ROBOT, transition,
-                           "--connect", endpoint], cwd=ROOT, capture_output=True, text=True, timeout=60)
-
-
-def test_the_franka_driver_process_serves_plausible_states_at_its_rate(tmp_path):
-    with franka_sim(SERVE_HOST, tmp_path / "sim.log"), franka_driver(SERVE_HOST, tmp_path) as (_, _, peer):
-        n0, t0 = len(peer.states()), time.monotonic()
-        time.sleep(1.0)
-        states = peer.states()[n0:]
-        elapsed = time.monotonic() - t0
-        assert 5 <= len(states) <= 50 * elapsed + 3, (len(states), elapsed)   # never ahead of its 50 Hz
-        info = query_info(peer)
-        model, why = arm_model(info)
-        assert model is not None, why
-        assert (info.driver, info.stepping, info.ee_frame) == ("franka", "hardware", "fr3_ee")
-        assert all(s.mode == "active" and check(s, model, info, None) == "" for s in states)   # FK agrees
-        seq = 0
-        q0 = peer.last_state().joints.position[0]
-        for _ in range(15):
-            seq += 1
-            peer.command([0.4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], seq, ttl_s=0.3)
-            time.sleep(PERIOD)
-        moved = wait_for(lambda: (s := peer.last_state()).joints.position[0] - q0 > 0.05 and s, 5, what="motion")
-        assert check(moved, model, info, None) == ""
-        time.sleep(0.8)                                             # the ttl is over: zero, ramped
-        a = peer.last_state().joints.position[0]
-        time.sleep(0.2)
-        assert abs(peer.last_state().joints.position[0] - a) < STILL
-
-
-def test_losing_the_arm_faults_the_driver_and_cascade_mode_recovers_it(tmp_path):
-    with franka_sim(FAULT_HOST, tmp_path / "sim.log") as sim_proc, \
-            franka_driver(FAULT_HOST, tmp_path) as (endpoint, _, peer):
-        last = peer.last_state()
-        os.kill(sim_proc.pid, signal.SIGKILL)                      # the arm is gone, mid-stream
-        sim_proc.wait()
-        fault = wait_for(lambda: peer.faults("HARDWARE_FAULT"), 10, what="a HARDWARE_FAULT")[0]
-        assert "lost" in fault.message and FAULT_HOST in fault.message
-        assert fault.state is not None and fault.state.seq >= last.seq   # the last state read before it
-        status = peer.status()
-        assert status.mode == "inactive" and status.fault == fault.message
-        refused = cascade_mode(endpoint, "activate")
-        assert refused.returncode == 1 and "refused" in refused.stdout and "recover" in refused.stdout
-
-        with franka_sim(FAULT_HOST, tmp_path / "sim2.log"):        # the arm is back
-            recovered = cascade_mode(endpoint, "recover")
-            assert recovered.returncode == 0, recovered.stdout + recovered.stderr
-            assert "mode inactive, ok" in recovered.stdout and "fault" not in recovered.stdout
-            activated = cascade_mode(endpoint, "activate")
-            assert activated.returncode == 0 and "mode active, ok" in activated.stdout
-            n = len(peer.states())
-            fresh = wait_for(lambda: len(peer.states()) > n + 5 and peer.states()[-1], 5, what="states again")
-            assert fresh.mode == "active" and peer.status().fault == ""
-
-
-def test_the_benchmark_times_the_drivers_calls_at_its_rate(tmp_path):
-    from tools.bench_franka import DRIVER_CALL_PERIODS, driver_calls
-
-    calls = driver_calls(tmp_path, BENCH_HOST)
-    assert calls["driver calls measured"] == DRIVER_CALL_PERIODS
-    for key in ("driver write us p50 / p99", "driver read us p50 / p99"):
-        p50, p99 = (int(v) for v in calls[key].split(" / "))
-        assert 0 < p50 <= p99, (key, calls[key])
-    assert calls["hand width read ms p50 (its thread)"] > 0 and calls["driver connect s"] > 0
