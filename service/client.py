@@ -22,6 +22,7 @@ import getpass
 import math
 import os
 import queue
+import re
 import socket
 import threading
 import time
@@ -73,7 +74,12 @@ def caller() -> str:
         user = getpass.getuser()
     except (KeyError, OSError):          # a uid with no name (a container's)
         user = f"uid {os.getuid()}"
-    return f"{user}@{socket.gethostname()} pid {os.getpid()}"[:128]
+    return f"{user}@{socket.gethostname()} pid {os.getpid()}"
+
+
+def _label(text: str) -> str:
+    """`text` as a CancelRequest takes it: control characters as "?", at most MAX_CANCEL_BY."""
+    return re.sub(r"[\x00-\x1f\x7f]", "?", str(text))[:m.MAX_CANCEL_BY]
 
 
 class _Watch:
@@ -288,10 +294,11 @@ class Client:
             self._ended.popitem(last=False)
 
     def cancel(self, goal: GoalHandle | str, by: str | None = None) -> None:
-        """Stop a running goal; its end says `by` whom (default: this user, host and process)."""
+        """Stop a running goal; its end says `by` whom (default: this user, host and process),
+        cut to what the protocol takes rather than refused: a stop is never refused for its label."""
         key = keys.goal_cancel(goal.robot, goal.goal_id) if isinstance(goal, GoalHandle) \
             else keys.cancel_any_robot(goal)
-        request = m.CancelRequest(by=caller() if by is None else by)
+        request = m.CancelRequest(by=_label(caller() if by is None else by))
         if not self._get(key, m.GoalAccepted, request):     # only the goal's own robot answers a cancel
             if not self.status():
                 raise ServiceError("UNAVAILABLE", "no service answers: is `cascade serve` running and reachable?")

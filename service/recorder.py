@@ -27,6 +27,7 @@ could not be read anyway.
 """
 
 import importlib.metadata
+import os
 import threading
 from datetime import datetime
 from pathlib import Path
@@ -66,12 +67,23 @@ class LogUnwritable(SkillError):
 
 def create_new(path: Path) -> BinaryIO:
     """Exclusive creation: a log is never overwritten (session_path picks a name that is free);
-    held (skills/mcap_file.py `hold`) until closed, so readers can tell it is still being written."""
-    file = open(path, "xb")
+    held (skills/mcap_file.py `hold`) until closed, so readers can tell it is still being written.
+    It is held under a hidden name first and then linked into place, so that no reader finds it
+    under its own name unheld and takes it for a killed writer's."""
+    path = Path(path)
+    hidden = path.with_name(f".{path.name}.{os.getpid()}.new")
+    file = open(hidden, "xb")
     try:
         hold(file)
-    except OSError:          # a file system without flock: the log works, readers cannot tell
-        pass
+        os.link(hidden, path)        # FileExistsError, as "xb" would: never overwritten
+    except FileExistsError:
+        file.close()
+        raise
+    except OSError:          # a file system without flock or hard links: the log works, readers cannot tell
+        file.close()
+        file = open(path, "xb")
+    finally:
+        hidden.unlink(missing_ok=True)
     return file
 
 

@@ -83,7 +83,8 @@ def _decisions(path, goal_id: str | None):
             traces.append(decision)
     if config is None:
         found = f"goals found: {', '.join(seen)}" if seen else "no goal started in it"
-        cut = f"; the log is cut short ({log.damage})" if log.damage else ""
+        cut = "; it is still being written" if log.being_written else \
+            f"; the log is cut short ({log.damage})" if log.damage else ""
         raise NotFound(f"{path}: no goal {goal_id or ''} recorded in this log ({found}{cut})".replace("  ", " "))
     ours = [(t, state) for t, state in traces if t.goal_id == config.goal_id]
     if not ours:      # else "0 decisions compared: every command matches", of a log cut short

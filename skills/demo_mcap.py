@@ -75,6 +75,9 @@ def _collect(path: Path):
     topics: dict[str, str] = {}
     pending = []                  # (index of the message in the file, topic, schema, data)
     log = McapFile(path)
+    if log.being_written:   # its end is not there yet, and recover refuses it
+        raise DemoError(f"{path}: it is still being recorded (its writer has it open); train on it once "
+                        "the recording has ended")
     for n, msg in enumerate(message(*record) for record in log.records()):
         topics.setdefault(msg.topic, msg.schema_name)
         if msg.schema_name == STATE_SCHEMA:

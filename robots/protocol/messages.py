@@ -22,6 +22,7 @@ _Seq = Annotated[int, msgspec.Meta(ge=0)]
 _Joints = Annotated[list[float], msgspec.Meta(min_length=1, max_length=32)]
 _Vector = Annotated[list[float], msgspec.Meta(min_length=3, max_length=3)]
 MAX_TEXT = 4096                  # characters of any text field (a reason, a message)
+MAX_CANCEL_BY = 128              # characters of who a cancel says it comes from, no control characters
 _Text = Annotated[str, msgspec.Meta(max_length=MAX_TEXT)]
 _Name = Annotated[str, msgspec.Meta(max_length=64)]
 Mode = Literal["unconfigured", "inactive", "active"]
@@ -178,7 +179,7 @@ class CancelRequest(_Message):
     """`goals/<id>/cancel` query payload (none: the defaults): who asks, in their own words (e.g.
     "alice@lab-pc pid 4242"); the goal's end says it, so a log tells who stopped a goal."""
 
-    by: Annotated[str, msgspec.Meta(max_length=128)] = ""
+    by: Annotated[str, msgspec.Meta(max_length=MAX_CANCEL_BY, pattern=r"^[^\x00-\x1f\x7f]*$")] = ""
 
 
 class SimReset(_Message):

@@ -86,8 +86,10 @@ def test_wait_on_a_goal_it_does_not_watch_is_not_found_and_a_timeout_leaves_the_
         with pytest.raises(ServiceError) as running:     # statuses keep coming: the timeout is the whole wait's
             client.wait(goal, 1.5, on_status=heard.append)
         assert running.value.code == "TIMEOUT" and heard and heard[-1].state == "running"
-        client.cancel(goal)
-        assert client.wait(goal, 30).state == "canceled"       # the same handle, waited on again
+        # a label the protocol does not take is cut to one it does, never a refused stop
+        client.cancel(goal, by="ops\x1b[2J" + "x" * 300)
+        final = client.wait(goal, 30)                           # the same handle, waited on again
+        assert (final.state, final.reason) == ("canceled", "canceled on request by ops?[2J" + "x" * 121)
     finally:
         if client.status()[0].goal_id == goal.goal_id:
             client.cancel(goal)

@@ -80,11 +80,16 @@ def test_a_file_just_created_holds_nothing_yet_while_its_writer_has_it_open(tmp_
     # Read before its writer flushed the magic, a goal's new log was "empty: its writer stopped
     # before writing anything (kill -9)", and a reader waiting for its first message failed.
     from service.recorder import create_new
-    from skills.mcap_file import MAGIC
+    from skills.mcap_file import MAGIC, being_written
     from tools.cli.log import render_info
 
     path = tmp_path / "new.mcap"
     with create_new(path) as file:
+        # under its own name it is held from the start (it was unheld between open and flock)
+        assert [p.name for p in tmp_path.iterdir()] == ["new.mcap"] and being_written(path)
+        with pytest.raises(FileExistsError):            # never overwritten, and nothing left behind
+            create_new(path)
+        assert [p.name for p in tmp_path.iterdir()] == ["new.mcap"]
         for written in (b"", MAGIC[:3]):
             file.write(written)
             file.flush()

@@ -158,6 +158,7 @@ def test_a_recording_cut_short_is_refused_and_reads_up_to_the_cut_once_recovered
     """A recorder killed with kill -9 leaves a file without its summary. It used to train as if
     the demo ended at the cut; `cascade log recover` makes that choice explicit."""
     from service.logfile import recover
+    from service.recorder import create_new
 
     full = write(tmp_path / "rec.mcap", path_x(), chunk_every=10)
     with open(full, "rb") as f:
@@ -167,6 +168,11 @@ def test_a_recording_cut_short_is_refused_and_reads_up_to_the_cut_once_recovered
     with pytest.raises(DemoError, match=r"cut\.mcap: reading stopped near byte \d+: the file is truncated.*"
                                         r"cascade log recover"):
         read_demo(cut)
+    with create_new(tmp_path / "open.mcap") as writing:       # the same bytes, their writer still at it
+        writing.write(cut.read_bytes())
+        writing.flush()
+        with pytest.raises(DemoError, match=r"open\.mcap: it is still being recorded"):
+            read_demo(tmp_path / "open.mcap")
     recover(cut, tmp_path / "recovered.mcap")
     demo = read_demo(tmp_path / "recovered.mcap")
     assert 10 < demo.frames < 42

@@ -10,7 +10,7 @@ from robots.protocol import keys
 from robots.protocol import messages as m
 from service.executor import Executor, ExecutorConfig
 from service.catalog import Catalog
-from service.recorder import Recorder
+from service.recorder import Recorder, create_new
 from service.logfile import read_messages
 from service.rerun import describe, rerun
 from service.observation import observation
@@ -178,6 +178,11 @@ def test_a_goal_the_log_does_not_hold_is_not_found(store, tmp_path):
     cut.write_bytes(log.read_bytes()[:60])
     with pytest.raises(NotFound, match=r"no goal started in it; the log is cut short \(.*truncated"):
         rerun(cut, store)
+    with create_new(tmp_path / "open.mcap") as writing:       # the same bytes, their writer still at it
+        writing.write(cut.read_bytes())
+        writing.flush()
+        with pytest.raises(NotFound, match=r"no goal started in it; it is still being written\)$"):
+            rerun(tmp_path / "open.mcap", store)
 
 
 def test_a_goal_without_a_decision_is_not_found_rather_than_a_match(store, tmp_path):

@@ -55,6 +55,7 @@ class _RunningLoop:
 @pytest.mark.parametrize("payload, canceled", [(None, [("g1", "")]), (b"  ", [("g1", "")]),
                                                (m.encode(m.CancelRequest(by="alice@lab pid 7")), [("g1", "alice@lab pid 7")]),
                                                (b'{"by": 5}', []), (b'{"by": "x", "force": true}', []),
+                                               (b'{"by": "a\\nb"}', []),
                                                (('{"by": "%s"}' % ("x" * 129)).encode(), [])])
 def test_a_cancel_says_who_asked_and_a_malformed_one_is_refused_and_cancels_nothing(payload, canceled):
     loop, query = _RunningLoop(), _Query(keys.goal_cancel("panda0", "g1"), payload)
