@@ -2,7 +2,8 @@
 
 Each input is a valid message of its target's type broken in one of KINDS ways (or left valid).
 In process, it goes to the handler that takes it in the real service or driver, called directly
-so that every outcome is seen: the service's robot loop (handle_state, service/robot_queries.py's on_invoke and on_cancel, and
+so that every outcome is seen: the service's robot loop (handle_state, service/robot_queries.py's on_invoke and on_cancel
+(its key and its CancelRequest payload), and
 a driver description installed as _fetch_driver_info does, then used for a goal), a driver node
 (_on_velocity and _on_gripper, each accepted velocity written to the mock arm, whose motion must
 stay within v_max; _on_mode; sim/reset's decode_request), and to the decoder of every message
@@ -47,7 +48,7 @@ from tools.bench_faults import SKILL, Rig
 from tools.fuzz_inputs import ROBOT, TARGETS, Valid, fuzz_inputs
 from tools.processes import wait_for
 
-QUERIED = ("invoke", "mode", "cancel")     # the wire targets that are queries (the rest are puts)
+QUERIED = ("invoke", "mode", "cancel", "cancel_by")     # the wire targets that are queries (the rest are puts)
 
 # -- in process ---------------------------------------------------------------------------------
 
@@ -120,6 +121,10 @@ class InProcess:
                 f"{keys.PREFIX}/{ROBOT}/goals/{payload.decode('utf-8', 'surrogatepass')}/cancel"
             query = _Query(key, payload if target == "invoke" else None)
             (robot_queries.on_invoke if target == "invoke" else robot_queries.on_cancel)(self.loop, query)
+            return query.outcome()
+        if target == "cancel_by":
+            query = _Query(keys.goal_cancel(ROBOT, valid.goal_id), payload)
+            robot_queries.on_cancel(self.loop, query)
             return query.outcome()
         if target == "driver_info":
             return self._driver_info(payload, valid)
@@ -242,6 +247,8 @@ def fuzz_wire(rig: Rig, n: int, rate_hz: float, seed: int, info: m.DriverInfo) -
             elif target == "cancel":
                 session.get(f"{keys.PREFIX}/{ROBOT}/goals/{payload.decode('utf-8', 'surrogatepass')}/cancel",
                             on_reply(target), timeout=2.0)
+            elif target == "cancel_by":
+                session.get(keys.goal_cancel(ROBOT, valid.goal_id), on_reply(target), payload=payload, timeout=2.0)
             else:
                 continue    # sim/reset: a mock has none; driver/info: the service asks, nobody tells it
         except (zenoh.ZError, UnicodeEncodeError):

@@ -16,7 +16,8 @@ KINDS = ("valid", "random_bytes", "truncated", "wrong_type", "huge_number", "nan
          "extra_field", "oversized_string", "odd_string", "deep_nesting", "one_field_mutated")
 # What each target is fed, and how often (of every 100 inputs).
 TARGETS = {"state": (m.RobotState, 30), "velocity": (m.JointVelocityCommand, 25), "gripper": (m.GripperCommand, 8),
-           "invoke": (m.InvokeRequest, 10), "cancel": (None, 5), "mode": (m.ModeRequest, 7),
+           "invoke": (m.InvokeRequest, 10), "cancel": (None, 5), "cancel_by": (m.CancelRequest, 3),
+           "mode": (m.ModeRequest, 7),
            "reset": (m.SimReset, 5), "driver_info": (m.DriverInfo, 10)}
 _RAW = "\u0000raw\u0000"          # stands for raw JSON text spliced in after encoding
 _HUGE = (1e308, -1e308, 1.7976931348623157e308, 5e-324, 10**30, -10**30, 2**63, 2**64, -2**63 - 1, 10**400)
@@ -148,6 +149,8 @@ class Valid:
             return m.GripperCommand(timestamp=m.now(), seq=n, command=rng.choice((-1.0, 1.0)), sender=SENDER)
         if target == "invoke":
             return m.InvokeRequest(version=rng.choice((0, 0, 1)), start_segment=rng.choice((0, 0, 1, 2)))
+        if target == "cancel_by":
+            return m.CancelRequest(by=rng.choice(("", "alice@lab-pc pid 4242")))
         if target == "mode":
             return m.ModeRequest(transition=rng.choice(("", "", "", "configure", "activate", "deactivate")))
         if target == "reset":
@@ -160,7 +163,8 @@ class Valid:
 
 
 def fuzz_inputs(valid: Valid, n: int, rng: random.Random):
-    """`n` (target, kind, payload, where) tuples; a cancel's payload is the goal id in its key."""
+    """`n` (target, kind, payload, where) tuples; a `cancel`'s payload is the goal id in its key (a
+    `cancel_by` names the running goal and carries the payload)."""
     names = list(TARGETS)
     weights = [TARGETS[t][1] for t in names]
     for _ in range(n):
