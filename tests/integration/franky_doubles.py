@@ -1,7 +1,12 @@
-"""Test doubles at franky's boundary, for the Franka driver's faults that franky-sim cannot produce."""
+"""What the Franka driver's tests share: the driver's period, what counts as still, and test doubles
+at franky's boundary for the faults that franky-sim cannot produce."""
 
 import franky
 
+PERIOD = 0.02
+# rad over 0.2 s: still. franky-sim's idle arm settles slowly toward its held posture (~1 mrad per
+# 0.2 s on joint 7 after a motion), while every motion here runs at 0.3-0.6 rad/s.
+STILL = 5e-3
 REFLEX = 'libfranka: Move command aborted: motion aborted by reflex! ["cartesian_reflex"]'
 
 
@@ -45,7 +50,7 @@ class ReflexingRobot:
         return self._robot.recover_from_errors()
 
 
-class _Passthrough:
+class Passthrough:
     """A real object with one attribute replaced (or, given a `missing` name, taken away)."""
 
     def __init__(self, real, missing: str = "", **replaced):

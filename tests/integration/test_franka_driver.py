@@ -20,15 +20,11 @@ from robots.franka.fr3 import FR3  # noqa: E402
 from robots.kinematics import ArmModel  # noqa: E402
 from robots.protocol.description import driver_info  # noqa: E402
 from service.plausibility import arm_model  # noqa: E402
-from tests.integration.franky_doubles import ReflexingRobot, _Passthrough  # noqa: E402
+from tests.integration.franky_doubles import PERIOD, STILL, Passthrough, ReflexingRobot  # noqa: E402
 from tests.processes import wait_for  # noqa: E402
 
 # libfranka's ports are fixed per host: test_franka_processes.py runs its simulators on .32-.34.
 EMBEDDED_HOST = "127.0.0.31"
-PERIOD = 0.02
-# rad over 0.2 s: still. franky-sim's idle arm settles slowly toward its held posture (~1 mrad per
-# 0.2 s on joint 7 after a motion), while every motion here runs at 0.3-0.6 rad/s.
-STILL = 5e-3
 
 
 @pytest.fixture(scope="module")
@@ -252,7 +248,7 @@ def test_a_franky_without_the_robot_model_is_a_clear_start_up_error(sim):
     # A franky built against libfranka 0.9 (a Panda's) has no `model_urdf`: a bare AttributeError.
     def connect(cfg):
         robot, _ = connect_franky(FrankaConfig(**{**cfg.__dict__, "gripper": False}))
-        return _Passthrough(robot, missing="model_urdf"), None
+        return Passthrough(robot, missing="model_urdf"), None
 
     with pytest.raises(FrankaUnavailable, match="no robot model .*Franka Research 3, not a Panda"):
         FrankaDriver(config(), connect=connect)
@@ -262,11 +258,11 @@ def test_the_pilot_guiding_the_arm_while_active_faults_the_driver(sim):
     # Only Reflex, UserStopped and Other counted: Guiding, which aborts a running motion, did not.
     doubles = []
 
-    class Guided(_Passthrough):
+    class Guided(Passthrough):
         @property
         def state(self):
             real = self._real.state
-            return _Passthrough(real, robot_mode=franky.RobotMode.Guiding) if doubles[0]["guiding"] else real
+            return Passthrough(real, robot_mode=franky.RobotMode.Guiding) if doubles[0]["guiding"] else real
 
     def connect(cfg):
         robot, _ = connect_franky(FrankaConfig(**{**cfg.__dict__, "gripper": False}))

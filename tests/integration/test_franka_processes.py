@@ -18,7 +18,7 @@ from robots.protocol import messages as m  # noqa: E402
 from robots.protocol.session import ZenohSettings, open_session  # noqa: E402
 from service.plausibility import arm_model, check  # noqa: E402
 from tests import wire  # noqa: E402
-from tests.integration.test_franka_driver import PERIOD, STILL  # noqa: E402
+from tests.integration.franky_doubles import PERIOD, STILL  # noqa: E402
 from tests.processes import ROOT, free_endpoint, spawn, wait_for  # noqa: E402
 
 # libfranka's ports are fixed per host: test_franka_driver.py embeds its simulator on .31.
