@@ -149,6 +149,20 @@ def test_ctrl_c_during_invoke_wait_cancels_the_goal(service):
                                          f"pid {child.proc.pid}"
 
 
+def test_cancel_says_who_asked_as_the_operator_names_themselves(service):
+    # A goal here takes ~2.6 s, about what a command's imports take on a loaded host: the command
+    # is started first and told its arguments once the goal runs.
+    cancel = subprocess.Popen([sys.executable, "-c", "import sys, tools.cli.cancel, service.client; "
+                               "from tools.cli import main; sys.exit(main(sys.stdin.readline().split()))"],
+                              cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    client = service["client"]
+    goal = client.invoke("pick", ROBOT)
+    out, err = cancel.communicate(f"cancel {goal.goal_id} --by night_shift --connect {service['endpoint']}\n", 60)
+    assert cancel.returncode == 0 and out == f"canceled {goal.goal_id}\n", err
+    final = client.wait(goal, 30)
+    assert (final.state, final.reason) == ("canceled", "canceled on request by night_shift")
+
+
 def test_cancel_of_no_such_goal_is_the_services_not_found_with_exit_3(service):
     done = subprocess.run([sys.executable, "-m", "tools.cli", "cancel", "nosuchgoal", "--connect", service["endpoint"]],
                           cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
