@@ -10,7 +10,7 @@ from service.client import CLI_CONNECT_TIMEOUT_S, Client
 def add_arguments(p):
     p.add_argument("goal", help="goal id, as `cascade invoke` printed it")
     p.add_argument("--by", metavar="WHO", help="who asks, as the goal's end and its log will say it "
-                                               "(default: user@host pid N; at most 128 characters)")
+                                               "(default: user@host pid N; cut to 128 characters)")
     add_zenoh_arguments(p)
 
 
